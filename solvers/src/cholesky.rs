@@ -1,0 +1,275 @@
+//! Sparse Cholesky (`L L^T`) factorization via faer, with iterative
+//! refinement.
+
+use std::time::Instant;
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltError;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky,
+    SymbolicCholeskyRaw, SymmetricOrdering,
+};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+
+use crate::solver::{check_solve_inputs, check_tolerance, non_finite, not_set_up, SetupKey};
+use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+
+const NAME: &str = "cholesky";
+
+/// Most iterative-refinement steps after the triangular solves.
+const MAX_REFINEMENT_STEPS: usize = 3;
+
+/// Direct solver: sparse `L L^T` factorization (faer, AMD fill-reducing
+/// ordering, sequential) followed by iterative refinement.
+///
+/// [`Solver::setup`] runs the symbolic analysis only when the matrix pattern
+/// (its [`SymCsr::pattern_fingerprint`], dimension and entry count) differs
+/// from the previous one; otherwise it only refactors the values.
+///
+/// [`Solver::solve`] ignores the initial `x`. After the triangular solves it
+/// refines `x <- x + A^{-1}(b - A x)` while the scaled residual is above the
+/// tolerance and still improving, at most 3 times, and returns the best
+/// iterate. It does not fail when the tolerance is not reached;
+/// `SolveInfo::residual` reports what was achieved.
+///
+/// Costs: `iterations = 1 +` refinement steps; `matvecs` counts each pair of
+/// triangular solves as `2 nnz(L) / nnz(A)` and each residual as 1.
+#[derive(Debug)]
+pub struct Cholesky {
+    params: SolveParams,
+    symbolic: Option<Symbolic>,
+    /// The matrix the current numeric factor belongs to.
+    factored: Option<SetupKey>,
+    symbolic_analyses: usize,
+    setup_s: f64,
+}
+
+/// A symbolic analysis, the numeric factor stored in its layout, and the
+/// workspaces it needs.
+struct Symbolic {
+    key: SetupKey,
+    inner: SymbolicCholesky<usize>,
+    /// Stored entries of `L` (diagonal included, structural zeros excluded).
+    nnz_l: usize,
+    l_values: Vec<f64>,
+    factor_scratch: MemBuffer,
+    solve_scratch: MemBuffer,
+}
+
+impl Cholesky {
+    /// A Cholesky solver; only `params.tolerance` is used (as the target of
+    /// iterative refinement).
+    pub fn new(params: SolveParams) -> Self {
+        Self {
+            params,
+            symbolic: None,
+            factored: None,
+            symbolic_analyses: 0,
+            setup_s: 0.0,
+        }
+    }
+
+    /// How many symbolic analyses (orderings + elimination trees) this solver
+    /// has run; repeated setups with one pattern run only one.
+    pub fn symbolic_analyses(&self) -> usize {
+        self.symbolic_analyses
+    }
+
+    /// Stored entries of the Cholesky factor `L` (lower triangle with
+    /// diagonal), or `None` before the first setup.
+    pub fn factor_nnz(&self) -> Option<usize> {
+        self.symbolic.as_ref().map(|s| s.nnz_l)
+    }
+}
+
+impl Solver for Cholesky {
+    fn name(&self) -> &str {
+        NAME
+    }
+
+    fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
+        let start = Instant::now();
+        self.factored = None;
+        check_tolerance(NAME, &self.params)?;
+        let key = SetupKey::of(a);
+        if self.symbolic.as_ref().map(|s| s.key) != Some(key) {
+            self.symbolic = None; // free the old factor before allocating anew
+            self.symbolic = Some(Symbolic::analyse(a)?);
+            self.symbolic_analyses += 1;
+        }
+        if let Some(symbolic) = self.symbolic.as_mut() {
+            symbolic.factorize(a)?;
+        }
+        self.factored = Some(key);
+        self.setup_s = start.elapsed().as_secs_f64();
+        Ok(self.setup_s)
+    }
+
+    fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
+        let start = Instant::now();
+        check_solve_inputs(NAME, self.factored, a, b, x)?;
+        let Some(symbolic) = self.symbolic.as_mut() else {
+            return Err(not_set_up(NAME));
+        };
+        let n = a.n();
+        let solve_cost = if a.nnz() == 0 {
+            0.0
+        } else {
+            2.0 * symbolic.nnz_l as f64 / a.nnz() as f64
+        };
+
+        x.copy_from_slice(b);
+        symbolic.apply_inverse(x);
+        let mut r = vec![0.0; n];
+        let mut residual = a.residual_into(b, x, &mut r);
+        let mut matvecs = solve_cost + 1.0;
+
+        let mut steps = 0;
+        let mut trial = vec![0.0; n];
+        let mut trial_r = vec![0.0; n];
+        while residual.is_finite()
+            && residual > self.params.tolerance
+            && steps < MAX_REFINEMENT_STEPS
+        {
+            // trial = x + A^{-1} r
+            trial.copy_from_slice(&r);
+            symbolic.apply_inverse(&mut trial);
+            for (t, &xi) in trial.iter_mut().zip(x.iter()) {
+                *t += xi;
+            }
+            let trial_residual = a.residual_into(b, &trial, &mut trial_r);
+            steps += 1;
+            matvecs += solve_cost + 1.0;
+            if trial_residual.is_nan() || trial_residual >= residual {
+                break;
+            }
+            x.copy_from_slice(&trial);
+            std::mem::swap(&mut r, &mut trial_r);
+            residual = trial_residual;
+        }
+        if !residual.is_finite() {
+            return Err(non_finite(NAME));
+        }
+        Ok(SolveInfo {
+            iterations: 1 + steps,
+            residual,
+            setup_s: self.setup_s,
+            solve_s: start.elapsed().as_secs_f64(),
+            matvecs,
+        })
+    }
+}
+
+/// `a`'s pattern as a faer column-major structure (the same arrays, since `a`
+/// is symmetric).
+fn pattern(a: &SymCsr) -> SymbolicSparseColMatRef<'_, usize> {
+    // `SymCsr` guarantees sorted, in-range indices and a consistent
+    // `row_ptr`, so the checks inside cannot fail.
+    SymbolicSparseColMatRef::new_checked(a.n(), a.n(), a.row_ptr(), None, a.col_idx())
+}
+
+impl std::fmt::Debug for Symbolic {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Symbolic")
+            .field("key", &self.key)
+            .field("inner", &self.inner)
+            .field("nnz_l", &self.nnz_l)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Symbolic {
+    /// Symbolic analysis (AMD ordering, elimination tree, supernodes) of
+    /// `a`'s pattern, with storage for the factor and workspaces.
+    fn analyse(a: &SymCsr) -> Result<Self, SolveError> {
+        let inner = factorize_symbolic_cholesky(
+            pattern(a),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| backend(format!("symbolic analysis failed: {e:?}")))?;
+        let factor_scratch = MemBuffer::try_new(
+            inner.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
+        )
+        .map_err(|_| backend("cannot allocate the factorization workspace".into()))?;
+        let solve_scratch = MemBuffer::try_new(inner.solve_in_place_scratch::<f64>(1, Par::Seq))
+            .map_err(|_| backend("cannot allocate the solve workspace".into()))?;
+        let mut l_values = Vec::new();
+        l_values
+            .try_reserve_exact(inner.len_val())
+            .map_err(|_| backend("cannot allocate the factor".into()))?;
+        l_values.resize(inner.len_val(), 0.0);
+        Ok(Self {
+            key: SetupKey::of(a),
+            nnz_l: factor_nnz(&inner),
+            inner,
+            l_values,
+            factor_scratch,
+            solve_scratch,
+        })
+    }
+
+    /// Numeric `L L^T` factorization of `a`, which must have the analysed
+    /// pattern.
+    fn factorize(&mut self, a: &SymCsr) -> Result<(), SolveError> {
+        let matrix = SparseColMatRef::new(pattern(a), a.values());
+        self.inner
+            .factorize_numeric_llt(
+                &mut self.l_values,
+                matrix,
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut self.factor_scratch),
+                Default::default(),
+            )
+            .map(|_| ())
+            .map_err(
+                |LltError::NonPositivePivot { index }| SolveError::NotPositiveDefinite {
+                    solver: NAME.to_owned(),
+                    detail: format!(
+                        "non-positive pivot at elimination step {index} (fill-reducing order)"
+                    ),
+                },
+            )
+    }
+
+    /// Overwrites `rhs` with `A^{-1} rhs`.
+    fn apply_inverse(&mut self, rhs: &mut [f64]) {
+        let n = rhs.len();
+        LltRef::new(&self.inner, &self.l_values).solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, n, 1),
+            Par::Seq,
+            MemStack::new(&mut self.solve_scratch),
+        );
+    }
+}
+
+/// Stored entries of `L`: the simplicial length, or for supernodes their
+/// lower-trapezoidal blocks (the dense storage also holds the strictly upper
+/// part of each diagonal block, which is not counted).
+fn factor_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
+    match symbolic.raw() {
+        SymbolicCholeskyRaw::Simplicial(s) => s.len_val(),
+        SymbolicCholeskyRaw::Supernodal(s) => s
+            .supernode_begin()
+            .iter()
+            .zip(s.supernode_end())
+            .zip(s.nnz_per_super())
+            .map(|((&begin, &end), &below)| {
+                let width = end - begin;
+                width * (width + 1) / 2 + width * below
+            })
+            .sum(),
+    }
+}
+
+fn backend(detail: String) -> SolveError {
+    SolveError::Backend {
+        solver: NAME.to_owned(),
+        detail,
+    }
+}

@@ -1,0 +1,588 @@
+//! Symmetric sparse matrices in compressed sparse row form.
+
+use std::fmt;
+
+use rayon::prelude::*;
+
+/// Row count from which [`SymCsr::matvec`] and [`SymCsr::scaled_residual`]
+/// split their rows over the rayon thread pool.
+const PARALLEL_ROWS: usize = 32_768;
+
+/// Rows per rayon task in the parallel kernels.
+const ROW_CHUNK: usize = 4_096;
+
+/// Symmetric sparse matrix stored as full CSR (both triangles), column indices
+/// strictly increasing per row, diagonal present in every row.
+///
+/// Because the matrix is symmetric, the same arrays also describe it in
+/// compressed sparse *column* form, which is how it is handed to faer.
+///
+/// A `SymCsr` can only be built through [`SymCsr::try_new`], which checks every
+/// invariant; the solvers rely on them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SymCsr {
+    n: usize,
+    row_ptr: Vec<usize>,
+    col_idx: Vec<usize>,
+    values: Vec<f64>,
+    /// Position of the diagonal entry of each row in `col_idx` / `values`.
+    diag_pos: Vec<usize>,
+    fingerprint: u64,
+}
+
+/// Why [`SymCsr::try_new`] rejected its input.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MatrixError {
+    /// `row_ptr` does not have `n + 1` entries.
+    RowPtrLength {
+        /// `n + 1`.
+        expected: usize,
+        /// The length given.
+        got: usize,
+    },
+    /// `row_ptr` does not start at 0, decreases, or does not end at the
+    /// number of stored entries.
+    RowPtrInvalid {
+        /// The first row whose pointer is wrong (`n` for the final entry).
+        row: usize,
+        /// What is wrong with it.
+        detail: String,
+    },
+    /// `col_idx` and `values` have different lengths.
+    ValuesLength {
+        /// `col_idx.len()`.
+        expected: usize,
+        /// `values.len()`.
+        got: usize,
+    },
+    /// A column index is `>= n`.
+    ColumnOutOfRange {
+        /// The row holding the entry.
+        row: usize,
+        /// The offending column index.
+        col: usize,
+        /// The matrix dimension.
+        n: usize,
+    },
+    /// Column indices of a row are not strictly increasing (unsorted or
+    /// duplicated).
+    ColumnsNotSorted {
+        /// The row holding the entries.
+        row: usize,
+        /// The column index that is not greater than its predecessor.
+        col: usize,
+    },
+    /// A row has no diagonal entry.
+    MissingDiagonal {
+        /// The row.
+        row: usize,
+    },
+    /// A diagonal entry is zero or negative.
+    NonPositiveDiagonal {
+        /// The row.
+        row: usize,
+        /// The diagonal value.
+        value: f64,
+    },
+    /// A stored value is NaN or infinite.
+    NonFinite {
+        /// The row holding the entry.
+        row: usize,
+        /// The column of the entry.
+        col: usize,
+    },
+    /// Entry `(row, col)` is stored but `(col, row)` is not.
+    AsymmetricPattern {
+        /// The row holding the entry.
+        row: usize,
+        /// The column of the entry.
+        col: usize,
+    },
+    /// `a[row][col] != a[col][row]` (compared exactly).
+    AsymmetricValues {
+        /// The row holding the entry.
+        row: usize,
+        /// The column of the entry.
+        col: usize,
+        /// `a[row][col]`.
+        value: f64,
+        /// `a[col][row]`.
+        mirror: f64,
+    },
+}
+
+impl fmt::Display for MatrixError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::RowPtrLength { expected, got } => {
+                write!(f, "row_ptr has {got} entries, expected n + 1 = {expected}")
+            }
+            Self::RowPtrInvalid { row, detail } => {
+                write!(f, "row_ptr is invalid at row {row}: {detail}")
+            }
+            Self::ValuesLength { expected, got } => {
+                write!(f, "values has {got} entries but col_idx has {expected}")
+            }
+            Self::ColumnOutOfRange { row, col, n } => write!(
+                f,
+                "row {row}: column index {col} is out of range for a {n}x{n} matrix"
+            ),
+            Self::ColumnsNotSorted { row, col } => write!(
+                f,
+                "row {row}: column indices are not strictly increasing (at column {col})"
+            ),
+            Self::MissingDiagonal { row } => write!(f, "row {row}: no diagonal entry"),
+            Self::NonPositiveDiagonal { row, value } => {
+                write!(f, "row {row}: diagonal entry {value} is not positive")
+            }
+            Self::NonFinite { row, col } => {
+                write!(f, "row {row}, column {col}: value is not finite")
+            }
+            Self::AsymmetricPattern { row, col } => write!(
+                f,
+                "pattern is not symmetric: ({row}, {col}) is stored but ({col}, {row}) is not"
+            ),
+            Self::AsymmetricValues {
+                row,
+                col,
+                value,
+                mirror,
+            } => write!(
+                f,
+                "values are not symmetric: a[{row}][{col}] = {value} but a[{col}][{row}] = {mirror}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for MatrixError {}
+
+impl SymCsr {
+    /// Validates and wraps full-CSR arrays of a symmetric matrix.
+    ///
+    /// Checks that `row_ptr` has length `n + 1`, starts at 0, is monotone and
+    /// ends at `col_idx.len() == values.len()`; that each row's columns are in
+    /// range and strictly increasing; that every value is finite; that every
+    /// row has a diagonal entry and it is `> 0`; and that both the pattern and
+    /// the values are (exactly) symmetric. The error names the offending row
+    /// (and column).
+    pub fn try_new(
+        n: usize,
+        row_ptr: Vec<usize>,
+        col_idx: Vec<usize>,
+        values: Vec<f64>,
+    ) -> Result<Self, MatrixError> {
+        check_row_ptr(n, &row_ptr, col_idx.len())?;
+        if values.len() != col_idx.len() {
+            return Err(MatrixError::ValuesLength {
+                expected: col_idx.len(),
+                got: values.len(),
+            });
+        }
+        let diag_pos = check_rows(n, &row_ptr, &col_idx, &values)?;
+        check_symmetry(n, &row_ptr, &col_idx, &values)?;
+        let fingerprint = fingerprint(n, &row_ptr, &col_idx);
+        Ok(Self {
+            n,
+            row_ptr,
+            col_idx,
+            values,
+            diag_pos,
+            fingerprint,
+        })
+    }
+
+    /// The dimension `n` of the `n x n` matrix.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// The number of stored entries (both triangles and the diagonal).
+    pub fn nnz(&self) -> usize {
+        self.col_idx.len()
+    }
+
+    /// Row pointers: the entries of row `i` are at `row_ptr[i]..row_ptr[i + 1]`.
+    pub fn row_ptr(&self) -> &[usize] {
+        &self.row_ptr
+    }
+
+    /// Column index of each stored entry.
+    pub fn col_idx(&self) -> &[usize] {
+        &self.col_idx
+    }
+
+    /// Value of each stored entry.
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// The diagonal entries `a_ii` (all `> 0`).
+    pub fn diag(&self) -> Vec<f64> {
+        self.diag_pos.iter().map(|&p| self.values[p]).collect()
+    }
+
+    /// Computes `y = A x`.
+    ///
+    /// Rows are split over the rayon pool for large matrices; each row is
+    /// summed in storage order either way, so the result is deterministic.
+    ///
+    /// # Panics
+    /// Panics if `x.len()` or `y.len()` differs from [`Self::n`]. The solvers
+    /// check lengths before calling it.
+    pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        assert_eq!(x.len(), self.n, "SymCsr::matvec: x has the wrong length");
+        assert_eq!(y.len(), self.n, "SymCsr::matvec: y has the wrong length");
+        if self.n >= PARALLEL_ROWS {
+            y.par_chunks_mut(ROW_CHUNK)
+                .enumerate()
+                .for_each(|(chunk, y)| self.matvec_rows(chunk * ROW_CHUNK, x, y));
+        } else {
+            self.matvec_rows(0, x, y);
+        }
+    }
+
+    /// `y[k] = (A x)[first + k]` for the rows covered by `y`.
+    fn matvec_rows(&self, first: usize, x: &[f64], y: &mut [f64]) {
+        for (k, yi) in y.iter_mut().enumerate() {
+            *yi = self.row_dot(first + k, x);
+        }
+    }
+
+    /// `(A x)_i`.
+    #[inline]
+    pub(crate) fn row_dot(&self, i: usize, x: &[f64]) -> f64 {
+        let range = self.row_ptr[i]..self.row_ptr[i + 1];
+        self.col_idx[range.clone()]
+            .iter()
+            .zip(&self.values[range])
+            .map(|(&j, &a)| a * x[j])
+            .sum()
+    }
+
+    /// `max_j |b_j - (A x)_j| / a_jj`, the "scaled residual".
+    ///
+    /// For the planner's systems this equals the violation of the paper's
+    /// equation 6 at cell `j`. Returns NaN if any row's residual is NaN, and 0
+    /// for an empty matrix.
+    ///
+    /// # Panics
+    /// Panics if `b.len()` or `x.len()` differs from [`Self::n`].
+    pub fn scaled_residual(&self, b: &[f64], x: &[f64]) -> f64 {
+        assert_eq!(
+            b.len(),
+            self.n,
+            "SymCsr::scaled_residual: b has the wrong length"
+        );
+        assert_eq!(
+            x.len(),
+            self.n,
+            "SymCsr::scaled_residual: x has the wrong length"
+        );
+        let row = |i: usize| (b[i] - self.row_dot(i, x)).abs() / self.values[self.diag_pos[i]];
+        if self.n >= PARALLEL_ROWS {
+            (0..self.n).into_par_iter().map(row).reduce(|| 0.0, nan_max)
+        } else {
+            (0..self.n).map(row).fold(0.0, nan_max)
+        }
+    }
+
+    /// Writes `r = b - A x` and returns the scaled residual
+    /// `max_j |r_j| / a_jj` (NaN-propagating). Lengths must be `n`.
+    pub(crate) fn residual_into(&self, b: &[f64], x: &[f64], r: &mut [f64]) -> f64 {
+        self.matvec(x, r);
+        let mut largest = 0.0;
+        for ((ri, &bi), &p) in r.iter_mut().zip(b).zip(&self.diag_pos) {
+            *ri = bi - *ri;
+            largest = nan_max(largest, ri.abs() / self.values[p]);
+        }
+        largest
+    }
+
+    /// A cheap 64-bit fingerprint of the sparsity pattern (`n`, `row_ptr`,
+    /// `col_idx`), used to decide whether a symbolic analysis can be reused.
+    ///
+    /// Computed once by [`Self::try_new`]; equal patterns always give equal
+    /// fingerprints.
+    pub fn pattern_fingerprint(&self) -> u64 {
+        self.fingerprint
+    }
+}
+
+/// Maximum that propagates NaN (so a NaN residual is never mistaken for 0).
+pub(crate) fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+fn check_row_ptr(n: usize, row_ptr: &[usize], nnz: usize) -> Result<(), MatrixError> {
+    if row_ptr.len() != n + 1 {
+        return Err(MatrixError::RowPtrLength {
+            expected: n + 1,
+            got: row_ptr.len(),
+        });
+    }
+    if row_ptr[0] != 0 {
+        return Err(MatrixError::RowPtrInvalid {
+            row: 0,
+            detail: format!("row_ptr[0] = {}, expected 0", row_ptr[0]),
+        });
+    }
+    if let Some(i) = (0..n).find(|&i| row_ptr[i + 1] < row_ptr[i]) {
+        return Err(MatrixError::RowPtrInvalid {
+            row: i,
+            detail: format!(
+                "row_ptr decreases from {} to {}",
+                row_ptr[i],
+                row_ptr[i + 1]
+            ),
+        });
+    }
+    if row_ptr[n] != nnz {
+        return Err(MatrixError::RowPtrInvalid {
+            row: n,
+            detail: format!("row_ptr[n] = {}, but col_idx has {nnz} entries", row_ptr[n]),
+        });
+    }
+    Ok(())
+}
+
+/// Checks column order and range, finiteness and the diagonal of every row;
+/// returns the diagonal positions.
+fn check_rows(
+    n: usize,
+    row_ptr: &[usize],
+    col_idx: &[usize],
+    values: &[f64],
+) -> Result<Vec<usize>, MatrixError> {
+    let mut diag_pos = Vec::with_capacity(n);
+    for row in 0..n {
+        let mut diag = None;
+        let mut prev = None;
+        for p in row_ptr[row]..row_ptr[row + 1] {
+            let col = col_idx[p];
+            if col >= n {
+                return Err(MatrixError::ColumnOutOfRange { row, col, n });
+            }
+            if prev.is_some_and(|prev| col <= prev) {
+                return Err(MatrixError::ColumnsNotSorted { row, col });
+            }
+            prev = Some(col);
+            if !values[p].is_finite() {
+                return Err(MatrixError::NonFinite { row, col });
+            }
+            if col == row {
+                diag = Some(p);
+            }
+        }
+        let p = diag.ok_or(MatrixError::MissingDiagonal { row })?;
+        if values[p] <= 0.0 {
+            return Err(MatrixError::NonPositiveDiagonal {
+                row,
+                value: values[p],
+            });
+        }
+        diag_pos.push(p);
+    }
+    Ok(diag_pos)
+}
+
+/// Checks that every stored `(i, j)` has a stored mirror `(j, i)` with the
+/// identical value. Assumes [`check_rows`] passed (sorted, in-range columns).
+fn check_symmetry(
+    n: usize,
+    row_ptr: &[usize],
+    col_idx: &[usize],
+    values: &[f64],
+) -> Result<(), MatrixError> {
+    for row in 0..n {
+        for p in row_ptr[row]..row_ptr[row + 1] {
+            let col = col_idx[p];
+            if col == row {
+                continue;
+            }
+            let start = row_ptr[col];
+            let q = col_idx[start..row_ptr[col + 1]]
+                .binary_search(&row)
+                .map_err(|_| MatrixError::AsymmetricPattern { row, col })?;
+            let mirror = values[start + q];
+            if values[p] != mirror {
+                return Err(MatrixError::AsymmetricValues {
+                    row,
+                    col,
+                    value: values[p],
+                    mirror,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// FNV-1a over the pattern's words, finished with a splitmix64 mix.
+fn fingerprint(n: usize, row_ptr: &[usize], col_idx: &[usize]) -> u64 {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let words = std::iter::once(n)
+        .chain(std::iter::once(col_idx.len()))
+        .chain(row_ptr.iter().copied())
+        .chain(col_idx.iter().copied());
+    let mut h = OFFSET;
+    for w in words {
+        h = (h ^ w as u64).wrapping_mul(PRIME);
+    }
+    h ^= h >> 30;
+    h = h.wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h ^= h >> 27;
+    h = h.wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^ (h >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The 3x3 path Laplacian plus identity, in full CSR.
+    fn path3() -> (Vec<usize>, Vec<usize>, Vec<f64>) {
+        (
+            vec![0, 2, 5, 7],
+            vec![0, 1, 0, 1, 2, 1, 2],
+            vec![2.0, -1.0, -1.0, 3.0, -1.0, -1.0, 2.0],
+        )
+    }
+
+    #[test]
+    fn accepts_valid_matrix() {
+        let (rp, ci, v) = path3();
+        let a = SymCsr::try_new(3, rp, ci, v).unwrap();
+        assert_eq!(a.n(), 3);
+        assert_eq!(a.nnz(), 7);
+        assert_eq!(a.diag(), vec![2.0, 3.0, 2.0]);
+        let mut y = vec![0.0; 3];
+        a.matvec(&[1.0, 2.0, 3.0], &mut y);
+        assert_eq!(y, vec![0.0, 2.0, 4.0]);
+        // residual of b = y - (0, 3, 0): row 1 is off by 3 / a_11 = 1.
+        assert_eq!(a.scaled_residual(&[0.0, 5.0, 4.0], &[1.0, 2.0, 3.0]), 1.0);
+    }
+
+    #[test]
+    fn rejects_asymmetric_values_naming_the_row() {
+        let (rp, ci, mut v) = path3();
+        v[4] = -0.5; // a[1][2]
+        let err = SymCsr::try_new(3, rp, ci, v).unwrap_err();
+        assert!(
+            matches!(err, MatrixError::AsymmetricValues { row: 1, col: 2, .. }),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("a[1][2]"), "{err}");
+    }
+
+    #[test]
+    fn rejects_asymmetric_pattern() {
+        // (2, 0) stored, (0, 2) not.
+        let err = SymCsr::try_new(
+            3,
+            vec![0, 1, 2, 4],
+            vec![0, 1, 0, 2],
+            vec![1.0, 1.0, 0.5, 1.0],
+        )
+        .unwrap_err();
+        assert_eq!(err, MatrixError::AsymmetricPattern { row: 2, col: 0 });
+        // (0, 2) stored, (2, 0) not.
+        let err = SymCsr::try_new(
+            3,
+            vec![0, 2, 3, 4],
+            vec![0, 2, 1, 2],
+            vec![1.0, 0.5, 1.0, 1.0],
+        )
+        .unwrap_err();
+        assert_eq!(err, MatrixError::AsymmetricPattern { row: 0, col: 2 });
+    }
+
+    #[test]
+    fn rejects_unsorted_columns_naming_the_row() {
+        let (rp, mut ci, mut v) = path3();
+        ci.swap(2, 3); // row 1 becomes [1, 0, 2]
+        v.swap(2, 3);
+        let err = SymCsr::try_new(3, rp, ci, v).unwrap_err();
+        assert_eq!(err, MatrixError::ColumnsNotSorted { row: 1, col: 0 });
+        assert!(err.to_string().contains("row 1"), "{err}");
+    }
+
+    #[test]
+    fn rejects_duplicate_columns() {
+        let err = SymCsr::try_new(1, vec![0, 2], vec![0, 0], vec![1.0, 1.0]).unwrap_err();
+        assert_eq!(err, MatrixError::ColumnsNotSorted { row: 0, col: 0 });
+    }
+
+    #[test]
+    fn rejects_missing_diagonal_naming_the_row() {
+        // Row 1 stores only (1, 0); row 0 stores (0, 0), (0, 1).
+        let err =
+            SymCsr::try_new(2, vec![0, 2, 3], vec![0, 1, 0], vec![2.0, -1.0, -1.0]).unwrap_err();
+        assert_eq!(err, MatrixError::MissingDiagonal { row: 1 });
+        assert!(err.to_string().contains("row 1"), "{err}");
+    }
+
+    #[test]
+    fn rejects_bad_diagonal_and_non_finite_values() {
+        let err = SymCsr::try_new(1, vec![0, 1], vec![0], vec![0.0]).unwrap_err();
+        assert!(matches!(
+            err,
+            MatrixError::NonPositiveDiagonal { row: 0, .. }
+        ));
+        let err = SymCsr::try_new(1, vec![0, 1], vec![0], vec![f64::NAN]).unwrap_err();
+        assert_eq!(err, MatrixError::NonFinite { row: 0, col: 0 });
+    }
+
+    #[test]
+    fn rejects_malformed_arrays() {
+        let (rp, ci, v) = path3();
+        assert!(matches!(
+            SymCsr::try_new(4, rp.clone(), ci.clone(), v.clone()),
+            Err(MatrixError::RowPtrLength {
+                expected: 5,
+                got: 4
+            })
+        ));
+        assert!(matches!(
+            SymCsr::try_new(3, vec![0, 2, 1, 7], ci.clone(), v.clone()),
+            Err(MatrixError::RowPtrInvalid { row: 1, .. })
+        ));
+        assert!(matches!(
+            SymCsr::try_new(3, vec![0, 2, 5, 6], ci.clone(), v.clone()),
+            Err(MatrixError::RowPtrInvalid { row: 3, .. })
+        ));
+        assert!(matches!(
+            SymCsr::try_new(3, rp.clone(), ci.clone(), v[..6].to_vec()),
+            Err(MatrixError::ValuesLength {
+                expected: 7,
+                got: 6
+            })
+        ));
+        let mut bad = ci;
+        bad[6] = 3;
+        assert!(matches!(
+            SymCsr::try_new(3, rp, bad, v),
+            Err(MatrixError::ColumnOutOfRange {
+                row: 2,
+                col: 3,
+                n: 3
+            })
+        ));
+    }
+
+    #[test]
+    fn fingerprint_depends_on_pattern_only() {
+        let (rp, ci, v) = path3();
+        let a = SymCsr::try_new(3, rp.clone(), ci.clone(), v.clone()).unwrap();
+        let scaled: Vec<f64> = v.iter().map(|x| 2.0 * x).collect();
+        let b = SymCsr::try_new(3, rp, ci, scaled).unwrap();
+        assert_eq!(a.pattern_fingerprint(), b.pattern_fingerprint());
+        let diag = SymCsr::try_new(3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![1.0; 3]).unwrap();
+        assert_ne!(a.pattern_fingerprint(), diag.pattern_fingerprint());
+    }
+}

@@ -1,0 +1,238 @@
+//! The [`Solver`] trait, its parameters, results and errors, and the checks
+//! every solver shares.
+
+use std::fmt;
+
+use crate::SymCsr;
+
+/// Parameters shared by all solvers.
+#[derive(Clone, Debug)]
+pub struct SolveParams {
+    /// Target for the scaled residual `max_j |b_j - (A x)_j| / a_jj`.
+    /// Iterative solvers stop as soon as they reach it; the Cholesky solver
+    /// uses it to decide whether iterative refinement is needed.
+    pub tolerance: f64,
+    /// Most iterations (sweeps for relaxation and SOR, CG steps for CG)
+    /// before an iterative solver gives up with [`SolveError::NoConvergence`].
+    pub max_iterations: usize,
+    /// Over-relaxation factor of SOR, in `(0, 2)`; ignored by the others.
+    pub omega: f64,
+}
+
+impl Default for SolveParams {
+    /// Tolerance `1e-13`, `1_000_000` iterations, `omega = 1.5`.
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-13,
+            max_iterations: 1_000_000,
+            omega: 1.5,
+        }
+    }
+}
+
+/// What a successful solve did and cost.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolveInfo {
+    /// Iterations performed (sweeps, CG steps, or `1 +` refinement steps for
+    /// Cholesky).
+    pub iterations: usize,
+    /// Scaled residual of the returned `x`, computed fresh from `A`, `b`, `x`.
+    pub residual: f64,
+    /// Seconds spent by the last [`Solver::setup`].
+    pub setup_s: f64,
+    /// Seconds spent in this [`Solver::solve`].
+    pub solve_s: f64,
+    /// Cost of this solve in matrix-vector-product equivalents (see each
+    /// solver's documentation for how it is counted).
+    pub matvecs: f64,
+}
+
+/// Why a solver failed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SolveError {
+    /// The iteration limit was reached before the tolerance.
+    NoConvergence {
+        /// The solver's name.
+        solver: String,
+        /// Iterations performed.
+        iterations: usize,
+        /// Scaled residual of the last iterate (left in `x`).
+        residual: f64,
+    },
+    /// The matrix turned out not to be positive definite.
+    NotPositiveDefinite {
+        /// The solver's name.
+        solver: String,
+        /// Where or how it was detected.
+        detail: String,
+    },
+    /// A vector or matrix has the wrong dimension.
+    DimensionMismatch {
+        /// The solver's name.
+        solver: String,
+        /// The dimension expected.
+        expected: usize,
+        /// The dimension given.
+        got: usize,
+    },
+    /// `solve` was called without a successful `setup` for this matrix
+    /// pattern.
+    NotSetUp {
+        /// The solver's name.
+        solver: String,
+    },
+    /// NaN or infinity appeared in `b`, `x`, or during the solve.
+    NonFinite {
+        /// The solver's name.
+        solver: String,
+    },
+    /// A parameter is out of range (e.g. SOR's `omega` outside `(0, 2)`, or
+    /// a negative or NaN tolerance).
+    InvalidParameter {
+        /// The solver's name.
+        solver: String,
+        /// Which parameter and why.
+        detail: String,
+    },
+    /// The linear-algebra backend failed for a reason other than the matrix
+    /// (e.g. it could not allocate its workspace).
+    Backend {
+        /// The solver's name.
+        solver: String,
+        /// The backend's message.
+        detail: String,
+    },
+}
+
+impl fmt::Display for SolveError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NoConvergence {
+                solver,
+                iterations,
+                residual,
+            } => write!(
+                f,
+                "{solver}: no convergence after {iterations} iterations (scaled residual {residual:e})"
+            ),
+            Self::NotPositiveDefinite { solver, detail } => {
+                write!(f, "{solver}: matrix is not positive definite: {detail}")
+            }
+            Self::DimensionMismatch {
+                solver,
+                expected,
+                got,
+            } => write!(f, "{solver}: dimension mismatch: expected {expected}, got {got}"),
+            Self::NotSetUp { solver } => {
+                write!(f, "{solver}: solve called before setup for this matrix")
+            }
+            Self::NonFinite { solver } => write!(f, "{solver}: NaN or infinity encountered"),
+            Self::InvalidParameter { solver, detail } => {
+                write!(f, "{solver}: invalid parameter: {detail}")
+            }
+            Self::Backend { solver, detail } => write!(f, "{solver}: backend failure: {detail}"),
+        }
+    }
+}
+
+impl std::error::Error for SolveError {}
+
+/// A solver for symmetric positive definite systems `A x = b`.
+pub trait Solver: Send {
+    /// The solver's name, as accepted by [`crate::by_name`].
+    fn name(&self) -> &str;
+
+    /// Analyse + factor (or build preconditioner) for `a`. Returns seconds
+    /// spent. Reuses the symbolic analysis when `a.pattern_fingerprint()`
+    /// equals the previous one (only numeric work is redone).
+    fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError>;
+
+    /// Solve `a x = b`. `x` holds the initial guess on entry (iterative
+    /// solvers use it as a warm start; direct solvers ignore it). Must be
+    /// called after `setup` with the same matrix. Stops when the scaled
+    /// residual `<= params.tolerance` (iterative), else
+    /// [`SolveError::NoConvergence`] after `max_iterations`. The returned
+    /// `info.setup_s` is the last setup's seconds.
+    fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError>;
+}
+
+/// What a solver remembers about the matrix it was last set up for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct SetupKey {
+    pub n: usize,
+    pub nnz: usize,
+    pub fingerprint: u64,
+}
+
+impl SetupKey {
+    pub fn of(a: &SymCsr) -> Self {
+        Self {
+            n: a.n(),
+            nnz: a.nnz(),
+            fingerprint: a.pattern_fingerprint(),
+        }
+    }
+}
+
+/// Checks that `a` matches the set-up matrix and that `b` and `x` have its
+/// dimension and are finite.
+pub(crate) fn check_solve_inputs(
+    solver: &str,
+    setup: Option<SetupKey>,
+    a: &SymCsr,
+    b: &[f64],
+    x: &[f64],
+) -> Result<(), SolveError> {
+    let key = setup.ok_or_else(|| not_set_up(solver))?;
+    if key.n != a.n() {
+        return Err(dimension_mismatch(solver, key.n, a.n()));
+    }
+    if key != SetupKey::of(a) {
+        return Err(not_set_up(solver));
+    }
+    for v in [b, x] {
+        if v.len() != a.n() {
+            return Err(dimension_mismatch(solver, a.n(), v.len()));
+        }
+    }
+    if !all_finite(b) || !all_finite(x) {
+        return Err(non_finite(solver));
+    }
+    Ok(())
+}
+
+/// Rejects a NaN or negative tolerance.
+pub(crate) fn check_tolerance(solver: &str, params: &SolveParams) -> Result<(), SolveError> {
+    if params.tolerance >= 0.0 {
+        Ok(())
+    } else {
+        Err(SolveError::InvalidParameter {
+            solver: solver.to_owned(),
+            detail: format!("tolerance must be >= 0, got {}", params.tolerance),
+        })
+    }
+}
+
+pub(crate) fn all_finite(v: &[f64]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+pub(crate) fn non_finite(solver: &str) -> SolveError {
+    SolveError::NonFinite {
+        solver: solver.to_owned(),
+    }
+}
+
+pub(crate) fn not_set_up(solver: &str) -> SolveError {
+    SolveError::NotSetUp {
+        solver: solver.to_owned(),
+    }
+}
+
+pub(crate) fn dimension_mismatch(solver: &str, expected: usize, got: usize) -> SolveError {
+    SolveError::DimensionMismatch {
+        solver: solver.to_owned(),
+        expected,
+        got,
+    }
+}

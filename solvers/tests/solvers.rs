@@ -1,0 +1,448 @@
+//! Behaviour of every solver on systems shaped like the planner's: weighted
+//! grid Laplacians with a leak diagonal and Dirichlet-like "goal" and
+//! "obstacle" rows.
+
+use hfguide_solvers::{
+    by_name, CgJacobi, Cholesky, Relaxation, SolveError, SolveInfo, SolveParams, Solver, SymCsr,
+    SOLVER_NAMES,
+};
+
+/// Tiny deterministic generator (64-bit LCG, upper bits).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next_f64(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A planner-like system on a grid of the given shape: edge weights in
+/// `[0.5, 1.5)`, a leak of `[0, 0.05)` on about half the cells, and a few
+/// cells tied to the goal (potential -1) or an obstacle (potential +1) with
+/// an extra diagonal weight `w` and right-hand side `-w` / `+w`.
+fn grid_system(shape: &[usize], seed: u64) -> (SymCsr, Vec<f64>) {
+    let mut rng = Lcg(seed);
+    let n: usize = shape.iter().product();
+    let strides: Vec<usize> = (0..shape.len())
+        .map(|d| shape[..d].iter().product())
+        .collect();
+    let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    let mut diag = vec![0.0; n];
+    for i in 0..n {
+        for (d, &stride) in strides.iter().enumerate() {
+            if (i / stride) % shape[d] + 1 < shape[d] {
+                let j = i + stride;
+                let w = 0.5 + rng.next_f64();
+                rows[i].push((j, -w));
+                rows[j].push((i, -w));
+                diag[i] += w;
+                diag[j] += w;
+            }
+        }
+    }
+    let mut b = vec![0.0; n];
+    for (i, d) in diag.iter_mut().enumerate() {
+        if rng.next_f64() < 0.5 {
+            *d += 0.05 * rng.next_f64();
+        }
+        let kind = rng.next_f64();
+        if i == 0 || kind < 0.01 {
+            let w = 1.0 + rng.next_f64();
+            *d += w;
+            b[i] -= w;
+        } else if kind > 0.99 {
+            let w = 1.0 + rng.next_f64();
+            *d += w;
+            b[i] += w;
+        }
+    }
+    let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+    for (i, row) in rows.iter_mut().enumerate() {
+        row.push((i, diag[i]));
+        row.sort_by_key(|&(j, _)| j);
+        for &(j, v) in row.iter() {
+            col_idx.push(j);
+            values.push(v);
+        }
+        row_ptr.push(col_idx.len());
+    }
+    let a = SymCsr::try_new(n, row_ptr, col_idx, values).expect("grid system is valid");
+    (a, b)
+}
+
+fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
+    let (a2, b2) = grid_system(&[20, 20], 1);
+    let (a3, b3) = grid_system(&[8, 8, 8], 2);
+    vec![("2-d 20x20", a2, b2), ("3-d 8x8x8", a3, b3)]
+}
+
+fn solve_with(solver: &mut dyn Solver, a: &SymCsr, b: &[f64], x: &mut [f64]) -> SolveInfo {
+    solver.setup(a).expect("setup");
+    solver.solve(a, b, x).expect("solve")
+}
+
+fn cholesky_solution(a: &SymCsr, b: &[f64]) -> Vec<f64> {
+    let mut x = vec![0.0; a.n()];
+    solve_with(&mut Cholesky::new(SolveParams::default()), a, b, &mut x);
+    x
+}
+
+fn max_abs_diff(u: &[f64], v: &[f64]) -> f64 {
+    u.iter()
+        .zip(v)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn every_solver_agrees_with_cholesky() {
+    let params = SolveParams::default();
+    for (label, a, b) in systems() {
+        let reference = cholesky_solution(&a, &b);
+        for &name in SOLVER_NAMES {
+            let mut solver = by_name(name, params.clone()).expect("known name");
+            let mut x = vec![0.0; a.n()];
+            let info = solve_with(solver.as_mut(), &a, &b, &mut x);
+            assert!(
+                info.residual <= params.tolerance,
+                "{name} on {label}: residual {:e}",
+                info.residual
+            );
+            assert_eq!(
+                info.residual,
+                a.scaled_residual(&b, &x),
+                "{name} on {label}"
+            );
+            let err = max_abs_diff(&x, &reference);
+            assert!(err <= 1e-9, "{name} on {label}: differs by {err:e}");
+            assert!(
+                info.iterations >= 1 && info.matvecs >= 1.0,
+                "{name}: {info:?}"
+            );
+            assert!(info.setup_s >= 0.0 && info.solve_s >= 0.0);
+        }
+    }
+}
+
+#[test]
+fn cholesky_solves_the_equations_and_counts_its_cost() {
+    for (label, a, b) in systems() {
+        let mut chol = Cholesky::new(SolveParams::default());
+        let mut x = vec![f64::MAX; a.n()]; // ignored initial guess
+        let info = solve_with(&mut chol, &a, &b, &mut x);
+        let residual = a.scaled_residual(&b, &x);
+        assert!(residual < 1e-12, "{label}: {residual:e}");
+        assert_eq!(info.residual, residual);
+        assert!((1..=4).contains(&info.iterations), "{info:?}");
+        let nnz_l = chol.factor_nnz().expect("set up");
+        // L holds at least the lower triangle of A.
+        assert!(nnz_l >= (a.nnz() + a.n()) / 2, "{label}: nnz(L) = {nnz_l}");
+        let per_solve = 2.0 * nnz_l as f64 / a.nnz() as f64;
+        let expected = info.iterations as f64 * (per_solve + 1.0);
+        assert!(
+            (info.matvecs - expected).abs() < 1e-9,
+            "{info:?}, {expected}"
+        );
+    }
+}
+
+#[test]
+fn cholesky_refines_until_the_residual_stops_improving() {
+    let (a, b) = grid_system(&[20, 20], 1);
+    let mut plain = vec![0.0; a.n()];
+    let unrefined = solve_with(
+        &mut Cholesky::new(SolveParams::default()),
+        &a,
+        &b,
+        &mut plain,
+    );
+    assert_eq!(
+        unrefined.iterations, 1,
+        "already below 1e-13 without refinement"
+    );
+
+    let exact = SolveParams {
+        tolerance: 0.0,
+        ..SolveParams::default()
+    };
+    let mut x = vec![0.0; a.n()];
+    let refined = solve_with(&mut Cholesky::new(exact), &a, &b, &mut x);
+    assert!((2..=4).contains(&refined.iterations), "{refined:?}");
+    assert!(refined.residual <= unrefined.residual);
+    assert_eq!(refined.residual, a.scaled_residual(&b, &x));
+}
+
+#[test]
+fn cholesky_reuses_symbolic_analysis_for_the_same_pattern() {
+    let (a1, b) = grid_system(&[20, 20], 1);
+    let (a2, _) = grid_system(&[20, 20], 99); // same pattern, other values
+    assert_eq!(a1.pattern_fingerprint(), a2.pattern_fingerprint());
+    assert_ne!(a1.values(), a2.values());
+
+    let mut chol = Cholesky::new(SolveParams::default());
+    let mut x1 = vec![0.0; a1.n()];
+    solve_with(&mut chol, &a1, &b, &mut x1);
+    let mut x2 = vec![0.0; a2.n()];
+    solve_with(&mut chol, &a2, &b, &mut x2);
+    assert_eq!(chol.symbolic_analyses(), 1);
+    assert!(a2.scaled_residual(&b, &x2) < 1e-12);
+    assert!(
+        max_abs_diff(&x1, &x2) > 1e-3,
+        "new values must change the answer"
+    );
+    let fresh = cholesky_solution(&a2, &b);
+    assert!(max_abs_diff(&x2, &fresh) < 1e-12);
+
+    // A different pattern needs a new analysis, and the old factor is gone.
+    let (a3, b3) = grid_system(&[8, 8, 8], 2);
+    let mut x3 = vec![0.0; a3.n()];
+    solve_with(&mut chol, &a3, &b3, &mut x3);
+    assert_eq!(chol.symbolic_analyses(), 2);
+    assert!(matches!(
+        chol.solve(&a1, &b, &mut x1),
+        Err(SolveError::DimensionMismatch {
+            expected: 512,
+            got: 400,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn relaxation_reports_no_convergence_after_max_iterations() {
+    let (a, b) = grid_system(&[20, 20], 1);
+    let params = SolveParams {
+        tolerance: 1e-15,
+        max_iterations: 3,
+        ..SolveParams::default()
+    };
+    for mut solver in [
+        Relaxation::gauss_seidel(params.clone()),
+        Relaxation::sor(params.clone()),
+    ] {
+        solver.setup(&a).unwrap();
+        let mut x = vec![0.0; a.n()];
+        match solver.solve(&a, &b, &mut x) {
+            Err(SolveError::NoConvergence {
+                solver: name,
+                iterations,
+                residual,
+            }) => {
+                assert_eq!(name, solver.name());
+                assert_eq!(iterations, 3);
+                assert_eq!(residual, a.scaled_residual(&b, &x));
+                assert!(residual > 1e-15);
+            }
+            other => panic!("expected NoConvergence, got {other:?}"),
+        }
+    }
+    let mut cg = CgJacobi::new(params);
+    cg.setup(&a).unwrap();
+    let mut x = vec![0.0; a.n()];
+    let err = cg.solve(&a, &b, &mut x).unwrap_err();
+    assert!(
+        matches!(err, SolveError::NoConvergence { iterations: 3, .. }),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("cg-jacobi"), "{err}");
+}
+
+#[test]
+fn sor_beats_gauss_seidel_on_a_grid() {
+    let (a, b) = grid_system(&[20, 20], 1);
+    let sweeps = |mut s: Relaxation| {
+        let mut x = vec![0.0; a.n()];
+        solve_with(&mut s, &a, &b, &mut x).iterations
+    };
+    let gs = sweeps(Relaxation::gauss_seidel(SolveParams::default()));
+    let sor = sweeps(Relaxation::sor(SolveParams::default()));
+    assert!(sor < gs, "sor {sor} sweeps, gauss-seidel {gs}");
+}
+
+#[test]
+fn sor_rejects_omega_outside_0_2() {
+    let (a, _) = grid_system(&[4, 4], 1);
+    for omega in [0.0, 2.0, -1.0, f64::NAN] {
+        let mut sor = Relaxation::sor(SolveParams {
+            omega,
+            ..SolveParams::default()
+        });
+        assert!(
+            matches!(sor.setup(&a), Err(SolveError::InvalidParameter { .. })),
+            "omega {omega}"
+        );
+    }
+    // Plain relaxation ignores omega.
+    let mut gs = Relaxation::gauss_seidel(SolveParams {
+        omega: 7.0,
+        ..SolveParams::default()
+    });
+    assert!(gs.setup(&a).is_ok());
+}
+
+#[test]
+fn non_spd_matrix_is_rejected() {
+    let a = SymCsr::try_new(2, vec![0, 2, 4], vec![0, 1, 0, 1], vec![1.0, 2.0, 2.0, 1.0]).unwrap();
+    let mut chol = Cholesky::new(SolveParams::default());
+    let err = chol.setup(&a).unwrap_err();
+    assert!(
+        matches!(&err, SolveError::NotPositiveDefinite { solver, .. } if solver == "cholesky"),
+        "{err:?}"
+    );
+    // No factor, so no solve.
+    let mut x = vec![0.0; 2];
+    assert!(matches!(
+        chol.solve(&a, &[1.0, -1.0], &mut x),
+        Err(SolveError::NotSetUp { .. })
+    ));
+
+    // CG meets a direction of negative curvature: (1, -1).
+    let mut cg = CgJacobi::new(SolveParams::default());
+    cg.setup(&a).unwrap();
+    assert!(matches!(
+        cg.solve(&a, &[1.0, -1.0], &mut x),
+        Err(SolveError::NotPositiveDefinite { .. })
+    ));
+}
+
+#[test]
+fn cg_warm_started_from_the_solution_converges_at_once() {
+    for (label, a, b) in systems() {
+        let mut x = cholesky_solution(&a, &b);
+        let mut cg = CgJacobi::new(SolveParams::default());
+        let info = solve_with(&mut cg, &a, &b, &mut x);
+        assert!(info.iterations <= 1, "{label}: {info:?}");
+        assert!(info.residual <= 1e-13);
+
+        // Relaxation too, and a cold start takes many more steps.
+        let mut gs = Relaxation::gauss_seidel(SolveParams::default());
+        let warm = solve_with(&mut gs, &a, &b, &mut x).iterations;
+        let mut cold = vec![0.0; a.n()];
+        let cold = solve_with(&mut cg, &a, &b, &mut cold).iterations;
+        assert!(warm <= 1, "{label}: {warm} sweeps");
+        assert!(cold > 10, "{label}: {cold} CG steps");
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors_not_panics() {
+    let (a, b) = grid_system(&[5, 5], 3);
+    let n = a.n();
+    for &name in SOLVER_NAMES {
+        let mut solver = by_name(name, SolveParams::default()).unwrap();
+        assert_eq!(solver.name(), name);
+        let mut x = vec![0.0; n];
+        assert!(
+            matches!(
+                solver.solve(&a, &b, &mut x),
+                Err(SolveError::NotSetUp { .. })
+            ),
+            "{name}"
+        );
+        solver.setup(&a).unwrap();
+
+        let mut short = vec![0.0; n - 1];
+        assert!(matches!(
+            solver.solve(&a, &b, &mut short),
+            Err(SolveError::DimensionMismatch { expected, got, .. }) if expected == n && got == n - 1
+        ));
+        assert!(matches!(
+            solver.solve(&a, &b[1..], &mut x),
+            Err(SolveError::DimensionMismatch { .. })
+        ));
+
+        let mut bad_b = b.clone();
+        bad_b[7] = f64::NAN;
+        assert!(
+            matches!(
+                solver.solve(&a, &bad_b, &mut x),
+                Err(SolveError::NonFinite { .. })
+            ),
+            "{name}: NaN in b"
+        );
+        let mut bad_x = vec![0.0; n];
+        bad_x[3] = f64::INFINITY;
+        assert!(
+            matches!(
+                solver.solve(&a, &b, &mut bad_x),
+                Err(SolveError::NonFinite { .. })
+            ),
+            "{name}: inf in x"
+        );
+
+        // A matrix with another pattern was not set up.
+        let (other, other_b) = grid_system(&[25], 3);
+        assert!(
+            matches!(
+                solver.solve(&other, &other_b, &mut x),
+                Err(SolveError::NotSetUp { .. })
+            ),
+            "{name}"
+        );
+
+        let negative_tolerance = SolveParams {
+            tolerance: -1.0,
+            ..SolveParams::default()
+        };
+        let mut solver = by_name(name, negative_tolerance).unwrap();
+        assert!(matches!(
+            solver.setup(&a),
+            Err(SolveError::InvalidParameter { .. })
+        ));
+    }
+    assert!(by_name("multigrid", SolveParams::default()).is_none());
+}
+
+#[test]
+fn empty_system_is_solved_trivially() {
+    let a = SymCsr::try_new(0, vec![0], vec![], vec![]).unwrap();
+    for &name in SOLVER_NAMES {
+        let mut solver = by_name(name, SolveParams::default()).unwrap();
+        let info = solve_with(solver.as_mut(), &a, &[], &mut []);
+        assert_eq!(info.residual, 0.0, "{name}");
+    }
+}
+
+#[test]
+fn large_systems_use_the_parallel_kernels_consistently() {
+    // 40 000 rows: above the threshold for row-parallel products.
+    let (a, b) = grid_system(&[200, 200], 5);
+    let mut rng = Lcg(7);
+    let x: Vec<f64> = (0..a.n()).map(|_| rng.next_f64() - 0.5).collect();
+    let mut y = vec![0.0; a.n()];
+    a.matvec(&x, &mut y);
+    let diag = a.diag();
+    let mut scaled = 0.0_f64;
+    for i in 0..a.n() {
+        let range = a.row_ptr()[i]..a.row_ptr()[i + 1];
+        let yi: f64 = a.col_idx()[range.clone()]
+            .iter()
+            .zip(&a.values()[range])
+            .map(|(&j, &v)| v * x[j])
+            .sum();
+        assert_eq!(y[i], yi, "row {i}");
+        scaled = scaled.max((b[i] - yi).abs() / diag[i]);
+    }
+    assert_eq!(a.scaled_residual(&b, &x), scaled);
+    let mut x_nan = x.clone();
+    x_nan[30_000] = f64::NAN;
+    assert!(a.scaled_residual(&b, &x_nan).is_nan());
+
+    let reference = cholesky_solution(&a, &b);
+    let mut cg = CgJacobi::new(SolveParams::default());
+    let mut x = vec![0.0; a.n()];
+    let info = solve_with(&mut cg, &a, &b, &mut x);
+    assert!(info.residual <= 1e-13);
+    assert!(max_abs_diff(&x, &reference) <= 1e-9);
+}
+
+#[test]
+fn solvers_are_send() {
+    fn assert_send<T: Send>() {}
+    assert_send::<Box<dyn Solver>>();
+    assert_send::<Cholesky>();
+}

@@ -1,0 +1,129 @@
+//! The command line: clap types, turned into validated settings before any work starts.
+//! One file per subcommand. Exit codes: 0 ok, 1 planning failed, 2 bad input or usage.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use clap::{Parser, Subcommand};
+
+use crate::planner::{check_solver, PlannerConfig, LEVEL_LIMIT};
+use crate::scene::Scene;
+
+mod plan;
+
+/// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
+#[derive(Parser, Debug)]
+#[command(name = "hfguide", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Plan a scene: 2^d-tree, HF1, channel, path, HF2; writes plan.json and plan.png.
+    Plan(plan::PlanArgs),
+}
+
+/// A failure with its exit code.
+#[derive(Debug)]
+pub struct CliError {
+    /// 1: planning failed; 2: bad input or usage.
+    pub code: u8,
+    /// What to tell the user.
+    pub message: String,
+}
+
+impl CliError {
+    /// Bad input or usage (exit 2).
+    pub fn input(message: impl fmt::Display) -> Self {
+        CliError {
+            code: 2,
+            message: message.to_string(),
+        }
+    }
+
+    /// Planning failed (exit 1).
+    pub fn failed(message: impl fmt::Display) -> Self {
+        CliError {
+            code: 1,
+            message: message.to_string(),
+        }
+    }
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Plan(args) => plan::run(args),
+    }
+}
+
+/// Scene options shared by the subcommands that plan.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PlannerOverrides {
+    /// Linear solver for HF1/HF2 (relaxation, sor, cholesky, cg-jacobi).
+    #[arg(long)]
+    pub solver: Option<String>,
+    /// Maximum level M (finest cells have side 2^-M); overrides the scene's.
+    #[arg(long = "max-level")]
+    pub max_level: Option<i64>,
+}
+
+/// Loads a scene and applies command-line overrides, validating everything.
+pub fn load_scene(
+    path: &Path,
+    overrides: &PlannerOverrides,
+) -> Result<(Scene, PlannerConfig), CliError> {
+    let scene = Scene::load(path).map_err(CliError::input)?;
+    let mut config = scene.planner.clone();
+    if let Some(s) = &overrides.solver {
+        check_solver(s).map_err(|m| CliError::input(format!("--solver {m}")))?;
+        config.solver = s.clone();
+    }
+    if let Some(m) = overrides.max_level {
+        if !(1..=LEVEL_LIMIT as i64).contains(&m) {
+            return Err(CliError::input(format!(
+                "--max-level = {m} is outside 1..={LEVEL_LIMIT}"
+            )));
+        }
+        config.max_level = m as u8;
+    }
+    config
+        .check_resources(&scene)
+        .map_err(|m| CliError::input(format!("{}: {m}", path.display())))?;
+    Ok((scene, config))
+}
+
+/// The default output directory for a scene file: `out/<file stem>`.
+pub fn default_out_dir(scene: &Path) -> PathBuf {
+    let stem = scene
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scene".into());
+    PathBuf::from("out").join(stem)
+}
+
+/// Makes sure `dir` exists and is a directory.
+pub fn prepare_out_dir(dir: &Path) -> Result<(), CliError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(CliError::input(format!(
+            "--out {} exists and is not a directory",
+            dir.display()
+        )));
+    }
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::input(format!("cannot create --out {}: {e}", dir.display())))
+}
+
+/// A spinner on stderr for long work; hidden when stderr is not a terminal or when quiet.
+pub fn spinner(quiet: bool) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    bar
+}

@@ -1,0 +1,166 @@
+//! `hfguide plan SCENE [--out DIR] [--solver NAME] [--max-level M]`.
+
+use std::path::PathBuf;
+
+use crate::output::{write_atomically, PlanRecord};
+use crate::planner::{Outcome, Plan, Planner};
+use crate::render::{render_plan, PlanPicture};
+use crate::roadmap::path_length;
+use crate::scene::Scene;
+
+use super::{default_out_dir, load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
+
+/// Arguments of `hfguide plan`.
+#[derive(clap::Args, Debug)]
+pub struct PlanArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Output directory for plan.json and plan.png [default: out/<scene file stem>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: PlannerOverrides,
+    /// Include per-stage seconds in plan.json (the file is then no longer reproducible).
+    #[arg(long)]
+    pub timings: bool,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs `hfguide plan`.
+pub fn run(args: PlanArgs) -> Result<(), CliError> {
+    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&args.scene));
+    if out.exists() && !out.is_dir() {
+        return Err(CliError::input(format!(
+            "--out {} exists and is not a directory",
+            out.display()
+        )));
+    }
+    let mut planner = Planner::new(&scene, config);
+    let bar = spinner(args.quiet);
+    bar.set_message(format!("planning {}", scene.name));
+    let outcome = planner.plan(&mut |msg: &str| bar.set_message(msg.to_string()));
+    bar.finish_and_clear();
+    let plan = match outcome.map_err(CliError::failed)? {
+        Outcome::Solved(plan) => plan,
+        Outcome::Unreachable(why) => {
+            return Err(CliError::failed(format!(
+                "{}: unreachable: {why}",
+                scene.name
+            )))
+        }
+        Outcome::BudgetExhausted(why) => {
+            return Err(CliError::failed(format!(
+                "{}: budget exhausted: {why}",
+                scene.name
+            )))
+        }
+    };
+    prepare_out_dir(&out)?;
+    write_outputs(&scene, &planner, &plan, &out, args.timings)?;
+    if !args.quiet {
+        print_summary(&scene, &planner, &plan, &out);
+    }
+    Ok(())
+}
+
+/// Writes plan.png and plan.json; on failure neither is left behind.
+fn write_outputs(
+    scene: &Scene,
+    planner: &Planner,
+    plan: &Plan,
+    out: &std::path::Path,
+    timings: bool,
+) -> Result<(), CliError> {
+    let png = out.join("plan.png");
+    let json = out.join("plan.json");
+    let tree = planner.tree();
+    let record = PlanRecord::new(scene, tree, plan, timings);
+    let text = serde_json::to_string_pretty(&record)
+        .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))?;
+    draw(scene, planner, plan, &png)?;
+    if let Err(e) = write_atomically(&json, text.as_bytes()) {
+        let _ = std::fs::remove_file(&png);
+        return Err(CliError::input(format!(
+            "cannot write {}: {e}",
+            json.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Draws the plan picture (paper Fig. 3).
+pub fn draw(
+    scene: &Scene,
+    planner: &Planner,
+    plan: &Plan,
+    png: &std::path::Path,
+) -> Result<(), CliError> {
+    let tree = planner.tree();
+    let n = tree.leaf_count();
+    let levels: Vec<u8> = (0..n).map(|j| tree.leaf(j).level).collect();
+    let mut in_channel = vec![false; n];
+    for &c in &plan.channel {
+        in_channel[c as usize] = true;
+    }
+    let checker = planner.checker();
+    let locate = |x: &[f64]| tree.locate(x);
+    let is_obstacle = |x: &[f64]| !checker.is_free(x);
+    let picture = PlanPicture {
+        title: &scene.name,
+        dimension: scene.dimension,
+        start: &scene.start,
+        goal: &scene.goal,
+        locate: &locate,
+        cell_level: &levels,
+        hf1: &plan.hf1.values,
+        hf2: &plan.hf2.values,
+        transparency: &plan.transparency,
+        in_channel: &in_channel,
+        is_obstacle: &is_obstacle,
+        samples: &plan.route.vertices[2..],
+        path: &plan.route.path,
+        arrows: &[],
+    };
+    render_plan(&picture, png).map_err(|e| CliError::input(e.to_string()))
+}
+
+fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path::Path) {
+    let s = &plan.stats;
+    let tree = planner.tree();
+    let (lo, hi) = (0..tree.leaf_count())
+        .map(|j| tree.leaf(j).level)
+        .fold((u8::MAX, 0), |(lo, hi), l| (lo.min(l), hi.max(l)));
+    println!(
+        "{}: path found, length {:.4} ({} vertices), channel of {} cells",
+        scene.name,
+        path_length(&plan.route.path),
+        plan.route.path.len(),
+        plan.channel.len()
+    );
+    println!(
+        "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks",
+        s.cells, s.samples, s.rounds, s.motion_checks
+    );
+    for (name, f) in [("HF1", &plan.hf1), ("HF2", &plan.hf2)] {
+        println!(
+            "  {name}: {} unknowns, {} nnz, {} {} iterations, residual {:.1e}, eq. 4-6 residual {:.1e}, {:.1} matvecs",
+            f.unknowns, f.nnz, plan.solver, f.info.iterations, f.info.residual, f.equation_residual, f.info.matvecs
+        );
+    }
+    let t = &s.seconds;
+    println!(
+        "  seconds: sampling {:.3}, partition {:.3}, neighbours {:.3}, hf1 {:.3}, channel {:.3}, roadmap {:.3}, hf2 {:.3}, total {:.3}",
+        t.sampling, t.partition, t.neighbours, t.hf1, t.channel, t.roadmap, t.hf2, t.total
+    );
+    println!(
+        "  wrote {}, {}",
+        out.join("plan.json").display(),
+        out.join("plan.png").display()
+    );
+}

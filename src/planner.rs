@@ -1,0 +1,639 @@
+//! The planning module (paper section 3): alternate sampling and partitioning with HF1,
+//! find the channel, refine where the roadmap cannot connect, then compute HF2.
+//!
+//! ```text
+//! loop {
+//!     sample every leaf up to `samples_per_cell`; split leaves with |T| < split_transparency
+//!     HF1 (goal cell low) → channel by steepest descent from the start cell
+//!     roadmap in the channel → path?  yes: HF2 (channel low), done
+//!                                     no:  split the channel's cells, again
+//! }
+//! ```
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
+
+use crate::cspace::ValidityChecker;
+use crate::graph::CellGraph;
+use crate::harmonic::{self, Field, FieldKind, HarmonicError};
+use crate::roadmap::{self, ChannelPath};
+use crate::sampling::Sequence;
+use crate::scene::{PlannerKeys, Scene, Space};
+use crate::system::Boundary;
+use crate::tree::{Samples, Tree, MAX_DIM};
+
+/// Finest supported level: cells of side 2^-20.
+pub const LEVEL_LIMIT: u8 = 20;
+
+/// Planner settings (the scene's `[planner]` table with defaults filled in).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerConfig {
+    /// M: finest cells have side 2^-M.
+    pub max_level: u8,
+    /// Leaves with |T| strictly below this are split (the "interval around 0" of the paper).
+    pub split_transparency: f64,
+    /// Samples drawn in each leaf (while its subsequence lasts).
+    pub samples_per_cell: u64,
+    /// Jitter seed; `None` puts samples at finest-cell centres.
+    pub jitter: Option<u64>,
+    /// Linear solver name (see [`SOLVER_NAMES`]).
+    pub solver: String,
+    /// Solver tolerance on the eq. 6 residual.
+    pub tolerance: f64,
+    /// Iteration limit of iterative solvers.
+    pub max_iterations: usize,
+    /// Budget: largest number of leaves.
+    pub max_cells: usize,
+    /// Budget: largest number of refinement rounds.
+    pub max_rounds: usize,
+    /// Leaves coarser than this are split whatever their transparency.
+    pub min_level: u8,
+    /// What lies beyond the cube's faces.
+    pub boundary: Boundary,
+}
+
+/// Default minimum level: a few dozen cells to start from in the plane, the 2^d children
+/// of the root in higher dimension.
+pub fn default_min_level(d: usize) -> u8 {
+    (6 / d.max(1)).clamp(1, 3) as u8
+}
+
+/// Default maximum level for dimension d: 7 in the plane, coarser in higher dimension.
+pub fn default_max_level(d: usize) -> u8 {
+    (24 / d.max(1)).clamp(2, 7) as u8
+}
+
+impl PlannerConfig {
+    /// Defaults for dimension `d`.
+    pub fn defaults(d: usize) -> Self {
+        PlannerConfig {
+            max_level: default_max_level(d),
+            split_transparency: 0.9,
+            samples_per_cell: (4u64 << d).min(64),
+            jitter: Some(1),
+            solver: "cholesky".into(),
+            tolerance: 1e-12,
+            max_iterations: 1_000_000,
+            max_cells: 2_000_000,
+            max_rounds: 200,
+            min_level: default_min_level(d),
+            boundary: Boundary::Obstacle,
+        }
+    }
+
+    /// Fills defaults and validates; an error names the key and says what is wrong.
+    pub fn from_keys(keys: &PlannerKeys, d: usize) -> Result<Self, (String, String)> {
+        let mut c = PlannerConfig::defaults(d);
+        let bad = |field: &str, message: String| Err((field.to_string(), message));
+        if let Some(m) = keys.max_level {
+            if !(1..=LEVEL_LIMIT as i64).contains(&m) {
+                return bad("max_level", format!("= {m} is outside 1..={LEVEL_LIMIT}"));
+            }
+            c.max_level = m as u8;
+        }
+        if let Some(t) = keys.split_transparency {
+            if !(0.0..=1.0).contains(&t) {
+                return bad("split_transparency", format!("= {t} is outside [0, 1]"));
+            }
+            c.split_transparency = t;
+        }
+        if let Some(k) = keys.samples_per_cell {
+            if !(1..=1 << 16).contains(&k) {
+                return bad("samples_per_cell", format!("= {k} is outside 1..=65536"));
+            }
+            c.samples_per_cell = k as u64;
+        }
+        match (keys.jitter, keys.seed) {
+            (Some(false), _) => c.jitter = None,
+            (_, Some(seed)) => c.jitter = Some(seed),
+            _ => {}
+        }
+        if let Some(s) = &keys.solver {
+            check_solver(s).map_err(|m| ("solver".to_string(), m))?;
+            c.solver = s.clone();
+        }
+        if let Some(t) = keys.tolerance {
+            if !(t > 0.0 && t <= 1e-9) {
+                return bad("tolerance", format!("= {t} must lie in (0, 1e-9]"));
+            }
+            c.tolerance = t;
+        }
+        if let Some(k) = keys.max_iterations {
+            if k < 1 {
+                return bad("max_iterations", format!("= {k} must be at least 1"));
+            }
+            c.max_iterations = k as usize;
+        }
+        if let Some(k) = keys.max_cells {
+            if k < 1 {
+                return bad("max_cells", format!("= {k} must be at least 1"));
+            }
+            c.max_cells = k as usize;
+        }
+        if let Some(k) = keys.max_rounds {
+            if k < 1 {
+                return bad("max_rounds", format!("= {k} must be at least 1"));
+            }
+            c.max_rounds = k as usize;
+        }
+        if let Some(m) = keys.min_level {
+            if !(0..=c.max_level as i64).contains(&m) {
+                return bad(
+                    "min_level",
+                    format!("= {m} is outside 0..=max_level ({})", c.max_level),
+                );
+            }
+            c.min_level = m as u8;
+        }
+        c.min_level = c.min_level.min(c.max_level);
+        if let Some(b) = &keys.boundary {
+            c.boundary = match b.as_str() {
+                "obstacle" => Boundary::Obstacle,
+                "free" => Boundary::Free,
+                other => {
+                    return bad(
+                        "boundary",
+                        format!("= {other:?} is neither \"obstacle\" nor \"free\""),
+                    )
+                }
+            };
+        }
+        Ok(c)
+    }
+
+    /// The solver parameters for this configuration.
+    pub fn solve_params(&self) -> SolveParams {
+        SolveParams {
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            ..SolveParams::default()
+        }
+    }
+
+    /// Approximate bytes one leaf costs (tree node, samples, graph, matrix, factor).
+    pub fn bytes_per_cell(&self, d: usize) -> u64 {
+        let node = std::mem::size_of::<crate::tree::Node>() as u64 + 8;
+        let samples = self.samples_per_cell * (12 * d as u64 + 9);
+        let graph_and_matrix = 2 * d as u64 * 3 * 16 + 64;
+        node + samples + graph_and_matrix
+    }
+
+    /// Refuses resolutions that cannot fit this machine: the obstacle boundary alone,
+    /// resolved to M-cells, would need more leaves than `max_cells` or more memory than is
+    /// available.
+    pub fn check_resources(&self, scene: &Scene) -> Result<(), String> {
+        let d = scene.dimension;
+        let boundary: f64 = match &scene.space {
+            Space::CSpace(boxes) => boxes.boxes().iter().map(|b| b.boundary_measure()).sum(),
+        };
+        let estimate = boundary * 2f64.powi((d as i32 - 1) * self.max_level as i32);
+        let per_cell = self.bytes_per_cell(d) as f64;
+        let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
+        let needed = estimate.min(self.max_cells as f64) * per_cell;
+        if estimate > 16.0 * self.max_cells as f64 || needed > available {
+            return Err(format!(
+                "max_level = {} is absurd for this scene in {d} dimensions: resolving the obstacle \
+                 boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB at {} bytes per cell); \
+                 the budget is max_cells = {} and {:.1} GiB of memory is available; lower max_level",
+                self.max_level,
+                self.max_level,
+                estimate,
+                estimate * per_cell / 2f64.powi(30),
+                per_cell,
+                self.max_cells,
+                available / 2f64.powi(30)
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Checks a solver name against the solvers crate.
+pub fn check_solver(name: &str) -> Result<(), String> {
+    if SOLVER_NAMES.contains(&name) {
+        Ok(())
+    } else {
+        Err(format!(
+            "= {name:?} is not a known solver (known: {})",
+            SOLVER_NAMES.join(", ")
+        ))
+    }
+}
+
+/// MemAvailable from /proc/meminfo, if readable.
+fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Seconds spent per stage, summed over the refinement rounds.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StageSeconds {
+    /// Drawing and classifying samples.
+    pub sampling: f64,
+    /// Splitting cells.
+    pub partition: f64,
+    /// Face neighbours and weights.
+    pub neighbours: f64,
+    /// HF1 assembly, solve and check.
+    pub hf1: f64,
+    /// Steepest descent.
+    pub channel: f64,
+    /// Roadmap, A*, shortcut.
+    pub roadmap: f64,
+    /// HF2 assembly, solve and check.
+    pub hf2: f64,
+    /// Everything.
+    pub total: f64,
+}
+
+/// Counters of a planning run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlanStats {
+    /// Samples drawn (plus start and goal).
+    pub samples: usize,
+    /// Leaves.
+    pub cells: usize,
+    /// Refinement rounds.
+    pub rounds: usize,
+    /// Local-planner checks in the roadmap.
+    pub motion_checks: usize,
+    /// Seconds per stage.
+    pub seconds: StageSeconds,
+    /// Approximate memory of the tree and samples.
+    pub tree_bytes: usize,
+}
+
+/// A solved planning problem.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// HF1: goal cell fixed low.
+    pub hf1: Field,
+    /// HF2: channel cells fixed low.
+    pub hf2: Field,
+    /// Cell ids from the start's cell to the goal's cell.
+    pub channel: Vec<u32>,
+    /// The path and the roadmap it came from.
+    pub route: ChannelPath,
+    /// Transparency per cell.
+    pub transparency: Vec<f64>,
+    /// Solver name.
+    pub solver: String,
+    /// Counters and timings.
+    pub stats: PlanStats,
+}
+
+/// The outcome of planning: a status, not an error (STYLE.md).
+#[derive(Clone, Debug)]
+pub enum Outcome {
+    /// A path was found.
+    Solved(Box<Plan>),
+    /// The goal cannot be reached at the maximum resolution.
+    Unreachable(String),
+    /// A budget (cells, rounds) ran out first.
+    BudgetExhausted(String),
+}
+
+/// Errors that are not outcomes: numerical breakdown or misuse.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// A harmonic field could not be solved or failed its validity check.
+    #[error(transparent)]
+    Field(#[from] HarmonicError),
+    /// The configured solver does not exist.
+    #[error("unknown solver {0:?} (known: {known})", known = SOLVER_NAMES.join(", "))]
+    UnknownSolver(String),
+}
+
+/// The planner over one scene. Keeps its tree, samples and cell graph, so that the caller
+/// can locate points and draw the result after [`Planner::plan`].
+pub struct Planner<'s> {
+    scene: &'s Scene,
+    config: PlannerConfig,
+    sequence: Sequence,
+    tree: Tree,
+    samples: Samples,
+    graph: CellGraph,
+    stats: PlanStats,
+}
+
+impl<'s> Planner<'s> {
+    /// A planner for `scene` with the given settings (usually `scene.planner`).
+    pub fn new(scene: &'s Scene, config: PlannerConfig) -> Self {
+        let d = scene.dimension;
+        let mut planner = Planner {
+            scene,
+            sequence: Sequence::new(d, config.max_level, config.jitter),
+            tree: Tree::new(d, config.max_level),
+            samples: Samples::new(d),
+            graph: CellGraph::default(),
+            stats: PlanStats::default(),
+            config,
+        };
+        // Start and goal are free configurations: they are samples too, so the cells that
+        // contain them are never fully opaque.
+        for q in [&scene.start, &scene.goal] {
+            let mut f = [0u32; MAX_DIM];
+            planner.tree.finest_of_point(q, &mut f);
+            let id = planner.samples.push(q, &f, true);
+            let root = planner.tree.node_mut(0);
+            root.samples.push(id);
+            root.free += 1;
+        }
+        planner
+    }
+
+    /// The tree (leaf ids are those of the last plan).
+    pub fn tree(&self) -> &Tree {
+        &self.tree
+    }
+
+    /// The samples drawn.
+    pub fn samples(&self) -> &Samples {
+        &self.samples
+    }
+
+    /// The cell graph of the last round.
+    pub fn graph(&self) -> &CellGraph {
+        &self.graph
+    }
+
+    /// The scene's validity checker.
+    pub fn checker(&self) -> &dyn ValidityChecker {
+        self.scene.checker()
+    }
+
+    /// Plans; `progress` receives a one-line status after each round.
+    pub fn plan(&mut self, progress: &mut dyn FnMut(&str)) -> Result<Outcome, PlanError> {
+        let total = Instant::now();
+        let mut solver = hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
+            .ok_or_else(|| PlanError::UnknownSolver(self.config.solver.clone()))?;
+        let outcome = self.plan_with(solver.as_mut(), progress);
+        self.stats.seconds.total = total.elapsed().as_secs_f64();
+        let outcome = outcome?;
+        Ok(match outcome {
+            Outcome::Solved(mut plan) => {
+                plan.stats = self.stats.clone();
+                Outcome::Solved(plan)
+            }
+            other => other,
+        })
+    }
+
+    fn plan_with(
+        &mut self,
+        solver: &mut dyn Solver,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Outcome, PlanError> {
+        loop {
+            self.stats.rounds += 1;
+            if self.stats.rounds > self.config.max_rounds {
+                return Ok(Outcome::BudgetExhausted(format!(
+                    "no path after max_rounds = {} refinement rounds ({} cells)",
+                    self.config.max_rounds,
+                    self.tree.leaf_count()
+                )));
+            }
+            if let Some(budget) = self.sample_and_partition() {
+                return Ok(Outcome::BudgetExhausted(budget));
+            }
+            let t = Instant::now();
+            self.graph = CellGraph::build(&self.tree);
+            self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
+            self.stats.cells = self.tree.leaf_count();
+            self.stats.samples = self.samples.len();
+            self.stats.tree_bytes = self.tree.memory_bytes();
+            progress(&format!(
+                "round {}: {} cells, {} samples",
+                self.stats.rounds,
+                self.tree.leaf_count(),
+                self.samples.len()
+            ));
+
+            let n = self.tree.leaf_count();
+            let transparency: Vec<f64> = (0..n).map(|j| self.tree.leaf(j).transparency()).collect();
+            let start_cell = self.tree.locate(&self.scene.start);
+            let goal_cell = self.tree.locate(&self.scene.goal);
+            let mut low = vec![false; n];
+            low[goal_cell] = true;
+
+            let t = Instant::now();
+            let hf1 = harmonic::solve(
+                FieldKind::Hf1,
+                &self.graph,
+                &transparency,
+                &low,
+                self.config.boundary,
+                solver,
+            )?;
+            self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
+
+            if hf1.values[start_cell] == 0.0 {
+                // Start and goal lie in parts of C-space that the opaque cells separate.
+                if self.split_where(|_, node| node.transparency().abs() < 1.0) == 0 {
+                    return Ok(Outcome::Unreachable(format!(
+                        "the goal cannot be reached from the start at max_level = {}: they are \
+                         separated by obstacle cells at the finest resolution",
+                        self.config.max_level
+                    )));
+                }
+                continue;
+            }
+
+            let t = Instant::now();
+            let channel = harmonic::descend(&self.graph, &hf1.values, &hf1.roles, start_cell)
+                .map_err(|stall| harmonic::flat(FieldKind::Hf1, solver.name(), stall))?;
+            self.stats.seconds.channel += t.elapsed().as_secs_f64();
+
+            let t = Instant::now();
+            let route = roadmap::connect(
+                &self.tree,
+                &self.samples,
+                &channel,
+                &self.scene.start,
+                &self.scene.goal,
+                self.scene.checker(),
+            );
+            self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
+            let route = match route {
+                Ok(route) => {
+                    self.stats.motion_checks += route.checks;
+                    route
+                }
+                Err(failure) => {
+                    self.stats.motion_checks += failure.checks;
+                    if !self.refine_channel(&channel) {
+                        return Ok(Outcome::Unreachable(format!(
+                            "no collision-free path through the channel of {} cells, all at the \
+                             finest level max_level = {}; the passage is narrower than the \
+                             resolution (raise max_level) or closed",
+                            channel.len(),
+                            self.config.max_level
+                        )));
+                    }
+                    continue;
+                }
+            };
+
+            let t = Instant::now();
+            let mut in_channel = vec![false; n];
+            for &c in &channel {
+                in_channel[c as usize] = true;
+            }
+            let hf2 = harmonic::solve(
+                FieldKind::Hf2,
+                &self.graph,
+                &transparency,
+                &in_channel,
+                self.config.boundary,
+                solver,
+            )?;
+            harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
+                .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
+            self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
+
+            return Ok(Outcome::Solved(Box::new(Plan {
+                hf1,
+                hf2,
+                channel,
+                route,
+                transparency,
+                solver: solver.name().to_string(),
+                stats: PlanStats::default(),
+            })));
+        }
+    }
+
+    /// Splits channel cells so that the roadmap gets another chance: the mixed ones first,
+    /// all of them when none is mixed. Returns false when every channel cell is finest.
+    fn refine_channel(&mut self, channel: &[u32]) -> bool {
+        let nodes: Vec<u32> = channel
+            .iter()
+            .map(|&c| self.tree.leaf_nodes()[c as usize])
+            .collect();
+        let max_level = self.config.max_level;
+        let tree = &self.tree;
+        let mixed: Vec<u32> = nodes
+            .iter()
+            .copied()
+            .filter(|&v| {
+                let node = &tree.nodes()[v as usize];
+                node.level < max_level && node.transparency().abs() < 1.0
+            })
+            .collect();
+        let chosen = if mixed.is_empty() {
+            nodes
+                .into_iter()
+                .filter(|&v| tree.nodes()[v as usize].level < max_level)
+                .collect()
+        } else {
+            mixed
+        };
+        if chosen.is_empty() {
+            return false;
+        }
+        let t = Instant::now();
+        for v in chosen {
+            self.tree.split(v, &self.samples, &self.sequence);
+        }
+        self.tree.renumber();
+        self.stats.seconds.partition += t.elapsed().as_secs_f64();
+        true
+    }
+
+    /// Splits every leaf (below the finest level) for which `pred` holds; returns how many.
+    fn split_where(&mut self, pred: impl Fn(u32, &crate::tree::Node) -> bool) -> usize {
+        let t = Instant::now();
+        let max_level = self.config.max_level;
+        let chosen: Vec<u32> = self
+            .tree
+            .leaf_nodes()
+            .iter()
+            .copied()
+            .filter(|&v| {
+                let node = &self.tree.nodes()[v as usize];
+                node.level < max_level && pred(v, node)
+            })
+            .collect();
+        for &v in &chosen {
+            self.tree.split(v, &self.samples, &self.sequence);
+        }
+        self.tree.renumber();
+        self.stats.seconds.partition += t.elapsed().as_secs_f64();
+        chosen.len()
+    }
+
+    /// Samples every leaf up to `samples_per_cell` and splits the inhomogeneous ones, until
+    /// no leaf splits. Returns a message when the cell budget runs out.
+    fn sample_and_partition(&mut self) -> Option<String> {
+        loop {
+            self.top_up_samples();
+            let threshold = self.config.split_transparency;
+            let min_level = self.config.min_level;
+            let split = self.split_where(|_, node| {
+                node.level < min_level || node.transparency().abs() < threshold
+            });
+            if self.tree.leaf_count() > self.config.max_cells {
+                return Some(format!(
+                    "the decomposition exceeds max_cells = {} leaves ({} now); raise max_cells \
+                     or lower max_level",
+                    self.config.max_cells,
+                    self.tree.leaf_count()
+                ));
+            }
+            if split == 0 {
+                return None;
+            }
+        }
+    }
+
+    /// Draws the missing samples of every leaf's subsequence and classifies them in
+    /// parallel.
+    fn top_up_samples(&mut self) {
+        let t = Instant::now();
+        let d = self.scene.dimension;
+        let target = self.config.samples_per_cell;
+        let mut owners: Vec<u32> = Vec::new();
+        let mut finest: Vec<u32> = Vec::new();
+        let mut points: Vec<f64> = Vec::new();
+        let mut q = [0u32; MAX_DIM];
+        let mut x = vec![0.0; d];
+        for &v in self.tree.leaf_nodes() {
+            let node = &self.tree.nodes()[v as usize];
+            let mut j = node.drawn;
+            while j < target
+                && self
+                    .sequence
+                    .sample_in_cell(node.level, &node.coords, j, &mut q, &mut x)
+            {
+                owners.push(v);
+                finest.extend_from_slice(&q[..d]);
+                points.extend_from_slice(&x);
+                j += 1;
+            }
+        }
+        let checker = self.scene.checker();
+        let free: Vec<bool> = points.par_chunks(d).map(|p| checker.is_free(p)).collect();
+        for (k, &v) in owners.iter().enumerate() {
+            let id = self.samples.push(
+                &points[k * d..(k + 1) * d],
+                &finest[k * d..(k + 1) * d],
+                free[k],
+            );
+            let node = self.tree.node_mut(v);
+            node.samples.push(id);
+            node.drawn += 1;
+            if free[k] {
+                node.free += 1;
+            } else {
+                node.obstacle += 1;
+            }
+        }
+        self.stats.seconds.sampling += t.elapsed().as_secs_f64();
+    }
+}

@@ -1,0 +1,277 @@
+//! The roadmap inside the solution channel (paper section 3.3): the free samples of the
+//! channel cells plus start and goal, joined by the straight-line local planner, searched
+//! with A*, then shortcut.
+//!
+//! Edges join samples of the same channel cell or of consecutive channel cells (each
+//! vertex to its nearest candidates). Collision checks are lazy: A* runs on the candidate
+//! edges, the edges of the path it finds are checked, blocked ones are removed and A*
+//! runs again — so only edges that could lie on a shortest path are ever checked.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use crate::cspace::ValidityChecker;
+use crate::tree::{Samples, Tree};
+
+/// Each vertex keeps at most this many candidate edges of its own.
+const NEAREST: usize = 16;
+/// Give up after this many A* rounds.
+const MAX_ROUNDS: usize = 20_000;
+
+/// A path found through the channel.
+#[derive(Clone, Debug)]
+pub struct ChannelPath {
+    /// Path vertices from start to goal exactly, after shortcutting.
+    pub path: Vec<Vec<f64>>,
+    /// The roadmap's vertices (start, goal, and the channel's free samples).
+    pub vertices: Vec<Vec<f64>>,
+    /// Number of candidate edges.
+    pub edges: usize,
+    /// Number of local-planner checks made.
+    pub checks: usize,
+}
+
+/// Why no path was found in the channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NoConnection {
+    /// Number of local-planner checks made.
+    pub checks: usize,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum EdgeState {
+    Unknown,
+    Free,
+    Blocked,
+}
+
+struct Edge {
+    a: u32,
+    b: u32,
+    length: f64,
+    state: EdgeState,
+}
+
+#[derive(PartialEq)]
+struct Entry {
+    f: f64,
+    vertex: u32,
+}
+impl Eq for Entry {}
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Min-heap on f, ties by vertex id, so the search is deterministic.
+        other
+            .f
+            .total_cmp(&self.f)
+            .then_with(|| other.vertex.cmp(&self.vertex))
+    }
+}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Connects start and goal through the free samples of the channel cells.
+pub fn connect(
+    tree: &Tree,
+    samples: &Samples,
+    channel: &[u32],
+    start: &[f64],
+    goal: &[f64],
+    checker: &dyn ValidityChecker,
+) -> Result<ChannelPath, NoConnection> {
+    // Vertices grouped by channel position.
+    let mut vertices: Vec<Vec<f64>> = vec![start.to_vec(), goal.to_vec()];
+    let mut group: Vec<usize> = vec![0, channel.len().saturating_sub(1)];
+    for (g, &cell) in channel.iter().enumerate() {
+        for &s in &tree.leaf(cell as usize).samples {
+            if samples.is_free(s) {
+                let p = samples.point(s);
+                if p != start && p != goal {
+                    vertices.push(p.to_vec());
+                    group.push(g);
+                }
+            }
+        }
+    }
+    let mut members: Vec<Vec<u32>> = vec![Vec::new(); channel.len()];
+    for (v, &g) in group.iter().enumerate() {
+        members[g].push(v as u32);
+    }
+    // Candidate edges: each vertex to its nearest vertices in its own and the next cell.
+    let mut edges: Vec<Edge> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for v in 0..vertices.len() {
+        let g = group[v];
+        let mut cand: Vec<(f64, u32)> = members[g]
+            .iter()
+            .chain(members.get(g + 1).into_iter().flatten())
+            .chain(
+                g.checked_sub(1)
+                    .and_then(|p| members.get(p))
+                    .into_iter()
+                    .flatten(),
+            )
+            .filter(|&&u| u as usize != v)
+            .map(|&u| (distance(&vertices[v], &vertices[u as usize]), u))
+            .collect();
+        cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for &(length, u) in cand.iter().take(NEAREST) {
+            let key = (v.min(u as usize), v.max(u as usize));
+            if seen.insert(key) {
+                edges.push(Edge {
+                    a: key.0 as u32,
+                    b: key.1 as u32,
+                    length,
+                    state: EdgeState::Unknown,
+                });
+            }
+        }
+    }
+    if seen.insert((0, 1)) {
+        edges.push(Edge {
+            a: 0,
+            b: 1,
+            length: distance(start, goal),
+            state: EdgeState::Unknown,
+        });
+    }
+    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); vertices.len()];
+    for (e, edge) in edges.iter().enumerate() {
+        incident[edge.a as usize].push(e as u32);
+        incident[edge.b as usize].push(e as u32);
+    }
+    let mut checks = 0;
+    for _ in 0..MAX_ROUNDS {
+        let Some(route) = astar(&vertices, &edges, &incident, 0, 1) else {
+            return Err(NoConnection { checks });
+        };
+        let mut blocked = false;
+        for &e in &route {
+            let edge = &mut edges[e as usize];
+            if edge.state == EdgeState::Unknown {
+                checks += 1;
+                let ok =
+                    checker.motion_free(&vertices[edge.a as usize], &vertices[edge.b as usize]);
+                edge.state = if ok {
+                    EdgeState::Free
+                } else {
+                    EdgeState::Blocked
+                };
+                if !ok {
+                    blocked = true;
+                    break;
+                }
+            }
+        }
+        if !blocked {
+            let mut path = vec![start.to_vec()];
+            let mut at = 0u32;
+            for &e in &route {
+                let edge = &edges[e as usize];
+                at = if edge.a == at { edge.b } else { edge.a };
+                path.push(vertices[at as usize].clone());
+            }
+            let (path, shortcut_checks) = shortcut(path, checker);
+            return Ok(ChannelPath {
+                path,
+                vertices,
+                edges: edges.len(),
+                checks: checks + shortcut_checks,
+            });
+        }
+    }
+    Err(NoConnection { checks })
+}
+
+/// A* over the edges not known to be blocked; returns the edge ids of the route.
+fn astar(
+    vertices: &[Vec<f64>],
+    edges: &[Edge],
+    incident: &[Vec<u32>],
+    from: u32,
+    to: u32,
+) -> Option<Vec<u32>> {
+    let n = vertices.len();
+    let mut cost = vec![f64::INFINITY; n];
+    let mut via = vec![u32::MAX; n];
+    let mut done = vec![false; n];
+    let mut heap = BinaryHeap::new();
+    cost[from as usize] = 0.0;
+    heap.push(Entry {
+        f: distance(&vertices[from as usize], &vertices[to as usize]),
+        vertex: from,
+    });
+    while let Some(Entry { vertex, .. }) = heap.pop() {
+        let v = vertex as usize;
+        if done[v] {
+            continue;
+        }
+        done[v] = true;
+        if vertex == to {
+            let mut route = Vec::new();
+            let mut at = to;
+            while at != from {
+                let e = via[at as usize];
+                route.push(e);
+                let edge = &edges[e as usize];
+                at = if edge.a == at { edge.b } else { edge.a };
+            }
+            route.reverse();
+            return Some(route);
+        }
+        for &e in &incident[v] {
+            let edge = &edges[e as usize];
+            if edge.state == EdgeState::Blocked {
+                continue;
+            }
+            let u = if edge.a == vertex { edge.b } else { edge.a } as usize;
+            let c = cost[v] + edge.length;
+            if c < cost[u] {
+                cost[u] = c;
+                via[u] = e;
+                heap.push(Entry {
+                    f: c + distance(&vertices[u], &vertices[to as usize]),
+                    vertex: u as u32,
+                });
+            }
+        }
+    }
+    None
+}
+
+/// Greedy shortcutting: from each kept vertex jump to the farthest later vertex that the
+/// local planner reaches directly. Returns the new path and the number of checks.
+pub fn shortcut(path: Vec<Vec<f64>>, checker: &dyn ValidityChecker) -> (Vec<Vec<f64>>, usize) {
+    let mut out = vec![path[0].clone()];
+    let mut checks = 0;
+    let mut i = 0;
+    while i + 1 < path.len() {
+        let mut j = path.len() - 1;
+        while j > i + 1 {
+            checks += 1;
+            if checker.motion_free(&path[i], &path[j]) {
+                break;
+            }
+            j -= 1;
+        }
+        out.push(path[j].clone());
+        i = j;
+    }
+    (out, checks)
+}
+
+/// Total Euclidean length of a path.
+pub fn path_length(path: &[Vec<f64>]) -> f64 {
+    path.windows(2).map(|w| distance(&w[0], &w[1])).sum()
+}

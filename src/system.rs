@@ -1,0 +1,194 @@
+//! Assembly of the harmonic-function equations (eq. 4-6) as a sparse SPD system.
+//!
+//! With U_H = 0, eq. 4 and 6 read `H_j = (1 + T_j)/2 · Σ_i w_ij H_i / deg_j`. Fixed cells
+//! (the goal cells G at U_L = -1, and cells with T_j = -1 at U_H = 0) leave the unknowns;
+//! multiplying row j by `2 deg_j / (1 + T_j)` gives, for the free cells F,
+//!
+//! ```text
+//! a_j H_j - Σ_{i∈F} w_ij H_i = -Σ_{i∈G} w_ij,      a_j = 2 deg_j / (1 + T_j)
+//! ```
+//!
+//! a symmetric, diagonally dominant M-matrix (DESIGN.md). The scaled residual
+//! `|r_j| / a_j` of this system is exactly the violation of eq. 6 at cell j.
+
+use hfguide_solvers::{MatrixError, SymCsr};
+
+use crate::graph::CellGraph;
+
+/// The low value U_L of the goal cells.
+pub const LOW: f64 = -1.0;
+/// The high value U_H of obstacle cells.
+pub const HIGH: f64 = 0.0;
+
+/// What lies beyond the faces of the unit cube.
+///
+/// The paper's eq. 4 averages over neighbour cells only, which leaves the cube's boundary
+/// insulating (Neumann): a region without obstacles then has a constant field and no
+/// descent. With [`Boundary::Obstacle`] (the default, as in Connolly's harmonic planners)
+/// each boundary face of a cell counts as a neighbour fixed at U_H with the eq. 5 weight
+/// of the cell's own size: configurations outside the cube are unreachable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Boundary {
+    /// The cube's outside is an obstacle at U_H (Dirichlet).
+    #[default]
+    Obstacle,
+    /// The cube's faces are insulating (eq. 4 literally; Neumann).
+    Free,
+}
+
+impl Boundary {
+    /// Weight of cell `j`'s boundary faces in its average.
+    pub fn weight(self, graph: &CellGraph, j: usize) -> f64 {
+        match self {
+            Boundary::Obstacle => graph.boundary_weight(j),
+            Boundary::Free => 0.0,
+        }
+    }
+}
+
+/// How each cell enters the system.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// An unknown.
+    Free,
+    /// Fixed at [`LOW`] (goal cell of HF1, channel cell of HF2).
+    Low,
+    /// Fixed at [`HIGH`] (transparency -1).
+    High,
+}
+
+/// The roles of all cells for a field with the given low (goal) cells.
+pub fn roles(transparency: &[f64], low: &[bool]) -> Vec<Role> {
+    transparency
+        .iter()
+        .zip(low)
+        .map(|(&t, &is_low)| {
+            if is_low {
+                Role::Low
+            } else if t <= -1.0 {
+                Role::High
+            } else {
+                Role::Free
+            }
+        })
+        .collect()
+}
+
+/// The linear system over the free cells.
+#[derive(Clone, Debug)]
+pub struct System {
+    /// The SPD matrix A.
+    pub matrix: SymCsr,
+    /// Right-hand side b.
+    pub rhs: Vec<f64>,
+    /// Cell id of each unknown.
+    pub unknowns: Vec<u32>,
+}
+
+impl System {
+    /// Assembles the system for `graph`, transparencies and cell roles.
+    pub fn assemble(
+        graph: &CellGraph,
+        transparency: &[f64],
+        roles: &[Role],
+        boundary: Boundary,
+    ) -> Result<System, MatrixError> {
+        let n_cells = graph.len();
+        let mut index = vec![u32::MAX; n_cells];
+        let mut unknowns = Vec::new();
+        for (j, role) in roles.iter().enumerate() {
+            if *role == Role::Free {
+                index[j] = unknowns.len() as u32;
+                unknowns.push(j as u32);
+            }
+        }
+        let n = unknowns.len();
+        let mut row_ptr = Vec::with_capacity(n + 1);
+        let mut col_idx = Vec::with_capacity(graph.adjacency_count() + n);
+        let mut values = Vec::with_capacity(graph.adjacency_count() + n);
+        let mut rhs = vec![0.0; n];
+        row_ptr.push(0);
+        for (row, &j) in unknowns.iter().enumerate() {
+            let j = j as usize;
+            let (nb, w) = graph.neighbours(j);
+            let degree: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
+            let diagonal = 2.0 * degree / (1.0 + transparency[j]);
+            let mut placed_diagonal = false;
+            for (&i, &wij) in nb.iter().zip(w) {
+                let i = i as usize;
+                match roles[i] {
+                    Role::Free => {
+                        let col = index[i] as usize;
+                        if col > row && !placed_diagonal {
+                            col_idx.push(row);
+                            values.push(diagonal);
+                            placed_diagonal = true;
+                        }
+                        col_idx.push(col);
+                        values.push(-wij);
+                    }
+                    Role::Low => rhs[row] += wij * LOW,
+                    Role::High => rhs[row] += wij * HIGH,
+                }
+            }
+            if !placed_diagonal {
+                col_idx.push(row);
+                values.push(diagonal);
+            }
+            row_ptr.push(col_idx.len());
+        }
+        let matrix = SymCsr::try_new(n, row_ptr, col_idx, values)?;
+        Ok(System {
+            matrix,
+            rhs,
+            unknowns,
+        })
+    }
+
+    /// The field over all cells: the solution on the unknowns, fixed values elsewhere.
+    pub fn field(&self, roles: &[Role], solution: &[f64]) -> Vec<f64> {
+        let mut h: Vec<f64> = roles
+            .iter()
+            .map(|r| match r {
+                Role::Low => LOW,
+                _ => HIGH,
+            })
+            .collect();
+        for (&j, &x) in self.unknowns.iter().zip(solution) {
+            h[j as usize] = x;
+        }
+        h
+    }
+}
+
+/// Largest violation of eq. 4-6 over the free cells, computed from the equations
+/// themselves (not from the matrix), with the cell where it occurs.
+pub fn equation_residual(
+    graph: &CellGraph,
+    transparency: &[f64],
+    roles: &[Role],
+    boundary: Boundary,
+    h: &[f64],
+) -> (f64, Option<usize>) {
+    let mut worst = (0.0, None);
+    for j in 0..graph.len() {
+        let expected = match roles[j] {
+            Role::Low => LOW,
+            Role::High => HIGH,
+            Role::Free => {
+                let (nb, w) = graph.neighbours(j);
+                let num: f64 = nb.iter().zip(w).map(|(&i, &wij)| wij * h[i as usize]).sum();
+                // Boundary faces are neighbours at U_H = 0: they add weight, not value.
+                let den: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
+                let u = num / den;
+                0.5 * (u * (1.0 + transparency[j]) + (1.0 - transparency[j]) * HIGH)
+            }
+        };
+        let violation = (h[j] - expected).abs();
+        if violation > worst.0 || violation.is_nan() {
+            worst = (violation, Some(j));
+        }
+    }
+    worst
+}

@@ -1,0 +1,335 @@
+//! The 2^d-tree decomposition of the unit cube (paper section 3.1).
+//!
+//! Nodes live in one flat vector; the 2^d children of a split node are stored
+//! contiguously, child `c` holding bit `i` of `c` as its offset along axis `i`. Leaves are
+//! numbered in depth-first order ([`Tree::renumber`]), which makes leaf ids deterministic.
+//! Every node keeps the samples that fell inside it and its free/obstacle counts, from
+//! which its transparency (eq. 1-2) follows.
+
+use crate::sampling::Sequence;
+
+/// Largest supported C-space dimension.
+pub const MAX_DIM: usize = 8;
+/// Marks a node without children.
+pub const NO_CHILD: u32 = u32::MAX;
+
+/// One node of the tree: an axis-aligned cell of side 2^-level.
+#[derive(Clone, Debug)]
+pub struct Node {
+    /// Partition level m (side 2^-m).
+    pub level: u8,
+    /// Integer coordinates in units of the cell's own side.
+    pub coords: [u32; MAX_DIM],
+    /// Index of the first of the 2^d children, or [`NO_CHILD`].
+    pub first_child: u32,
+    /// Number of free samples inside the cell.
+    pub free: u32,
+    /// Number of obstacle samples inside the cell.
+    pub obstacle: u32,
+    /// How many samples of the cell's own subsequence have been drawn (a prefix).
+    pub drawn: u64,
+    /// Ids of the samples inside the cell (only kept while the node is a leaf).
+    pub samples: Vec<u32>,
+}
+
+impl Node {
+    /// Transparency T (eq. 1): the mean colour of the samples, +1 free, -1 obstacle.
+    pub fn transparency(&self) -> f64 {
+        let k = self.free + self.obstacle;
+        if k == 0 {
+            0.0
+        } else {
+            (self.free as f64 - self.obstacle as f64) / k as f64
+        }
+    }
+
+    /// Whether the node has no children.
+    pub fn is_leaf(&self) -> bool {
+        self.first_child == NO_CHILD
+    }
+}
+
+/// All samples drawn so far: points in the unit cube, their finest cells and colours.
+#[derive(Clone, Debug, Default)]
+pub struct Samples {
+    dimension: usize,
+    points: Vec<f64>,
+    finest: Vec<u32>,
+    free: Vec<bool>,
+}
+
+impl Samples {
+    /// An empty set for dimension `d`.
+    pub fn new(dimension: usize) -> Self {
+        Samples {
+            dimension,
+            ..Default::default()
+        }
+    }
+
+    /// Adds a sample and returns its id.
+    pub fn push(&mut self, point: &[f64], finest: &[u32], free: bool) -> u32 {
+        let id = self.free.len() as u32;
+        self.points.extend_from_slice(&point[..self.dimension]);
+        self.finest.extend_from_slice(&finest[..self.dimension]);
+        self.free.push(free);
+        id
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.free.len()
+    }
+
+    /// Whether there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.free.is_empty()
+    }
+
+    /// The point of sample `id`.
+    pub fn point(&self, id: u32) -> &[f64] {
+        let d = self.dimension;
+        &self.points[id as usize * d..(id as usize + 1) * d]
+    }
+
+    /// The finest-cell coordinates of sample `id`.
+    pub fn finest(&self, id: u32) -> &[u32] {
+        let d = self.dimension;
+        &self.finest[id as usize * d..(id as usize + 1) * d]
+    }
+
+    /// Whether sample `id` is a free configuration.
+    pub fn is_free(&self, id: u32) -> bool {
+        self.free[id as usize]
+    }
+}
+
+/// The 2^d-tree.
+#[derive(Clone, Debug)]
+pub struct Tree {
+    dimension: usize,
+    max_level: u8,
+    nodes: Vec<Node>,
+    leaves: Vec<u32>,
+    leaf_of_node: Vec<u32>,
+}
+
+impl Tree {
+    /// A tree holding only the root cell, the unit cube.
+    pub fn new(dimension: usize, max_level: u8) -> Self {
+        let root = Node {
+            level: 0,
+            coords: [0; MAX_DIM],
+            first_child: NO_CHILD,
+            free: 0,
+            obstacle: 0,
+            drawn: 0,
+            samples: Vec::new(),
+        };
+        Tree {
+            dimension,
+            max_level,
+            nodes: vec![root],
+            leaves: vec![0],
+            leaf_of_node: vec![0],
+        }
+    }
+
+    /// C-space dimension d.
+    pub fn dimension(&self) -> usize {
+        self.dimension
+    }
+
+    /// Maximum level M.
+    pub fn max_level(&self) -> u8 {
+        self.max_level
+    }
+
+    /// All nodes, leaves and inner ones.
+    pub fn nodes(&self) -> &[Node] {
+        &self.nodes
+    }
+
+    /// Mutable access to a node (its sample bookkeeping).
+    pub fn node_mut(&mut self, node: u32) -> &mut Node {
+        &mut self.nodes[node as usize]
+    }
+
+    /// Number of leaves.
+    pub fn leaf_count(&self) -> usize {
+        self.leaves.len()
+    }
+
+    /// The node of leaf `id`.
+    pub fn leaf(&self, id: usize) -> &Node {
+        &self.nodes[self.leaves[id] as usize]
+    }
+
+    /// Node index of every leaf, by leaf id.
+    pub fn leaf_nodes(&self) -> &[u32] {
+        &self.leaves
+    }
+
+    /// The leaf id of a node (only meaningful for leaves).
+    pub fn leaf_id_of_node(&self, node: u32) -> u32 {
+        self.leaf_of_node[node as usize]
+    }
+
+    /// Lower corner of leaf `id` in the unit cube.
+    pub fn cell_min(&self, id: usize) -> Vec<f64> {
+        let n = self.leaf(id);
+        let size = self.cell_size(id);
+        n.coords[..self.dimension]
+            .iter()
+            .map(|&c| c as f64 * size)
+            .collect()
+    }
+
+    /// Side length of leaf `id`.
+    pub fn cell_size(&self, id: usize) -> f64 {
+        side(self.leaf(id).level)
+    }
+
+    /// Centre of leaf `id`.
+    pub fn cell_center(&self, id: usize) -> Vec<f64> {
+        let s = self.cell_size(id);
+        self.cell_min(id).into_iter().map(|m| m + 0.5 * s).collect()
+    }
+
+    /// The finest-cell coordinates (level M) of a point of the unit cube; points on the
+    /// upper face belong to the last cell.
+    pub fn finest_of_point(&self, x: &[f64], q: &mut [u32; MAX_DIM]) {
+        let cells = (1u64 << self.max_level) as f64;
+        let last = (1u64 << self.max_level) - 1;
+        for i in 0..self.dimension {
+            let c = (x[i] * cells).floor();
+            q[i] = if c <= 0.0 {
+                0
+            } else {
+                (c as u64).min(last) as u32
+            };
+        }
+    }
+
+    /// The leaf node containing the finest cell `q`.
+    pub fn locate_finest(&self, q: &[u32]) -> u32 {
+        let mut node = 0u32;
+        loop {
+            let n = &self.nodes[node as usize];
+            if n.is_leaf() {
+                return node;
+            }
+            let shift = self.max_level - n.level - 1;
+            let mut child = 0u32;
+            for (i, &qi) in q.iter().enumerate().take(self.dimension) {
+                child |= ((qi >> shift) & 1) << i;
+            }
+            node = n.first_child + child;
+        }
+    }
+
+    /// Id of the leaf containing point `x` of the unit cube.
+    pub fn locate(&self, x: &[f64]) -> usize {
+        let mut q = [0u32; MAX_DIM];
+        self.finest_of_point(x, &mut q);
+        self.leaf_of_node[self.locate_finest(&q) as usize] as usize
+    }
+
+    /// Splits a leaf into its 2^d children and hands its samples down. Each child's
+    /// `drawn` counter is the prefix of its own subsequence that the parent had drawn.
+    /// Leaf ids are stale until [`Tree::renumber`].
+    pub fn split(&mut self, node: u32, samples: &Samples, sequence: &Sequence) {
+        let d = self.dimension;
+        let first = self.nodes.len() as u32;
+        let parent = &mut self.nodes[node as usize];
+        debug_assert!(parent.is_leaf() && parent.level < self.max_level);
+        let level = parent.level + 1;
+        let coords = parent.coords;
+        let drawn = parent.drawn;
+        let owned = std::mem::take(&mut parent.samples);
+        parent.first_child = first;
+        for c in 0..1usize << d {
+            let mut cc = [0u32; MAX_DIM];
+            for i in 0..d {
+                cc[i] = (coords[i] << 1) | ((c >> i) & 1) as u32;
+            }
+            self.nodes.push(Node {
+                level,
+                coords: cc,
+                first_child: NO_CHILD,
+                free: 0,
+                obstacle: 0,
+                drawn: sequence.inherited(drawn, c),
+                samples: Vec::new(),
+            });
+        }
+        let shift = self.max_level - level;
+        for s in owned {
+            let q = samples.finest(s);
+            let mut c = 0u32;
+            for (i, &qi) in q.iter().enumerate() {
+                c |= ((qi >> shift) & 1) << i;
+            }
+            let child = &mut self.nodes[(first + c) as usize];
+            child.samples.push(s);
+            if samples.is_free(s) {
+                child.free += 1;
+            } else {
+                child.obstacle += 1;
+            }
+        }
+    }
+
+    /// Numbers the leaves in depth-first order (children in offset order).
+    pub fn renumber(&mut self) {
+        self.leaves.clear();
+        self.leaf_of_node = vec![u32::MAX; self.nodes.len()];
+        let mut stack = vec![0u32];
+        let children = 1u32 << self.dimension;
+        while let Some(node) = stack.pop() {
+            let n = &self.nodes[node as usize];
+            if n.is_leaf() {
+                self.leaf_of_node[node as usize] = self.leaves.len() as u32;
+                self.leaves.push(node);
+            } else {
+                for c in (0..children).rev() {
+                    stack.push(n.first_child + c);
+                }
+            }
+        }
+    }
+
+    /// Approximate heap bytes held by the tree (nodes, leaf index, sample id lists).
+    pub fn memory_bytes(&self) -> usize {
+        let samples: usize = self.nodes.iter().map(|n| n.samples.capacity() * 4).sum();
+        self.nodes.capacity() * std::mem::size_of::<Node>()
+            + (self.leaves.capacity() + self.leaf_of_node.capacity()) * 4
+            + samples
+    }
+}
+
+/// Side length of an m-cell.
+pub fn side(level: u8) -> f64 {
+    1.0 / (1u64 << level) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn locate_finds_the_leaf_after_splits() {
+        let seq = Sequence::new(2, 3, None);
+        let samples = Samples::new(2);
+        let mut tree = Tree::new(2, 3);
+        tree.split(0, &samples, &seq);
+        tree.split(3, &samples, &seq); // child (1,1) of the root → node 3 is offset 0b10? (x=0,y=1)
+        tree.renumber();
+        assert_eq!(tree.leaf_count(), 7);
+        for id in 0..tree.leaf_count() {
+            let c = tree.cell_center(id);
+            assert_eq!(tree.locate(&c), id);
+        }
+        assert_eq!(tree.locate(&[1.0, 1.0]), tree.locate(&[0.99, 0.99]));
+    }
+}
