@@ -181,9 +181,9 @@ impl PlannerConfig {
         node + samples + graph_and_matrix
     }
 
-    /// Refuses resolutions that cannot fit this machine: the obstacle boundary alone,
-    /// resolved to M-cells, would need more leaves than `max_cells` or more memory than is
-    /// available.
+    /// Refuses resolutions that cannot fit this machine: resolving the obstacle boundary
+    /// to M-cells would need more memory than is available. (The `max_cells` budget is
+    /// enforced while planning, as an outcome.)
     pub fn check_resources(&self, scene: &Scene) -> Result<(), String> {
         let d = scene.dimension;
         let boundary: f64 = match &scene.space {
@@ -192,18 +192,16 @@ impl PlannerConfig {
         let estimate = boundary * 2f64.powi((d as i32 - 1) * self.max_level as i32);
         let per_cell = self.bytes_per_cell(d) as f64;
         let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
-        let needed = estimate.min(self.max_cells as f64) * per_cell;
-        if estimate > 16.0 * self.max_cells as f64 || needed > available {
+        if estimate * per_cell > available {
             return Err(format!(
                 "max_level = {} is absurd for this scene in {d} dimensions: resolving the obstacle \
-                 boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB at {} bytes per cell); \
-                 the budget is max_cells = {} and {:.1} GiB of memory is available; lower max_level",
+                 boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB at {} bytes per cell) \
+                 but {:.1} GiB of memory is available; lower max_level",
                 self.max_level,
                 self.max_level,
                 estimate,
                 estimate * per_cell / 2f64.powi(30),
                 per_cell,
-                self.max_cells,
                 available / 2f64.powi(30)
             ));
         }
