@@ -8,10 +8,13 @@
 //! path; [`output`] writes `plan.json` and [`render`] the picture.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod cli;
 pub mod cspace;
 pub mod graph;
 pub mod harmonic;
+pub mod matrix_market;
+pub mod ompl;
 pub mod output;
 pub mod planner;
 pub mod render;

@@ -9,6 +9,8 @@ use clap::{Parser, Subcommand};
 use crate::planner::{check_solver, PlannerConfig, LEVEL_LIMIT};
 use crate::scene::Scene;
 
+mod bench;
+mod export;
 mod plan;
 
 /// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
@@ -25,6 +27,10 @@ pub struct Cli {
 pub enum Command {
     /// Plan a scene: 2^d-tree, HF1, channel, path, HF2; writes plan.json and plan.png.
     Plan(plan::PlanArgs),
+    /// Benchmark solvers on the HF1/HF2 systems of scenes; writes bench.json and an OMPL bench.log.
+    Bench(bench::BenchArgs),
+    /// Write the HF1/HF2 systems of a scene in Matrix Market (A, b, x).
+    Export(export::ExportArgs),
 }
 
 /// A failure with its exit code.
@@ -58,6 +64,8 @@ impl CliError {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Plan(args) => plan::run(args),
+        Command::Bench(args) => bench::run(args),
+        Command::Export(args) => export::run(args),
     }
 }
 

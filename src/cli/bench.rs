@@ -1,0 +1,188 @@
+//! `hfguide bench SCENE... [--solvers a,b,...] [--runs N] [--out DIR]`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use hfguide_solvers::SOLVER_NAMES;
+
+use crate::bench::{run as run_solver, BenchRow, BenchScene};
+use crate::ompl::{log, Experiment};
+use crate::output::write_atomically;
+
+use super::{load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
+
+/// Arguments of `hfguide bench`.
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Scene files (TOML).
+    #[arg(required = true)]
+    pub scenes: Vec<PathBuf>,
+    /// Comma-separated solver names [default: all].
+    #[arg(long, value_delimiter = ',')]
+    pub solvers: Option<Vec<String>>,
+    /// Solves per solver, field and scene (each from a fresh set-up).
+    #[arg(long, default_value_t = 1)]
+    pub runs: usize,
+    /// Output directory for bench.json and bench.log [default: out/bench].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Maximum level for every scene (overrides the scenes').
+    #[arg(long = "max-level")]
+    pub max_level: Option<i64>,
+    /// Print nothing but the table and errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs `hfguide bench`.
+pub fn run(args: BenchArgs) -> Result<(), CliError> {
+    let solvers: Vec<String> = match &args.solvers {
+        Some(list) => list.iter().map(|s| s.trim().to_string()).collect(),
+        None => SOLVER_NAMES.iter().map(|s| s.to_string()).collect(),
+    };
+    if let Some(bad) = solvers.iter().find(|s| !SOLVER_NAMES.contains(&s.as_str())) {
+        return Err(CliError::input(format!(
+            "--solvers: {bad:?} is not a known solver (known: {})",
+            SOLVER_NAMES.join(", ")
+        )));
+    }
+    if args.runs == 0 {
+        return Err(CliError::input("--runs must be at least 1"));
+    }
+    let overrides = PlannerOverrides {
+        solver: Some("cholesky".into()),
+        max_level: args.max_level,
+    };
+    let mut loaded = Vec::new();
+    for path in &args.scenes {
+        loaded.push(load_scene(path, &overrides)?);
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out/bench"));
+    if out.exists() && !out.is_dir() {
+        return Err(CliError::input(format!(
+            "--out {} exists and is not a directory",
+            out.display()
+        )));
+    }
+    let started = Instant::now();
+    let bar = spinner(args.quiet);
+    let mut rows: Vec<BenchRow> = Vec::new();
+    let mut per_problem: Vec<(String, Vec<BenchRow>)> = Vec::new();
+    let mut setup = String::new();
+    for (scene, config) in &loaded {
+        bar.set_message(format!("planning {}", scene.name));
+        let prepared = BenchScene::prepare(scene, config).map_err(CliError::failed)?;
+        setup.push_str(&format!(
+            "scene {} ({}): d = {}, max_level = {}, {} cells, planned in {:.3} s\n",
+            scene.name,
+            scene.source.display(),
+            scene.dimension,
+            config.max_level,
+            prepared.cells,
+            prepared.plan_s
+        ));
+        let params = config.solve_params();
+        for problem in &prepared.problems {
+            let mut mine = Vec::new();
+            for solver in &solvers {
+                for k in 0..args.runs {
+                    bar.set_message(format!(
+                        "{} {} {solver} run {}/{}",
+                        scene.name,
+                        problem.field,
+                        k + 1,
+                        args.runs
+                    ));
+                    mine.push(run_solver(&prepared, problem, solver, &params));
+                }
+            }
+            per_problem.push((format!("{}-{}", scene.name, problem.field), mine.clone()));
+            rows.extend(mine);
+        }
+    }
+    bar.finish_and_clear();
+    print_table(&rows);
+    for r in rows.iter().filter(|r| r.error.is_some()) {
+        eprintln!(
+            "  {} {} {}: {}",
+            r.scene,
+            r.field,
+            r.solver,
+            r.error.as_deref().unwrap_or("")
+        );
+    }
+    let seed = loaded.first().and_then(|(_, c)| c.jitter).unwrap_or(0);
+    let total = started.elapsed().as_secs_f64();
+    prepare_out_dir(&out)?;
+    let json = serde_json::to_string_pretty(&rows)
+        .map_err(|e| CliError::failed(format!("cannot encode bench.json: {e}")))?;
+    let write = |name: &str, text: &str| {
+        write_atomically(&out.join(name), text.as_bytes())
+            .map_err(|e| CliError::input(format!("cannot write {}: {e}", out.join(name).display())))
+    };
+    write("bench.json", &json)?;
+    let log_of = |name: &str, rows: &[BenchRow]| {
+        log(
+            &Experiment {
+                name,
+                setup: &setup,
+                total_seconds: total,
+                seed,
+                runs: args.runs,
+            },
+            rows,
+        )
+    };
+    write("bench.log", &log_of("hfguide-solvers", &rows))?;
+    for (name, mine) in &per_problem {
+        let file = format!(
+            "bench-{}.log",
+            name.replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "_")
+        );
+        write(&file, &log_of(name, mine))?;
+    }
+    if !args.quiet {
+        println!(
+            "wrote {} and {} (one OMPL experiment per scene and field: bench-<scene>-<field>.log)",
+            out.join("bench.json").display(),
+            out.join("bench.log").display()
+        );
+    }
+    Ok(())
+}
+
+fn print_table(rows: &[BenchRow]) {
+    println!(
+        "{:<18} {:<5} {:>9} {:>10} {:<12} {:>9} {:>9} {:>7} {:>9} {:>9} {:<5}",
+        "scene",
+        "field",
+        "cells",
+        "nnz",
+        "solver",
+        "setup s",
+        "solve s",
+        "iters",
+        "residual",
+        "matvecs",
+        "valid"
+    );
+    for r in rows {
+        println!(
+            "{:<18} {:<5} {:>9} {:>10} {:<12} {:>9.4} {:>9.4} {:>7} {:>9.1e} {:>9.1} {:<5}",
+            r.scene,
+            r.field,
+            r.cells,
+            r.nnz,
+            r.solver,
+            r.setup_s,
+            r.solve_s,
+            r.iterations,
+            r.residual,
+            r.matvecs,
+            if r.valid { "yes" } else { "NO" }
+        );
+    }
+}
