@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use crate::graph::CellGraph;
 use crate::harmonic::{self, FieldKind, EQUATION_TOLERANCE};
-use crate::planner::{Outcome, PlanError, Planner, PlannerConfig};
+use crate::planner::{PlanError, Planner, PlannerConfig};
 use crate::scene::Scene;
 use crate::system::{equation_residual, roles, Boundary, Role, System};
 
@@ -76,15 +76,13 @@ impl BenchScene {
     pub fn prepare(scene: &Scene, config: &PlannerConfig) -> Result<BenchScene, BenchError> {
         let t = Instant::now();
         let mut planner = Planner::new(scene, config.clone());
-        let plan = match planner.plan(&mut |_| {})? {
-            Outcome::Solved(plan) => plan,
-            Outcome::Unreachable(why) | Outcome::BudgetExhausted(why) => {
-                return Err(BenchError::NoPlan {
-                    scene: scene.name.clone(),
-                    why,
-                })
-            }
-        };
+        let plan = planner
+            .plan(&mut |_| {})?
+            .into_plan()
+            .map_err(|why| BenchError::NoPlan {
+                scene: scene.name.clone(),
+                why,
+            })?;
         let plan_s = t.elapsed().as_secs_f64();
         let tree = planner.tree();
         let graph = planner.graph().clone();

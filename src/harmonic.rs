@@ -11,10 +11,10 @@
 use std::collections::VecDeque;
 use std::fmt;
 
-use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver};
+use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
 
 use crate::graph::CellGraph;
-use crate::system::{equation_residual, roles, Boundary, Role, System};
+use crate::system::{equation_residual, roles, Boundary, Role, System, LOW};
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
 pub const EQUATION_TOLERANCE: f64 = 1e-9;
@@ -85,6 +85,12 @@ pub enum HarmonicError {
         /// The violation.
         violation: f64,
     },
+    /// The goal cell is opaque (transparency -1): no field can be fixed there.
+    #[error("HF1: the goal's cell {cell} is opaque (transparency -1)")]
+    OpaqueGoal {
+        /// The cell.
+        cell: usize,
+    },
     /// Steepest descent stalls: the field is flat or has a false minimum.
     #[error("{field} from solver {solver} is not a valid harmonic field: descent stalls at cell {cell} (value {value:e}, lowest neighbour {lowest:e}); the values there are below what the solve resolved — try --solver cholesky or a smaller tolerance")]
     Flat {
@@ -101,7 +107,10 @@ pub enum HarmonicError {
     },
 }
 
-/// Solves the field with the given low cells and checks its equations.
+/// Solves the field with the given low cells and checks its equations. The system is
+/// assembled on the shared pattern ([`System::assemble_on_shared_pattern`]), so a solver
+/// that is set up again for the same tree reuses its symbolic analysis; `warm_start` (a
+/// field over all cells, e.g. the previous one) is the initial guess of iterative solvers.
 pub fn solve(
     kind: FieldKind,
     graph: &CellGraph,
@@ -109,42 +118,83 @@ pub fn solve(
     low: &[bool],
     boundary: Boundary,
     solver: &mut dyn Solver,
+    warm_start: Option<&[f64]>,
 ) -> Result<Field, HarmonicError> {
     let roles = roles(transparency, low);
-    let system = System::assemble(graph, transparency, &roles, boundary).map_err(|source| {
-        HarmonicError::Matrix {
+    let system = System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
+        .map_err(|source| HarmonicError::Matrix {
             field: kind,
             source,
-        }
-    })?;
-    let mut x = vec![0.0; system.unknowns.len()];
-    let mut info = SolveInfo {
-        iterations: 0,
-        residual: 0.0,
-        setup_s: 0.0,
-        solve_s: 0.0,
-        matvecs: 0.0,
-    };
-    if !system.unknowns.is_empty() {
-        solver
-            .setup(&system.matrix)
-            .map_err(|source| HarmonicError::Solve {
-                field: kind,
-                source,
-            })?;
-        info = solver
-            .solve(&system.matrix, &system.rhs, &mut x)
-            .map_err(|source| HarmonicError::Solve {
-                field: kind,
-                source,
-            })?;
+        })?;
+    let mut x: Vec<f64> = system
+        .unknowns
+        .iter()
+        .map(|&c| match roles[c as usize] {
+            Role::Low => LOW,
+            _ => warm_start.map_or(0.0, |h| h[c as usize]),
+        })
+        .collect();
+    let info = run_solver(kind, &system.matrix, &system.rhs, solver, &mut x, true)?;
+    finish(
+        kind,
+        graph,
+        transparency,
+        roles,
+        boundary,
+        &system,
+        &x,
+        info,
+        solver.name(),
+    )
+}
+
+/// Runs `solver` on `a x = b` (with set-up when asked), mapping errors to `kind`.
+fn run_solver(
+    kind: FieldKind,
+    a: &SymCsr,
+    b: &[f64],
+    solver: &mut dyn Solver,
+    x: &mut [f64],
+    setup: bool,
+) -> Result<SolveInfo, HarmonicError> {
+    if a.n() == 0 {
+        return Ok(SolveInfo {
+            iterations: 0,
+            residual: 0.0,
+            setup_s: 0.0,
+            solve_s: 0.0,
+            matvecs: 0.0,
+        });
     }
-    let values = system.field(&roles, &x);
+    let err = |source| HarmonicError::Solve {
+        field: kind,
+        source,
+    };
+    if setup {
+        solver.setup(a).map_err(err)?;
+    }
+    solver.solve(a, b, x).map_err(err)
+}
+
+/// Builds the field from a solution and checks eq. 4-6 at every cell.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    kind: FieldKind,
+    graph: &CellGraph,
+    transparency: &[f64],
+    roles: Vec<Role>,
+    boundary: Boundary,
+    system: &System,
+    x: &[f64],
+    info: SolveInfo,
+    solver: &str,
+) -> Result<Field, HarmonicError> {
+    let values = system.field(&roles, x);
     let (violation, cell) = equation_residual(graph, transparency, &roles, boundary, &values);
     if violation > EQUATION_TOLERANCE || violation.is_nan() {
         return Err(HarmonicError::Equations {
             field: kind,
-            solver: solver.name().to_string(),
+            solver: solver.to_string(),
             cell: cell.unwrap_or(0),
             violation,
         });
@@ -157,6 +207,101 @@ pub fn solve(
         nnz: system.matrix.nnz(),
         equation_residual: violation,
     })
+}
+
+/// HF1 for any goal from one set-up, by the Green's-function identity (DESIGN.md): with
+/// `A` the matrix over every non-opaque cell (none fixed low), solve `A y = a_g e_g`; then
+/// `H = -y / y_g` satisfies every equation of the HF1 system with goal cell g (`y_g > 0`
+/// because the inverse of an irreducible M-matrix is positive). The right-hand side is
+/// scaled by `a_g` so that `y_g >= 1` and the solver's residual bounds HF1's.
+#[derive(Clone, Debug)]
+pub struct Green {
+    system: System,
+    index: Vec<u32>,
+}
+
+impl Green {
+    /// Assembles the Green's-function matrix and sets `solver` up on it (the expensive,
+    /// goal-independent part). Returns the set-up seconds.
+    pub fn new(
+        graph: &CellGraph,
+        transparency: &[f64],
+        boundary: Boundary,
+        solver: &mut dyn Solver,
+    ) -> Result<(Green, f64), HarmonicError> {
+        let no_goal = vec![false; graph.len()];
+        let roles = roles(transparency, &no_goal);
+        let system = System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
+            .map_err(|source| HarmonicError::Matrix {
+                field: FieldKind::Hf1,
+                source,
+            })?;
+        let mut index = vec![u32::MAX; graph.len()];
+        for (k, &c) in system.unknowns.iter().enumerate() {
+            index[c as usize] = k as u32;
+        }
+        let mut setup_s = 0.0;
+        if !system.unknowns.is_empty() {
+            setup_s = solver
+                .setup(&system.matrix)
+                .map_err(|source| HarmonicError::Solve {
+                    field: FieldKind::Hf1,
+                    source,
+                })?;
+        }
+        Ok((Green { system, index }, setup_s))
+    }
+
+    /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]).
+    pub fn hf1(
+        &self,
+        graph: &CellGraph,
+        transparency: &[f64],
+        boundary: Boundary,
+        goal: usize,
+        solver: &mut dyn Solver,
+    ) -> Result<Field, HarmonicError> {
+        let kind = FieldKind::Hf1;
+        let g = self.index[goal];
+        if g == u32::MAX {
+            return Err(HarmonicError::OpaqueGoal { cell: goal });
+        }
+        let g = g as usize;
+        let a = &self.system.matrix;
+        let diagonal = a.diag()[g];
+        let mut b = vec![0.0; a.n()];
+        b[g] = diagonal;
+        let mut y = vec![0.0; a.n()];
+        let mut info = run_solver(kind, a, &b, solver, &mut y, false)?;
+        let yg = y[g];
+        if !(yg > 0.0) || !yg.is_finite() {
+            return Err(HarmonicError::Solve {
+                field: kind,
+                source: hfguide_solvers::SolveError::NotPositiveDefinite {
+                    solver: solver.name().to_string(),
+                    detail: format!("Green's function at the goal cell is {yg}, not positive"),
+                },
+            });
+        }
+        let x: Vec<f64> = y.iter().map(|&v| -v / yg).collect();
+        info.residual /= yg;
+        let mut low = vec![false; graph.len()];
+        low[goal] = true;
+        let roles = roles(transparency, &low);
+        let mut field = finish(
+            kind,
+            graph,
+            transparency,
+            roles,
+            boundary,
+            &self.system,
+            &x,
+            info,
+            solver.name(),
+        )?;
+        field.values[goal] = LOW;
+        Ok(field)
+    }
 }
 
 /// Where descent stalls: the cell, its value, and its lowest neighbour's value.

@@ -18,7 +18,7 @@ use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
 
 use crate::cspace::ValidityChecker;
 use crate::graph::CellGraph;
-use crate::harmonic::{self, Field, FieldKind, HarmonicError};
+use crate::harmonic::{self, Field, FieldKind, Green, HarmonicError};
 use crate::roadmap::{self, ChannelPath};
 use crate::sampling::Sequence;
 use crate::scene::{PlannerKeys, Scene, Space};
@@ -188,6 +188,9 @@ impl PlannerConfig {
         let d = scene.dimension;
         let boundary: f64 = match &scene.space {
             Space::CSpace(boxes) => boxes.boxes().iter().map(|b| b.boundary_measure()).sum(),
+            // The C-space obstacle boundary of a workspace scene is not known in advance:
+            // assume half a unit of (d-1)-measure, as for one wall across the cube.
+            Space::Rigid(_) | Space::Robot(_) => 0.5,
         };
         let estimate = boundary * 2f64.powi((d as i32 - 1) * self.max_level as i32);
         let per_cell = self.bytes_per_cell(d) as f64;
@@ -282,6 +285,8 @@ pub struct Plan {
     pub transparency: Vec<f64>,
     /// Solver name.
     pub solver: String,
+    /// The goal planned for.
+    pub goal: Vec<f64>,
     /// Counters and timings.
     pub stats: PlanStats,
 }
@@ -295,6 +300,20 @@ pub enum Outcome {
     Unreachable(String),
     /// A budget (cells, rounds) ran out first.
     BudgetExhausted(String),
+    /// The goal given to [`Planner::replan`] is outside the cube or in collision.
+    InvalidGoal(String),
+}
+
+impl Outcome {
+    /// The plan, or a one-line message saying why there is none.
+    pub fn into_plan(self) -> Result<Box<Plan>, String> {
+        match self {
+            Outcome::Solved(plan) => Ok(plan),
+            Outcome::Unreachable(why) => Err(format!("unreachable: {why}")),
+            Outcome::BudgetExhausted(why) => Err(format!("budget exhausted: {why}")),
+            Outcome::InvalidGoal(why) => Err(format!("invalid goal: {why}")),
+        }
+    }
 }
 
 /// Errors that are not outcomes: numerical breakdown or misuse.
@@ -306,17 +325,31 @@ pub enum PlanError {
     /// The configured solver does not exist.
     #[error("unknown solver {0:?} (known: {known})", known = SOLVER_NAMES.join(", "))]
     UnknownSolver(String),
+    /// A broken internal invariant (a bug), reported rather than panicking.
+    #[error("internal error: {0} missing")]
+    Internal(&'static str),
 }
 
 /// The planner over one scene. Keeps its tree, samples and cell graph, so that the caller
-/// can locate points and draw the result after [`Planner::plan`].
+/// can locate points and draw the result after [`Planner::plan`], and everything that does
+/// not depend on the goal (tree, samples, graph, the Green's-function set-up for HF1, the
+/// HF2 solver's symbolic analysis, the last HF2 as a warm start) for [`Planner::replan`].
 pub struct Planner<'s> {
     scene: &'s Scene,
     config: PlannerConfig,
+    goal: Vec<f64>,
     sequence: Sequence,
     tree: Tree,
     samples: Samples,
+    /// Bumped on every split; the graph and solver set-ups belong to one version.
+    tree_version: u64,
     graph: CellGraph,
+    graph_version: Option<u64>,
+    transparency: Vec<f64>,
+    green: Option<Green>,
+    green_solver: Option<Box<dyn Solver>>,
+    hf2_solver: Option<Box<dyn Solver>>,
+    last_hf2: Option<Vec<f64>>,
     stats: PlanStats,
 }
 
@@ -326,24 +359,38 @@ impl<'s> Planner<'s> {
         let d = scene.dimension;
         let mut planner = Planner {
             scene,
+            goal: scene.goal.clone(),
             sequence: Sequence::new(d, config.max_level, config.jitter),
             tree: Tree::new(d, config.max_level),
             samples: Samples::new(d),
+            tree_version: 0,
             graph: CellGraph::default(),
+            graph_version: None,
+            transparency: Vec::new(),
+            green: None,
+            green_solver: None,
+            hf2_solver: None,
+            last_hf2: None,
             stats: PlanStats::default(),
             config,
         };
         // Start and goal are free configurations: they are samples too, so the cells that
         // contain them are never fully opaque.
-        for q in [&scene.start, &scene.goal] {
-            let mut f = [0u32; MAX_DIM];
-            planner.tree.finest_of_point(q, &mut f);
-            let id = planner.samples.push(q, &f, true);
-            let root = planner.tree.node_mut(0);
-            root.samples.push(id);
-            root.free += 1;
+        for q in [scene.start.clone(), scene.goal.clone()] {
+            planner.add_free_sample(&q);
         }
         planner
+    }
+
+    fn add_free_sample(&mut self, q: &[f64]) {
+        let mut f = [0u32; MAX_DIM];
+        self.tree.finest_of_point(q, &mut f);
+        let id = self.samples.push(q, &f, true);
+        let node = self.tree.locate_finest(&f);
+        let leaf = self.tree.node_mut(node);
+        leaf.samples.push(id);
+        leaf.free += 1;
+        self.tree_version += 1;
     }
 
     /// The tree (leaf ids are those of the last plan).
@@ -366,12 +413,33 @@ impl<'s> Planner<'s> {
         self.scene.checker()
     }
 
+    /// The goal the last plan was made for.
+    pub fn goal(&self) -> &[f64] {
+        &self.goal
+    }
+
+    /// The settings in use.
+    pub fn config(&self) -> &PlannerConfig {
+        &self.config
+    }
+
     /// Plans; `progress` receives a one-line status after each round.
     pub fn plan(&mut self, progress: &mut dyn FnMut(&str)) -> Result<Outcome, PlanError> {
+        self.stats = PlanStats::default();
         let total = Instant::now();
-        let mut solver = hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
-            .ok_or_else(|| PlanError::UnknownSolver(self.config.solver.clone()))?;
-        let outcome = self.plan_with(solver.as_mut(), progress);
+        let make = || {
+            hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
+                .ok_or_else(|| PlanError::UnknownSolver(self.config.solver.clone()))
+        };
+        let (green_solver, hf2_solver) = match (self.green_solver.take(), self.hf2_solver.take()) {
+            (Some(a), Some(b)) => (a, b),
+            _ => (make()?, make()?),
+        };
+        let mut solvers = [green_solver, hf2_solver];
+        let outcome = self.plan_loop(&mut solvers, progress);
+        let [green_solver, hf2_solver] = solvers;
+        self.green_solver = Some(green_solver);
+        self.hf2_solver = Some(hf2_solver);
         self.stats.seconds.total = total.elapsed().as_secs_f64();
         let outcome = outcome?;
         Ok(match outcome {
@@ -383,11 +451,73 @@ impl<'s> Planner<'s> {
         })
     }
 
-    fn plan_with(
+    /// Plans again for a new goal, reusing everything that does not depend on it: the
+    /// tree and samples, the cell graph, the Green's-function set-up (HF1 costs one solve),
+    /// the HF2 solver's symbolic analysis and the previous HF2 as a warm start. The tree
+    /// is refined only where needed (an opaque goal cell, a channel the roadmap cannot
+    /// follow), incrementally.
+    pub fn replan(
         &mut self,
-        solver: &mut dyn Solver,
+        goal: &[f64],
         progress: &mut dyn FnMut(&str),
     ) -> Result<Outcome, PlanError> {
+        let d = self.scene.dimension;
+        if goal.len() != d {
+            return Ok(Outcome::InvalidGoal(format!(
+                "the goal has {} coordinates but the scene has dimension {d}",
+                goal.len()
+            )));
+        }
+        if let Some(i) = (0..d).find(|&i| !(0.0..=1.0).contains(&goal[i])) {
+            return Ok(Outcome::InvalidGoal(format!(
+                "goal {goal:?} lies outside the unit cube (coordinate {i} = {})",
+                goal[i]
+            )));
+        }
+        if !self.scene.checker().is_free(goal) {
+            return Ok(Outcome::InvalidGoal(format!(
+                "goal {goal:?} is in collision"
+            )));
+        }
+        self.goal = goal.to_vec();
+        let cell = self.tree.locate_finest(&{
+            let mut f = [0u32; MAX_DIM];
+            self.tree.finest_of_point(goal, &mut f);
+            f
+        });
+        if self.tree.nodes()[cell as usize].transparency() <= -1.0 {
+            // An opaque cell cannot hold the goal: the goal is a free sample there, which
+            // makes the cell mixed and lets the partition refine it.
+            self.add_free_sample(goal);
+        }
+        self.plan(progress)
+    }
+
+    /// Rebuilds the cell graph and drops the solver set-ups when the tree has changed.
+    fn refresh_graph(&mut self) {
+        if self.graph_version == Some(self.tree_version) {
+            return;
+        }
+        let t = Instant::now();
+        self.graph = CellGraph::build(&self.tree);
+        self.transparency = (0..self.tree.leaf_count())
+            .map(|j| self.tree.leaf(j).transparency())
+            .collect();
+        self.green = None;
+        self.last_hf2 = None;
+        self.graph_version = Some(self.tree_version);
+        self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
+    }
+
+    /// The loop of the module docs; `solvers` are the Green's-function (HF1) and HF2
+    /// solvers, kept with their set-ups across calls.
+    fn plan_loop(
+        &mut self,
+        solvers: &mut [Box<dyn Solver>; 2],
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Outcome, PlanError> {
+        let boundary = self.config.boundary;
+        let [green_solver, hf2_solver] = solvers;
         loop {
             self.stats.rounds += 1;
             if self.stats.rounds > self.config.max_rounds {
@@ -400,9 +530,7 @@ impl<'s> Planner<'s> {
             if let Some(budget) = self.sample_and_partition() {
                 return Ok(Outcome::BudgetExhausted(budget));
             }
-            let t = Instant::now();
-            self.graph = CellGraph::build(&self.tree);
-            self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
+            self.refresh_graph();
             self.stats.cells = self.tree.leaf_count();
             self.stats.samples = self.samples.len();
             self.stats.tree_bytes = self.tree.memory_bytes();
@@ -414,21 +542,28 @@ impl<'s> Planner<'s> {
             ));
 
             let n = self.tree.leaf_count();
-            let transparency: Vec<f64> = (0..n).map(|j| self.tree.leaf(j).transparency()).collect();
             let start_cell = self.tree.locate(&self.scene.start);
-            let goal_cell = self.tree.locate(&self.scene.goal);
-            let mut low = vec![false; n];
-            low[goal_cell] = true;
+            let goal_cell = self.tree.locate(&self.goal);
 
             let t = Instant::now();
-            let hf1 = harmonic::solve(
-                FieldKind::Hf1,
+            if self.green.is_none() {
+                let (green, _) = Green::new(
+                    &self.graph,
+                    &self.transparency,
+                    boundary,
+                    green_solver.as_mut(),
+                )?;
+                self.green = Some(green);
+            }
+            let green = self.green.as_ref().ok_or(PlanError::Internal("green"))?;
+            let mut hf1 = green.hf1(
                 &self.graph,
-                &transparency,
-                &low,
-                self.config.boundary,
-                solver,
+                &self.transparency,
+                boundary,
+                goal_cell,
+                green_solver.as_mut(),
             )?;
+            hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
             self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
 
             if hf1.values[start_cell] == 0.0 {
@@ -445,7 +580,7 @@ impl<'s> Planner<'s> {
 
             let t = Instant::now();
             let channel = harmonic::descend(&self.graph, &hf1.values, &hf1.roles, start_cell)
-                .map_err(|stall| harmonic::flat(FieldKind::Hf1, solver.name(), stall))?;
+                .map_err(|stall| harmonic::flat(FieldKind::Hf1, green_solver.name(), stall))?;
             self.stats.seconds.channel += t.elapsed().as_secs_f64();
 
             let t = Instant::now();
@@ -454,7 +589,7 @@ impl<'s> Planner<'s> {
                 &self.samples,
                 &channel,
                 &self.scene.start,
-                &self.scene.goal,
+                &self.goal,
                 self.scene.checker(),
             );
             self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
@@ -486,13 +621,15 @@ impl<'s> Planner<'s> {
             let hf2 = harmonic::solve(
                 FieldKind::Hf2,
                 &self.graph,
-                &transparency,
+                &self.transparency,
                 &in_channel,
-                self.config.boundary,
-                solver,
+                boundary,
+                hf2_solver.as_mut(),
+                self.last_hf2.as_deref(),
             )?;
             harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
-                .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
+                .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
+            self.last_hf2 = Some(hf2.values.clone());
             self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
 
             return Ok(Outcome::Solved(Box::new(Plan {
@@ -500,8 +637,9 @@ impl<'s> Planner<'s> {
                 hf2,
                 channel,
                 route,
-                transparency,
-                solver: solver.name().to_string(),
+                transparency: self.transparency.clone(),
+                solver: self.config.solver.clone(),
+                goal: self.goal.clone(),
                 stats: PlanStats::default(),
             })));
         }
@@ -540,6 +678,7 @@ impl<'s> Planner<'s> {
             self.tree.split(v, &self.samples, &self.sequence);
         }
         self.tree.renumber();
+        self.tree_version += 1;
         self.stats.seconds.partition += t.elapsed().as_secs_f64();
         true
     }
@@ -561,7 +700,10 @@ impl<'s> Planner<'s> {
         for &v in &chosen {
             self.tree.split(v, &self.samples, &self.sequence);
         }
-        self.tree.renumber();
+        if !chosen.is_empty() {
+            self.tree.renumber();
+            self.tree_version += 1;
+        }
         self.stats.seconds.partition += t.elapsed().as_secs_f64();
         chosen.len()
     }
@@ -615,6 +757,11 @@ impl<'s> Planner<'s> {
                 j += 1;
             }
         }
+        if owners.is_empty() {
+            self.stats.seconds.sampling += t.elapsed().as_secs_f64();
+            return;
+        }
+        self.tree_version += 1;
         let checker = self.scene.checker();
         let free: Vec<bool> = points.par_chunks(d).map(|p| checker.is_free(p)).collect();
         for (k, &v) in owners.iter().enumerate() {

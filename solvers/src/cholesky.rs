@@ -1,12 +1,17 @@
-//! Sparse Cholesky (`L L^T`) factorization via faer, with iterative
+//! Sparse direct solvers: Cholesky factorization via faer, with iterative
 //! refinement.
+//!
+//! Two factorizations share the code: `L L^T` (`cholesky`) and `L D L^T`
+//! (`ldlt`, faer's low-level `sparse::linalg::cholesky` API, no square
+//! roots).
 
 use std::time::Instant;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::ldlt::factor::{LdltError, LdltRegularization};
 use faer::linalg::cholesky::llt::factor::LltError;
 use faer::sparse::linalg::cholesky::{
-    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky,
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LdltRef, LltRef, SymbolicCholesky,
     SymbolicCholeskyRaw, SymmetricOrdering,
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
@@ -15,7 +20,25 @@ use faer::{Conj, MatMut, Par, Side};
 use crate::solver::{check_solve_inputs, check_tolerance, non_finite, not_set_up, SetupKey};
 use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
-const NAME: &str = "cholesky";
+/// Which factorization a [`Cholesky`] computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Factorization {
+    /// `A = L L^T` (name `cholesky`).
+    Llt,
+    /// `A = L D L^T` with unit `L` (name `ldlt`). Every pivot of `D` must
+    /// come out positive, else setup fails with
+    /// [`SolveError::NotPositiveDefinite`].
+    Ldlt,
+}
+
+impl Factorization {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Llt => "cholesky",
+            Self::Ldlt => "ldlt",
+        }
+    }
+}
 
 /// Most iterative-refinement steps after the triangular solves.
 const MAX_REFINEMENT_STEPS: usize = 3;
@@ -35,8 +58,12 @@ const MAX_REFINEMENT_STEPS: usize = 3;
 ///
 /// Costs: `iterations = 1 +` refinement steps; `matvecs` counts each pair of
 /// triangular solves as `2 nnz(L) / nnz(A)` and each residual as 1.
+///
+/// [`Cholesky::ldlt`] computes `L D L^T` instead (same ordering, symbolic
+/// reuse, refinement and costs; checked for positive pivots).
 #[derive(Debug)]
 pub struct Cholesky {
+    kind: Factorization,
     params: SolveParams,
     symbolic: Option<Symbolic>,
     /// The matrix the current numeric factor belongs to.
@@ -48,6 +75,7 @@ pub struct Cholesky {
 /// A symbolic analysis, the numeric factor stored in its layout, and the
 /// workspaces it needs.
 struct Symbolic {
+    kind: Factorization,
     key: SetupKey,
     inner: SymbolicCholesky<usize>,
     /// Stored entries of `L` (diagonal included, structural zeros excluded).
@@ -61,7 +89,18 @@ impl Cholesky {
     /// A Cholesky solver; only `params.tolerance` is used (as the target of
     /// iterative refinement).
     pub fn new(params: SolveParams) -> Self {
+        Self::with_factorization(params, Factorization::Llt)
+    }
+
+    /// An `L D L^T` solver, named `ldlt`.
+    pub fn ldlt(params: SolveParams) -> Self {
+        Self::with_factorization(params, Factorization::Ldlt)
+    }
+
+    /// A direct solver computing `kind`.
+    pub fn with_factorization(params: SolveParams, kind: Factorization) -> Self {
         Self {
+            kind,
             params,
             symbolic: None,
             factored: None,
@@ -81,21 +120,39 @@ impl Cholesky {
     pub fn factor_nnz(&self) -> Option<usize> {
         self.symbolic.as_ref().map(|s| s.nnz_l)
     }
+
+    /// The factorization computed.
+    pub fn factorization(&self) -> Factorization {
+        self.kind
+    }
+
+    /// Overwrites `rhs` with `A^{-1} rhs` using the current factor (no
+    /// refinement); `false` when there is no factor. Used as a coarse solve.
+    pub(crate) fn apply_inverse(&mut self, rhs: &mut [f64]) -> bool {
+        match (self.factored, self.symbolic.as_mut()) {
+            (Some(_), Some(symbolic)) if symbolic.key.n == rhs.len() => {
+                symbolic.apply_inverse(rhs);
+                true
+            }
+            _ => false,
+        }
+    }
 }
 
 impl Solver for Cholesky {
     fn name(&self) -> &str {
-        NAME
+        self.kind.name()
     }
 
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let start = Instant::now();
         self.factored = None;
-        check_tolerance(NAME, &self.params)?;
+        let name = self.kind.name();
+        check_tolerance(name, &self.params)?;
         let key = SetupKey::of(a);
         if self.symbolic.as_ref().map(|s| s.key) != Some(key) {
             self.symbolic = None; // free the old factor before allocating anew
-            self.symbolic = Some(Symbolic::analyse(a)?);
+            self.symbolic = Some(Symbolic::analyse(a, self.kind)?);
             self.symbolic_analyses += 1;
         }
         if let Some(symbolic) = self.symbolic.as_mut() {
@@ -108,9 +165,10 @@ impl Solver for Cholesky {
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
         let start = Instant::now();
-        check_solve_inputs(NAME, self.factored, a, b, x)?;
+        let name = self.kind.name();
+        check_solve_inputs(name, self.factored, a, b, x)?;
         let Some(symbolic) = self.symbolic.as_mut() else {
-            return Err(not_set_up(NAME));
+            return Err(not_set_up(name));
         };
         let n = a.n();
         let solve_cost = if a.nnz() == 0 {
@@ -149,7 +207,7 @@ impl Solver for Cholesky {
             residual = trial_residual;
         }
         if !residual.is_finite() {
-            return Err(non_finite(NAME));
+            return Err(non_finite(name));
         }
         Ok(SolveInfo {
             iterations: 1 + steps,
@@ -158,6 +216,19 @@ impl Solver for Cholesky {
             solve_s: start.elapsed().as_secs_f64(),
             matvecs,
         })
+    }
+
+    fn describe(&self) -> String {
+        match (&self.symbolic, self.factored) {
+            (Some(s), Some(_)) => format!(
+                "{}: nnz(L) {} ({:.2} x nnz of A's lower triangle), AMD ordering, {} symbolic analyses",
+                self.kind.name(),
+                s.nnz_l,
+                s.nnz_l as f64 / ((s.key.nnz + s.key.n) / 2).max(1) as f64,
+                self.symbolic_analyses
+            ),
+            _ => String::new(),
+        }
     }
 }
 
@@ -182,26 +253,34 @@ impl std::fmt::Debug for Symbolic {
 impl Symbolic {
     /// Symbolic analysis (AMD ordering, elimination tree, supernodes) of
     /// `a`'s pattern, with storage for the factor and workspaces.
-    fn analyse(a: &SymCsr) -> Result<Self, SolveError> {
+    fn analyse(a: &SymCsr, kind: Factorization) -> Result<Self, SolveError> {
+        let name = kind.name();
         let inner = factorize_symbolic_cholesky(
             pattern(a),
             Side::Lower,
             SymmetricOrdering::Amd,
             CholeskySymbolicParams::default(),
         )
-        .map_err(|e| backend(format!("symbolic analysis failed: {e:?}")))?;
-        let factor_scratch = MemBuffer::try_new(
-            inner.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()),
-        )
-        .map_err(|_| backend("cannot allocate the factorization workspace".into()))?;
+        .map_err(|e| backend(name, format!("symbolic analysis failed: {e:?}")))?;
+        let factor_req = match kind {
+            Factorization::Llt => {
+                inner.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default())
+            }
+            Factorization::Ldlt => {
+                inner.factorize_numeric_ldlt_scratch::<f64>(Par::Seq, Default::default())
+            }
+        };
+        let factor_scratch = MemBuffer::try_new(factor_req)
+            .map_err(|_| backend(name, "cannot allocate the factorization workspace".into()))?;
         let solve_scratch = MemBuffer::try_new(inner.solve_in_place_scratch::<f64>(1, Par::Seq))
-            .map_err(|_| backend("cannot allocate the solve workspace".into()))?;
+            .map_err(|_| backend(name, "cannot allocate the solve workspace".into()))?;
         let mut l_values = Vec::new();
         l_values
             .try_reserve_exact(inner.len_val())
-            .map_err(|_| backend("cannot allocate the factor".into()))?;
+            .map_err(|_| backend(name, "cannot allocate the factor".into()))?;
         l_values.resize(inner.len_val(), 0.0);
         Ok(Self {
+            kind,
             key: SetupKey::of(a),
             nnz_l: factor_nnz(&inner),
             inner,
@@ -211,41 +290,107 @@ impl Symbolic {
         })
     }
 
-    /// Numeric `L L^T` factorization of `a`, which must have the analysed
+    /// Numeric `L L^T` or `L D L^T` factorization of `a`, which must have the analysed
     /// pattern.
     fn factorize(&mut self, a: &SymCsr) -> Result<(), SolveError> {
         let matrix = SparseColMatRef::new(pattern(a), a.values());
-        self.inner
-            .factorize_numeric_llt(
-                &mut self.l_values,
-                matrix,
-                Side::Lower,
-                Default::default(),
-                Par::Seq,
-                MemStack::new(&mut self.factor_scratch),
-                Default::default(),
-            )
-            .map(|_| ())
-            .map_err(
-                |LltError::NonPositivePivot { index }| SolveError::NotPositiveDefinite {
-                    solver: NAME.to_owned(),
-                    detail: format!(
+        let not_pd = |detail: String| SolveError::NotPositiveDefinite {
+            solver: self.kind.name().to_owned(),
+            detail,
+        };
+        match self.kind {
+            Factorization::Llt => self
+                .inner
+                .factorize_numeric_llt(
+                    &mut self.l_values,
+                    matrix,
+                    Side::Lower,
+                    Default::default(),
+                    Par::Seq,
+                    MemStack::new(&mut self.factor_scratch),
+                    Default::default(),
+                )
+                .map(|_| ())
+                .map_err(|LltError::NonPositivePivot { index }| {
+                    not_pd(format!(
                         "non-positive pivot at elimination step {index} (fill-reducing order)"
-                    ),
-                },
-            )
+                    ))
+                }),
+            Factorization::Ldlt => {
+                self.inner
+                    .factorize_numeric_ldlt(
+                        &mut self.l_values,
+                        matrix,
+                        Side::Lower,
+                        LdltRegularization::default(),
+                        Par::Seq,
+                        MemStack::new(&mut self.factor_scratch),
+                        Default::default(),
+                    )
+                    .map_err(|LdltError::ZeroPivot { index }| {
+                        not_pd(format!(
+                            "zero pivot at elimination step {index} (fill-reducing order)"
+                        ))
+                    })?;
+                // faer's sparse LDL^T does not report pivot signs: check D.
+                match smallest_pivot(&self.inner, &self.l_values) {
+                    Some((index, d)) if d.is_nan() || d <= 0.0 => Err(not_pd(format!(
+                        "pivot {d:e} in D at elimination step {index} (fill-reducing order)"
+                    ))),
+                    _ => Ok(()),
+                }
+            }
+        }
     }
 
     /// Overwrites `rhs` with `A^{-1} rhs`.
     fn apply_inverse(&mut self, rhs: &mut [f64]) {
         let n = rhs.len();
-        LltRef::new(&self.inner, &self.l_values).solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(rhs, n, 1),
-            Par::Seq,
-            MemStack::new(&mut self.solve_scratch),
-        );
+        let rhs = MatMut::from_column_major_slice_mut(rhs, n, 1);
+        let stack = MemStack::new(&mut self.solve_scratch);
+        match self.kind {
+            Factorization::Llt => LltRef::new(&self.inner, &self.l_values)
+                .solve_in_place_with_conj(Conj::No, rhs, Par::Seq, stack),
+            Factorization::Ldlt => LdltRef::new(&self.inner, &self.l_values)
+                .solve_in_place_with_conj(Conj::No, rhs, Par::Seq, stack),
+        }
     }
+}
+
+/// The smallest entry of `D` in an `L D L^T` factor and its elimination step
+/// (`None` for an empty matrix). faer keeps `D` on the diagonal of `L`'s
+/// storage: first in each simplicial column, on the diagonal of each
+/// supernode's column-major block.
+fn smallest_pivot(symbolic: &SymbolicCholesky<usize>, values: &[f64]) -> Option<(usize, f64)> {
+    let mut best: Option<(usize, f64)> = None;
+    let mut consider = |k: usize, d: f64| {
+        if best.is_none_or(|(_, b)| d < b || d.is_nan()) {
+            best = Some((k, d));
+        }
+    };
+    match symbolic.raw() {
+        SymbolicCholeskyRaw::Simplicial(s) => {
+            for (k, &p) in s.col_ptr()[..s.nrows()].iter().enumerate() {
+                consider(k, values[p]);
+            }
+        }
+        SymbolicCholeskyRaw::Supernodal(s) => {
+            for (sn, ((&begin, &end), &below)) in s
+                .supernode_begin()
+                .iter()
+                .zip(s.supernode_end())
+                .zip(s.nnz_per_super())
+                .enumerate()
+            {
+                let (width, base) = (end - begin, s.col_ptr_for_val()[sn]);
+                let rows = width + below;
+                for k in 0..width {
+                    consider(begin + k, values[base + k * rows + k]);
+                }
+            }
+        }
+    }
+    best
 }
 
 /// Stored entries of `L`: the simplicial length, or for supernodes their
@@ -267,9 +412,9 @@ fn factor_nnz(symbolic: &SymbolicCholesky<usize>) -> usize {
     }
 }
 
-fn backend(detail: String) -> SolveError {
+fn backend(name: &str, detail: String) -> SolveError {
     SolveError::Backend {
-        solver: NAME.to_owned(),
+        solver: name.to_owned(),
         detail,
     }
 }

@@ -217,6 +217,13 @@ impl SymCsr {
         &self.values
     }
 
+    /// Position of each row's diagonal entry in [`Self::col_idx`] /
+    /// [`Self::values`]: entries before it in the row are the strictly lower
+    /// triangle, entries after it the strictly upper triangle.
+    pub fn diag_positions(&self) -> &[usize] {
+        &self.diag_pos
+    }
+
     /// The diagonal entries `a_ii` (all `> 0`).
     pub fn diag(&self) -> Vec<f64> {
         self.diag_pos.iter().map(|&p| self.values[p]).collect()
@@ -297,6 +304,14 @@ impl SymCsr {
             largest = nan_max(largest, ri.abs() / self.values[p]);
         }
         largest
+    }
+
+    /// Writes `r = b - A x` (lengths must be `n`).
+    pub(crate) fn residual_plain(&self, b: &[f64], x: &[f64], r: &mut [f64]) {
+        self.matvec(x, r);
+        for (ri, &bi) in r.iter_mut().zip(b) {
+            *ri = bi - *ri;
+        }
     }
 
     /// A cheap 64-bit fingerprint of the sparsity pattern (`n`, `row_ptr`,

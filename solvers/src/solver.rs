@@ -154,6 +154,14 @@ pub trait Solver: Send {
     /// [`SolveError::NoConvergence`] after `max_iterations`. The returned
     /// `info.setup_s` is the last setup's seconds.
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError>;
+
+    /// A one-line, human-readable summary of what the last successful
+    /// [`Solver::setup`] built: the factor size for direct solvers and
+    /// incomplete factorizations, the levels and operator complexity for
+    /// multigrid. Empty when there is nothing to report (or before setup).
+    fn describe(&self) -> String {
+        String::new()
+    }
 }
 
 /// What a solver remembers about the matrix it was last set up for.

@@ -7,72 +7,9 @@ use hfguide_solvers::{
     SOLVER_NAMES,
 };
 
-/// Tiny deterministic generator (64-bit LCG, upper bits).
-struct Lcg(u64);
+mod common;
 
-impl Lcg {
-    fn next_f64(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-/// A planner-like system on a grid of the given shape: edge weights in
-/// `[0.5, 1.5)`, a leak of `[0, 0.05)` on about half the cells, and a few
-/// cells tied to the goal (potential -1) or an obstacle (potential +1) with
-/// an extra diagonal weight `w` and right-hand side `-w` / `+w`.
-fn grid_system(shape: &[usize], seed: u64) -> (SymCsr, Vec<f64>) {
-    let mut rng = Lcg(seed);
-    let n: usize = shape.iter().product();
-    let strides: Vec<usize> = (0..shape.len())
-        .map(|d| shape[..d].iter().product())
-        .collect();
-    let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
-    let mut diag = vec![0.0; n];
-    for i in 0..n {
-        for (d, &stride) in strides.iter().enumerate() {
-            if (i / stride) % shape[d] + 1 < shape[d] {
-                let j = i + stride;
-                let w = 0.5 + rng.next_f64();
-                rows[i].push((j, -w));
-                rows[j].push((i, -w));
-                diag[i] += w;
-                diag[j] += w;
-            }
-        }
-    }
-    let mut b = vec![0.0; n];
-    for (i, d) in diag.iter_mut().enumerate() {
-        if rng.next_f64() < 0.5 {
-            *d += 0.05 * rng.next_f64();
-        }
-        let kind = rng.next_f64();
-        if i == 0 || kind < 0.01 {
-            let w = 1.0 + rng.next_f64();
-            *d += w;
-            b[i] -= w;
-        } else if kind > 0.99 {
-            let w = 1.0 + rng.next_f64();
-            *d += w;
-            b[i] += w;
-        }
-    }
-    let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
-    for (i, row) in rows.iter_mut().enumerate() {
-        row.push((i, diag[i]));
-        row.sort_by_key(|&(j, _)| j);
-        for &(j, v) in row.iter() {
-            col_idx.push(j);
-            values.push(v);
-        }
-        row_ptr.push(col_idx.len());
-    }
-    let a = SymCsr::try_new(n, row_ptr, col_idx, values).expect("grid system is valid");
-    (a, b)
-}
+use common::{grid_system, Lcg};
 
 fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
     let (a2, b2) = grid_system(&[20, 20], 1);

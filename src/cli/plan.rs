@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use crate::output::{write_atomically, PlanRecord};
-use crate::planner::{Outcome, Plan, Planner};
+use crate::planner::{Plan, Planner};
 use crate::render::{render_plan, PlanPicture};
 use crate::roadmap::path_length;
 use crate::scene::Scene;
@@ -46,21 +46,15 @@ pub fn run(args: PlanArgs) -> Result<(), CliError> {
     bar.set_message(format!("planning {}", scene.name));
     let outcome = planner.plan(&mut |msg: &str| bar.set_message(msg.to_string()));
     bar.finish_and_clear();
-    let plan = match outcome.map_err(CliError::failed)? {
-        Outcome::Solved(plan) => plan,
-        Outcome::Unreachable(why) => {
-            return Err(CliError::failed(format!(
-                "{}: unreachable: {why}",
-                scene.name
-            )))
-        }
-        Outcome::BudgetExhausted(why) => {
-            return Err(CliError::failed(format!(
-                "{}: budget exhausted: {why}",
-                scene.name
-            )))
-        }
-    };
+    let plan = outcome
+        .map_err(CliError::failed)?
+        .into_plan()
+        .map_err(|why| CliError::failed(format!("{}: {why}", scene.name)))?;
+    // Workspace kinds: the path is re-checked at a finer physical resolution before
+    // anything is written (issue 4).
+    scene
+        .recheck_path(&plan.route.path)
+        .map_err(|why| CliError::failed(format!("{}: {why}", scene.name)))?;
     prepare_out_dir(&out)?;
     write_outputs(&scene, &planner, &plan, &out, args.timings)?;
     if !args.quiet {
@@ -127,7 +121,23 @@ pub fn draw(
         path: &plan.route.path,
         arrows: &[],
     };
-    render_plan(&picture, png).map_err(|e| CliError::input(e.to_string()))
+    let Some(ws) = scene.workspace() else {
+        return render_plan(&picture, png).map_err(|e| CliError::input(e.to_string()));
+    };
+    // Workspace kinds: the HF slice above two views of the workspace with the body at
+    // several configurations along the path.
+    let slice = crate::render::plan_image(&picture).map_err(|e| CliError::input(e.to_string()))?;
+    let configs = crate::render_workspace::along(&plan.route.path, 5);
+    let views = crate::render_workspace::render_workspace(ws, &configs);
+    let img = crate::render_workspace::compose(&slice, &views);
+    let mut bytes = Vec::new();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| CliError::failed(format!("cannot encode {}: {e}", png.display())))?;
+    write_atomically(png, &bytes)
+        .map_err(|e| CliError::input(format!("cannot write {}: {e}", png.display())))
 }
 
 fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path::Path) {
@@ -151,6 +161,19 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         println!(
             "  {name}: {} unknowns, {} nnz, {} {} iterations, residual {:.1e}, eq. 4-6 residual {:.1e}, {:.1} matvecs",
             f.unknowns, f.nnz, plan.solver, f.info.iterations, f.info.residual, f.equation_residual, f.info.matvecs
+        );
+    }
+    if let Some(ws) = scene.workspace() {
+        let (rate, free) = crate::workspace::checks_per_second(ws, scene.dimension, 20_000);
+        println!(
+            "  workspace: {} configuration checks while planning ({:.0}/s over the sampling and \
+             roadmap stages); {rate:.0} checks/s single-threaded on random configurations \
+             ({:.0}% free); motion resolution {:.2e} m, path re-checked at {:.2e} m",
+            ws.checks(),
+            ws.checks() as f64 / (s.seconds.sampling + s.seconds.roadmap).max(1e-9),
+            100.0 * free,
+            ws.resolution(),
+            ws.resolution() / 4.0
         );
     }
     let t = &s.seconds;
