@@ -93,6 +93,13 @@ pub struct PlanRecord {
     pub channel: Vec<u32>,
     /// Path from start to goal exactly.
     pub path: Vec<Vec<f64>>,
+    /// Workspace kinds (`rigid`, `robot`): the path in scene units — x, y, z (m), roll,
+    /// pitch, yaw (degrees), or joint angles (degrees) — all axes, fixed ones included.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path_physical: Option<Vec<Vec<f64>>>,
+    /// Names of the `path_physical` columns, with units.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physical_axes: Option<Vec<String>>,
     /// Counters.
     pub stats: StatsRecord,
 }
@@ -136,10 +143,14 @@ impl PlanRecord {
             dimension: scene.dimension,
             max_level: tree.max_level(),
             start: scene.start.clone(),
-            goal: scene.goal.clone(),
+            goal: plan.goal.clone(),
             cells,
             channel: plan.channel.clone(),
             path: plan.route.path.clone(),
+            path_physical: scene
+                .workspace()
+                .map(|ws| plan.route.path.iter().map(|q| ws.physical(q)).collect()),
+            physical_axes: scene.workspace().map(|ws| ws.physical_axes()),
             stats: StatsRecord {
                 samples: plan.stats.samples,
                 cells: plan.stats.cells,

@@ -689,6 +689,12 @@ fn draw(picture: &PlanPicture) -> Result<RgbImage, RenderError> {
     Ok(img)
 }
 
+/// The three-panel picture as an image, for callers that add panels of their own (the
+/// workspace views of [`crate::render_workspace`]).
+pub fn plan_image(picture: &PlanPicture) -> Result<RgbImage, RenderError> {
+    draw(picture)
+}
+
 /// Render the three-panel picture to `path` as PNG (write to a temp file in the same dir then rename, so nothing half-written remains on error).
 ///
 /// The figure is 1664 x 624 pixels: three 512 x 512 panels with titles, a

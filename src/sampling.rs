@@ -18,6 +18,9 @@ use crate::tree::MAX_DIM;
 pub struct Sequence {
     dimension: usize,
     max_level: u8,
+    /// Sampling resolution R >= M: the sequence runs on the 2^R grid so that the finest
+    /// cells (level M) can still draw many samples; cells stop at M.
+    resolution: u8,
     /// `digit_to_child[a]` = the child offset (bit i for axis i) that digit `a` selects.
     digit_to_child: Vec<u32>,
     /// Inverse permutation of `digit_to_child`.
@@ -91,9 +94,11 @@ impl Sequence {
         for (a, &w) in digit_to_child.iter().enumerate() {
             child_to_digit[w as usize] = a as u32;
         }
+        let extra = 12u32.div_ceil(dimension.max(1) as u32) as u8;
         Sequence {
             dimension,
             max_level,
+            resolution: (max_level + extra).min(30),
             digit_to_child,
             child_to_digit,
             jitter,
@@ -112,12 +117,15 @@ impl Sequence {
 
     /// How many samples of a cell's subsequence exist at all (`None`: more than `u64`).
     pub fn capacity(&self, level: u8) -> Option<u64> {
-        let bits = self.dimension as u32 * (self.max_level - level) as u32;
+        let bits = self.dimension as u32 * (self.resolution - level) as u32;
         1u64.checked_shl(bits).filter(|_| bits < 64)
     }
 
     /// The `j`-th sample of the subsequence of the cell at `level` with integer `coords`
-    /// (level units): its finest-cell coordinates `q` and its point `x` in the unit cube.
+    /// (level units): its finest-cell coordinates `q` (level M) and its point `x` in the
+    /// unit cube.
+    /// The digits of `j` choose the children level by level as in the global sequence;
+    /// with jitter the choice is scrambled by the seed (see the comment in the body).
     /// Returns `false` when the cell's subsequence has fewer than `j + 1` samples.
     pub fn sample_in_cell(
         &self,
@@ -133,20 +141,35 @@ impl Sequence {
             }
         }
         let d = self.dimension;
-        let below = (self.max_level - level) as u32;
+        let below = (self.resolution - level) as u32;
         for i in 0..d {
             q[i] = coords[i] << below;
         }
         let mask = (1u64 << d) - 1;
+        // With jitter, the child chosen at each absolute level L >= 2 is scrambled: XOR-ed
+        // with a seeded hash of the cell it lies in (its prefix), a bijection of the 2^d
+        // children (Owen-style scrambling). The sequence's stratification is kept — the
+        // first 2^(d m) samples still visit every m-cell once, and a cell's subsequence is
+        // still the global one restricted to it — but where a sample's index has no more
+        // digits, it lands anywhere in its sub-cell instead of always in the corner that
+        // zero digits pick (which would hide thin obstacles from the first samples).
         for l in 0..below {
             let shift = d as u32 * l;
             let digit = if shift < 64 { (j >> shift) & mask } else { 0 };
-            let w = self.digit_to_child[digit as usize];
+            let mut w = self.digit_to_child[digit as usize];
+            let absolute = level as u32 + 1 + l;
+            if let (Some(seed), true) = (self.jitter, absolute >= 2) {
+                let mut key = splitmix64(seed ^ 0x5C2A_3B1E ^ absolute as u64);
+                for &qi in q.iter().take(d) {
+                    key = splitmix64(key ^ (qi >> (below - l)) as u64);
+                }
+                w ^= (key & mask) as u32;
+            }
             for (i, qi) in q.iter_mut().enumerate().take(d) {
                 *qi |= ((w >> i) & 1) << (below - 1 - l);
             }
         }
-        let scale = 1.0 / (1u64 << self.max_level) as f64;
+        let scale = 1.0 / (1u64 << self.resolution) as f64;
         let mut h = match self.jitter {
             Some(seed) => splitmix64(seed ^ 0x5EED),
             None => 0,
@@ -161,6 +184,10 @@ impl Sequence {
                 None => 0.5,
             };
             x[i] = (q[i] as f64 + r) * scale;
+        }
+        let down = self.resolution - self.max_level;
+        for qi in q.iter_mut().take(d) {
+            *qi >>= down;
         }
         true
     }

@@ -14,7 +14,7 @@ use crate::planner::PlannerConfig;
 use crate::tree::MAX_DIM;
 
 /// Scene kinds this version understands.
-pub const KINDS: &[&str] = &["cspace"];
+pub const KINDS: &[&str] = &["cspace", "rigid", "robot"];
 
 /// A scene loaded and validated.
 #[derive(Clone, Debug)]
@@ -40,6 +40,10 @@ pub struct Scene {
 pub enum Space {
     /// `kind = "cspace"`: obstacles as boxes in the unit cube.
     CSpace(BoxObstacles),
+    /// `kind = "rigid"`: a part in SE(3) among obstacles ([`crate::rigid`]).
+    Rigid(Box<crate::rigid::RigidSpace>),
+    /// `kind = "robot"`: a serial robot's joint space ([`crate::robot::space`]).
+    Robot(Box<crate::robot::space::RobotSpace>),
 }
 
 impl Scene {
@@ -47,13 +51,46 @@ impl Scene {
     pub fn checker(&self) -> &dyn ValidityChecker {
         match &self.space {
             Space::CSpace(boxes) => boxes,
+            Space::Rigid(s) => s.as_ref(),
+            Space::Robot(s) => s.as_ref(),
         }
+    }
+
+    /// The 3-d workspace of the `rigid` and `robot` kinds (physical units, geometry).
+    pub fn workspace(&self) -> Option<&dyn crate::workspace::Workspace> {
+        match &self.space {
+            Space::CSpace(_) => None,
+            Space::Rigid(s) => Some(s.as_ref()),
+            Space::Robot(s) => Some(s.as_ref()),
+        }
+    }
+
+    /// Re-checks a unit-cube path at a physical resolution four times finer than the
+    /// planner's (workspace kinds; `cspace` paths are checked exactly by the planner).
+    /// Returns the first segment that fails.
+    pub fn recheck_path(&self, path: &[Vec<f64>]) -> Result<(), String> {
+        let Some(ws) = self.workspace() else {
+            return Ok(());
+        };
+        let eps = ws.resolution() / 4.0;
+        for (k, w) in path.windows(2).enumerate() {
+            if !ws.motion_free_within(&w[0], &w[1], eps) {
+                return Err(format!(
+                    "path segment {k} ({:?} to {:?}) collides when re-checked at {eps:.2e} m",
+                    ws.physical(&w[0]),
+                    ws.physical(&w[1])
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The scene kind as written in the file.
     pub fn kind(&self) -> &'static str {
         match self.space {
             Space::CSpace(_) => "cspace",
+            Space::Rigid(_) => "rigid",
+            Space::Robot(_) => "robot",
         }
     }
 }
@@ -188,6 +225,8 @@ impl Scene {
                 let file: CSpaceFile = toml::from_str(text).map_err(toml_err)?;
                 Scene::from_cspace(file, path)
             }
+            "rigid" => crate::rigid::parse(text, path),
+            "robot" => crate::robot::space::parse(text, path),
             other => Err(invalid(
                 "kind",
                 format!(

@@ -257,6 +257,13 @@ fn scenes() -> Vec<PathBuf> {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        // The box-obstacle checks here read C-space boxes from the TOML: only `cspace`
+        // scenes have them (the workspace kinds are tested in tests/workspace_scenes.rs).
+        .filter(|p| {
+            let text = std::fs::read_to_string(p).unwrap();
+            let table: toml::Table = text.parse().unwrap();
+            table.get("kind").and_then(|k| k.as_str()) == Some("cspace")
+        })
         .collect();
     v.sort();
     v

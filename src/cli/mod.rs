@@ -11,7 +11,9 @@ use crate::scene::Scene;
 
 mod bench;
 mod export;
+mod guide;
 mod plan;
+mod replan;
 
 /// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
 #[derive(Parser, Debug)]
@@ -27,10 +29,14 @@ pub struct Cli {
 pub enum Command {
     /// Plan a scene: 2^d-tree, HF1, channel, path, HF2; writes plan.json and plan.png.
     Plan(plan::PlanArgs),
+    /// Haptic guidance at one C-space point: total force, each level, what is active.
+    Guide(guide::GuideArgs),
     /// Benchmark solvers on the HF1/HF2 systems of scenes; writes bench.json and an OMPL bench.log.
     Bench(bench::BenchArgs),
     /// Write the HF1/HF2 systems of a scene in Matrix Market (A, b, x).
     Export(export::ExportArgs),
+    /// Plan once, then replan for each goal of a file, reusing what does not depend on it.
+    Replan(replan::ReplanArgs),
 }
 
 /// A failure with its exit code.
@@ -64,8 +70,10 @@ impl CliError {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Plan(args) => plan::run(args),
+        Command::Guide(args) => guide::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Export(args) => export::run(args),
+        Command::Replan(args) => replan::run(args),
     }
 }
 

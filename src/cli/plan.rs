@@ -105,6 +105,7 @@ pub fn draw(
     let checker = planner.checker();
     let locate = |x: &[f64]| tree.locate(x);
     let is_obstacle = |x: &[f64]| !checker.is_free(x);
+    let arrows = super::guide::plan_arrows(scene, planner, plan);
     let picture = PlanPicture {
         title: &scene.name,
         dimension: scene.dimension,
@@ -119,7 +120,7 @@ pub fn draw(
         is_obstacle: &is_obstacle,
         samples: &plan.route.vertices[2..],
         path: &plan.route.path,
-        arrows: &[],
+        arrows: &arrows,
     };
     let Some(ws) = scene.workspace() else {
         return render_plan(&picture, png).map_err(|e| CliError::input(e.to_string()));

@@ -1,0 +1,300 @@
+//! `hfguide guide SCENE [--plan plan.json] [--device omni|desktop|premium] --at x,y,... [--json]`:
+//! the haptic guidance (paper section 4) at one C-space point — the total, each level's
+//! contribution, and which guidance is active.
+
+use std::path::PathBuf;
+
+use crate::guidance::{
+    BoxPenetration, Device, FieldBuf, FieldView, Forces, Guide, Mapping, DEVICE_NAMES, NONE,
+};
+use crate::output::PlanRecord;
+use crate::planner::{Outcome, Planner};
+use crate::scene::{Scene, Space};
+
+use super::{load_scene, spinner, CliError, PlannerOverrides};
+
+/// Arguments of `hfguide guide`.
+#[derive(clap::Args, Debug)]
+pub struct GuideArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Use this plan.json (of the same scene) instead of planning.
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Device preset (omni, desktop, premium).
+    #[arg(long, default_value = "omni")]
+    pub device: String,
+    /// The C-space point, comma-separated unit-cube coordinates (e.g. 0.9,0.15).
+    #[arg(long, allow_hyphen_values = true)]
+    pub at: String,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub overrides: PlannerOverrides,
+}
+
+/// Parses `--at`: exactly `d` finite numbers in [0, 1].
+pub fn parse_point(text: &str, d: usize) -> Result<Vec<f64>, CliError> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != d {
+        return Err(CliError::input(format!(
+            "--at {text:?} has {} coordinates but the scene has dimension {d}",
+            parts.len()
+        )));
+    }
+    let mut x = Vec::with_capacity(d);
+    for (k, p) in parts.iter().enumerate() {
+        let v: f64 = p.parse().map_err(|_| {
+            CliError::input(format!(
+                "--at {text:?}: coordinate {k} = {p:?} is not a number"
+            ))
+        })?;
+        if !v.is_finite() {
+            return Err(CliError::input(format!(
+                "--at {text:?}: coordinate {k} = {p:?} is not finite"
+            )));
+        }
+        if !(0.0..=1.0).contains(&v) {
+            return Err(CliError::input(format!(
+                "--at {text:?}: coordinate {k} = {v} lies outside the unit cube [0, 1]"
+            )));
+        }
+        x.push(v);
+    }
+    Ok(x)
+}
+
+/// Runs `hfguide guide`.
+pub fn run(args: GuideArgs) -> Result<(), CliError> {
+    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
+    let device = Device::by_name(&args.device).ok_or_else(|| {
+        CliError::input(format!(
+            "--device {:?} is not a known device (known: {})",
+            args.device,
+            DEVICE_NAMES.join(", ")
+        ))
+    })?;
+    let x = parse_point(&args.at, scene.dimension)?;
+    let field = match &args.plan {
+        Some(path) => load_plan(&scene, path)?,
+        None => plan_field(&scene, config, args.json)?,
+    };
+    let view = field
+        .view()
+        .map_err(|e| CliError::failed(format!("field: {e}")))?;
+    let mapping = Mapping::point(&device, scene.dimension);
+    let guide = Guide::new(device, mapping);
+    let contacts = penetration(&scene);
+    let contacts = contacts
+        .as_ref()
+        .map(|c| c as &dyn crate::guidance::PenetrationModel);
+    let forces = guide.probe(&view, &x, contacts);
+    if args.json {
+        println!("{}", json(&scene, &guide, &view, &x, &forces));
+    } else {
+        print_text(&scene, &guide, &view, &x, &forces);
+    }
+    Ok(())
+}
+
+/// The reaction model of a point scene's obstacles (the cube's outside is a wall). Other
+/// scene kinds get no reaction force here until their contact model implements
+/// [`crate::guidance::PenetrationModel`].
+pub fn penetration(scene: &Scene) -> Option<BoxPenetration> {
+    match &scene.space {
+        Space::CSpace(boxes) => Some(BoxPenetration::new(scene.dimension, boxes.boxes(), true)),
+        #[allow(unreachable_patterns)]
+        _ => None,
+    }
+}
+
+/// Reads a plan.json and checks that it belongs to `scene`.
+fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError> {
+    let shown = path.display();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::input(format!("--plan {shown}: cannot read: {e}")))?;
+    let record: PlanRecord = serde_json::from_str(&text)
+        .map_err(|e| CliError::input(format!("--plan {shown}: not a plan.json: {e}")))?;
+    if record.scene != scene.name || record.dimension != scene.dimension {
+        return Err(CliError::input(format!(
+            "--plan {shown} is a plan of scene {:?} (dimension {}), not of {:?} (dimension {}) \
+             from {}",
+            record.scene,
+            record.dimension,
+            scene.name,
+            scene.dimension,
+            scene.source.display()
+        )));
+    }
+    FieldBuf::from_record(&record)
+        .map_err(|e| CliError::input(format!("--plan {shown}: unusable field: {e}")))
+}
+
+/// Plans the scene and builds its field.
+fn plan_field(
+    scene: &Scene,
+    config: crate::planner::PlannerConfig,
+    quiet: bool,
+) -> Result<FieldBuf, CliError> {
+    let mut planner = Planner::new(scene, config);
+    let bar = spinner(quiet);
+    bar.set_message(format!("planning {}", scene.name));
+    let outcome = planner.plan(&mut |msg: &str| bar.set_message(msg.to_string()));
+    bar.finish_and_clear();
+    let plan = match outcome.map_err(CliError::failed)? {
+        Outcome::Solved(plan) => plan,
+        Outcome::Unreachable(why) => {
+            return Err(CliError::failed(format!(
+                "{}: unreachable: {why}",
+                scene.name
+            )))
+        }
+        Outcome::InvalidGoal(why) => return Err(CliError::input(format!("{}: {why}", scene.name))),
+        Outcome::BudgetExhausted(why) => {
+            return Err(CliError::failed(format!(
+                "{}: budget exhausted: {why}",
+                scene.name
+            )))
+        }
+    };
+    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan)
+        .map_err(|e| CliError::failed(format!("{}: field: {e}", scene.name)))
+}
+
+fn vector(v: &[f64]) -> serde_json::Value {
+    serde_json::Value::Array(v.iter().map(|&x| serde_json::json!(x)).collect())
+}
+
+fn id(c: u32) -> serde_json::Value {
+    if c == NONE {
+        serde_json::Value::Null
+    } else {
+        serde_json::json!(c)
+    }
+}
+
+fn json(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &Forces) -> String {
+    let d = scene.dimension;
+    let cell = f.cell as usize;
+    let unrendered: Vec<usize> = guide.mapping.unrendered().collect();
+    let value = serde_json::json!({
+        "scene": scene.name,
+        "at": vector(x),
+        "force": vector(&f.rendered[..d]),
+        "active": f.active_names().collect::<Vec<_>>(),
+        "cell": f.cell,
+        "cell_level": view.level(cell),
+        "in_channel": view.flags(cell) & crate::guidance::field::CHANNEL != 0,
+        "target": id(f.target),
+        "segment": id(f.segment),
+        "levels": {
+            "cspace": vector(&f.cspace[..d]),
+            "channel": vector(&f.channel[..d]),
+            "path": vector(&f.path[..d]),
+            "reaction": vector(&f.reaction[..d]),
+        },
+        "sum": vector(&f.sum[..d]),
+        "wrench": vector(&f.wrench),
+        "device": guide.device.name,
+        "max_force": guide.limits.max_force,
+        "translation_only": guide.mapping.translation_only(),
+        "unrendered_axes": unrendered,
+    });
+    value.to_string()
+}
+
+fn fmt(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:+.4}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &Forces) {
+    let d = scene.dimension;
+    let cell = f.cell as usize;
+    let dev = &guide.device;
+    println!(
+        "{} at {} on {} (max {} N{})",
+        scene.name,
+        fmt(x),
+        dev.model,
+        dev.max_force,
+        if dev.has_torque() {
+            format!(", {} N·m", dev.max_torque)
+        } else {
+            ", 3-DOF force: translation only".to_string()
+        }
+    );
+    let unrendered: Vec<String> = guide.mapping.unrendered().map(|k| k.to_string()).collect();
+    if !unrendered.is_empty() {
+        println!(
+            "  axes {} are not rendered by this device",
+            unrendered.join(", ")
+        );
+    }
+    let in_channel = view.flags(cell) & crate::guidance::field::CHANNEL != 0;
+    println!(
+        "  cell {cell} (level {}{})",
+        view.level(cell),
+        if in_channel { ", in the channel" } else { "" }
+    );
+    let active: Vec<&str> = f.active_names().collect();
+    println!(
+        "  active: {}",
+        if active.is_empty() {
+            "none".to_string()
+        } else {
+            active.join(", ")
+        }
+    );
+    let target = if f.target == NONE {
+        "no B_next (final cell)".to_string()
+    } else {
+        format!("towards the centre of cell {}", f.target)
+    };
+    if in_channel {
+        println!(
+            "  channel guidance (HF1), {target}: {} N",
+            fmt(&f.channel[..d])
+        );
+    } else {
+        println!(
+            "  C-space guidance (HF2), {target}: {} N",
+            fmt(&f.cspace[..d])
+        );
+    }
+    let segment = if f.segment == NONE {
+        "not near the path".to_string()
+    } else {
+        format!("segment {}", f.segment)
+    };
+    println!("  path guidance, {segment}: {} N", fmt(&f.path[..d]));
+    println!("  reaction: {} N", fmt(&f.reaction[..d]));
+    let total: f64 = f.wrench[..3].iter().map(|x| x * x).sum::<f64>().sqrt();
+    println!(
+        "  total: {} N (|F| = {total:.4} N; device maximum {} N)",
+        fmt(&f.rendered[..d]),
+        guide.limits.max_force
+    );
+}
+
+/// Guidance arrows for the plan picture of a 2-d point scene (24 × 24 grid, Omni tuning;
+/// the direction is what matters): empty for other scenes or if the field cannot be built.
+pub fn plan_arrows(
+    scene: &Scene,
+    planner: &Planner,
+    plan: &crate::planner::Plan,
+) -> Vec<([f64; 2], [f64; 2])> {
+    if scene.dimension != 2 || scene.kind() != "cspace" {
+        return Vec::new();
+    }
+    let Ok(field) = FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), plan) else {
+        return Vec::new();
+    };
+    let Ok(view) = field.view() else {
+        return Vec::new();
+    };
+    let device = Device::omni();
+    let guide = Guide::new(device.clone(), Mapping::point(&device, 2));
+    guide.arrows_2d(&view, 24)
+}

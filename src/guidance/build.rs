@@ -1,0 +1,592 @@
+//! Building field blocks: from `plan.json` ([`PlanRecord`]), from an in-process plan, or
+//! synthetically (tests and benches). Neighbours are recomputed from the cells' corners
+//! exactly as `graph.rs` finds them (face neighbours across levels).
+
+use rayon::prelude::*;
+
+use super::field::{
+    finest_of_point, search_sorted, section, FieldError, FieldHeader, FieldView, Section, CHANNEL,
+    FIELD_LEVEL_LIMIT, FIELD_MAGIC, FIELD_VERSION, GOAL, HEADER_BYTES, LOOKUP_BITS, NONE, OPAQUE,
+    SECTION_COUNT, START,
+};
+use crate::output::PlanRecord;
+use crate::planner::Plan;
+use crate::tree::{Tree, MAX_DIM};
+
+/// The parts of a field, owned, before they are laid out as a block.
+#[derive(Clone, Debug, Default)]
+pub struct FieldParts {
+    /// C-space dimension d.
+    pub dimension: usize,
+    /// Maximum level M.
+    pub max_level: u8,
+    /// Min corners in finest-cell units, `d` per cell, cells in Morton order.
+    pub corners: Vec<u32>,
+    /// Level per cell.
+    pub levels: Vec<u8>,
+    /// Transparency per cell (only `<= -1` matters: opaque).
+    pub transparency: Vec<f64>,
+    /// HF1 per cell.
+    pub hf1: Vec<f64>,
+    /// HF2 per cell.
+    pub hf2: Vec<f64>,
+    /// Channel cell ids.
+    pub channel: Vec<u32>,
+    /// Path vertices, flat.
+    pub path: Vec<f64>,
+    /// Start configuration.
+    pub start: Vec<f64>,
+    /// Goal configuration.
+    pub goal: Vec<f64>,
+}
+
+/// An owned field block, 8-byte aligned. [`FieldBuf::view`] reads it in place, exactly as
+/// a shared-memory subscriber reads the published bytes.
+#[derive(Clone)]
+pub struct FieldBuf {
+    words: Vec<u64>,
+    bytes: usize,
+}
+
+impl std::fmt::Debug for FieldBuf {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FieldBuf")
+            .field("bytes", &self.bytes)
+            .finish()
+    }
+}
+
+fn content(cell: usize, message: impl Into<String>) -> FieldError {
+    FieldError::Content {
+        cell,
+        message: message.into(),
+    }
+}
+
+/// Lowest strictly lower neighbour (ties to the lowest id, as `harmonic::lowest_neighbour`).
+fn lowest(h: &[f64], nb: &[u32], i: usize) -> u32 {
+    let mut best = NONE;
+    let mut bv = f64::INFINITY;
+    for &j in nb {
+        let v = h[j as usize];
+        if v < bv || (v == bv && j < best) {
+            best = j;
+            bv = v;
+        }
+    }
+    if best != NONE && bv < h[i] {
+        best
+    } else {
+        NONE
+    }
+}
+
+impl FieldBuf {
+    /// The block's bytes (what shared memory publishes).
+    pub fn as_bytes(&self) -> &[u8] {
+        // SAFETY: `words` owns at least `bytes` initialised bytes (u64 → u8 is always
+        // valid), and the slice borrows `self`.
+        unsafe { std::slice::from_raw_parts(self.words.as_ptr() as *const u8, self.bytes) }
+    }
+
+    fn as_bytes_mut(&mut self) -> &mut [u8] {
+        // SAFETY: as in `as_bytes`, with a unique borrow of `self`.
+        unsafe { std::slice::from_raw_parts_mut(self.words.as_mut_ptr() as *mut u8, self.bytes) }
+    }
+
+    /// Copies a block (e.g. received from shared memory) into an aligned buffer and checks
+    /// its header and contents.
+    pub fn from_bytes(bytes: &[u8]) -> Result<FieldBuf, FieldError> {
+        let mut buf = FieldBuf {
+            words: vec![0u64; bytes.len().div_ceil(8)],
+            bytes: bytes.len(),
+        };
+        buf.as_bytes_mut().copy_from_slice(bytes);
+        buf.view()?.validate()?;
+        Ok(buf)
+    }
+
+    /// The view over this block.
+    pub fn view(&self) -> Result<FieldView<'_>, FieldError> {
+        FieldView::from_bytes(self.as_bytes())
+    }
+
+    /// Lays out `parts` as a block: computes face neighbours, flags and the lowest
+    /// neighbours of HF1 and HF2, then validates the result.
+    pub fn from_parts(parts: &FieldParts) -> Result<FieldBuf, FieldError> {
+        let d = parts.dimension;
+        let m = parts.max_level as u32;
+        if !(1..=MAX_DIM).contains(&d) {
+            return Err(FieldError::Header(format!(
+                "dimension {d} outside 1..={MAX_DIM}"
+            )));
+        }
+        if m > FIELD_LEVEL_LIMIT {
+            return Err(FieldError::Header(format!(
+                "max_level {m} above {FIELD_LEVEL_LIMIT}"
+            )));
+        }
+        let n = parts.levels.len();
+        if n == 0 || n > (u32::MAX - 1) as usize {
+            return Err(FieldError::Header(format!("{n} cells")));
+        }
+        for (name, len, want) in [
+            ("corners", parts.corners.len(), n * d),
+            ("transparency", parts.transparency.len(), n),
+            ("hf1", parts.hf1.len(), n),
+            ("hf2", parts.hf2.len(), n),
+            ("start", parts.start.len(), d),
+            ("goal", parts.goal.len(), d),
+        ] {
+            if len != want {
+                return Err(content(
+                    0,
+                    format!("{name} has {len} values, expected {want}"),
+                ));
+            }
+        }
+        if parts.path.len() % d != 0 {
+            return Err(content(0, "path length is not a multiple of the dimension"));
+        }
+        if let Some(i) = (0..n).find(|&i| parts.levels[i] as u32 > m) {
+            return Err(content(
+                i,
+                format!("level {} above max_level {m}", parts.levels[i]),
+            ));
+        }
+        // Morton order is what point location relies on; check it before searching.
+        if parts.corners[..d].iter().any(|&c| c != 0) {
+            return Err(content(0, "the first cell does not start at the origin"));
+        }
+        if let Some(i) = (1..n).find(|&i| {
+            let (a, b) = (
+                &parts.corners[(i - 1) * d..i * d],
+                &parts.corners[i * d..(i + 1) * d],
+            );
+            a == b || !super::field::morton_le(a, b)
+        }) {
+            return Err(content(
+                i,
+                "cells are not in strictly increasing Morton (depth-first) order",
+            ));
+        }
+        let corners = &parts.corners;
+        let levels = &parts.levels;
+        // Face neighbours, each pair found once from the smaller (or, at equal size, the
+        // lower) cell, as graph.rs does.
+        let found: Vec<Vec<u32>> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let level = levels[i] as u32;
+                let span = 1u64 << (m - level);
+                let base = &corners[i * d..(i + 1) * d];
+                let mut out = Vec::new();
+                for axis in 0..d {
+                    for upward in [true, false] {
+                        let mut q = [0u32; MAX_DIM];
+                        q[..d].copy_from_slice(base);
+                        if upward {
+                            let beyond = base[axis] as u64 + span;
+                            if beyond >= 1u64 << m {
+                                continue;
+                            }
+                            q[axis] = beyond as u32;
+                        } else {
+                            if base[axis] == 0 {
+                                continue;
+                            }
+                            q[axis] = base[axis] - 1;
+                        }
+                        let j = search_sorted(corners, d, &q[..d]) as usize;
+                        let other = levels[j] as u32;
+                        if other < level || (other == level && upward) {
+                            out.push(j as u32);
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        let mut degree = vec![0u32; n];
+        for (i, list) in found.iter().enumerate() {
+            degree[i] += list.len() as u32;
+            for &j in list {
+                degree[j as usize] += 1;
+            }
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        offsets.push(0u32);
+        for k in 0..n {
+            let next = offsets[k] as u64 + degree[k] as u64;
+            if next > u32::MAX as u64 {
+                return Err(content(k, "too many neighbours for u32 offsets"));
+            }
+            offsets.push(next as u32);
+        }
+        let mut fill: Vec<u32> = offsets[..n].to_vec();
+        let mut neighbours = vec![0u32; offsets[n] as usize];
+        for (i, list) in found.iter().enumerate() {
+            for &j in list {
+                neighbours[fill[i] as usize] = j;
+                fill[i] += 1;
+                neighbours[fill[j as usize] as usize] = i as u32;
+                fill[j as usize] += 1;
+            }
+        }
+        drop(found);
+        for i in 0..n {
+            neighbours[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable();
+        }
+        let row = |i: usize| &neighbours[offsets[i] as usize..offsets[i + 1] as usize];
+
+        let mut q = [0u32; MAX_DIM];
+        finest_of_point(&parts.start, m, &mut q);
+        let start_cell = search_sorted(corners, d, &q[..d]);
+        finest_of_point(&parts.goal, m, &mut q);
+        let goal_cell = search_sorted(corners, d, &q[..d]);
+
+        let mut flags = vec![0u8; n];
+        for (i, f) in flags.iter_mut().enumerate() {
+            if parts.transparency[i] <= -1.0 {
+                *f |= OPAQUE;
+            }
+        }
+        for &c in &parts.channel {
+            let c = c as usize;
+            if c >= n {
+                return Err(content(c, "channel cell id out of range"));
+            }
+            flags[c] |= CHANNEL;
+        }
+        flags[start_cell as usize] |= START;
+        flags[goal_cell as usize] |= GOAL;
+
+        let next_hf1: Vec<u32> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if i == goal_cell as usize {
+                    NONE
+                } else {
+                    lowest(&parts.hf1, row(i), i)
+                }
+            })
+            .collect();
+        let next_hf2: Vec<u32> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                if flags[i] & CHANNEL != 0 {
+                    NONE
+                } else {
+                    lowest(&parts.hf2, row(i), i)
+                }
+            })
+            .collect();
+
+        // Coarse lookup: the cell containing the min corner of every level-L cell, in
+        // Morton order of the level-L cells.
+        let bits_for_n = usize::BITS - n.leading_zeros();
+        let lookup_level = (bits_for_n.min(LOOKUP_BITS) / d as u32).min(m);
+        let lookup: Vec<u32> = (0..1usize << (d as u32 * lookup_level))
+            .into_par_iter()
+            .map(|key| {
+                let mut q = [0u32; MAX_DIM];
+                let shift = m - lookup_level;
+                for bit in 0..lookup_level {
+                    for (k, qk) in q.iter_mut().enumerate().take(d) {
+                        let b = (key >> (bit as usize * d + k)) & 1;
+                        *qk |= (b as u32) << (shift + bit);
+                    }
+                }
+                search_sorted(corners, d, &q[..d])
+            })
+            .chain(rayon::iter::once(n as u32 - 1))
+            .collect();
+
+        let mut endpoints = parts.start.clone();
+        endpoints.extend_from_slice(&parts.goal);
+
+        // Layout: header, then each section at the next multiple of 8.
+        let lens: [(u64, u64); SECTION_COUNT] = [
+            ((n * d) as u64, 4),
+            (n as u64, 1),
+            (n as u64, 1),
+            (n as u64, 8),
+            (n as u64, 8),
+            ((n + 1) as u64, 4),
+            (neighbours.len() as u64, 4),
+            (n as u64, 4),
+            (n as u64, 4),
+            (parts.path.len() as u64, 8),
+            (endpoints.len() as u64, 8),
+            (lookup.len() as u64, 4),
+        ];
+        let mut sections = [Section::default(); SECTION_COUNT];
+        let mut at = HEADER_BYTES as u64;
+        for (s, &(len, size)) in sections.iter_mut().zip(&lens) {
+            at = at.div_ceil(8) * 8;
+            *s = Section { offset: at, len };
+            at += len * size;
+        }
+        let total = at.div_ceil(8) * 8;
+        let header = FieldHeader {
+            magic: FIELD_MAGIC,
+            version: FIELD_VERSION,
+            header_bytes: HEADER_BYTES as u32,
+            total_bytes: total,
+            dimension: d as u32,
+            max_level: m,
+            cells: n as u32,
+            adjacency: neighbours.len() as u32,
+            path_vertices: (parts.path.len() / d) as u32,
+            start_cell,
+            goal_cell,
+            lookup_level,
+            sections,
+        };
+        let mut buf = FieldBuf {
+            words: vec![0u64; total as usize / 8],
+            bytes: total as usize,
+        };
+        {
+            let bytes = buf.as_bytes_mut();
+            // SAFETY: the buffer holds at least HEADER_BYTES bytes; write_unaligned needs
+            // no alignment; FieldHeader is plain data.
+            unsafe { std::ptr::write_unaligned(bytes.as_mut_ptr() as *mut FieldHeader, header) };
+            let put = |bytes: &mut [u8], s: Section, data: &[u8]| {
+                bytes[s.offset as usize..s.offset as usize + data.len()].copy_from_slice(data);
+            };
+            let u32s = |v: &[u32]| v.iter().flat_map(|x| x.to_ne_bytes()).collect::<Vec<u8>>();
+            let f64s = |v: &[f64]| v.iter().flat_map(|x| x.to_ne_bytes()).collect::<Vec<u8>>();
+            use section::*;
+            put(bytes, sections[CORNERS], &u32s(corners));
+            put(bytes, sections[LEVELS], levels);
+            put(bytes, sections[FLAGS], &flags);
+            put(bytes, sections[HF1], &f64s(&parts.hf1));
+            put(bytes, sections[HF2], &f64s(&parts.hf2));
+            put(bytes, sections[NEIGHBOUR_OFFSETS], &u32s(&offsets));
+            put(bytes, sections[NEIGHBOURS], &u32s(&neighbours));
+            put(bytes, sections[NEXT_HF1], &u32s(&next_hf1));
+            put(bytes, sections[NEXT_HF2], &u32s(&next_hf2));
+            put(bytes, sections[PATH], &f64s(&parts.path));
+            put(bytes, sections[ENDPOINTS], &f64s(&endpoints));
+            put(bytes, sections[LOOKUP], &u32s(&lookup));
+        }
+        buf.view()?.validate()?;
+        Ok(buf)
+    }
+
+    /// The field of a `plan.json`. Fails when the cells are not a depth-first 2^d-tree
+    /// (corners not on the level's grid, ids not in order).
+    pub fn from_record(record: &PlanRecord) -> Result<FieldBuf, FieldError> {
+        let d = record.dimension;
+        let m = record.max_level;
+        if !(1..=MAX_DIM).contains(&d) || m as u32 > FIELD_LEVEL_LIMIT {
+            return Err(FieldError::Header(format!(
+                "plan has dimension {d} and max_level {m}"
+            )));
+        }
+        let scale = (1u64 << m) as f64;
+        let mut parts = FieldParts {
+            dimension: d,
+            max_level: m,
+            start: record.start.clone(),
+            goal: record.goal.clone(),
+            channel: record.channel.clone(),
+            ..Default::default()
+        };
+        for (i, c) in record.cells.iter().enumerate() {
+            if c.id != i {
+                return Err(content(
+                    i,
+                    format!("has id {} (cells must be listed by id)", c.id),
+                ));
+            }
+            if c.min.len() != d {
+                return Err(content(i, format!("min has {} coordinates", c.min.len())));
+            }
+            if c.level > m {
+                return Err(content(i, format!("level {} above max_level {m}", c.level)));
+            }
+            for &x in &c.min {
+                let u = x * scale;
+                if !(u >= 0.0 && u < scale && u.fract() == 0.0) {
+                    return Err(content(i, format!("min coordinate {x} is not on the grid")));
+                }
+                parts.corners.push(u as u32);
+            }
+            parts.levels.push(c.level);
+            parts.transparency.push(c.transparency);
+            parts.hf1.push(c.hf1);
+            parts.hf2.push(c.hf2);
+        }
+        for v in &record.path {
+            if v.len() != d {
+                return Err(content(0, "a path vertex has the wrong dimension"));
+            }
+            parts.path.extend_from_slice(v);
+        }
+        FieldBuf::from_parts(&parts)
+    }
+
+    /// The field of an in-process plan over `tree` (the planner's tree after planning).
+    pub fn from_plan(
+        start: &[f64],
+        goal: &[f64],
+        tree: &Tree,
+        plan: &Plan,
+    ) -> Result<FieldBuf, FieldError> {
+        let d = tree.dimension();
+        let m = tree.max_level();
+        let n = tree.leaf_count();
+        let mut parts = FieldParts {
+            dimension: d,
+            max_level: m,
+            corners: Vec::with_capacity(n * d),
+            levels: Vec::with_capacity(n),
+            transparency: plan.transparency.clone(),
+            hf1: plan.hf1.values.clone(),
+            hf2: plan.hf2.values.clone(),
+            channel: plan.channel.clone(),
+            path: plan.route.path.iter().flatten().copied().collect(),
+            start: start.to_vec(),
+            goal: goal.to_vec(),
+        };
+        for id in 0..n {
+            let leaf = tree.leaf(id);
+            let shift = m - leaf.level;
+            parts
+                .corners
+                .extend(leaf.coords[..d].iter().map(|&c| c << shift));
+            parts.levels.push(leaf.level);
+        }
+        FieldBuf::from_parts(&parts)
+    }
+}
+
+/// A synthetic field for tests and benches: a 2^d-tree refined to `fine` near the segment
+/// from start to goal and to `coarse` elsewhere (plus random extra splits), HF1 falling
+/// towards the goal, the channel the cells along the segment, HF2 falling towards it.
+#[derive(Clone, Debug)]
+pub struct Synthetic {
+    /// Dimension.
+    pub dimension: usize,
+    /// Level of cells away from the segment.
+    pub coarse: u8,
+    /// Level of cells near the segment (the maximum level).
+    pub fine: u8,
+    /// Cells whose centre is within this distance of the segment are refined to `fine`.
+    pub band: f64,
+    /// Probability that a cell below `fine` is split further anyway.
+    pub random_split: f64,
+    /// Seed of the random splits.
+    pub seed: u64,
+    /// Start.
+    pub start: Vec<f64>,
+    /// Goal.
+    pub goal: Vec<f64>,
+}
+
+/// A small deterministic generator (splitmix64) for synthetic fields and tests.
+#[derive(Clone, Debug)]
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Distance from `x` to the segment a–b.
+pub fn segment_distance(x: &[f64], a: &[f64], b: &[f64]) -> f64 {
+    let (mut ab2, mut t) = (0.0, 0.0);
+    for k in 0..x.len() {
+        let e = b[k] - a[k];
+        ab2 += e * e;
+        t += (x[k] - a[k]) * e;
+    }
+    let t = if ab2 > 0.0 {
+        (t / ab2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let mut s = 0.0;
+    for k in 0..x.len() {
+        let p = a[k] + t * (b[k] - a[k]);
+        s += (x[k] - p) * (x[k] - p);
+    }
+    s.sqrt()
+}
+
+impl Synthetic {
+    /// Builds the field.
+    pub fn build(&self) -> Result<FieldBuf, FieldError> {
+        let d = self.dimension;
+        let m = self.fine;
+        if !(1..=MAX_DIM).contains(&d) || self.start.len() != d || self.goal.len() != d {
+            return Err(FieldError::Header("bad synthetic spec".into()));
+        }
+        let mut parts = FieldParts {
+            dimension: d,
+            max_level: m,
+            start: self.start.clone(),
+            goal: self.goal.clone(),
+            path: self.start.iter().chain(&self.goal).copied().collect(),
+            ..Default::default()
+        };
+        let mut rng = SplitMix(self.seed);
+        // Depth-first, children in offset order: leaves come out in Morton order.
+        let mut stack: Vec<(u8, [u32; MAX_DIM])> = vec![(0, [0; MAX_DIM])];
+        let mut centre = vec![0.0; d];
+        while let Some((level, coords)) = stack.pop() {
+            let s = crate::tree::side(level);
+            for k in 0..d {
+                centre[k] = (coords[k] as f64 + 0.5) * s;
+            }
+            let dist = segment_distance(&centre, &self.start, &self.goal);
+            let reach = self.band + 0.5 * s * (d as f64).sqrt();
+            let split = level < m
+                && (level < self.coarse || dist <= reach || rng.unit() < self.random_split);
+            if split {
+                for c in (0..1usize << d).rev() {
+                    let mut cc = [0u32; MAX_DIM];
+                    for k in 0..d {
+                        cc[k] = (coords[k] << 1) | ((c >> k) & 1) as u32;
+                    }
+                    stack.push((level + 1, cc));
+                }
+                continue;
+            }
+            let shift = m - level;
+            parts
+                .corners
+                .extend(coords[..d].iter().map(|&c| c << shift));
+            parts.levels.push(level);
+            parts.transparency.push(1.0);
+            let to_goal: f64 = centre
+                .iter()
+                .zip(&self.goal)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
+            parts.hf1.push(-(-4.0 * to_goal).exp());
+            let channel = dist <= 0.5 * s;
+            if channel {
+                parts.channel.push(parts.levels.len() as u32 - 1);
+                parts.hf2.push(-1.0);
+            } else {
+                parts.hf2.push(-0.99 * (-4.0 * dist).exp());
+            }
+        }
+        FieldBuf::from_parts(&parts)
+    }
+}

@@ -1,0 +1,146 @@
+//! Cell guidance (paper section 4.1): point attraction along the cells of steepest descent
+//! of a harmonic function — HF2 outside the channel (C-space guidance), HF1 inside it
+//! (channel guidance).
+//!
+//! For cell i with side s_i: B_home(i) is the ball of radius s_i/2 at its centre; B_next(i)
+//! is the ball at the centre of the neighbour j with the lowest value, of radius
+//! r_ij = d_ij + s_i/2 (d_ij the distance between centres), so it contains B_home(i).
+//! Starting in cell i the HIP is attracted to the centre of B_next(i) while inside it;
+//! once it enters B_home(j) the target moves on to B_next(j). Final cells (channel cells
+//! for HF2, the goal cell for HF1) have no B_next.
+//!
+//! Two pragmatic additions, both for robustness at 1 kHz:
+//! - *re-location*: when the HIP leaves B_next(i) (it jumped, or was pushed away) the
+//!   tracker restarts at the cell that contains it;
+//! - the balls leave the corners of a cell uncovered (B_home is inscribed); while the HIP
+//!   is inside the tracked cell i itself the attraction to B_next(i) stays on.
+
+use super::field::{FieldView, NONE};
+use super::primitives::{norm, Vector};
+use crate::tree::MAX_DIM;
+
+/// At most this many B_home entries are followed in one tick.
+pub const MAX_ADVANCE: usize = 8;
+
+/// The state of one cell-guidance level: the cell i whose B_next is active.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CellTracker {
+    current: u32,
+}
+
+impl Default for CellTracker {
+    fn default() -> Self {
+        CellTracker { current: NONE }
+    }
+}
+
+/// Where cell guidance attracts the HIP this tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellTarget {
+    /// The tracked cell i.
+    pub cell: u32,
+    /// Its lowest neighbour j (centre of B_next(i)); [`NONE`] in a final cell.
+    pub next: u32,
+    /// Centre of B_next(i) (the centre of j).
+    pub centre: Vector,
+    /// Radius within which the attraction is felt (r_ij, or infinite while the HIP is in
+    /// cell i itself).
+    pub radius: f64,
+    /// Whether the tracker restarted at the located cell this tick.
+    pub relocated: bool,
+}
+
+impl CellTracker {
+    /// Forgets the tracked cell (the next update starts at the located cell).
+    pub fn reset(&mut self) {
+        self.current = NONE;
+    }
+
+    /// The tracked cell, if any.
+    pub fn current(&self) -> Option<u32> {
+        (self.current != NONE).then_some(self.current)
+    }
+
+    /// Advances the state for HIP position `x` (inside or clamped to the cube) located in
+    /// cell `located`, following the lowest neighbours `next` (HF1 or HF2).
+    pub fn update(
+        &mut self,
+        field: &FieldView,
+        next: &[u32],
+        located: u32,
+        x: &[f64],
+    ) -> CellTarget {
+        let d = field.dimension();
+        let n = field.len();
+        let mut relocated = false;
+        if self.current as usize >= n {
+            self.current = located;
+            relocated = true;
+        }
+        let mut centre = [0.0; MAX_DIM];
+        let mut own = [0.0; MAX_DIM];
+        for attempt in 0..2 {
+            // Follow B_home entries: while the HIP is inside B_home(j), move on to j.
+            let mut j = NONE;
+            for _ in 0..MAX_ADVANCE {
+                j = next.get(self.current as usize).copied().unwrap_or(NONE);
+                if j as usize >= n {
+                    j = NONE;
+                    break;
+                }
+                field.center(j as usize, &mut centre);
+                if distance(x, &centre, d) <= 0.5 * field.side(j as usize) {
+                    self.current = j;
+                } else {
+                    break;
+                }
+            }
+            let i = self.current as usize;
+            if j == NONE {
+                if self.current != located && attempt == 0 {
+                    self.current = located;
+                    relocated = true;
+                    continue;
+                }
+                return CellTarget {
+                    cell: self.current,
+                    next: NONE,
+                    centre,
+                    radius: 0.0,
+                    relocated,
+                };
+            }
+            field.center(i, &mut own);
+            let r = distance(&own, &centre, d) + 0.5 * field.side(i);
+            let dist = distance(x, &centre, d);
+            if dist <= r || self.current == located {
+                return CellTarget {
+                    cell: self.current,
+                    next: j,
+                    centre,
+                    radius: if dist <= r { r } else { f64::INFINITY },
+                    relocated,
+                };
+            }
+            // Outside B_next(i) and outside cell i: the HIP jumped; restart where it is.
+            self.current = located;
+            relocated = true;
+        }
+        CellTarget {
+            cell: self.current,
+            next: NONE,
+            centre,
+            radius: 0.0,
+            relocated,
+        }
+    }
+}
+
+#[inline]
+fn distance(a: &[f64], b: &[f64], d: usize) -> f64 {
+    let mut v = [0.0; MAX_DIM];
+    for k in 0..d {
+        v[k] = a[k] - b[k];
+    }
+    norm(&v[..d])
+}

@@ -1,0 +1,251 @@
+//! Haptic device presets (REFERENCE.md, limits as the CHAI3D drivers set them) and the
+//! mapping between the device workspace (metres, radians) and C-space (the unit cube).
+//!
+//! C-space axis k has a role: a translation along device axis `a` (force), a rotation about
+//! device axis `a` (torque), or unrendered. Guidance forces are computed per C-space axis
+//! (generalised forces: N on translation axes, N·m on rotation axes) and the mapping hands
+//! the rendered ones to the device. A 3-DOF-force device (Omni, Desktop) renders
+//! translation only: rotation axes, and point-scene axes beyond the third, are unrendered,
+//! and [`Mapping::translation_only`] says so.
+
+use super::primitives::Vector;
+use crate::tree::MAX_DIM;
+
+/// Names accepted by [`Device::by_name`].
+pub const DEVICE_NAMES: &[&str] = &["omni", "desktop", "premium"];
+
+/// One device's limits.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Device {
+    /// Preset name.
+    pub name: &'static str,
+    /// Model.
+    pub model: &'static str,
+    /// Largest force (N).
+    pub max_force: f64,
+    /// Largest continuous force (N); guidance forces are sustained, so they stay below it.
+    pub continuous_force: f64,
+    /// Largest torque (N·m); 0 for a 3-DOF-force device.
+    pub max_torque: f64,
+    /// Largest stable stiffness (N/m).
+    pub max_stiffness: f64,
+    /// Largest damping (N·s/m).
+    pub max_damping: f64,
+    /// Workspace radius (m).
+    pub workspace_radius: f64,
+    /// Servo rate (Hz).
+    pub rate_hz: f64,
+}
+
+impl Device {
+    /// Phantom Omni: 3.3 N, 700 N/m, 5 N·s/m, 0.10 m; continuous 0.88 N; force in 3 DOF.
+    pub fn omni() -> Device {
+        Device {
+            name: "omni",
+            model: "Phantom Omni",
+            max_force: 3.3,
+            continuous_force: 0.88,
+            max_torque: 0.0,
+            max_stiffness: 700.0,
+            max_damping: 5.0,
+            workspace_radius: 0.10,
+            rate_hz: 1000.0,
+        }
+    }
+
+    /// Phantom Desktop: 7.9 N, 1000 N/m, 5 N·s/m, 0.10 m; force in 3 DOF. Its continuous
+    /// force is not in REFERENCE.md: a quarter of the peak is assumed (unverified).
+    pub fn desktop() -> Device {
+        Device {
+            name: "desktop",
+            model: "Phantom Desktop",
+            max_force: 7.9,
+            continuous_force: 7.9 / 4.0,
+            max_torque: 0.0,
+            max_stiffness: 1000.0,
+            max_damping: 5.0,
+            workspace_radius: 0.10,
+            rate_hz: 1000.0,
+        }
+    }
+
+    /// Phantom Premium 1.5 6-DOF: 8.5 N, 0.188 N·m, 800 N/m, 5 N·s/m, 0.12 m. Continuous
+    /// force assumed a quarter of the peak (unverified).
+    pub fn premium() -> Device {
+        Device {
+            name: "premium",
+            model: "Phantom Premium 1.5 6-DOF",
+            max_force: 8.5,
+            continuous_force: 8.5 / 4.0,
+            max_torque: 0.188,
+            max_stiffness: 800.0,
+            max_damping: 5.0,
+            workspace_radius: 0.12,
+            rate_hz: 1000.0,
+        }
+    }
+
+    /// The preset called `name` (see [`DEVICE_NAMES`]).
+    pub fn by_name(name: &str) -> Option<Device> {
+        match name {
+            "omni" => Some(Device::omni()),
+            "desktop" => Some(Device::desktop()),
+            "premium" => Some(Device::premium()),
+            _ => None,
+        }
+    }
+
+    /// Whether the device exerts torques (6-DOF force feedback).
+    pub fn has_torque(&self) -> bool {
+        self.max_torque > 0.0
+    }
+}
+
+/// What a C-space axis is on the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AxisRole {
+    /// Translation along device axis 0..3: force.
+    Translation(u8),
+    /// Rotation about device axis 0..3: torque.
+    Rotation(u8),
+    /// Not rendered by this device.
+    Unrendered,
+}
+
+/// Device output: force (N) along x, y, z, then torque (N·m) about x, y, z.
+pub type Wrench = [f64; 6];
+
+/// Workspace ↔ C-space: `workspace = offset + scale · (q − ½)` per axis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mapping {
+    dimension: usize,
+    /// Role of each C-space axis.
+    pub roles: [AxisRole; MAX_DIM],
+    /// Metres (translation) or radians (rotation) per C-space unit.
+    pub scale: Vector,
+    /// Workspace value of the cube's centre.
+    pub offset: Vector,
+}
+
+/// Radians per C-space unit on a rotation axis of a rigid-body scene (a full turn; the
+/// 6-dof scene kinds may override it).
+pub const RADIANS_PER_UNIT: f64 = std::f64::consts::TAU;
+
+impl Mapping {
+    /// A point scene of dimension `d`: the first three axes are translations filling the
+    /// cube inscribed in the workspace ball; further axes are unrendered.
+    pub fn point(device: &Device, d: usize) -> Mapping {
+        let d = d.clamp(1, MAX_DIM);
+        let t = d.min(3);
+        let scale = 2.0 * device.workspace_radius / (t as f64).sqrt();
+        let mut roles = [AxisRole::Unrendered; MAX_DIM];
+        for (k, r) in roles.iter_mut().enumerate().take(t) {
+            *r = AxisRole::Translation(k as u8);
+        }
+        Mapping {
+            dimension: d,
+            roles,
+            scale: [scale; MAX_DIM],
+            offset: [0.0; MAX_DIM],
+        }
+    }
+
+    /// A rigid body in SE(3) (d = 6: x, y, z, then three rotation axes): translations as
+    /// for a 3-d point, rotations [`RADIANS_PER_UNIT`] per unit, rendered only by a device
+    /// with torque.
+    pub fn rigid(device: &Device) -> Mapping {
+        let mut m = Mapping::point(device, 6);
+        for k in 3..6 {
+            m.roles[k] = if device.has_torque() {
+                AxisRole::Rotation((k - 3) as u8)
+            } else {
+                AxisRole::Unrendered
+            };
+            m.scale[k] = RADIANS_PER_UNIT;
+        }
+        m
+    }
+
+    /// C-space dimension.
+    pub fn dimension(&self) -> usize {
+        self.dimension
+    }
+
+    /// Whether some C-space axis carries no force on this device (rotations on a 3-DOF
+    /// device, point axes beyond the third).
+    pub fn translation_only(&self) -> bool {
+        self.roles[..self.dimension]
+            .iter()
+            .all(|r| !matches!(r, AxisRole::Rotation(_)))
+    }
+
+    /// The C-space axes the device does not render.
+    pub fn unrendered(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.dimension).filter(|&k| self.roles[k] == AxisRole::Unrendered)
+    }
+
+    /// Workspace coordinates of C-space point `q` (per C-space axis).
+    pub fn to_workspace(&self, q: &[f64], out: &mut Vector) {
+        for k in 0..self.dimension.min(q.len()) {
+            out[k] = self.offset[k] + self.scale[k] * (q[k] - 0.5);
+        }
+    }
+
+    /// C-space point of workspace coordinates `w` (per C-space axis).
+    pub fn to_cspace(&self, w: &[f64], out: &mut Vector) {
+        for k in 0..self.dimension.min(w.len()) {
+            out[k] = 0.5 + (w[k] - self.offset[k]) / self.scale[k];
+        }
+    }
+
+    /// Spring gains per C-space axis for stiffness `k` (N/m, or N·m/rad on rotation axes).
+    pub fn gains(&self, translation: f64, rotation: f64) -> Vector {
+        let mut g = [0.0; MAX_DIM];
+        for k in 0..self.dimension {
+            let stiffness = match self.roles[k] {
+                AxisRole::Rotation(_) => rotation,
+                _ => translation,
+            };
+            g[k] = stiffness * self.scale[k];
+        }
+        g
+    }
+
+    /// Viscous gains per C-space axis: damping `b` (N·s/m) times scale².
+    pub fn damping(&self, translation: f64, rotation: f64) -> Vector {
+        let mut g = [0.0; MAX_DIM];
+        for k in 0..self.dimension {
+            let b = match self.roles[k] {
+                AxisRole::Rotation(_) => rotation,
+                _ => translation,
+            };
+            g[k] = b * self.scale[k] * self.scale[k];
+        }
+        g
+    }
+
+    /// The device wrench of generalised forces per C-space axis (unrendered axes dropped).
+    pub fn to_device(&self, f: &[f64]) -> Wrench {
+        let mut w = [0.0; 6];
+        for k in 0..self.dimension.min(f.len()) {
+            match self.roles[k] {
+                AxisRole::Translation(a) => w[a as usize % 3] += f[k],
+                AxisRole::Rotation(a) => w[3 + a as usize % 3] += f[k],
+                AxisRole::Unrendered => {}
+            }
+        }
+        w
+    }
+
+    /// Generalised forces per C-space axis of a device wrench (the inverse of
+    /// [`Mapping::to_device`] on the rendered axes; unrendered axes get 0).
+    pub fn from_device(&self, w: &Wrench, out: &mut Vector) {
+        for k in 0..self.dimension {
+            out[k] = match self.roles[k] {
+                AxisRole::Translation(a) => w[a as usize % 3],
+                AxisRole::Rotation(a) => w[3 + a as usize % 3],
+                AxisRole::Unrendered => 0.0,
+            };
+        }
+    }
+}

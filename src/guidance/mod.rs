@@ -1,0 +1,440 @@
+//! Haptic guidance (paper section 4): the library the 1 kHz haptic loop calls.
+//!
+//! - [`field`]: the flat field block ([`FieldView`]) that shared memory publishes — cells,
+//!   HF1, HF2, channel flags, neighbours, path — with O(log n) point location;
+//!   [`FieldBuf`] builds it from `plan.json` or an in-process plan.
+//! - [`primitives`]: point and segment attraction (spring, viscous, magnet fade,
+//!   saturation).
+//! - [`cell`]: cell guidance of section 4.1 (B_home, B_next), C-space guidance on HF2
+//!   outside the channel and channel guidance on HF1 inside it.
+//! - [`path`]: path guidance of section 4.2 (segment attraction).
+//! - [`reaction`]: the virtual reaction force on penetration, behind a trait.
+//! - [`device`]: device presets and the workspace ↔ C-space mapping.
+//! - [`safety`]: clamping, ramp-up, slew limit, finite output.
+//!
+//! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
+//! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
+//! fresh state and the clamp only (no ramp, no slew), as `hfguide guide` prints it.
+
+pub mod build;
+pub mod cell;
+pub mod device;
+pub mod field;
+pub mod path;
+pub mod primitives;
+pub mod reaction;
+pub mod safety;
+
+pub use build::{FieldBuf, FieldParts, Synthetic};
+pub use cell::{CellTarget, CellTracker};
+pub use device::{AxisRole, Device, Mapping, Wrench, DEVICE_NAMES};
+pub use field::{FieldError, FieldHeader, FieldView, NONE};
+pub use primitives::{Effect, Vector};
+pub use reaction::{BoxPenetration, Penetration, PenetrationModel};
+pub use safety::{Limiter, SafetyLimits};
+
+use crate::tree::MAX_DIM;
+use primitives::{point_attraction, saturate};
+
+/// Which guidance levels are switched on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Levels {
+    /// C-space guidance (HF2, outside the channel).
+    pub cspace: bool,
+    /// Channel guidance (HF1, inside the channel).
+    pub channel: bool,
+    /// Path guidance (segment attraction).
+    pub path: bool,
+    /// Virtual reaction force on penetration.
+    pub reaction: bool,
+}
+
+impl Default for Levels {
+    fn default() -> Self {
+        Levels {
+            cspace: true,
+            channel: true,
+            path: true,
+            reaction: true,
+        }
+    }
+}
+
+/// Bits of [`Forces::active`].
+pub mod active {
+    /// C-space guidance pushed.
+    pub const CSPACE: u8 = 1;
+    /// Channel guidance pushed.
+    pub const CHANNEL: u8 = 2;
+    /// Path guidance pushed.
+    pub const PATH: u8 = 4;
+    /// The reaction force pushed.
+    pub const REACTION: u8 = 8;
+    /// Names, in bit order.
+    pub const NAMES: [(u8, &str); 4] = [
+        (CSPACE, "cspace"),
+        (CHANNEL, "channel"),
+        (PATH, "path"),
+        (REACTION, "reaction"),
+    ];
+}
+
+/// Tuning of the levels (defaults from the device, [`GuideParams::for_device`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GuideParams {
+    /// Levels switched on.
+    pub levels: Levels,
+    /// Cell guidance effect (both HF levels).
+    pub cell: Effect,
+    /// Path guidance effect.
+    pub path: Effect,
+    /// Path guidance is felt within this C-space distance of the path.
+    pub path_reach: f64,
+    /// Reaction effect (spring on the penetration depth, damping of inward motion).
+    pub reaction: Effect,
+}
+
+impl GuideParams {
+    /// Defaults: cell and path guidance at half the device stiffness, saturated at its
+    /// continuous force; the reaction at 90% stiffness up to the peak force; path guidance
+    /// within 0.04 units of the path, fading over its outer half.
+    pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
+        let rot_k = device.max_torque / 0.2;
+        let cell = Effect {
+            gain: mapping.gains(0.5 * device.max_stiffness, 0.5 * rot_k),
+            damping: mapping.damping(0.2 * device.max_damping, 0.0),
+            saturation: device.continuous_force,
+            fade: 0.0,
+        };
+        GuideParams {
+            levels: Levels::default(),
+            cell,
+            path: Effect { fade: 0.5, ..cell },
+            path_reach: 0.04,
+            reaction: Effect {
+                gain: mapping.gains(0.9 * device.max_stiffness, 0.9 * rot_k),
+                damping: mapping.damping(0.5 * device.max_damping, 0.0),
+                saturation: device.max_force,
+                fade: 0.0,
+            },
+        }
+    }
+}
+
+/// The haptic interface point: a C-space configuration and its velocity.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hip {
+    /// Unit-cube coordinates.
+    pub position: Vector,
+    /// C-space units per second.
+    pub velocity: Vector,
+}
+
+impl Hip {
+    /// At rest at `x` (first d entries used).
+    pub fn at(x: &[f64]) -> Hip {
+        let mut position = [0.0; MAX_DIM];
+        for (p, &v) in position.iter_mut().zip(x) {
+            *p = v;
+        }
+        Hip {
+            position,
+            velocity: [0.0; MAX_DIM],
+        }
+    }
+
+    /// From the device: workspace position and velocity per C-space axis (metres or
+    /// radians, and per second).
+    pub fn from_workspace(mapping: &Mapping, position: &[f64], velocity: &[f64]) -> Hip {
+        let mut hip = Hip::at(&[]);
+        mapping.to_cspace(position, &mut hip.position);
+        for k in 0..mapping.dimension().min(velocity.len()) {
+            hip.velocity[k] = velocity[k] / mapping.scale[k];
+        }
+        hip
+    }
+}
+
+/// HIP coordinates are clamped to this distance outside the cube (so that every distance
+/// and force stays finite).
+pub const HIP_LIMIT: f64 = 1e3;
+
+/// The result of one query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Forces {
+    /// Cell containing the (clamped) HIP.
+    pub cell: u32,
+    /// Cell whose centre cell guidance attracts to ([`NONE`] if none).
+    pub target: u32,
+    /// Path segment path guidance attracts to ([`NONE`] if none).
+    pub segment: u32,
+    /// Bits of [`active`] for the levels that pushed.
+    pub active: u8,
+    /// C-space guidance (HF2), generalised force per C-space axis.
+    pub cspace: Vector,
+    /// Channel guidance (HF1).
+    pub channel: Vector,
+    /// Path guidance.
+    pub path: Vector,
+    /// Reaction force.
+    pub reaction: Vector,
+    /// Sum of the levels (before the device mapping and the limiter).
+    pub sum: Vector,
+    /// What the device is commanded: force then torque, after the limiter.
+    pub wrench: Wrench,
+    /// The wrench as generalised forces per C-space axis (unrendered axes 0).
+    pub rendered: Vector,
+    /// Whether the HIP state was finite (non-finite input gives zero guidance).
+    pub input_ok: bool,
+}
+
+impl Default for Forces {
+    fn default() -> Self {
+        Forces {
+            cell: 0,
+            target: NONE,
+            segment: NONE,
+            active: 0,
+            cspace: [0.0; MAX_DIM],
+            channel: [0.0; MAX_DIM],
+            path: [0.0; MAX_DIM],
+            reaction: [0.0; MAX_DIM],
+            sum: [0.0; MAX_DIM],
+            wrench: [0.0; 6],
+            rendered: [0.0; MAX_DIM],
+            input_ok: true,
+        }
+    }
+}
+
+impl Forces {
+    /// Names of the active levels.
+    pub fn active_names(&self) -> impl Iterator<Item = &'static str> + '_ {
+        active::NAMES
+            .iter()
+            .filter(|(bit, _)| self.active & bit != 0)
+            .map(|(_, name)| *name)
+    }
+}
+
+/// The per-loop state: the two cell trackers, the last located cell and the limiter.
+#[derive(Clone, Debug)]
+pub struct GuideState {
+    /// Channel guidance (HF1) tracker.
+    pub hf1: CellTracker,
+    /// C-space guidance (HF2) tracker.
+    pub hf2: CellTracker,
+    /// Last located cell (the hint for the next location).
+    pub last_cell: u32,
+    /// The safety limiter.
+    pub limiter: Limiter,
+}
+
+impl GuideState {
+    /// Forgets the trackers and the location hint (after a field swap); the limiter keeps
+    /// its output so that the swap is blended.
+    pub fn reset_field(&mut self) {
+        self.hf1.reset();
+        self.hf2.reset();
+        self.last_cell = NONE;
+    }
+}
+
+/// Haptic guidance for one device over fields of one scene.
+#[derive(Clone, Debug)]
+pub struct Guide {
+    /// The device.
+    pub device: Device,
+    /// Workspace ↔ C-space.
+    pub mapping: Mapping,
+    /// Tuning.
+    pub params: GuideParams,
+    /// Safety limits.
+    pub limits: SafetyLimits,
+}
+
+impl Guide {
+    /// Guidance for `device` with `mapping` and default tuning and limits.
+    pub fn new(device: Device, mapping: Mapping) -> Guide {
+        let params = GuideParams::for_device(&device, &mapping);
+        let limits = SafetyLimits::for_device(&device);
+        Guide {
+            device,
+            mapping,
+            params,
+            limits,
+        }
+    }
+
+    /// A fresh loop state (limiter at rest, ramp not started).
+    pub fn state(&self) -> GuideState {
+        GuideState {
+            hf1: CellTracker::default(),
+            hf2: CellTracker::default(),
+            last_cell: NONE,
+            limiter: Limiter::new(self.limits),
+        }
+    }
+
+    /// One tick of guidance at `hip` over `field`. Never allocates, never panics, and the
+    /// wrench is finite and within the limits whatever the input.
+    pub fn query(
+        &self,
+        field: &FieldView,
+        state: &mut GuideState,
+        hip: &Hip,
+        contacts: Option<&dyn PenetrationModel>,
+        out: &mut Forces,
+    ) {
+        *out = Forces::default();
+        let d = field.dimension().min(self.mapping.dimension());
+        let mut x = [0.0; MAX_DIM];
+        let mut v = [0.0; MAX_DIM];
+        let mut ok = true;
+        for k in 0..d {
+            let (p, s) = (hip.position[k], hip.velocity[k]);
+            ok &= p.is_finite() && s.is_finite();
+            x[k] = if p.is_finite() {
+                p.clamp(-HIP_LIMIT, 1.0 + HIP_LIMIT)
+            } else {
+                0.5
+            };
+            v[k] = if s.is_finite() {
+                s.clamp(-HIP_LIMIT, HIP_LIMIT)
+            } else {
+                0.0
+            };
+        }
+        out.input_ok = ok;
+        if ok {
+            self.levels(field, state, &x[..d], &v[..d], contacts, out);
+        } else {
+            state.reset_field();
+        }
+        let mut sum = [0.0; MAX_DIM];
+        for k in 0..d {
+            sum[k] = out.cspace[k] + out.channel[k] + out.path[k] + out.reaction[k];
+        }
+        out.sum = sum;
+        out.wrench = state.limiter.apply(&self.mapping.to_device(&sum[..d]));
+        self.mapping.from_device(&out.wrench, &mut out.rendered);
+    }
+
+    fn levels(
+        &self,
+        field: &FieldView,
+        state: &mut GuideState,
+        x: &[f64],
+        v: &[f64],
+        contacts: Option<&dyn PenetrationModel>,
+        out: &mut Forces,
+    ) {
+        let d = x.len();
+        let p = &self.params;
+        let cell = field.locate_near(x, state.last_cell);
+        state.last_cell = cell;
+        out.cell = cell;
+        let in_channel = field.flags(cell as usize) & field::CHANNEL != 0;
+        let (tracker, other, next, bit, enabled) = if in_channel {
+            (
+                &mut state.hf1,
+                &mut state.hf2,
+                field.next_hf1(),
+                active::CHANNEL,
+                p.levels.channel,
+            )
+        } else {
+            (
+                &mut state.hf2,
+                &mut state.hf1,
+                field.next_hf2(),
+                active::CSPACE,
+                p.levels.cspace,
+            )
+        };
+        other.reset();
+        if enabled {
+            let t = tracker.update(field, next, cell, x);
+            if t.next != NONE {
+                out.target = t.next;
+                let f = if in_channel {
+                    &mut out.channel
+                } else {
+                    &mut out.cspace
+                };
+                if point_attraction(x, &t.centre[..d], t.radius, v, &p.cell, &mut f[..d]) {
+                    out.active |= bit;
+                }
+            }
+        } else {
+            tracker.reset();
+        }
+        if p.levels.path {
+            if let Some(s) =
+                path::path_force(field, x, v, p.path_reach, &p.path, &mut out.path[..d])
+            {
+                out.segment = s as u32;
+                out.active |= active::PATH;
+            }
+        }
+        if p.levels.reaction {
+            if let Some(pen) = contacts.and_then(|c| c.penetration(x)) {
+                let depth = if pen.depth.is_finite() {
+                    pen.depth.clamp(0.0, HIP_LIMIT)
+                } else {
+                    0.0
+                };
+                let n = &pen.direction;
+                if n[..d].iter().all(|c| c.is_finite()) {
+                    let vn: f64 = (0..d).map(|k| v[k] * n[k]).sum::<f64>().min(0.0);
+                    for k in 0..d {
+                        out.reaction[k] =
+                            p.reaction.gain[k] * depth * n[k] - p.reaction.damping[k] * vn * n[k];
+                    }
+                    saturate(&mut out.reaction[..d], p.reaction.saturation);
+                    out.active |= active::REACTION;
+                }
+            }
+        }
+    }
+
+    /// The guidance at one point with a fresh state and the clamp only (no ramp, no slew):
+    /// the steady force a HIP at rest at `x` feels.
+    pub fn probe(
+        &self,
+        field: &FieldView,
+        x: &[f64],
+        contacts: Option<&dyn PenetrationModel>,
+    ) -> Forces {
+        let mut state = self.state();
+        state.limiter = Limiter::new(self.limits.clamp_only());
+        let mut out = Forces::default();
+        self.query(field, &mut state, &Hip::at(x), contacts, &mut out);
+        out
+    }
+
+    /// Guidance arrows for a 2-d field on an `n`×`n` grid, in slice coordinates (the
+    /// picture's `arrows`): unit directions of the cell and path guidance, scaled to 0.8
+    /// of a grid step. Points without guidance get no arrow. Empty unless d = 2.
+    pub fn arrows_2d(&self, field: &FieldView, n: usize) -> Vec<([f64; 2], [f64; 2])> {
+        if field.dimension() != 2 || n == 0 {
+            return Vec::new();
+        }
+        let mut guide = self.clone();
+        guide.params.levels.reaction = false;
+        let step = 1.0 / n as f64;
+        let mut arrows = Vec::with_capacity(n * n);
+        for j in 0..n {
+            for i in 0..n {
+                let tail = [(i as f64 + 0.5) * step, (j as f64 + 0.5) * step];
+                let f = guide.probe(field, &tail, None);
+                let len = f.sum[0].hypot(f.sum[1]);
+                if len > 1e-12 && len.is_finite() {
+                    let s = 0.8 * step / len;
+                    arrows.push((tail, [f.sum[0] * s, f.sum[1] * s]));
+                }
+            }
+        }
+        arrows
+    }
+}

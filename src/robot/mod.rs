@@ -1,0 +1,333 @@
+//! Serial robots from URDF files ([`urdf_rs`]): the kinematic chain, forward kinematics,
+//! inverse kinematics by damped least squares, and the collision geometry of the links.
+//!
+//! Only serial chains of revolute joints (with fixed joints anywhere) are accepted; fixed
+//! joints merge their child link into the moving link before them. Link geometry comes
+//! from the `<collision>` elements: box, cylinder, capsule, sphere, or a mesh file
+//! (relative to the URDF file).
+
+pub mod space;
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
+use parry3d_f64::math::{Pose, Rotation, Vector};
+use parry3d_f64::shape::SharedShape;
+
+use crate::workspace::{mesh, rotation_rpy, Piece};
+
+/// A revolute joint of the chain.
+#[derive(Clone, Debug)]
+pub struct Joint {
+    /// URDF name.
+    pub name: String,
+    /// Pose of the joint frame in the previous moving frame (fixed joints folded in).
+    pub origin: Pose,
+    /// Unit rotation axis in the joint frame.
+    pub axis: Vector,
+    /// Lower limit (rad).
+    pub lower: f64,
+    /// Upper limit (rad).
+    pub upper: f64,
+}
+
+/// A serial chain with link geometry.
+#[derive(Clone, Debug)]
+pub struct Chain {
+    /// Robot name.
+    pub name: String,
+    /// The revolute joints, base to tip.
+    pub joints: Vec<Joint>,
+    /// Geometry fixed to the base (link 0), then to each joint's frame (link i for joint
+    /// i - 1), in those frames.
+    pub links: Vec<Vec<Piece>>,
+    /// Names of the links that carry `links[i]`.
+    pub link_names: Vec<String>,
+    /// Pose of the last fixed frame (the flange) in the last joint's frame.
+    pub flange: Pose,
+}
+
+fn pose_of(p: &urdf_rs::Pose) -> Pose {
+    Pose::from_parts(
+        Vector::new(p.xyz[0], p.xyz[1], p.xyz[2]),
+        rotation_rpy(p.rpy[0], p.rpy[1], p.rpy[2]),
+    )
+}
+
+fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
+    let origin = pose_of(&c.origin);
+    let y_to_z = Pose::from_rotation(Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2));
+    let ok = |shape: SharedShape, local: Pose| Piece {
+        pose: origin * local,
+        shape,
+        closed_mesh: false,
+        probe: Vector::ZERO,
+    };
+    let pos = |x: f64, what: &str| {
+        if x.is_finite() && x > 0.0 {
+            Ok(x)
+        } else {
+            Err(format!("{what} = {x} must be positive"))
+        }
+    };
+    Ok(match &c.geometry {
+        urdf_rs::Geometry::Box { size } => ok(
+            SharedShape::cuboid(
+                pos(size[0], "box size")? / 2.0,
+                pos(size[1], "box size")? / 2.0,
+                pos(size[2], "box size")? / 2.0,
+            ),
+            Pose::IDENTITY,
+        ),
+        urdf_rs::Geometry::Cylinder { radius, length } => ok(
+            SharedShape::cylinder(
+                pos(*length, "cylinder length")? / 2.0,
+                pos(*radius, "radius")?,
+            ),
+            y_to_z,
+        ),
+        urdf_rs::Geometry::Capsule { radius, length } => ok(
+            SharedShape::capsule_z(
+                pos(*length, "capsule length")? / 2.0,
+                pos(*radius, "radius")?,
+            ),
+            Pose::IDENTITY,
+        ),
+        urdf_rs::Geometry::Sphere { radius } => {
+            ok(SharedShape::ball(pos(*radius, "radius")?), Pose::IDENTITY)
+        }
+        urdf_rs::Geometry::Mesh { filename, scale } => {
+            let s = scale.as_ref().map(|s| s[0]).unwrap_or(1.0);
+            let m = mesh::load(&dir.join(filename), s)?;
+            let mut piece = mesh::solid(&m, false)?;
+            piece.pose = origin;
+            piece
+        }
+    })
+}
+
+impl Chain {
+    /// Loads a URDF file: the chain from the root link to the single leaf.
+    pub fn load(path: &Path) -> Result<Chain, String> {
+        if !path.exists() {
+            return Err(format!("URDF file {} does not exist", path.display()));
+        }
+        let robot = urdf_rs::read_file(path)
+            .map_err(|e| format!("URDF {} does not load: {e}", path.display()))?;
+        Chain::from_urdf(&robot, path.parent().unwrap_or(Path::new(".")))
+            .map_err(|e| format!("URDF {}: {e}", path.display()))
+    }
+
+    /// The chain of a parsed URDF; mesh files are resolved against `dir`.
+    pub fn from_urdf(robot: &urdf_rs::Robot, dir: &Path) -> Result<Chain, String> {
+        let children: std::collections::HashSet<&str> =
+            robot.joints.iter().map(|j| j.child.link.as_str()).collect();
+        let roots: Vec<&urdf_rs::Link> = robot
+            .links
+            .iter()
+            .filter(|l| !children.contains(l.name.as_str()))
+            .collect();
+        let root = match roots.as_slice() {
+            [r] => *r,
+            [] => return Err("has no root link (the joints form a cycle)".into()),
+            many => {
+                return Err(format!(
+                    "has {} root links ({}); one connected chain is needed",
+                    many.len(),
+                    many.iter()
+                        .map(|l| l.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            }
+        };
+        let link = |name: &str| robot.links.iter().find(|l| l.name == name);
+        let geometry = |l: &urdf_rs::Link, at: Pose| -> Result<Vec<Piece>, String> {
+            l.collision
+                .iter()
+                .map(|c| {
+                    piece_of(c, dir)
+                        .map(|mut p| {
+                            p.pose = at * p.pose;
+                            p
+                        })
+                        .map_err(|e| format!("link {:?}: {e}", l.name))
+                })
+                .collect()
+        };
+        let mut chain = Chain {
+            name: robot.name.clone(),
+            joints: Vec::new(),
+            links: vec![geometry(root, Pose::IDENTITY)?],
+            link_names: vec![root.name.clone()],
+            flange: Pose::IDENTITY,
+        };
+        // `acc`: pose of the current link in the current moving frame.
+        let mut acc = Pose::IDENTITY;
+        let mut current = root.name.clone();
+        loop {
+            let next: Vec<&urdf_rs::Joint> = robot
+                .joints
+                .iter()
+                .filter(|j| j.parent.link == current)
+                .collect();
+            let j = match next.as_slice() {
+                [] => break,
+                [j] => *j,
+                many => {
+                    return Err(format!(
+                        "link {current:?} has {} child joints; only serial chains are supported",
+                        many.len()
+                    ))
+                }
+            };
+            let child = link(&j.child.link).ok_or_else(|| {
+                format!("joint {:?} names a missing link {:?}", j.name, j.child.link)
+            })?;
+            let origin = acc * pose_of(&j.origin);
+            match j.joint_type {
+                urdf_rs::JointType::Fixed => {
+                    acc = origin;
+                    let pieces = geometry(child, acc)?;
+                    if let Some(last) = chain.links.last_mut() {
+                        last.extend(pieces);
+                    }
+                }
+                urdf_rs::JointType::Revolute => {
+                    let a = Vector::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+                    if !(a.length() > 1e-9) {
+                        return Err(format!("joint {:?} has a zero axis", j.name));
+                    }
+                    let (lower, upper) = (j.limit.lower, j.limit.upper);
+                    if !(lower.is_finite() && upper.is_finite() && lower < upper) {
+                        return Err(format!(
+                            "joint {:?} has limits [{lower}, {upper}]: an increasing range is needed",
+                            j.name
+                        ));
+                    }
+                    chain.joints.push(Joint {
+                        name: j.name.clone(),
+                        origin,
+                        axis: a.normalize(),
+                        lower,
+                        upper,
+                    });
+                    acc = Pose::IDENTITY;
+                    chain.links.push(geometry(child, acc)?);
+                    chain.link_names.push(child.name.clone());
+                }
+                ref other => {
+                    return Err(format!(
+                        "joint {:?} is {other:?}; only revolute and fixed joints are supported",
+                        j.name
+                    ))
+                }
+            }
+            current = child.name.clone();
+        }
+        if chain.joints.is_empty() {
+            return Err("has no revolute joint".into());
+        }
+        chain.flange = acc;
+        Ok(chain)
+    }
+
+    /// Number of joints.
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Forward kinematics: the world pose of each link frame (link 0 = base at `base`),
+    /// `q` in radians.
+    pub fn link_poses(&self, base: &Pose, q: &[f64]) -> Vec<Pose> {
+        let mut poses = Vec::with_capacity(self.joints.len() + 1);
+        let mut t = *base;
+        poses.push(t);
+        for (j, &qi) in self.joints.iter().zip(q) {
+            t = t * j.origin * Pose::from_rotation(Rotation::from_axis_angle(j.axis, qi));
+            poses.push(t);
+        }
+        poses
+    }
+
+    /// The world pose of the flange.
+    pub fn flange_pose(&self, base: &Pose, q: &[f64]) -> Pose {
+        self.link_poses(base, q).last().copied().unwrap_or(*base) * self.flange
+    }
+
+    /// Inverse kinematics by damped least squares from `seed`: joint angles (rad, within
+    /// `[lo, hi]`) that put frame `tcp` (in the flange frame) at `target`. Returns the
+    /// solution and its residual (position m + orientation rad).
+    pub fn ik(
+        &self,
+        base: &Pose,
+        tcp: &Pose,
+        target: &Pose,
+        seed: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+    ) -> (Vec<f64>, f64) {
+        let n = self.dof();
+        let mut q: Vec<f64> = (0..n).map(|i| seed[i].clamp(lo[i], hi[i])).collect();
+        let error = |q: &[f64]| -> (Vector6<f64>, Vec<Pose>, Pose) {
+            let frames = self.link_poses(base, q);
+            let tool = frames[n] * self.flange * *tcp;
+            let ep = target.translation - tool.translation;
+            // The shorter way round: q and -q are one rotation.
+            let mut dr = target.rotation * tool.rotation.inverse();
+            if dr.w < 0.0 {
+                dr = -dr;
+            }
+            let er = dr.to_scaled_axis();
+            (
+                Vector6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z),
+                frames,
+                tool,
+            )
+        };
+        let mut lambda = 0.05;
+        let (mut e, mut frames, mut tool) = error(&q);
+        for _ in 0..500 {
+            if e.norm() < 1e-10 {
+                break;
+            }
+            let mut jac = DMatrix::<f64>::zeros(6, n);
+            for i in 0..n {
+                let frame = frames[i] * self.joints[i].origin;
+                let z = frame.rotation * self.joints[i].axis;
+                let v = z.cross(tool.translation - frame.translation);
+                for (r, x) in [v.x, v.y, v.z, z.x, z.y, z.z].into_iter().enumerate() {
+                    jac[(r, i)] = x;
+                }
+            }
+            let jjt: Matrix6<f64> = {
+                let m = &jac * jac.transpose();
+                Matrix6::from_fn(|r, c| m[(r, c)]) + Matrix6::identity() * (lambda * lambda)
+            };
+            let Some(y) = jjt.cholesky().map(|c| c.solve(&e)) else {
+                break;
+            };
+            let dq: DVector<f64> = jac.transpose() * DVector::from_column_slice(y.as_slice());
+            let biggest = dq.amax();
+            let scale = if biggest > 0.3 { 0.3 / biggest } else { 1.0 };
+            let trial: Vec<f64> = (0..n)
+                .map(|i| (q[i] + scale * dq[i]).clamp(lo[i], hi[i]))
+                .collect();
+            let (e2, f2, t2) = error(&trial);
+            if e2.norm() < e.norm() {
+                q = trial;
+                e = e2;
+                frames = f2;
+                tool = t2;
+                lambda = (lambda * 0.5).max(1e-6);
+            } else {
+                lambda *= 4.0;
+                if lambda > 1e3 {
+                    break;
+                }
+            }
+        }
+        let residual = e.norm();
+        (q, residual)
+    }
+}

@@ -1,0 +1,313 @@
+//! The 3-d workspace of the 6-dof scene kinds (`rigid`, `robot`): solid shapes with poses,
+//! the static obstacles behind a bounding-volume hierarchy (the broad phase), moving bodies,
+//! and the map between a box of physical coordinates and the unit cube the planner sees.
+//!
+//! All geometry is f64 ([`parry3d_f64`]): f32 misreports millimetre gaps in metre units.
+
+pub mod mesh;
+pub mod shape;
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
+use parry3d_f64::math::{Pose, Rotation, Vector};
+use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d_f64::query;
+use parry3d_f64::shape::SharedShape;
+
+pub use shape::ShapeKeys;
+
+/// One solid: a parry shape placed by `pose` in the frame of its owner (the world for an
+/// obstacle, the body frame for a part, the link frame for a robot link).
+#[derive(Clone)]
+pub struct Piece {
+    /// Pose in the owner's frame.
+    pub pose: Pose,
+    /// The shape.
+    pub shape: SharedShape,
+    /// A closed triangle mesh used as a solid: parry's mesh queries see only its surface,
+    /// so containment is tested separately with `probe`.
+    pub closed_mesh: bool,
+    /// A point of the solid in its own frame (the origin of a primitive, a vertex of a
+    /// mesh); if no surfaces meet, two solids overlap only when one holds the other's probe.
+    pub probe: Vector,
+}
+
+impl std::fmt::Debug for Piece {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Piece")
+            .field("pose", &self.pose)
+            .field("shape", &self.shape.shape_type())
+            .field("closed_mesh", &self.closed_mesh)
+            .finish()
+    }
+}
+
+impl Piece {
+    /// Farthest distance of a point of the piece from the owner frame's origin.
+    pub fn reach(&self) -> f64 {
+        let bs = self.shape.compute_local_bounding_sphere();
+        self.pose.transform_point(bs.center).length() + bs.radius
+    }
+
+    /// Whether this piece at `pose_a` (world) overlaps `other` at `pose_b` (world).
+    pub fn overlaps(&self, pose_a: &Pose, other: &Piece, pose_b: &Pose) -> bool {
+        let hit = query::intersection_test(pose_a, &*self.shape, pose_b, &*other.shape)
+            .map(|r| r.intersecting)
+            // An unsupported pair cannot occur for the shapes built here; count it as a
+            // collision rather than wave a motion through.
+            .unwrap_or(true);
+        if hit {
+            return true;
+        }
+        (other.closed_mesh
+            && other
+                .shape
+                .contains_point(pose_b, pose_a.transform_point(self.probe)))
+            || (self.closed_mesh
+                && self
+                    .shape
+                    .contains_point(pose_a, pose_b.transform_point(other.probe)))
+    }
+}
+
+/// The static obstacles with a BVH over their world bounding boxes.
+#[derive(Clone)]
+pub struct Obstacles {
+    pieces: Vec<Piece>,
+    aabbs: Vec<Aabb>,
+    bvh: Option<Bvh>,
+}
+
+impl std::fmt::Debug for Obstacles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Obstacles")
+            .field("pieces", &self.pieces)
+            .finish()
+    }
+}
+
+impl Obstacles {
+    /// Obstacles from pieces posed in the world frame.
+    pub fn new(pieces: Vec<Piece>) -> Obstacles {
+        let aabbs: Vec<Aabb> = pieces
+            .iter()
+            .map(|p| p.shape.compute_aabb(&p.pose))
+            .collect();
+        let bvh = (!aabbs.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs));
+        Obstacles { pieces, aabbs, bvh }
+    }
+
+    /// The obstacle pieces (world poses).
+    pub fn pieces(&self) -> &[Piece] {
+        &self.pieces
+    }
+
+    /// Index of the first obstacle that `piece` at world pose `pose` overlaps.
+    pub fn hit(&self, piece: &Piece, pose: &Pose) -> Option<usize> {
+        let bvh = self.bvh.as_ref()?;
+        let aabb = piece.shape.compute_aabb(pose);
+        for leaf in bvh.intersect_aabb(&aabb) {
+            let k = leaf as usize;
+            debug_assert!(self.aabbs[k].intersects(&aabb));
+            let ob = &self.pieces[k];
+            if piece.overlaps(pose, ob, &ob.pose) {
+                return Some(k);
+            }
+        }
+        None
+    }
+}
+
+/// A rigid body: pieces in the body frame.
+#[derive(Clone, Debug)]
+pub struct Body {
+    /// The pieces.
+    pub pieces: Vec<Piece>,
+    /// Farthest distance of a body point from the body origin (r_max of the motion bound).
+    pub reach: f64,
+}
+
+impl Body {
+    /// A body from its pieces.
+    pub fn new(pieces: Vec<Piece>) -> Body {
+        let reach = pieces.iter().map(Piece::reach).fold(0.0, f64::max);
+        Body { pieces, reach }
+    }
+}
+
+/// Roll, pitch, yaw (radians) to a rotation: R = Rz(yaw) · Ry(pitch) · Rx(roll), the URDF
+/// convention (fixed axes x, then y, then z).
+pub fn rotation_rpy(roll: f64, pitch: f64, yaw: f64) -> Rotation {
+    Rotation::from_euler(parry3d_f64::glamx::EulerRot::ZYX, yaw, pitch, roll)
+}
+
+/// The inverse of [`rotation_rpy`]: (roll, pitch, yaw) in radians, pitch in [-π/2, π/2].
+pub fn rpy_of(r: Rotation) -> [f64; 3] {
+    let (yaw, pitch, roll) = r.to_euler(parry3d_f64::glamx::EulerRot::ZYX);
+    [roll, pitch, yaw]
+}
+
+/// A box of physical coordinates mapped affinely onto the unit cube. An axis whose range
+/// is a single value is fixed: it is not a C-space axis, so d = number of free axes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Axes {
+    /// Lower ends, physical units (all axes).
+    pub lo: Vec<f64>,
+    /// Upper ends, physical units (all axes).
+    pub hi: Vec<f64>,
+    /// Indices of the free axes, in order: C-space coordinate i is axis `free[i]`.
+    pub free: Vec<usize>,
+}
+
+impl Axes {
+    /// Axes over `[lo, hi]`; those with lo == hi are fixed.
+    pub fn new(lo: Vec<f64>, hi: Vec<f64>) -> Axes {
+        let free = (0..lo.len()).filter(|&i| hi[i] > lo[i]).collect();
+        Axes { lo, hi, free }
+    }
+
+    /// C-space dimension.
+    pub fn dimension(&self) -> usize {
+        self.free.len()
+    }
+
+    /// Physical coordinates (all axes) of unit-cube point `u`.
+    pub fn physical(&self, u: &[f64]) -> Vec<f64> {
+        let mut p = self.lo.clone();
+        for (i, &a) in self.free.iter().enumerate() {
+            p[a] = self.lo[a] + u[i] * (self.hi[a] - self.lo[a]);
+        }
+        p
+    }
+
+    /// Unit-cube coordinates of physical point `p` (all axes).
+    pub fn unit(&self, p: &[f64]) -> Vec<f64> {
+        self.free
+            .iter()
+            .map(|&a| (p[a] - self.lo[a]) / (self.hi[a] - self.lo[a]))
+            .collect()
+    }
+
+    /// The first axis on which `p` lies outside the box, if any.
+    pub fn outside(&self, p: &[f64]) -> Option<usize> {
+        (0..p.len()).find(|&a| !(self.lo[a] - 1e-12..=self.hi[a] + 1e-12).contains(&p[a]))
+    }
+}
+
+/// Counts configuration checks (shared between clones and threads).
+#[derive(Clone, Debug, Default)]
+pub struct CheckCounter(Arc<AtomicU64>);
+
+impl CheckCounter {
+    /// One more check.
+    pub fn add(&self) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+    }
+    /// Checks so far.
+    pub fn get(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// What the planner's output, the picture and the tests need of a workspace scene
+/// beyond the [`crate::cspace::ValidityChecker`].
+pub trait Workspace: Sync {
+    /// Names (with units) of the physical coordinates of a configuration.
+    fn physical_axes(&self) -> Vec<String>;
+    /// The physical coordinates of unit-cube point `u` (metres and degrees, or degrees).
+    fn physical(&self, u: &[f64]) -> Vec<f64>;
+    /// Obstacles, world poses.
+    fn obstacles(&self) -> &[Piece];
+    /// The moving pieces at configuration `u`, with their world poses.
+    fn body_at(&self, u: &[f64]) -> Vec<(Pose, Piece)>;
+    /// Whether the configuration at `u` is free (counts no check).
+    fn free_at(&self, u: &[f64]) -> bool;
+    /// Whether the motion from `a` to `b` is free when checked so that no point of the
+    /// moving body moves more than `epsilon` metres between two checks.
+    fn motion_free_within(&self, a: &[f64], b: &[f64], epsilon: f64) -> bool;
+    /// The planner's physical resolution ε (metres).
+    fn resolution(&self) -> f64;
+    /// Configuration checks made so far.
+    fn checks(&self) -> u64;
+}
+
+/// Number of equal steps that keep a motion whose points move at most `bound` metres under
+/// `epsilon` per step.
+pub fn steps_for(bound: f64, epsilon: f64) -> usize {
+    if bound <= 0.0 || !bound.is_finite() {
+        return 1;
+    }
+    ((bound / epsilon).ceil() as usize).max(1)
+}
+
+/// Visits 0..=n in an order that halves the gaps first (0, n, n/2, n/4, 3n/4, ...), so a
+/// colliding motion is usually rejected after a few checks; stops when `f` returns false.
+pub fn all_in_bisection_order(n: usize, mut f: impl FnMut(usize) -> bool) -> bool {
+    if !f(0) || !f(n) {
+        return false;
+    }
+    let mut stride = n.next_power_of_two();
+    while stride > 1 {
+        let half = stride / 2;
+        let mut k = half;
+        while k < n {
+            if !f(k) {
+                return false;
+            }
+            k += stride;
+        }
+        stride = half;
+    }
+    true
+}
+
+/// Single-threaded configuration checks per second on `count` pseudo-random unit-cube
+/// points (fixed seed), and the fraction of them that is free.
+pub fn checks_per_second(ws: &dyn Workspace, d: usize, count: usize) -> (f64, f64) {
+    let mut state = 0x2545f4914f6cdd1du64;
+    let points: Vec<Vec<f64>> = (0..count)
+        .map(|_| {
+            (0..d)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (state >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .collect()
+        })
+        .collect();
+    let t = std::time::Instant::now();
+    let free = points.iter().filter(|u| ws.free_at(u)).count();
+    let secs = t.elapsed().as_secs_f64().max(1e-9);
+    (count as f64 / secs, free as f64 / count.max(1) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bisection_order_visits_every_index_once() {
+        for n in [1usize, 2, 3, 7, 8, 9, 100] {
+            let mut seen = vec![0; n + 1];
+            assert!(all_in_bisection_order(n, |k| {
+                seen[k] += 1;
+                true
+            }));
+            assert!(seen.iter().all(|&c| c == 1), "n = {n}: {seen:?}");
+        }
+    }
+
+    #[test]
+    fn rpy_round_trips() {
+        let r = rotation_rpy(0.3, -0.4, 1.2);
+        let [a, b, c] = rpy_of(r);
+        assert!((a - 0.3).abs() < 1e-12 && (b + 0.4).abs() < 1e-12 && (c - 1.2).abs() < 1e-12);
+        // Rz(yaw) Ry(pitch) Rx(roll) applied to x.
+        let v = rotation_rpy(0.0, 0.0, std::f64::consts::FRAC_PI_2) * Vector::X;
+        assert!((v - Vector::Y).length() < 1e-12);
+    }
+}

@@ -1,0 +1,161 @@
+//! `hfguide guide` end to end: the real binary, JSON output, --plan round trip, and bad
+//! input with exit code 2 and a clear message.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hfguide() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_hfguide"))
+}
+
+fn scene(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
+
+fn guide(args: &[&str]) -> Output {
+    hfguide()
+        .arg("guide")
+        .args(args)
+        .output()
+        .expect("run hfguide")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "status {:?}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(text.trim().lines().count(), 1, "one JSON object: {text}");
+    serde_json::from_str(text.trim()).expect("valid JSON")
+}
+
+fn fails(out: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(err.contains(needle), "stderr lacks {needle:?}: {err}");
+}
+
+#[test]
+fn json_probe_and_plan_round_trip() {
+    let bend = scene("bend_corridor.toml");
+    let bend = bend.to_str().unwrap();
+    let at_start = guide(&[bend, "--at", "0.9,0.15", "--json"]);
+    let v = json(&at_start);
+    let force = v["force"].as_array().unwrap();
+    assert_eq!(force.len(), 2);
+    assert!(force.iter().all(|f| f.as_f64().unwrap().is_finite()));
+    let active: Vec<&str> = v["active"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    assert!(active.contains(&"channel"), "{active:?}");
+    assert!(v["cell"].as_u64().is_some());
+    assert_eq!(v["translation_only"], serde_json::json!(true));
+
+    // Plan to a directory, then probe with --plan: the same answer (planning is
+    // deterministic and plan.json carries the whole field).
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let status = hfguide()
+        .args(["plan", bend, "-q", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let plan = out.join("plan.json");
+    let plan = plan.to_str().unwrap();
+    let again = json(&guide(&[
+        bend, "--plan", plan, "--at", "0.9,0.15", "--json",
+    ]));
+    assert_eq!(again["force"], v["force"]);
+    assert_eq!(again["cell"], v["cell"]);
+
+    // Outside the channel, away from the path: C-space guidance, towards the channel.
+    let off = json(&guide(&[
+        bend,
+        "--plan",
+        plan,
+        "--at",
+        "0.98,0.02",
+        "--json",
+    ]));
+    let active: Vec<&str> = off["active"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap())
+        .collect();
+    assert_eq!(active, ["cspace"]);
+    assert_eq!(off["in_channel"], serde_json::json!(false));
+    assert!(
+        off["force"][1].as_f64().unwrap() > 0.0,
+        "pushed up towards the channel: {off}"
+    );
+
+    // Inside an obstacle: the reaction pushes out.
+    let inside = json(&guide(&[
+        bend, "--plan", plan, "--at", "0.3,0.54", "--json", "--device", "desktop",
+    ]));
+    assert!(inside["active"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|a| a == "reaction"));
+    assert!(inside["levels"]["reaction"][1].as_f64().unwrap() > 0.0);
+
+    // Text output names the levels.
+    let text = guide(&[bend, "--plan", plan, "--at", "0.9,0.15"]);
+    assert!(text.status.success());
+    let s = String::from_utf8_lossy(&text.stdout);
+    assert!(s.contains("channel guidance") && s.contains("total"), "{s}");
+
+    // Errors: wrong count, non-number, outside, unknown device, unreadable and
+    // mismatched plans.
+    fails(
+        &guide(&[bend, "--plan", plan, "--at", "0.5"]),
+        "dimension 2",
+    );
+    fails(
+        &guide(&[bend, "--plan", plan, "--at", "0.5,abc"]),
+        "not a number",
+    );
+    fails(
+        &guide(&[bend, "--plan", plan, "--at", "0.5,1.5"]),
+        "outside the unit cube",
+    );
+    fails(
+        &guide(&[bend, "--plan", plan, "--at", "nan,0.5"]),
+        "not finite",
+    );
+    fails(
+        &guide(&[
+            bend, "--plan", plan, "--at", "0.5,0.5", "--device", "falcon",
+        ]),
+        "falcon",
+    );
+    let missing = dir.path().join("missing.json");
+    fails(
+        &guide(&[bend, "--plan", missing.to_str().unwrap(), "--at", "0.5,0.5"]),
+        "cannot read",
+    );
+    let garbage = dir.path().join("garbage.json");
+    std::fs::write(&garbage, "{\"scene\": 3}").unwrap();
+    fails(
+        &guide(&[bend, "--plan", garbage.to_str().unwrap(), "--at", "0.5,0.5"]),
+        "not a plan.json",
+    );
+    let maze = scene("maze_2d.toml");
+    fails(
+        &guide(&[maze.to_str().unwrap(), "--plan", plan, "--at", "0.5,0.5"]),
+        "not of",
+    );
+}
