@@ -166,7 +166,6 @@ pub fn border_weight(dimension: usize, max_level: u8, finer: u8) -> f64 {
 mod tests {
     use super::*;
     use crate::sampling::Sequence;
-    use crate::tree::Samples;
 
     /// Brute force: two boxes are face neighbours when they touch along one axis and
     /// overlap with positive length along every other.
@@ -201,13 +200,12 @@ mod tests {
     fn neighbours_match_brute_force_on_an_uneven_tree() {
         for d in 1..=3 {
             let seq = Sequence::new(d, 4, None);
-            let samples = Samples::new(d);
             let mut tree = Tree::new(d, 4);
             // Split unevenly: root, then its first child, then that child's last child.
-            tree.split(0, &samples, &seq);
-            tree.split(1, &samples, &seq);
+            tree.split(0, &seq, &[]);
+            tree.split(1, &seq, &[]);
             let last = tree.nodes().len() as u32 - 1;
-            tree.split(last, &samples, &seq);
+            tree.split(last, &seq, &[]);
             tree.renumber();
             let graph = CellGraph::build(&tree);
             let mut ours = Vec::new();

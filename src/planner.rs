@@ -23,7 +23,7 @@ use crate::roadmap::{self, ChannelPath};
 use crate::sampling::Sequence;
 use crate::scene::{PlannerKeys, Scene, Space};
 use crate::system::Boundary;
-use crate::tree::{Samples, Tree, MAX_DIM};
+use crate::tree::{Tree, MAX_DIM};
 
 /// Finest supported level: cells of side 2^-20.
 pub const LEVEL_LIMIT: u8 = 20;
@@ -176,7 +176,7 @@ impl PlannerConfig {
     /// Approximate bytes one leaf costs (tree node, samples, graph, matrix, factor).
     pub fn bytes_per_cell(&self, d: usize) -> u64 {
         let node = std::mem::size_of::<crate::tree::Node>() as u64 + 8;
-        let samples = self.samples_per_cell * (12 * d as u64 + 9);
+        let samples = self.samples_per_cell.div_ceil(64) * 8;
         let graph_and_matrix = 2 * d as u64 * 3 * 16 + 64;
         node + samples + graph_and_matrix
     }
@@ -340,7 +340,8 @@ pub struct Planner<'s> {
     goal: Vec<f64>,
     sequence: Sequence,
     tree: Tree,
-    samples: Samples,
+    /// Free configurations that are samples but not part of the sequence (start, goals).
+    extras: Vec<Vec<f64>>,
     /// Bumped on every split; the graph and solver set-ups belong to one version.
     tree_version: u64,
     graph: CellGraph,
@@ -362,7 +363,7 @@ impl<'s> Planner<'s> {
             goal: scene.goal.clone(),
             sequence: Sequence::new(d, config.max_level, config.jitter),
             tree: Tree::new(d, config.max_level),
-            samples: Samples::new(d),
+            extras: Vec::new(),
             tree_version: 0,
             graph: CellGraph::default(),
             graph_version: None,
@@ -385,11 +386,9 @@ impl<'s> Planner<'s> {
     fn add_free_sample(&mut self, q: &[f64]) {
         let mut f = [0u32; MAX_DIM];
         self.tree.finest_of_point(q, &mut f);
-        let id = self.samples.push(q, &f, true);
         let node = self.tree.locate_finest(&f);
-        let leaf = self.tree.node_mut(node);
-        leaf.samples.push(id);
-        leaf.free += 1;
+        self.tree.node_mut(node).free += 1;
+        self.extras.push(q.to_vec());
         self.tree_version += 1;
     }
 
@@ -398,9 +397,19 @@ impl<'s> Planner<'s> {
         &self.tree
     }
 
-    /// The samples drawn.
-    pub fn samples(&self) -> &Samples {
-        &self.samples
+    /// The sampling sequence (regenerates any cell's samples).
+    pub fn sequence(&self) -> &Sequence {
+        &self.sequence
+    }
+
+    /// Samples drawn so far, start and goals included.
+    pub fn sample_count(&self) -> usize {
+        let leaves = self.tree.leaf_nodes();
+        let drawn: u64 = leaves
+            .iter()
+            .map(|&v| self.tree.nodes()[v as usize].drawn)
+            .sum();
+        drawn as usize + self.extras.len()
     }
 
     /// The cell graph of the last round.
@@ -532,13 +541,13 @@ impl<'s> Planner<'s> {
             }
             self.refresh_graph();
             self.stats.cells = self.tree.leaf_count();
-            self.stats.samples = self.samples.len();
+            self.stats.samples = self.sample_count();
             self.stats.tree_bytes = self.tree.memory_bytes();
             progress(&format!(
                 "round {}: {} cells, {} samples",
                 self.stats.rounds,
                 self.tree.leaf_count(),
-                self.samples.len()
+                self.stats.samples
             ));
 
             let n = self.tree.leaf_count();
@@ -586,7 +595,7 @@ impl<'s> Planner<'s> {
             let t = Instant::now();
             let route = roadmap::connect(
                 &self.tree,
-                &self.samples,
+                &self.sequence,
                 &channel,
                 &self.scene.start,
                 &self.goal,
@@ -645,8 +654,12 @@ impl<'s> Planner<'s> {
         }
     }
 
-    /// Splits channel cells so that the roadmap gets another chance: the mixed ones first,
-    /// all of them when none is mixed. Returns false when every channel cell is finest.
+    /// Refines the channel so that the roadmap gets another chance: splits its mixed
+    /// cells first, all of its cells when none is mixed; when every channel cell is at the
+    /// finest level, closes every mixed finest cell of the tree (other than the start's
+    /// and the goal's) — at the maximum resolution a partly blocked cell counts as
+    /// obstacle, so HF1 then flows through free cells only. Returns false when nothing is
+    /// left to refine or close.
     fn refine_channel(&mut self, channel: &[u32]) -> bool {
         let nodes: Vec<u32> = channel
             .iter()
@@ -654,28 +667,39 @@ impl<'s> Planner<'s> {
             .collect();
         let max_level = self.config.max_level;
         let tree = &self.tree;
-        let mixed: Vec<u32> = nodes
+        let node = |v: u32| &tree.nodes()[v as usize];
+        let mixed = |v: u32| node(v).transparency().abs() < 1.0;
+        let mut chosen: Vec<u32> = nodes
             .iter()
             .copied()
-            .filter(|&v| {
-                let node = &tree.nodes()[v as usize];
-                node.level < max_level && node.transparency().abs() < 1.0
-            })
+            .filter(|&v| node(v).level < max_level && mixed(v))
             .collect();
-        let chosen = if mixed.is_empty() {
-            nodes
-                .into_iter()
-                .filter(|&v| tree.nodes()[v as usize].level < max_level)
-                .collect()
-        } else {
-            mixed
-        };
         if chosen.is_empty() {
-            return false;
+            chosen = nodes
+                .iter()
+                .copied()
+                .filter(|&v| node(v).level < max_level)
+                .collect();
+        }
+        if chosen.is_empty() {
+            let ends = [nodes[0], nodes[nodes.len() - 1]];
+            let closing: Vec<u32> = tree
+                .leaf_nodes()
+                .iter()
+                .copied()
+                .filter(|&v| node(v).level == max_level && mixed(v) && !ends.contains(&v))
+                .collect();
+            for &v in &closing {
+                self.tree.node_mut(v).closed = true;
+            }
+            if !closing.is_empty() {
+                self.tree_version += 1;
+            }
+            return !closing.is_empty();
         }
         let t = Instant::now();
         for v in chosen {
-            self.tree.split(v, &self.samples, &self.sequence);
+            self.tree.split(v, &self.sequence, &self.extras);
         }
         self.tree.renumber();
         self.tree_version += 1;
@@ -698,7 +722,7 @@ impl<'s> Planner<'s> {
             })
             .collect();
         for &v in &chosen {
-            self.tree.split(v, &self.samples, &self.sequence);
+            self.tree.split(v, &self.sequence, &self.extras);
         }
         if !chosen.is_empty() {
             self.tree.renumber();
@@ -733,50 +757,46 @@ impl<'s> Planner<'s> {
     }
 
     /// Draws the missing samples of every leaf's subsequence and classifies them in
-    /// parallel.
+    /// parallel, a bounded batch at a time so that memory stays small.
     fn top_up_samples(&mut self) {
+        const BATCH: usize = 1 << 18;
         let t = Instant::now();
         let d = self.scene.dimension;
         let target = self.config.samples_per_cell;
-        let mut owners: Vec<u32> = Vec::new();
-        let mut finest: Vec<u32> = Vec::new();
-        let mut points: Vec<f64> = Vec::new();
+        let leaves: Vec<u32> = self.tree.leaf_nodes().to_vec();
+        let mut owners: Vec<u32> = Vec::with_capacity(BATCH);
+        let mut points: Vec<f64> = Vec::with_capacity(BATCH * d);
         let mut q = [0u32; MAX_DIM];
         let mut x = vec![0.0; d];
-        for &v in self.tree.leaf_nodes() {
-            let node = &self.tree.nodes()[v as usize];
-            let mut j = node.drawn;
-            while j < target
-                && self
-                    .sequence
-                    .sample_in_cell(node.level, &node.coords, j, &mut q, &mut x)
-            {
-                owners.push(v);
-                finest.extend_from_slice(&q[..d]);
-                points.extend_from_slice(&x);
-                j += 1;
+        let mut next = 0;
+        while next < leaves.len() {
+            owners.clear();
+            points.clear();
+            while next < leaves.len() && owners.len() < BATCH {
+                let v = leaves[next];
+                let node = &self.tree.nodes()[v as usize];
+                let mut j = node.drawn;
+                while j < target
+                    && self
+                        .sequence
+                        .sample_in_cell(node.level, &node.coords, j, &mut q, &mut x)
+                {
+                    owners.push(v);
+                    points.extend_from_slice(&x);
+                    j += 1;
+                }
+                next += 1;
             }
-        }
-        if owners.is_empty() {
-            self.stats.seconds.sampling += t.elapsed().as_secs_f64();
-            return;
-        }
-        self.tree_version += 1;
-        let checker = self.scene.checker();
-        let free: Vec<bool> = points.par_chunks(d).map(|p| checker.is_free(p)).collect();
-        for (k, &v) in owners.iter().enumerate() {
-            let id = self.samples.push(
-                &points[k * d..(k + 1) * d],
-                &finest[k * d..(k + 1) * d],
-                free[k],
-            );
-            let node = self.tree.node_mut(v);
-            node.samples.push(id);
-            node.drawn += 1;
-            if free[k] {
-                node.free += 1;
-            } else {
-                node.obstacle += 1;
+            if owners.is_empty() {
+                continue;
+            }
+            self.tree_version += 1;
+            let checker = self.scene.checker();
+            let free: Vec<bool> = points.par_chunks(d).map(|p| checker.is_free(p)).collect();
+            // Each leaf's samples are consecutive and in index order, so pushing in this
+            // order keeps its colours a prefix of its subsequence.
+            for (&v, &f) in owners.iter().zip(&free) {
+                self.tree.node_mut(v).push_sample(f);
             }
         }
         self.stats.seconds.sampling += t.elapsed().as_secs_f64();

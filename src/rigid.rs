@@ -338,21 +338,22 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
             rpy.z.to_radians(),
         ];
         if let Some(a) = space.axes.outside(&p) {
-            let (field, value, lo, hi) = if a < 3 {
-                (
-                    format!("{key}.position"),
-                    p[a],
-                    space.axes.lo[a],
-                    space.axes.hi[a],
-                )
+            // Values as written in the file (degrees), not converted back.
+            let given = [pos.x, pos.y, pos.z, rpy.x, rpy.y, rpy.z];
+            let ranges = [
+                [pmin.x, pmax.x],
+                [pmin.y, pmax.y],
+                [pmin.z, pmax.z],
+                [file.roll_deg[0], file.roll_deg[1]],
+                [file.pitch_deg[0], file.pitch_deg[1]],
+                [file.yaw_deg[0], file.yaw_deg[1]],
+            ];
+            let field = if a < 3 {
+                format!("{key}.position")
             } else {
-                (
-                    format!("{key}.rpy_deg"),
-                    p[a].to_degrees(),
-                    space.axes.lo[a].to_degrees(),
-                    space.axes.hi[a].to_degrees(),
-                )
+                format!("{key}.rpy_deg")
             };
+            let (value, lo, hi) = (given[a], ranges[a][0], ranges[a][1]);
             let box_name = if a < 3 {
                 "the position box position_min..position_max"
             } else {

@@ -11,7 +11,8 @@ use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 use crate::cspace::ValidityChecker;
-use crate::tree::{Samples, Tree};
+use crate::sampling::Sequence;
+use crate::tree::{Tree, MAX_DIM};
 
 /// Each vertex keeps at most this many candidate edges of its own.
 const NEAREST: usize = 16;
@@ -84,7 +85,7 @@ fn distance(a: &[f64], b: &[f64]) -> f64 {
 /// Connects start and goal through the free samples of the channel cells.
 pub fn connect(
     tree: &Tree,
-    samples: &Samples,
+    sequence: &Sequence,
     channel: &[u32],
     start: &[f64],
     goal: &[f64],
@@ -93,14 +94,16 @@ pub fn connect(
     // Vertices grouped by channel position.
     let mut vertices: Vec<Vec<f64>> = vec![start.to_vec(), goal.to_vec()];
     let mut group: Vec<usize> = vec![0, channel.len().saturating_sub(1)];
+    let mut q = [0u32; MAX_DIM];
+    let mut p = vec![0.0; start.len()];
     for (g, &cell) in channel.iter().enumerate() {
-        for &s in &tree.leaf(cell as usize).samples {
-            if samples.is_free(s) {
-                let p = samples.point(s);
-                if p != start && p != goal {
-                    vertices.push(p.to_vec());
-                    group.push(g);
-                }
+        let leaf = tree.leaf(cell as usize);
+        for j in 0..leaf.drawn {
+            if leaf.sample_is_free(j)
+                && sequence.sample_in_cell(leaf.level, &leaf.coords, j, &mut q, &mut p)
+            {
+                vertices.push(p.clone());
+                group.push(g);
             }
         }
     }

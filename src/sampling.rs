@@ -156,15 +156,11 @@ impl Sequence {
         for l in 0..below {
             let shift = d as u32 * l;
             let digit = if shift < 64 { (j >> shift) & mask } else { 0 };
-            let mut w = self.digit_to_child[digit as usize];
-            let absolute = level as u32 + 1 + l;
-            if let (Some(seed), true) = (self.jitter, absolute >= 2) {
-                let mut key = splitmix64(seed ^ 0x5C2A_3B1E ^ absolute as u64);
-                for &qi in q.iter().take(d) {
-                    key = splitmix64(key ^ (qi >> (below - l)) as u64);
-                }
-                w ^= (key & mask) as u32;
+            let mut prefix = [0u32; MAX_DIM];
+            for i in 0..d {
+                prefix[i] = q[i] >> (below - l);
             }
+            let w = self.digit_to_child[digit as usize] ^ self.scramble(level + l as u8, &prefix);
             for (i, qi) in q.iter_mut().enumerate().take(d) {
                 *qi |= ((w >> i) & 1) << (below - 1 - l);
             }
@@ -192,11 +188,35 @@ impl Sequence {
         true
     }
 
-    /// How many of the first `drawn` samples of a parent's subsequence fall in the child
-    /// with offset `child`: after a split that child holds exactly that prefix of its own
-    /// subsequence.
-    pub fn inherited(&self, drawn: u64, child: usize) -> u64 {
-        let a = self.child_to_digit[child] as u64;
+    /// The XOR scramble applied to the child chosen at absolute level `level + 1` inside
+    /// the cell at `level` with `coords` (0 without jitter, and for the root's children).
+    fn scramble(&self, level: u8, coords: &[u32]) -> u32 {
+        let absolute = level as u32 + 1;
+        match (self.jitter, absolute >= 2) {
+            (Some(seed), true) => {
+                let mut key = splitmix64(seed ^ 0x5C2A_3B1E ^ absolute as u64);
+                for &c in coords.iter().take(self.dimension) {
+                    key = splitmix64(key ^ c as u64);
+                }
+                (key & ((1u64 << self.dimension) - 1)) as u32
+            }
+            _ => 0,
+        }
+    }
+
+    /// The digit `a` whose samples of the cell (`level`, `coords`) fall in its child with
+    /// offset `child`: the cell's samples `j` with `j mod 2^d = a` are that child's samples
+    /// `j div 2^d`, in order.
+    pub fn child_digit(&self, level: u8, coords: &[u32], child: usize) -> u32 {
+        let w = child as u32 ^ self.scramble(level, coords);
+        self.child_to_digit[w as usize]
+    }
+
+    /// How many of the first `drawn` samples of a parent's subsequence have digit `digit`
+    /// (see [`Sequence::child_digit`]): after a split that child holds exactly that prefix
+    /// of its own subsequence.
+    pub fn inherited(&self, drawn: u64, digit: u32) -> u64 {
+        let a = digit as u64;
         let n = 1u64 << self.dimension;
         if drawn > a {
             (drawn - a).div_ceil(n)
@@ -294,10 +314,30 @@ mod tests {
 
     #[test]
     fn children_inherit_a_prefix_of_their_subsequence() {
-        let seq = Sequence::new(3, 4, None);
+        let d = 3;
+        let seq = Sequence::new(d, 4, Some(9));
+        let coords = [1u32, 0, 1, 0, 0, 0, 0, 0];
+        let (mut q, mut x) = ([0u32; MAX_DIM], vec![0.0; d]);
         for drawn in 0..40u64 {
-            let total: u64 = (0..8).map(|c| seq.inherited(drawn, c)).sum();
+            let total: u64 = (0..8)
+                .map(|c| seq.inherited(drawn, seq.child_digit(1, &coords, c)))
+                .sum();
             assert_eq!(total, drawn);
+        }
+        // The parent's sample j lands in the child whose digit is j mod 2^d, and is that
+        // child's sample j div 2^d.
+        for j in 0..64u64 {
+            seq.sample_in_cell(1, &coords, j, &mut q, &mut x);
+            let child: usize = (0..d).map(|i| (((q[i] >> 2) & 1) as usize) << i).sum();
+            let digit = seq.child_digit(1, &coords, child) as u64;
+            assert_eq!(digit, j % 8);
+            let mut cc = [0u32; MAX_DIM];
+            for i in 0..d {
+                cc[i] = (coords[i] << 1) | ((child >> i) & 1) as u32;
+            }
+            let (mut q2, mut x2) = ([0u32; MAX_DIM], vec![0.0; d]);
+            seq.sample_in_cell(2, &cc, j / 8, &mut q2, &mut x2);
+            assert_eq!((q, x.clone()), (q2, x2));
         }
     }
 }

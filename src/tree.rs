@@ -28,13 +28,46 @@ pub struct Node {
     pub obstacle: u32,
     /// How many samples of the cell's own subsequence have been drawn (a prefix).
     pub drawn: u64,
-    /// Ids of the samples inside the cell (only kept while the node is a leaf).
-    pub samples: Vec<u32>,
+    /// Colour of each drawn sample, bit j of word j/64 set when sample j is free. The
+    /// points themselves are not stored: [`Sequence::sample_in_cell`] regenerates them.
+    pub colours: Vec<u64>,
+    /// Closed by the planner: a finest mixed cell the roadmap could not pass through,
+    /// treated as opaque from then on.
+    pub closed: bool,
+}
+
+impl Node {
+    /// Whether the cell's sample `j` (< drawn) is free.
+    pub fn sample_is_free(&self, j: u64) -> bool {
+        self.colours
+            .get((j / 64) as usize)
+            .is_some_and(|w| (w >> (j % 64)) & 1 == 1)
+    }
+
+    /// Records the colour of the next sample of the subsequence.
+    pub fn push_sample(&mut self, free: bool) {
+        let j = self.drawn;
+        if j % 64 == 0 {
+            self.colours.push(0);
+        }
+        if free {
+            if let Some(w) = self.colours.last_mut() {
+                *w |= 1 << (j % 64);
+            }
+            self.free += 1;
+        } else {
+            self.obstacle += 1;
+        }
+        self.drawn += 1;
+    }
 }
 
 impl Node {
     /// Transparency T (eq. 1): the mean colour of the samples, +1 free, -1 obstacle.
     pub fn transparency(&self) -> f64 {
+        if self.closed {
+            return -1.0;
+        }
         let k = self.free + self.obstacle;
         if k == 0 {
             0.0
@@ -46,61 +79,6 @@ impl Node {
     /// Whether the node has no children.
     pub fn is_leaf(&self) -> bool {
         self.first_child == NO_CHILD
-    }
-}
-
-/// All samples drawn so far: points in the unit cube, their finest cells and colours.
-#[derive(Clone, Debug, Default)]
-pub struct Samples {
-    dimension: usize,
-    points: Vec<f64>,
-    finest: Vec<u32>,
-    free: Vec<bool>,
-}
-
-impl Samples {
-    /// An empty set for dimension `d`.
-    pub fn new(dimension: usize) -> Self {
-        Samples {
-            dimension,
-            ..Default::default()
-        }
-    }
-
-    /// Adds a sample and returns its id.
-    pub fn push(&mut self, point: &[f64], finest: &[u32], free: bool) -> u32 {
-        let id = self.free.len() as u32;
-        self.points.extend_from_slice(&point[..self.dimension]);
-        self.finest.extend_from_slice(&finest[..self.dimension]);
-        self.free.push(free);
-        id
-    }
-
-    /// Number of samples.
-    pub fn len(&self) -> usize {
-        self.free.len()
-    }
-
-    /// Whether there are no samples.
-    pub fn is_empty(&self) -> bool {
-        self.free.is_empty()
-    }
-
-    /// The point of sample `id`.
-    pub fn point(&self, id: u32) -> &[f64] {
-        let d = self.dimension;
-        &self.points[id as usize * d..(id as usize + 1) * d]
-    }
-
-    /// The finest-cell coordinates of sample `id`.
-    pub fn finest(&self, id: u32) -> &[u32] {
-        let d = self.dimension;
-        &self.finest[id as usize * d..(id as usize + 1) * d]
-    }
-
-    /// Whether sample `id` is a free configuration.
-    pub fn is_free(&self, id: u32) -> bool {
-        self.free[id as usize]
     }
 }
 
@@ -124,7 +102,8 @@ impl Tree {
             free: 0,
             obstacle: 0,
             drawn: 0,
-            samples: Vec::new(),
+            colours: Vec::new(),
+            closed: false,
         };
         Tree {
             dimension,
@@ -235,10 +214,12 @@ impl Tree {
         self.leaf_of_node[self.locate_finest(&q) as usize] as usize
     }
 
-    /// Splits a leaf into its 2^d children and hands its samples down. Each child's
-    /// `drawn` counter is the prefix of its own subsequence that the parent had drawn.
+    /// Splits a leaf into its 2^d children and hands its samples down: the cell's
+    /// sample `j` is sample `j div 2^d` of the child whose digit is `j mod 2^d`, so each
+    /// child holds a prefix of its own subsequence. `extras` are free points that are not
+    /// part of the sequence (start, goal); the child containing each is credited with it.
     /// Leaf ids are stale until [`Tree::renumber`].
-    pub fn split(&mut self, node: u32, samples: &Samples, sequence: &Sequence) {
+    pub fn split(&mut self, node: u32, sequence: &Sequence, extras: &[Vec<f64>]) {
         let d = self.dimension;
         let first = self.nodes.len() as u32;
         let parent = &mut self.nodes[node as usize];
@@ -246,36 +227,41 @@ impl Tree {
         let level = parent.level + 1;
         let coords = parent.coords;
         let drawn = parent.drawn;
-        let owned = std::mem::take(&mut parent.samples);
+        let colours = std::mem::take(&mut parent.colours);
         parent.first_child = first;
+        let parent_level = parent.level;
+        let children = 1u64 << d;
         for c in 0..1usize << d {
             let mut cc = [0u32; MAX_DIM];
             for i in 0..d {
                 cc[i] = (coords[i] << 1) | ((c >> i) & 1) as u32;
             }
-            self.nodes.push(Node {
+            let digit = sequence.child_digit(parent_level, &coords, c);
+            let mut child = Node {
                 level,
                 coords: cc,
                 first_child: NO_CHILD,
                 free: 0,
                 obstacle: 0,
-                drawn: sequence.inherited(drawn, c),
-                samples: Vec::new(),
-            });
+                drawn: 0,
+                colours: Vec::new(),
+                closed: false,
+            };
+            let inherited = sequence.inherited(drawn, digit);
+            for k in 0..inherited {
+                let j = digit as u64 + k * children;
+                let free = (colours[(j / 64) as usize] >> (j % 64)) & 1 == 1;
+                child.push_sample(free);
+            }
+            self.nodes.push(child);
         }
         let shift = self.max_level - level;
-        for s in owned {
-            let q = samples.finest(s);
-            let mut c = 0u32;
-            for (i, &qi) in q.iter().enumerate() {
-                c |= ((qi >> shift) & 1) << i;
-            }
-            let child = &mut self.nodes[(first + c) as usize];
-            child.samples.push(s);
-            if samples.is_free(s) {
-                child.free += 1;
-            } else {
-                child.obstacle += 1;
+        let mut q = [0u32; MAX_DIM];
+        for x in extras {
+            self.finest_of_point(x, &mut q);
+            if (0..d).all(|i| q[i] >> (shift + 1) == coords[i]) {
+                let c: u32 = (0..d).map(|i| ((q[i] >> shift) & 1) << i).sum();
+                self.nodes[(first + c) as usize].free += 1;
             }
         }
     }
@@ -299,9 +285,9 @@ impl Tree {
         }
     }
 
-    /// Approximate heap bytes held by the tree (nodes, leaf index, sample id lists).
+    /// Approximate heap bytes held by the tree (nodes, leaf index, sample colours).
     pub fn memory_bytes(&self) -> usize {
-        let samples: usize = self.nodes.iter().map(|n| n.samples.capacity() * 4).sum();
+        let samples: usize = self.nodes.iter().map(|n| n.colours.capacity() * 8).sum();
         self.nodes.capacity() * std::mem::size_of::<Node>()
             + (self.leaves.capacity() + self.leaf_of_node.capacity()) * 4
             + samples
@@ -320,10 +306,9 @@ mod tests {
     #[test]
     fn locate_finds_the_leaf_after_splits() {
         let seq = Sequence::new(2, 3, None);
-        let samples = Samples::new(2);
         let mut tree = Tree::new(2, 3);
-        tree.split(0, &samples, &seq);
-        tree.split(3, &samples, &seq); // child (1,1) of the root → node 3 is offset 0b10? (x=0,y=1)
+        tree.split(0, &seq, &[]);
+        tree.split(3, &seq, &[]); // node 3: the root's child with offset 0b10 (x = 0, y = 1)
         tree.renumber();
         assert_eq!(tree.leaf_count(), 7);
         for id in 0..tree.leaf_count() {

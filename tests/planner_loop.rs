@@ -18,6 +18,7 @@ goal = [0.9, 0.5]
 max_level = 7
 min_level = 1
 samples_per_cell = 4
+jitter = false
 # Never split for inhomogeneity: only the roadmap's failures drive the refinement.
 split_transparency = 0.0
 

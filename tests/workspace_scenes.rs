@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use parry3d_f64::math::{Pose, Rotation, Vector};
 use parry3d_f64::query::intersection_test;
 

@@ -55,7 +55,10 @@ pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliErr
             continue;
         }
         let mut goal = Vec::new();
-        for word in line.split(|c: char| c == ',' || c.is_whitespace()).filter(|w| !w.is_empty()) {
+        for word in line
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|w| !w.is_empty())
+        {
             let x: f64 = word.parse().map_err(|_| {
                 CliError::input(format!(
                     "{}:{}: {word:?} is not a number",
@@ -107,7 +110,10 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         PathBuf::from(dir)
     });
     if out.exists() && !out.is_dir() {
-        return Err(CliError::input(format!("--out {} exists and is not a directory", out.display())));
+        return Err(CliError::input(format!(
+            "--out {} exists and is not a directory",
+            out.display()
+        )));
     }
     let mut planner = Planner::new(&scene, config);
     let mut rows = Vec::new();
@@ -122,25 +128,55 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
     let cold_s = t.elapsed().as_secs_f64();
     let record = |planner: &Planner, plan: &crate::planner::Plan| {
         let r = PlanRecord::new(&scene, planner.tree(), plan, false);
-        serde_json::to_string_pretty(&r).map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))
+        serde_json::to_string_pretty(&r)
+            .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))
     };
     files.push((out.join("cold").join("plan.json"), record(&planner, &cold)?));
-    rows.push(row("cold", &scene.goal, "solved", &cold.stats.seconds, cold.stats.cells, cold.stats.rounds, cold_s, cold_s));
+    rows.push(row(
+        "cold",
+        &scene.goal,
+        "solved",
+        &cold.stats.seconds,
+        cold.stats.cells,
+        cold.stats.rounds,
+        cold_s,
+        cold_s,
+    ));
     for (k, goal) in goals.iter().enumerate() {
         let label = format!("goal-{:03}", k + 1);
         let t = Instant::now();
-        let outcome = planner.replan(goal, &mut |_| {}).map_err(CliError::failed)?;
+        let outcome = planner
+            .replan(goal, &mut |_| {})
+            .map_err(CliError::failed)?;
         let s = t.elapsed().as_secs_f64();
         match outcome {
             Outcome::Solved(plan) => {
                 files.push((out.join(&label).join("plan.json"), record(&planner, &plan)?));
-                rows.push(row(&label, goal, "solved", &plan.stats.seconds, plan.stats.cells, plan.stats.rounds, s, cold_s));
+                rows.push(row(
+                    &label,
+                    goal,
+                    "solved",
+                    &plan.stats.seconds,
+                    plan.stats.cells,
+                    plan.stats.rounds,
+                    s,
+                    cold_s,
+                ));
             }
             other => {
                 failures += 1;
                 let why = other.into_plan().err().unwrap_or_default();
                 eprintln!("{label} {goal:?}: {why}");
-                rows.push(row(&label, goal, &why, &StageSeconds::default(), planner.tree().leaf_count(), 0, s, cold_s));
+                rows.push(row(
+                    &label,
+                    goal,
+                    &why,
+                    &StageSeconds::default(),
+                    planner.tree().leaf_count(),
+                    0,
+                    s,
+                    cold_s,
+                ));
             }
         }
     }
@@ -162,7 +198,10 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         println!("wrote {} plans and {}", files.len(), timing_path.display());
     }
     if failures > 0 {
-        return Err(CliError::failed(format!("{failures} of {} goals could not be planned", goals.len())));
+        return Err(CliError::failed(format!(
+            "{failures} of {} goals could not be planned",
+            goals.len()
+        )));
     }
     Ok(())
 }

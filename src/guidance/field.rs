@@ -131,6 +131,7 @@ pub struct FieldHeader {
 
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = std::mem::size_of::<FieldHeader>();
+const _: () = assert!(HEADER_BYTES == 248 && std::mem::align_of::<FieldHeader>() == 8);
 
 /// Why a field block or its parts were rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

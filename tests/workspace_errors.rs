@@ -1,0 +1,225 @@
+//! Bad input to the 6-dof scene kinds: each a clear error naming the file, the field and
+//! the value, exit code 2, and nothing written.
+
+use std::path::Path;
+use std::process::Command;
+
+const RIGID: &str = r#"
+kind = "rigid"
+position_min = [-0.1, -0.1, 0.0]
+position_max = [0.1, 0.1, 0.2]
+roll_deg = [-10.0, 10.0]
+pitch_deg = [-10.0, 10.0]
+yaw_deg = [0.0, 0.0]
+start = { position = [0.0, 0.0, 0.15] }
+goal = { position = [0.05, 0.0, 0.15] }
+[[part]]
+shape = "sphere"
+radius = 0.01
+[[obstacle]]
+shape = "box"
+half_extents = [0.2, 0.2, 0.01]
+"#;
+
+const CUBE_OBJ: &str = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n\
+f 1 4 3\nf 1 3 2\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n";
+
+fn run(dir: &Path, scene: &str, extra: &[(&str, &str)]) -> (i32, String) {
+    std::fs::write(dir.join("s.toml"), scene).unwrap();
+    for (name, text) in extra {
+        std::fs::write(dir.join(name), text).unwrap();
+    }
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_hfguide"))
+        .arg("plan")
+        .arg(dir.join("s.toml"))
+        .arg("--out")
+        .arg(&out)
+        .arg("-q")
+        .output()
+        .unwrap();
+    assert!(!out.exists(), "something was written");
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn expect(scene: &str, extra: &[(&str, &str)], needles: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let (code, err) = run(dir.path(), scene, extra);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("s.toml"), "no file name: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} missing from: {err}");
+    }
+}
+
+fn with_obstacle(extra: &str) -> String {
+    format!("{RIGID}[[obstacle]]\n{extra}\n")
+}
+
+#[test]
+fn missing_mesh() {
+    expect(
+        &with_obstacle("shape = \"mesh\"\nfile = \"nowhere.stl\""),
+        &[],
+        &["obstacle[1].file", "nowhere.stl", "does not exist"],
+    );
+}
+
+#[test]
+fn empty_mesh() {
+    expect(
+        &with_obstacle("shape = \"mesh\"\nfile = \"empty.obj\""),
+        &[("empty.obj", "# nothing\n")],
+        &["obstacle[1].file", "empty.obj"],
+    );
+}
+
+#[test]
+fn open_mesh_is_not_a_solid() {
+    // The cube without its top two triangles.
+    let open = CUBE_OBJ.replace("f 5 6 7\nf 5 7 8\n", "");
+    expect(
+        &with_obstacle("shape = \"mesh\"\nfile = \"open.obj\"\nposition = [0.5, 0.5, 0.5]"),
+        &[("open.obj", &open)],
+        &[
+            "obstacle[1].file",
+            "open.obj",
+            "not a closed 2-manifold",
+            "convex = true",
+        ],
+    );
+}
+
+#[test]
+fn closed_mesh_is_a_solid_and_convex_hull_of_an_open_one_works() {
+    // A closed 0.04 m cube (scaled OBJ) holds the start inside it: a collision.
+    let scene = with_obstacle(
+        "shape = \"mesh\"\nfile = \"cube.obj\"\nscale = 0.04\nposition = [-0.02, -0.02, 0.13]",
+    );
+    expect(&scene, &[("cube.obj", CUBE_OBJ)], &["start", "obstacle[1]"]);
+    // The same cube, far away, as the convex hull of an open mesh: loads and plans.
+    let open = CUBE_OBJ.replace("f 5 6 7\nf 5 7 8\n", "");
+    let scene = with_obstacle(
+        "shape = \"mesh\"\nfile = \"open.obj\"\nconvex = true\nscale = 0.01\nposition = [0.5, 0.5, 0.5]",
+    );
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("s.toml"), &scene).unwrap();
+    std::fs::write(dir.path().join("open.obj"), &open).unwrap();
+    let s = hfguide::scene::Scene::load(&dir.path().join("s.toml")).unwrap();
+    assert_eq!(s.dimension, 5);
+}
+
+#[test]
+fn stl_mesh_loads() {
+    // An ASCII STL tetrahedron, outward normals.
+    let stl = "solid t\n\
+facet normal 0 0 -1\nouter loop\nvertex 0 0 0\nvertex 0 1 0\nvertex 1 0 0\nendloop\nendfacet\n\
+facet normal 0 -1 0\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 0 1\nendloop\nendfacet\n\
+facet normal -1 0 0\nouter loop\nvertex 0 0 0\nvertex 0 0 1\nvertex 0 1 0\nendloop\nendfacet\n\
+facet normal 1 1 1\nouter loop\nvertex 1 0 0\nvertex 0 1 0\nvertex 0 0 1\nendloop\nendfacet\n\
+endsolid t\n";
+    let dir = tempfile::tempdir().unwrap();
+    let scene = with_obstacle(
+        "shape = \"mesh\"\nfile = \"t.stl\"\nscale = 0.1\nposition = [-0.02, -0.02, 0.13]",
+    );
+    std::fs::write(dir.path().join("s.toml"), &scene).unwrap();
+    std::fs::write(dir.path().join("t.stl"), stl).unwrap();
+    let s = hfguide::scene::Scene::load(&dir.path().join("s.toml"));
+    // The start (0, 0, 0.15) lies inside the tetrahedron (x + y + z <= 0.1 from its corner
+    // at (-0.02, -0.02, 0.13)): a collision found by the containment test, not the surface.
+    let err = s.unwrap_err().to_string();
+    assert!(
+        err.contains("start") && err.contains("obstacle[1]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn position_box_must_contain_start() {
+    expect(
+        &RIGID.replace(
+            "start = { position = [0.0, 0.0, 0.15] }",
+            "start = { position = [0.0, 0.0, 0.35] }",
+        ),
+        &[],
+        &["start.position", "z_m = 0.35", "position_max"],
+    );
+}
+
+#[test]
+fn goal_angle_outside_its_range() {
+    expect(
+        &RIGID.replace(
+            "goal = { position = [0.05, 0.0, 0.15] }",
+            "goal = { position = [0.05, 0.0, 0.15], rpy_deg = [30.0, 0.0, 0.0] }",
+        ),
+        &[],
+        &["goal.rpy_deg", "roll_deg", "30"],
+    );
+}
+
+#[test]
+fn start_in_collision() {
+    expect(
+        &RIGID.replace(
+            "start = { position = [0.0, 0.0, 0.15] }",
+            "start = { position = [0.0, 0.0, 0.005] }",
+        ),
+        &[],
+        &["start", "collides with obstacle[0]"],
+    );
+}
+
+fn robot(extra: &str) -> String {
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/robots/tx90.urdf");
+    format!(
+        "kind = \"robot\"\nurdf = {:?}\nstart_deg = [0.0, 0.0, 90.0, 0.0, 45.0, 0.0]\n{extra}\n",
+        urdf.display().to_string()
+    )
+}
+
+#[test]
+fn urdf_that_does_not_load() {
+    expect(
+        "kind = \"robot\"\nurdf = \"bad.urdf\"\nstart_deg = [0.0]\ngoal_deg = [0.0]\n",
+        &[("bad.urdf", "<robot name=\"x\"><link name=\"a\"></robot")],
+        &["urdf", "bad.urdf", "does not load"],
+    );
+    expect(
+        "kind = \"robot\"\nurdf = \"missing.urdf\"\nstart_deg = [0.0]\ngoal_deg = [0.0]\n",
+        &[],
+        &["urdf", "missing.urdf", "does not exist"],
+    );
+}
+
+#[test]
+fn joint_value_outside_its_limits() {
+    expect(
+        &robot("goal_deg = [0.0, 0.0, 150.0, 0.0, 45.0, 0.0]"),
+        &[],
+        &["goal_deg[2]", "150", "joint_3", "[-145.0, 145.0]"],
+    );
+}
+
+#[test]
+fn robot_start_in_collision() {
+    expect(
+        &robot(
+            "goal_deg = [0.0, 0.0, 90.0, 0.0, 0.0, 0.0]\n[[obstacle]]\nshape = \"sphere\"\nradius = 0.1\nposition = [0.05, 0.05, 0.9]",
+        ),
+        &[],
+        &["start_deg", "collides with obstacle[0]"],
+    );
+}
+
+#[test]
+fn unreachable_tool_goal() {
+    expect(
+        &robot("goal_tool = { position = [3.0, 0.0, 0.5] }"),
+        &[],
+        &["goal_tool", "inverse-kinematics"],
+    );
+}
