@@ -1,6 +1,6 @@
 //! Solver benchmarks on the HF1 and HF2 systems of real scenes.
 //!
-//! A scene is planned once (with the direct solver, whose field is validated), then the
+//! A scene is planned once (with its configured solver; the field is validated), then the
 //! HF1 system (goal cell low) and the HF2 system (channel cells low) of the final tree are
 //! handed to each solver in turn. Every solve is validated as the planner would: eq. 4-6
 //! at every cell, and steepest descent (from the start cell for HF1, from every cell for

@@ -70,6 +70,10 @@ pub struct StatsRecord {
     pub hf1: FieldReport,
     /// HF2 solve report.
     pub hf2: FieldReport,
+    /// The remedy applied when the configured solver's field failed validation (null if
+    /// none was needed).
+    #[serde(default)]
+    pub remedy: Option<String>,
 }
 
 /// The whole `plan.json`.
@@ -165,6 +169,7 @@ impl PlanRecord {
                 path_length: path_length(&plan.route.path),
                 hf1: report(&plan.hf1),
                 hf2: report(&plan.hf2),
+                remedy: plan.stats.remedy.clone(),
             },
         }
     }

@@ -25,6 +25,11 @@ use crate::scene::{PlannerKeys, Scene, Space};
 use crate::system::Boundary;
 use crate::tree::{Tree, MAX_DIM};
 
+/// Largest tree (leaves) in d > 3 for which an invalid iterative field is re-solved with
+/// the direct solver; beyond it the fill-in costs minutes and gigabytes, and the error is
+/// reported instead.
+pub const FALLBACK_CELLS_HIGH_D: usize = 50_000;
+
 /// Finest supported level: cells of side 2^-20.
 pub const LEVEL_LIMIT: u8 = 20;
 
@@ -74,7 +79,9 @@ impl PlannerConfig {
             split_transparency: 0.9,
             samples_per_cell: (4u64 << d).min(64),
             jitter: Some(1),
-            solver: "cholesky".into(),
+            // Direct in the plane and in 3-d; in higher dimension the factor fills in badly
+            // (measured: `hfguide bench scenes/bench/*.toml`), IC(0)-preconditioned CG wins.
+            solver: if d <= 3 { "cholesky" } else { "cg-ic0" }.into(),
             tolerance: 1e-12,
             max_iterations: 1_000_000,
             max_cells: 2_000_000,
@@ -268,6 +275,8 @@ pub struct PlanStats {
     pub seconds: StageSeconds,
     /// Approximate memory of the tree and samples.
     pub tree_bytes: usize,
+    /// The remedy applied when the configured solver's field failed validation.
+    pub remedy: Option<String>,
 }
 
 /// A solved planning problem.
@@ -502,6 +511,89 @@ impl<'s> Planner<'s> {
         self.plan(progress)
     }
 
+    /// HF1 by the Green's-function identity (set up once per tree) and the channel by
+    /// steepest descent from the start cell. `Ok(None)`: the start is not connected to the
+    /// goal through non-opaque cells at all.
+    fn hf1_and_channel(
+        &mut self,
+        solver: &mut dyn Solver,
+        start_cell: usize,
+        goal_cell: usize,
+    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+        let t = Instant::now();
+        let boundary = self.config.boundary;
+        if self.green.is_none() {
+            let (green, _) = Green::new(&self.graph, &self.transparency, boundary, solver)?;
+            self.green = Some(green);
+        }
+        let Some(green) = self.green.as_ref() else {
+            return Ok(None);
+        };
+        let mut hf1 = green.hf1(&self.graph, &self.transparency, boundary, goal_cell, solver)?;
+        hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
+        if hf1.values[start_cell] == 0.0 {
+            // Structurally separated, or connected but left at zero by the solver (its
+            // values there are below what it resolved: the precision problem).
+            if !harmonic::connected_to_low(&self.graph, &hf1.roles)[start_cell] {
+                return Ok(None);
+            }
+            let lowest = harmonic::lowest_neighbour(&self.graph, &hf1.values, start_cell)
+                .map_or(f64::INFINITY, |(_, v)| v);
+            let stall = harmonic::Stall {
+                cell: start_cell,
+                value: 0.0,
+                lowest,
+            };
+            return Err(harmonic::flat(FieldKind::Hf1, solver.name(), stall));
+        }
+        let t = Instant::now();
+        let channel = harmonic::descend(&self.graph, &hf1.values, &hf1.roles, start_cell)
+            .map_err(|stall| harmonic::flat(FieldKind::Hf1, solver.name(), stall))?;
+        self.stats.seconds.channel += t.elapsed().as_secs_f64();
+        Ok(Some((hf1, channel)))
+    }
+
+    /// The remedy for a field that fails its validity check with an iterative solver:
+    /// re-solve with the direct solver (which resolves the exponentially small values far
+    /// from the goal), once. Returns whether it switched.
+    fn fall_back(
+        &mut self,
+        green_solver: &mut Box<dyn Solver>,
+        hf2_solver: &mut Box<dyn Solver>,
+        error: &HarmonicError,
+    ) -> bool {
+        const DIRECT: &str = "cholesky";
+        let current = green_solver.name().to_string();
+        let numerical = matches!(
+            error,
+            HarmonicError::Flat { .. }
+                | HarmonicError::Equations { .. }
+                | HarmonicError::Solve { .. }
+        );
+        if !numerical || current == DIRECT || current == "ldlt" || self.stats.remedy.is_some() {
+            return false;
+        }
+        // The direct factor fills in badly beyond 3-d: only remedy systems it can hold.
+        if self.scene.dimension > 3 && self.tree.leaf_count() > FALLBACK_CELLS_HIGH_D {
+            return false;
+        }
+        let params = self.config.solve_params();
+        let (Some(a), Some(b)) = (
+            hfguide_solvers::by_name(DIRECT, params.clone()),
+            hfguide_solvers::by_name(DIRECT, params),
+        ) else {
+            return false;
+        };
+        *green_solver = a;
+        *hf2_solver = b;
+        self.green = None;
+        self.last_hf2 = None;
+        self.stats.remedy = Some(format!(
+            "{current} gave an invalid field ({error}); re-solved with {DIRECT}"
+        ));
+        true
+    }
+
     /// Rebuilds the cell graph and drops the solver set-ups when the tree has changed.
     fn refresh_graph(&mut self) {
         if self.graph_version == Some(self.tree_version) {
@@ -555,42 +647,28 @@ impl<'s> Planner<'s> {
             let goal_cell = self.tree.locate(&self.goal);
 
             let t = Instant::now();
-            if self.green.is_none() {
-                let (green, _) = Green::new(
-                    &self.graph,
-                    &self.transparency,
-                    boundary,
-                    green_solver.as_mut(),
-                )?;
-                self.green = Some(green);
-            }
-            let green = self.green.as_ref().ok_or(PlanError::Internal("green"))?;
-            let mut hf1 = green.hf1(
-                &self.graph,
-                &self.transparency,
-                boundary,
-                goal_cell,
-                green_solver.as_mut(),
-            )?;
-            hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
+            let attempt = self.hf1_and_channel(green_solver.as_mut(), start_cell, goal_cell);
             self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
-
-            if hf1.values[start_cell] == 0.0 {
-                // Start and goal lie in parts of C-space that the opaque cells separate.
-                if self.split_where(|_, node| node.transparency().abs() < 1.0) == 0 {
-                    return Ok(Outcome::Unreachable(format!(
-                        "the goal cannot be reached from the start at max_level = {}: they are \
-                         separated by obstacle cells at the finest resolution",
-                        self.config.max_level
-                    )));
+            let (hf1, channel) = match attempt {
+                Ok(Some(found)) => found,
+                Ok(None) => {
+                    // Start and goal lie in parts of C-space that the opaque cells separate.
+                    if self.split_where(|_, node| node.transparency().abs() < 1.0) == 0 {
+                        return Ok(Outcome::Unreachable(format!(
+                            "the goal cannot be reached from the start at max_level = {}: they \
+                             are separated by obstacle cells at the finest resolution",
+                            self.config.max_level
+                        )));
+                    }
+                    continue;
                 }
-                continue;
-            }
-
-            let t = Instant::now();
-            let channel = harmonic::descend(&self.graph, &hf1.values, &hf1.roles, start_cell)
-                .map_err(|stall| harmonic::flat(FieldKind::Hf1, green_solver.name(), stall))?;
-            self.stats.seconds.channel += t.elapsed().as_secs_f64();
+                Err(e) => {
+                    if self.fall_back(green_solver, hf2_solver, &e) {
+                        continue;
+                    }
+                    return Err(e.into());
+                }
+            };
 
             let t = Instant::now();
             let route = roadmap::connect(
@@ -609,7 +687,7 @@ impl<'s> Planner<'s> {
                 }
                 Err(failure) => {
                     self.stats.motion_checks += failure.checks;
-                    if !self.refine_channel(&channel) {
+                    if !self.refine_channel(&channel, failure.frontier) {
                         return Ok(Outcome::Unreachable(format!(
                             "no collision-free path through the channel of {} cells, all at the \
                              finest level max_level = {}; the passage is narrower than the \
@@ -635,9 +713,22 @@ impl<'s> Planner<'s> {
                 boundary,
                 hf2_solver.as_mut(),
                 self.last_hf2.as_deref(),
-            )?;
-            harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
-                .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
+            )
+            .and_then(|hf2| {
+                harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
+                    .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
+                Ok(hf2)
+            });
+            let hf2 = match hf2 {
+                Ok(hf2) => hf2,
+                Err(e) => {
+                    self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
+                    if self.fall_back(green_solver, hf2_solver, &e) {
+                        continue;
+                    }
+                    return Err(e.into());
+                }
+            };
             self.last_hf2 = Some(hf2.values.clone());
             self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
 
@@ -647,7 +738,7 @@ impl<'s> Planner<'s> {
                 channel,
                 route,
                 transparency: self.transparency.clone(),
-                solver: self.config.solver.clone(),
+                solver: hf2_solver.name().to_string(),
                 goal: self.goal.clone(),
                 stats: PlanStats::default(),
             })));
@@ -655,12 +746,14 @@ impl<'s> Planner<'s> {
     }
 
     /// Refines the channel so that the roadmap gets another chance: splits its mixed
-    /// cells first, all of its cells when none is mixed; when every channel cell is at the
+    /// cells, the two cells between which the roadmap got stuck (`frontier`: the last
+    /// channel position reached from the start) and every leaky wall cell (mostly opaque
+    /// but not fully, so left unsplit by the partition); when every channel cell is at the
     /// finest level, closes every mixed finest cell of the tree (other than the start's
     /// and the goal's) — at the maximum resolution a partly blocked cell counts as
     /// obstacle, so HF1 then flows through free cells only. Returns false when nothing is
     /// left to refine or close.
-    fn refine_channel(&mut self, channel: &[u32]) -> bool {
+    fn refine_channel(&mut self, channel: &[u32], frontier: usize) -> bool {
         let nodes: Vec<u32> = channel
             .iter()
             .map(|&c| self.tree.leaf_nodes()[c as usize])
@@ -669,18 +762,23 @@ impl<'s> Planner<'s> {
         let tree = &self.tree;
         let node = |v: u32| &tree.nodes()[v as usize];
         let mixed = |v: u32| node(v).transparency().abs() < 1.0;
+        let stuck = [frontier, frontier + 1];
         let mut chosen: Vec<u32> = nodes
             .iter()
-            .copied()
-            .filter(|&v| node(v).level < max_level && mixed(v))
+            .enumerate()
+            .filter(|&(k, &v)| node(v).level < max_level && (mixed(v) || stuck.contains(&k)))
+            .map(|(_, &v)| v)
             .collect();
-        if chosen.is_empty() {
-            chosen = nodes
-                .iter()
-                .copied()
-                .filter(|&v| node(v).level < max_level)
-                .collect();
-        }
+        // Leaky walls: mostly-opaque cells that still hold a free sample pass a little of
+        // the field through, and far from the goal that little beats the long way round,
+        // so the channel keeps cutting through them. Refine them all at once.
+        let threshold = self.config.split_transparency;
+        chosen.extend(tree.leaf_nodes().iter().copied().filter(|&v| {
+            let t = node(v).transparency();
+            node(v).level < max_level && t > -1.0 && t <= -threshold
+        }));
+        chosen.sort_unstable();
+        chosen.dedup();
         if chosen.is_empty() {
             let ends = [nodes[0], nodes[nodes.len() - 1]];
             let closing: Vec<u32> = tree

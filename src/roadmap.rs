@@ -37,6 +37,9 @@ pub struct ChannelPath {
 pub struct NoConnection {
     /// Number of local-planner checks made.
     pub checks: usize,
+    /// The furthest channel position whose samples the start still reaches: the roadmap
+    /// is stuck between this channel cell and the next.
+    pub frontier: usize,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -156,8 +159,18 @@ pub fn connect(
     }
     let mut checks = 0;
     for _ in 0..MAX_ROUNDS {
-        let Some(route) = astar(&vertices, &edges, &incident, 0, 1) else {
-            return Err(NoConnection { checks });
+        let route = match astar(&vertices, &edges, &incident, 0, 1) {
+            Ok(route) => route,
+            Err(reached) => {
+                let frontier = reached
+                    .iter()
+                    .zip(&group)
+                    .filter(|(&r, _)| r)
+                    .map(|(_, &g)| g)
+                    .max()
+                    .unwrap_or(0);
+                return Err(NoConnection { checks, frontier });
+            }
         };
         let mut blocked = false;
         for &e in &route {
@@ -194,17 +207,21 @@ pub fn connect(
             });
         }
     }
-    Err(NoConnection { checks })
+    Err(NoConnection {
+        checks,
+        frontier: 0,
+    })
 }
 
-/// A* over the edges not known to be blocked; returns the edge ids of the route.
+/// A* over the edges not known to be blocked; returns the edge ids of the route, or the
+/// vertices reached from `from` when there is none.
 fn astar(
     vertices: &[Vec<f64>],
     edges: &[Edge],
     incident: &[Vec<u32>],
     from: u32,
     to: u32,
-) -> Option<Vec<u32>> {
+) -> Result<Vec<u32>, Vec<bool>> {
     let n = vertices.len();
     let mut cost = vec![f64::INFINITY; n];
     let mut via = vec![u32::MAX; n];
@@ -231,7 +248,7 @@ fn astar(
                 at = if edge.a == at { edge.b } else { edge.a };
             }
             route.reverse();
-            return Some(route);
+            return Ok(route);
         }
         for &e in &incident[v] {
             let edge = &edges[e as usize];
@@ -250,7 +267,7 @@ fn astar(
             }
         }
     }
-    None
+    Err(done)
 }
 
 /// Greedy shortcutting: from each kept vertex jump to the farthest later vertex that the

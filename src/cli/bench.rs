@@ -50,7 +50,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         return Err(CliError::input("--runs must be at least 1"));
     }
     let overrides = PlannerOverrides {
-        solver: Some("cholesky".into()),
+        solver: None,
         max_level: args.max_level,
     };
     let mut loaded = Vec::new();

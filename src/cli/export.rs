@@ -24,7 +24,7 @@ pub struct ExportArgs {
 /// Runs `hfguide export`.
 pub fn run(args: ExportArgs) -> Result<(), CliError> {
     let overrides = PlannerOverrides {
-        solver: Some("cholesky".into()),
+        solver: None,
         max_level: args.max_level,
     };
     let (scene, config) = load_scene(&args.scene, &overrides)?;

@@ -12,8 +12,12 @@ use crate::scene::Scene;
 mod bench;
 mod export;
 mod guide;
+mod haptic;
+mod monitor;
 mod plan;
 mod replan;
+mod sim;
+mod serve;
 
 /// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
 #[derive(Parser, Debug)]
@@ -37,6 +41,14 @@ pub enum Command {
     Export(export::ExportArgs),
     /// Plan once, then replan for each goal of a file, reusing what does not depend on it.
     Replan(replan::ReplanArgs),
+    /// Simulate the teleoperation loop at 1 kHz: device, operator, TX-90, channel; trace, plots, summary.
+    Sim(sim::SimArgs),
+    /// Plan a scene and serve its field over shared memory (iceoryx2); replan on goal changes.
+    Serve(serve::ServeArgs),
+    /// The 1 kHz haptic loop on the served field (read in place), simulated device and operator.
+    Haptic(haptic::HapticArgs),
+    /// Live status of a served instance: planner, generation, goal, tick rate, late ticks, force.
+    Monitor(monitor::MonitorArgs),
 }
 
 /// A failure with its exit code.
@@ -74,6 +86,10 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench(args) => bench::run(args),
         Command::Export(args) => export::run(args),
         Command::Replan(args) => replan::run(args),
+        Command::Sim(args) => sim::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Haptic(args) => haptic::run(args),
+        Command::Monitor(args) => monitor::run(args),
     }
 }
 

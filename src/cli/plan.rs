@@ -177,6 +177,9 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
             ws.resolution() / 4.0
         );
     }
+    if let Some(remedy) = &s.remedy {
+        println!("  remedy: {remedy}");
+    }
     let t = &s.seconds;
     println!(
         "  seconds: sampling {:.3}, partition {:.3}, neighbours {:.3}, hf1 {:.3}, channel {:.3}, roadmap {:.3}, hf2 {:.3}, total {:.3}",

@@ -11,15 +11,33 @@ use crate::planner::{Outcome, Planner, StageSeconds};
 
 use super::{default_out_dir, load_scene, prepare_out_dir, CliError, PlannerOverrides};
 
-/// Arguments of `hfguide replan`.
+/// Arguments of `hfguide replan`: the file mode (SCENE --goals FILE) or, with `--name`,
+/// a goal change sent to a running `hfguide serve`.
 #[derive(clap::Args, Debug)]
 pub struct ReplanArgs {
-    /// Scene file (TOML).
-    pub scene: PathBuf,
+    /// Scene file (TOML); file mode.
+    #[arg(required_unless_present = "name")]
+    pub scene: Option<PathBuf>,
     /// Goals, one per line in unit-cube coordinates (numbers separated by spaces or
-    /// commas; blank lines and `#` comments are skipped).
-    #[arg(long)]
-    pub goals: PathBuf,
+    /// commas; blank lines and `#` comments are skipped); file mode.
+    #[arg(long, required_unless_present = "name")]
+    pub goals: Option<PathBuf>,
+    /// Send the goal to the planner serving this instance name (`hfguide serve --name`),
+    /// wait until the haptic loop uses the new field and print the end-to-end latency.
+    #[arg(long, conflicts_with_all = ["scene", "goals", "out"], requires = "goal")]
+    pub name: Option<String>,
+    /// The new goal with --name: comma-separated unit-cube coordinates.
+    #[arg(long, requires = "name", allow_hyphen_values = true)]
+    pub goal: Option<String>,
+    /// With --name: print one JSON object (generation, latency_ms, ...).
+    #[arg(long, requires = "name")]
+    pub json: bool,
+    /// With --name: seconds to wait for the planner's reply.
+    #[arg(long, default_value_t = 600.0, requires = "name")]
+    pub timeout: f64,
+    /// With --name: seconds to wait, after the reply, for the haptic loop to use it.
+    #[arg(long = "haptic-timeout", default_value_t = 5.0, requires = "name")]
+    pub haptic_timeout: f64,
     /// Output directory [default: out/<scene file stem>-replan]: cold/plan.json,
     /// goal-001/plan.json, ..., and replan.json with the timings.
     #[arg(long)]
@@ -29,6 +47,15 @@ pub struct ReplanArgs {
     /// Print nothing but the table and errors.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// The file mode's arguments, once checked.
+struct FileArgs {
+    scene: PathBuf,
+    goals: PathBuf,
+    out: Option<PathBuf>,
+    overrides: PlannerOverrides,
+    quiet: bool,
 }
 
 /// One row of the timing table (also in replan.json).
@@ -91,8 +118,23 @@ pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliErr
     Ok(goals)
 }
 
-/// Runs `hfguide replan` (file mode).
+/// Runs `hfguide replan`: the `--name` mode or the file mode.
 pub fn run(args: ReplanArgs) -> Result<(), CliError> {
+    if args.name.is_some() {
+        return run_live(&args);
+    }
+    let (Some(scene_path), Some(goals_path)) = (args.scene.clone(), args.goals.clone()) else {
+        return Err(CliError::input(
+            "replan needs SCENE and --goals FILE, or --name NAME and --goal x,y,...",
+        ));
+    };
+    let args = FileArgs {
+        scene: scene_path,
+        goals: goals_path,
+        out: args.out,
+        overrides: args.overrides,
+        quiet: args.quiet,
+    };
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let goals = read_goals(&args.goals, scene.dimension)?;
     for (k, g) in goals.iter().enumerate() {
@@ -250,4 +292,174 @@ fn print_table(rows: &[Row]) {
             r.status
         );
     }
+}
+
+/// `hfguide replan --name NAME --goal x,y,... [--json]`: sends the goal to the running
+/// planner, waits for its reply and then until the haptic loop reports using the new
+/// generation; prints the end-to-end latency (from sending to the haptic loop's first
+/// tick on the new field). A failed replan leaves the current field in use; the reason is
+/// printed and the exit code is 1.
+fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
+    use crate::ipc::{self, GoalRequest, Names};
+    use std::time::Duration;
+
+    let name = args.name.as_deref().unwrap_or(ipc::DEFAULT_NAME);
+    let names = Names::new(name).map_err(CliError::input)?;
+    let goal_text = args
+        .goal
+        .as_deref()
+        .ok_or_else(|| CliError::input("--name needs --goal x,y,..."))?;
+    for (flag, v) in [
+        ("--timeout", args.timeout),
+        ("--haptic-timeout", args.haptic_timeout),
+    ] {
+        if !v.is_finite() || v < 0.0 {
+            return Err(CliError::input(format!("{flag} = {v} must be >= 0")));
+        }
+    }
+    let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
+    let node = ipc::node(&names, "replan").map_err(ipc_err)?;
+    let status_sub = ipc::status_service(&node, &names)
+        .map_err(ipc_err)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| CliError::failed(format!("cannot subscribe to the status: {e:?}")))?;
+    let tel_sub = ipc::telemetry_service(&node, &names)
+        .map_err(ipc_err)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| CliError::failed(format!("cannot subscribe to telemetry: {e:?}")))?;
+    let goal_service = ipc::goal_service(&node, &names).map_err(ipc_err)?;
+    let client = goal_service
+        .client_builder()
+        .create()
+        .map_err(|e| CliError::failed(format!("cannot create a goal client: {e:?}")))?;
+
+    // The planner must be there (its heartbeat says so, and gives the dimension).
+    let wait_until = Instant::now() + Duration::from_secs(3);
+    let status = loop {
+        if let Some(s) = ipc::newest(&status_sub) {
+            let s = *s.payload();
+            let fresh = ipc::unix_ns().saturating_sub(s.unix_ns) < 1_000_000_000;
+            if fresh && s.state != ipc::STATE_STOPPED {
+                break s;
+            }
+        }
+        if Instant::now() >= wait_until {
+            return Err(CliError::failed(format!(
+                "no planner is serving --name {name:?} (start `hfguide serve SCENE --name {name}`)"
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let d = status.dimension as usize;
+    let goal = super::guide::parse_point(goal_text, d)
+        .map_err(|e| CliError::input(e.message.replace("--at", "--goal")))?;
+
+    let request_id = ipc::random_id();
+    let t0 = Instant::now();
+    let pending = client
+        .send_copy(GoalRequest::new(request_id, &goal))
+        .map_err(|e| CliError::failed(format!("cannot send the goal: {e:?}")))?;
+    let deadline = t0 + Duration::from_secs_f64(args.timeout);
+    let reply = loop {
+        match pending.receive() {
+            Ok(Some(r)) => break *r.payload(),
+            Ok(None) => {}
+            Err(e) => return Err(CliError::failed(format!("goal reply: {e:?}"))),
+        }
+        if Instant::now() >= deadline {
+            return Err(CliError::failed(format!(
+                "no reply from the planner within --timeout {} s",
+                args.timeout
+            )));
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    };
+    let reply_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let why = ipc::get_text(&reply.reason);
+    if reply.code != ipc::REPLY_OK {
+        if args.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "name": name,
+                    "ok": false,
+                    "goal": goal,
+                    "generation": reply.generation,
+                    "reason": why,
+                    "latency_ms": reply_ms,
+                    "reply_ms": reply_ms,
+                    "plan_ms": reply.plan_seconds * 1e3,
+                })
+            );
+        }
+        return Err(CliError::failed(format!(
+            "replan to {goal:?} failed: {why}; generation {} stays in use",
+            reply.generation
+        )));
+    }
+    // Wait for the haptic loop to tick on the new generation.
+    let haptic_deadline = Instant::now() + Duration::from_secs_f64(args.haptic_timeout);
+    let mut haptic_seen = false;
+    let used_ms = loop {
+        if let Some(t) = ipc::newest(&tel_sub) {
+            let t = *t.payload();
+            haptic_seen |= ipc::unix_ns().saturating_sub(t.unix_ns) < 500_000_000;
+            if t.serve_id == reply.serve_id && t.generation >= reply.generation {
+                break Some(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        if Instant::now() >= haptic_deadline {
+            break None;
+        }
+        std::thread::sleep(Duration::from_micros(50));
+    };
+    let publish_to_haptic_ms = used_ms.map(|u| u - reply_ms);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "name": name,
+                "ok": true,
+                "goal": goal,
+                "generation": reply.generation,
+                "cells": reply.cells,
+                "latency_ms": used_ms.unwrap_or(reply_ms),
+                "reply_ms": reply_ms,
+                "plan_ms": reply.plan_seconds * 1e3,
+                "haptic": used_ms.is_some(),
+                "reply_to_haptic_ms": publish_to_haptic_ms,
+            })
+        );
+    } else {
+        match used_ms {
+            Some(ms) => println!(
+                "generation {} ({} cells) in use by the haptic loop {ms:.2} ms after the request \
+                 (replan {:.2} ms, reply {reply_ms:.2} ms)",
+                reply.generation,
+                reply.cells,
+                reply.plan_seconds * 1e3
+            ),
+            None => println!(
+                "generation {} ({} cells) published {reply_ms:.2} ms after the request (replan \
+                 {:.2} ms); {}",
+                reply.generation,
+                reply.cells,
+                reply.plan_seconds * 1e3,
+                if haptic_seen {
+                    "the haptic loop did not switch within --haptic-timeout"
+                } else {
+                    "no haptic loop is running"
+                }
+            ),
+        }
+    }
+    if used_ms.is_none() && haptic_seen {
+        return Err(CliError::failed(format!(
+            "the haptic loop did not use generation {} within {} s",
+            reply.generation, args.haptic_timeout
+        )));
+    }
+    Ok(())
 }

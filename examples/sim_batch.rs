@@ -1,0 +1,160 @@
+//! The issue-6 experiments: guided vs unguided teleoperation over many seeds, and the
+//! naive channel against wave variables under delay.
+//!
+//! ```text
+//! cargo run --release --example sim_batch -- [--seeds 20] [--scenes bend_corridor,peg_in_hole]
+//!     [--no-priority] [--delay-only] [--no-delay] [--out out/sim_batch]
+//! ```
+//! Plans each scene once, then runs every operator style × guidance (none, all) × seed in
+//! parallel, and prints success rate, completion time (mean over successes), collision
+//! ticks (mean), mean path deviation and the largest device force. The delay part runs the
+//! bend corridor (careful operator, no guidance: the bilateral feedback alone) at 50, 100
+//! and 200 ms, naive and wave, and writes energy_compare.png.
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use hfguide::guidance::Device;
+use hfguide::scene::Scene;
+use hfguide::sim::run::run;
+use hfguide::sim::{plan_field, plots, ChannelParams, GuidanceChoice, SimConfig, Style};
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn main() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().collect();
+    let seeds: u64 =
+        arg(&args, "--seeds").map_or(Ok(20), |s| s.parse().map_err(|e| format!("--seeds: {e}")))?;
+    let scenes = arg(&args, "--scenes").unwrap_or_else(|| "bend_corridor,peg_in_hole".into());
+    let out = PathBuf::from(arg(&args, "--out").unwrap_or_else(|| "out/sim_batch".into()));
+    let priority = !args.iter().any(|a| a == "--no-priority");
+    std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
+    let styles = [Style::Careful, Style::Hurried, Style::Drifting];
+    let guidance = [GuidanceChoice::None, GuidanceChoice::All];
+    if !args.iter().any(|a| a == "--delay-only") {
+        println!(
+            "| scene | operator | guidance | success | completion s (mean, successes) | collision ticks (mean) | mean path dev | max force N | time above cont. s (mean) |"
+        );
+        println!("|---|---|---|---|---|---|---|---|---|");
+        for name in scenes.split(',') {
+            let scene =
+                Scene::load(&root.join(format!("{name}.toml"))).map_err(|e| e.to_string())?;
+            let t = std::time::Instant::now();
+            let field = plan_field(&scene, scene.planner.clone())?;
+            eprintln!("planned {name} in {:.1} s", t.elapsed().as_secs_f64());
+            let view = field.view().map_err(|e| e.to_string())?;
+            for &style in &styles {
+                for &g in &guidance {
+                    let t = std::time::Instant::now();
+                    let runs: Vec<_> = (1..=seeds)
+                        .into_par_iter()
+                        .map(|seed| {
+                            let mut cfg = SimConfig::new(style, g, Device::omni(), seed);
+                            cfg.record_trace = false;
+                            cfg.path_priority = priority;
+                            run(&scene, &view, &cfg).map(|r| r.summary)
+                        })
+                        .collect::<Result<_, _>>()
+                        .map_err(|e| e.to_string())?;
+                    let n = runs.len() as f64;
+                    let ok: Vec<f64> = runs.iter().filter_map(|s| s.completion_s).collect();
+                    let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
+                    println!(
+                        "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} |",
+                        scene.name,
+                        style.name(),
+                        g.name(),
+                        ok.len(),
+                        runs.len(),
+                        if ok.is_empty() {
+                            "-".to_string()
+                        } else {
+                            format!("{:.2}", ok.iter().sum::<f64>() / ok.len() as f64)
+                        },
+                        mean(&mut runs.iter().map(|s| s.collisions as f64)),
+                        mean(&mut runs.iter().map(|s| s.mean_path_deviation)),
+                        runs.iter().map(|s| s.max_force_n).fold(0.0, f64::max),
+                        mean(&mut runs.iter().map(|s| s.time_above_continuous_force_s)),
+                    );
+                    eprintln!("  ({:.1} s)", t.elapsed().as_secs_f64());
+                }
+            }
+        }
+    }
+    if args.iter().any(|a| a == "--no-delay") {
+        return Ok(());
+    }
+    // Delay: naive vs wave.
+    let scene = Scene::load(&root.join("bend_corridor.toml")).map_err(|e| e.to_string())?;
+    let field = plan_field(&scene, scene.planner.clone())?;
+    let view = field.view().map_err(|e| e.to_string())?;
+    println!();
+    println!("| delay ms | channel | success | completion s | energy min J | energy final J | max |energy| J | max feedback N | max force N | collision ticks | max gap |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut curves = Vec::new();
+    for delay in [50.0, 100.0, 200.0] {
+        for wave in [false, true] {
+            let runs: Vec<_> = (1..=seeds.min(10))
+                .into_par_iter()
+                .map(|seed| {
+                    let mut cfg =
+                        SimConfig::new(Style::Careful, GuidanceChoice::None, Device::omni(), seed);
+                    cfg.duration_s = 30.0;
+                    cfg.channel = ChannelParams {
+                        delay_s: delay * 1e-3,
+                        wave,
+                        ..ChannelParams::default()
+                    };
+                    cfg.record_trace = seed == 1;
+                    run(&scene, &view, &cfg)
+                })
+                .collect::<Result<_, _>>()
+                .map_err(|e| e.to_string())?;
+            let n = runs.len();
+            let ok: Vec<f64> = runs.iter().filter_map(|r| r.summary.completion_s).collect();
+            let fold = |f: &dyn Fn(&hfguide::sim::Summary) -> f64, min: bool| {
+                runs.iter().map(|r| f(&r.summary)).fold(
+                    if min {
+                        f64::INFINITY
+                    } else {
+                        f64::NEG_INFINITY
+                    },
+                    if min { f64::min } else { f64::max },
+                )
+            };
+            println!(
+                "| {delay} | {} | {}/{n} | {} | {:.4} | {:.4} | {:.4} | {:.2} | {:.2} | {:.0} | {:.3} |",
+                if wave { "wave" } else { "naive" },
+                ok.len(),
+                if ok.is_empty() { "-".into() } else { format!("{:.2}", ok.iter().sum::<f64>() / ok.len() as f64) },
+                fold(&|s| s.channel_energy_min_j, true),
+                fold(&|s| s.channel_energy_final_j, true),
+                fold(&|s| s.channel_energy_max_abs_j, false),
+                fold(&|s| s.max_feedback_force_n, false),
+                fold(&|s| s.max_force_n, false),
+                runs.iter().map(|r| r.summary.collisions as f64).sum::<f64>() / n as f64,
+                fold(&|s| s.max_master_slave_gap, false),
+            );
+            let first = runs.into_iter().next().ok_or("no run")?;
+            curves.push((
+                format!("{delay} ms {}", if wave { "wave" } else { "naive" }),
+                first,
+            ));
+        }
+    }
+    let refs: Vec<(String, &hfguide::sim::SimResult)> =
+        curves.iter().map(|(l, r)| (l.clone(), r)).collect();
+    plots::energy(
+        &out.join("energy_compare.png"),
+        "bend-corridor, careful operator, no guidance, seed 1: energy in the channel",
+        &refs,
+    )?;
+    println!("\nwrote {}", out.join("energy_compare.png").display());
+    Ok(())
+}

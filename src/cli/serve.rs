@@ -1,0 +1,335 @@
+//! `hfguide serve SCENE [--name NAME]`: the planner process. Plans the scene, publishes the
+//! field block over iceoryx2 as one zero-copy sample (history 1), answers goal changes by
+//! replanning with [`Planner::replan`] and publishing the next generation, and publishes
+//! its status (planning, ready, failed with the reason) every 50 ms as a heartbeat.
+//!
+//! Planning runs in a worker thread, so the heartbeat and the goal service stay live while
+//! a replan is in progress; requests are answered in order.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use crate::guidance::FieldBuf;
+use crate::ipc::{self, FieldPublisher, GoalReply, Names, Status};
+use crate::planner::{Outcome, Planner, PlannerConfig};
+use crate::scene::Scene;
+
+use super::{load_scene, CliError, PlannerOverrides};
+
+/// Arguments of `hfguide serve`.
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Instance name: every service is `hfguide/NAME/...`.
+    #[arg(long, default_value = ipc::DEFAULT_NAME)]
+    pub name: String,
+    #[command(flatten)]
+    pub overrides: PlannerOverrides,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+type Active =
+    iceoryx2::active_request::ActiveRequest<ipc::Svc, ipc::GoalRequest, (), GoalReply, ()>;
+
+/// A planning job for the worker.
+struct Job {
+    request_id: u64,
+    goal: Option<Vec<f64>>,
+}
+
+/// What the worker hands back.
+struct Done {
+    request_id: u64,
+    goal: Vec<f64>,
+    seconds: f64,
+    result: Result<FieldBuf, (u32, String)>,
+}
+
+fn worker(
+    scene: Scene,
+    config: PlannerConfig,
+    jobs: mpsc::Receiver<Job>,
+    done: mpsc::Sender<Done>,
+) {
+    let mut planner = Planner::new(&scene, config);
+    while let Ok(job) = jobs.recv() {
+        let t = Instant::now();
+        let goal = job.goal.clone().unwrap_or_else(|| scene.goal.clone());
+        let outcome = match &job.goal {
+            None => planner.plan(&mut |_| {}),
+            Some(g) => planner.replan(g, &mut |_| {}),
+        };
+        let result = match outcome {
+            Err(e) => Err((ipc::REPLY_FAILED, format!("planning error: {e}"))),
+            Ok(Outcome::Solved(plan)) => {
+                FieldBuf::from_plan(&scene.start, &goal, planner.tree(), &plan)
+                    .map_err(|e| (ipc::REPLY_FAILED, format!("field: {e}")))
+            }
+            Ok(Outcome::InvalidGoal(why)) => {
+                Err((ipc::REPLY_INVALID, format!("invalid goal: {why}")))
+            }
+            Ok(other) => Err((
+                ipc::REPLY_FAILED,
+                other.into_plan().err().unwrap_or_default(),
+            )),
+        };
+        let seconds = t.elapsed().as_secs_f64();
+        if done
+            .send(Done {
+                request_id: job.request_id,
+                goal,
+                seconds,
+                result,
+            })
+            .is_err()
+        {
+            return;
+        }
+    }
+}
+
+fn ipc_err(e: ipc::IpcError) -> CliError {
+    CliError::failed(e.0)
+}
+
+/// Checks a requested goal's shape (collisions are the planner's to find).
+fn check_goal(req: &ipc::GoalRequest, d: usize) -> Result<Vec<f64>, String> {
+    if req.dimension as usize != d {
+        return Err(format!(
+            "invalid goal: it has {} coordinates but the scene has dimension {d}",
+            req.dimension
+        ));
+    }
+    let g = req.goal[..d].to_vec();
+    if let Some(k) = (0..d).find(|&k| !g[k].is_finite() || !(0.0..=1.0).contains(&g[k])) {
+        return Err(format!(
+            "invalid goal: coordinate {k} = {} lies outside the unit cube [0, 1]",
+            g[k]
+        ));
+    }
+    Ok(g)
+}
+
+/// Runs `hfguide serve`.
+pub fn run(args: ServeArgs) -> Result<(), CliError> {
+    let names = Names::new(&args.name).map_err(CliError::input)?;
+    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
+    let scene_hash = ipc::scene_hash(&args.scene).map_err(CliError::input)?;
+    let kind = ipc::kind_code(&scene);
+    let d = scene.dimension;
+    let serve_id = ipc::random_id();
+
+    let node = ipc::node(&names, "serve").map_err(ipc_err)?;
+    let field_service = ipc::field_service(&node, &names).map_err(ipc_err)?;
+    let status_service = ipc::status_service(&node, &names).map_err(ipc_err)?;
+    let goal_service = ipc::goal_service(&node, &names).map_err(ipc_err)?;
+    let publisher = FieldPublisher::new(&field_service, 1 << 16).map_err(ipc_err)?;
+    let status_pub = status_service.publisher_builder().create().map_err(|e| {
+        CliError::failed(format!(
+            "cannot publish the status of {:?} (is another planner serving it?): {e:?}",
+            names.name
+        ))
+    })?;
+    let server = goal_service.server_builder().create().map_err(|e| {
+        CliError::failed(format!(
+            "cannot serve goal changes of {:?} (is another planner serving it?): {e:?}",
+            names.name
+        ))
+    })?;
+
+    let mut status = Status {
+        serve_id,
+        scene_hash,
+        dimension: d as u32,
+        pid: std::process::id(),
+        goal: ipc::vector(&scene.goal),
+        scene: ipc::put_text::<{ ipc::SCENE_NAME_BYTES }>(&scene.name),
+        state: ipc::STATE_PLANNING,
+        ..Default::default()
+    };
+    let send_status = |status: &mut Status| {
+        status.heartbeat += 1;
+        status.unix_ns = ipc::unix_ns();
+        let _ = status_pub.send_copy(*status);
+    };
+    send_status(&mut status);
+
+    let (job_tx, job_rx) = mpsc::channel::<Job>();
+    let (done_tx, done_rx) = mpsc::channel::<Done>();
+    {
+        let scene = scene.clone();
+        std::thread::Builder::new()
+            .name("planner".into())
+            .spawn(move || worker(scene, config, job_rx, done_tx))
+            .map_err(|e| CliError::failed(format!("cannot start the planner thread: {e}")))?;
+    }
+    let say = |text: String| {
+        if !args.quiet {
+            println!("{text}");
+        }
+    };
+    say(format!(
+        "serve {:?}: planning {} (d = {d}, scene hash {scene_hash:016x})",
+        names.name, scene.name
+    ));
+    let _ = job_tx.send(Job {
+        request_id: 0,
+        goal: None,
+    });
+
+    let mut waiting: VecDeque<(u64, u64, Active)> = VecDeque::new();
+    let mut generation = 0u64;
+    let mut current_goal = scene.goal.clone();
+    let mut last_beat = Instant::now();
+    let started = Instant::now();
+    let mut next_id = 1u64;
+    loop {
+        if node.wait(Duration::from_millis(2)).is_err() {
+            break;
+        }
+        if let Some(limit) = args.duration {
+            if started.elapsed().as_secs_f64() >= limit {
+                break;
+            }
+        }
+        publisher.update_connections();
+        // Results of the worker, in order.
+        while let Ok(done) = done_rx.try_recv() {
+            let mut reply = GoalReply {
+                request_id: done.request_id,
+                serve_id,
+                plan_seconds: done.seconds,
+                ..Default::default()
+            };
+            match &done.result {
+                Ok(field) => {
+                    generation += 1;
+                    let view = field
+                        .view()
+                        .map_err(|e| CliError::failed(format!("field: {e}")))?;
+                    let meta = ipc::field_meta(
+                        serve_id,
+                        generation,
+                        scene_hash,
+                        kind,
+                        &view,
+                        done.seconds,
+                    );
+                    let t = Instant::now();
+                    publisher.publish(field, meta).map_err(ipc_err)?;
+                    let publish_ms = t.elapsed().as_secs_f64() * 1e3;
+                    reply.code = ipc::REPLY_OK;
+                    reply.published_unix_ns = ipc::unix_ns();
+                    status.state = ipc::STATE_READY;
+                    status.generation = generation;
+                    status.goal = ipc::vector(&done.goal);
+                    current_goal = done.goal.clone();
+                    status.cells = view.len() as u32;
+                    status.plan_seconds = done.seconds;
+                    status.reason = ipc::reason("");
+                    if done.request_id != 0 {
+                        status.last_result = ipc::RESULT_OK;
+                    }
+                    say(format!(
+                        "generation {generation}: goal {:?}, {} cells, {} bytes, planned in {:.3} s, published in {publish_ms:.2} ms",
+                        done.goal,
+                        view.len(),
+                        view.as_bytes().len(),
+                        done.seconds
+                    ));
+                }
+                Err((code, why)) => {
+                    reply.code = *code;
+                    reply.reason = ipc::reason(why);
+                    status.reason = ipc::reason(why);
+                    if generation == 0 {
+                        status.state = ipc::STATE_FAILED;
+                    } else {
+                        status.state = ipc::STATE_READY;
+                        status.goal = ipc::vector(&current_goal);
+                    }
+                    if done.request_id != 0 {
+                        status.last_result = ipc::RESULT_FAILED;
+                    }
+                    eprintln!(
+                        "{} for goal {:?} failed: {why} (generation {generation} stays current)",
+                        if done.request_id == 0 {
+                            "plan"
+                        } else {
+                            "replan"
+                        },
+                        done.goal
+                    );
+                }
+            }
+            reply.generation = generation;
+            reply.cells = status.cells;
+            status.last_request = done.request_id;
+            if done.request_id != 0 {
+                if let Some(pos) = waiting.iter().position(|(id, _, _)| *id == done.request_id) {
+                    if let Some((_, client_id, active)) = waiting.remove(pos) {
+                        reply.request_id = client_id;
+                        status.last_request = client_id;
+                        let _ = active.send_copy(reply);
+                    }
+                }
+            }
+            send_status(&mut status);
+            last_beat = Instant::now();
+        }
+        // New goal requests.
+        while let Ok(Some(active)) = server.receive() {
+            let req = *active.payload();
+            let id = next_id;
+            next_id += 1;
+            match check_goal(&req, d) {
+                Err(why) => {
+                    let reply = GoalReply {
+                        request_id: req.request_id,
+                        serve_id,
+                        generation,
+                        code: ipc::REPLY_INVALID,
+                        cells: status.cells,
+                        reason: ipc::reason(&why),
+                        ..Default::default()
+                    };
+                    eprintln!(
+                        "goal request {:?}: {why}",
+                        &req.goal[..(req.dimension as usize).min(8)]
+                    );
+                    let _ = active.send_copy(reply);
+                }
+                Ok(goal) => {
+                    say(format!("replanning for goal {goal:?}"));
+                    status.state = ipc::STATE_PLANNING;
+                    status.goal = ipc::vector(&goal);
+                    send_status(&mut status);
+                    waiting.push_back((id, req.request_id, active));
+                    let _ = job_tx.send(Job {
+                        request_id: id,
+                        goal: Some(goal),
+                    });
+                }
+            }
+        }
+        if last_beat.elapsed() >= Duration::from_millis(50) {
+            send_status(&mut status);
+            last_beat = Instant::now();
+        }
+    }
+    status.state = ipc::STATE_STOPPED;
+    send_status(&mut status);
+    say(format!(
+        "serve {:?}: stopped at generation {generation}",
+        names.name
+    ));
+    Ok(())
+}

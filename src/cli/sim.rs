@@ -1,0 +1,258 @@
+//! `hfguide sim SCENE [--operator careful|hurried|drifting] [--guidance none|cspace|channel|path|all]
+//! [--device omni|desktop|premium] [--delay MS] [--wave] [--seed N] [--duration S] [--out DIR] [--json]`:
+//! the whole teleoperation loop simulated at 1 kHz (module [`crate::sim`]); writes
+//! `trace.csv`, `summary.json` and the plots.
+
+use std::path::PathBuf;
+
+use crate::guidance::{Device, FieldBuf, DEVICE_NAMES};
+use crate::output::PlanRecord;
+use crate::scene::Scene;
+use crate::sim::run::{run as simulate, write_trace, GUIDANCE_NAMES};
+use crate::sim::{plan_field, plots, ChannelParams, GuidanceChoice, SimConfig, Style, STYLE_NAMES};
+
+use super::{default_out_dir, load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
+
+/// Arguments of `hfguide sim`.
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// Scene file (TOML): a cspace scene of dimension ≤ 3 or a rigid scene.
+    pub scene: PathBuf,
+    /// Operator style (careful, hurried, drifting).
+    #[arg(long, default_value = "careful")]
+    pub operator: String,
+    /// Guidance (none, cspace, channel, path, all).
+    #[arg(long, default_value = "all")]
+    pub guidance: String,
+    /// Device preset (omni, desktop, premium).
+    #[arg(long, default_value = "omni")]
+    pub device: String,
+    /// One-way channel delay (ms).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub delay: f64,
+    /// Channel jitter, ± (ms).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub jitter: f64,
+    /// Packet loss probability.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub loss: f64,
+    /// Passivate the channel with wave variables.
+    #[arg(long)]
+    pub wave: bool,
+    /// Wave impedance b (N·s/m).
+    #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
+    pub impedance: f64,
+    /// Seed of the operator, sensor and channel.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Longest simulated time (s).
+    #[arg(long, default_value_t = 60.0, allow_hyphen_values = true)]
+    pub duration: f64,
+    /// Output directory (default out/<scene>/sim).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Use this plan.json (of the same scene) instead of planning.
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub overrides: PlannerOverrides,
+}
+
+fn known<T>(what: &str, value: &str, found: Option<T>, names: &[&str]) -> Result<T, CliError> {
+    found.ok_or_else(|| {
+        CliError::input(format!(
+            "--{what} {value:?} is not known (known: {})",
+            names.join(", ")
+        ))
+    })
+}
+
+fn range(what: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), CliError> {
+    if !(v.is_finite() && v >= lo && v <= hi) {
+        return Err(CliError::input(format!(
+            "--{what} {v} is outside [{lo}, {hi}] {unit}"
+        )));
+    }
+    Ok(())
+}
+
+fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError> {
+    let shown = path.display();
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::input(format!("--plan {shown}: cannot read: {e}")))?;
+    let record: PlanRecord = serde_json::from_str(&text)
+        .map_err(|e| CliError::input(format!("--plan {shown}: not a plan.json: {e}")))?;
+    if record.scene != scene.name || record.dimension != scene.dimension {
+        return Err(CliError::input(format!(
+            "--plan {shown} is a plan of scene {:?} (dimension {}), not of {:?} (dimension {})",
+            record.scene, record.dimension, scene.name, scene.dimension
+        )));
+    }
+    FieldBuf::from_record(&record)
+        .map_err(|e| CliError::input(format!("--plan {shown}: unusable field: {e}")))
+}
+
+/// Runs `hfguide sim`.
+pub fn run(args: SimArgs) -> Result<(), CliError> {
+    let style = known(
+        "operator",
+        &args.operator,
+        Style::by_name(&args.operator),
+        STYLE_NAMES,
+    )?;
+    let guidance = known(
+        "guidance",
+        &args.guidance,
+        GuidanceChoice::by_name(&args.guidance),
+        GUIDANCE_NAMES,
+    )?;
+    let device = known(
+        "device",
+        &args.device,
+        Device::by_name(&args.device),
+        DEVICE_NAMES,
+    )?;
+    range("delay", args.delay, 0.0, 5000.0, "ms")?;
+    range("jitter", args.jitter, 0.0, 5000.0, "ms")?;
+    range("loss", args.loss, 0.0, 0.99, "")?;
+    range("impedance", args.impedance, 1e-3, 1e3, "N·s/m")?;
+    range("duration", args.duration, 1e-3, 3600.0, "s")?;
+    if args.jitter > args.delay {
+        return Err(CliError::input(format!(
+            "--jitter {} ms is larger than --delay {} ms",
+            args.jitter, args.delay
+        )));
+    }
+    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
+    if !matches!(scene.kind(), "cspace" | "rigid") {
+        return Err(CliError::input(format!(
+            "{}: sim drives cspace and rigid scenes; this one is of kind {:?}",
+            args.scene.display(),
+            scene.kind()
+        )));
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&args.scene).join("sim"));
+    prepare_out_dir(&out)?;
+    let field = match &args.plan {
+        Some(p) => load_plan(&scene, p)?,
+        None => {
+            let bar = spinner(args.json);
+            bar.set_message(format!("planning {}", scene.name));
+            let f = plan_field(&scene, config)
+                .map_err(|e| CliError::failed(format!("{}: {e}", scene.name)));
+            bar.finish_and_clear();
+            f?
+        }
+    };
+    let view = field
+        .view()
+        .map_err(|e| CliError::failed(format!("field: {e}")))?;
+    let mut cfg = SimConfig::new(style, guidance, device, args.seed);
+    cfg.duration_s = args.duration;
+    cfg.channel = ChannelParams {
+        delay_s: args.delay * 1e-3,
+        jitter_s: args.jitter * 1e-3,
+        loss: args.loss,
+        wave: args.wave,
+        impedance: args.impedance,
+        ..ChannelParams::default()
+    };
+    let started = std::time::Instant::now();
+    let result = simulate(&scene, &view, &cfg).map_err(|e| match e {
+        crate::sim::SimError::Robot(_) => CliError::failed(e),
+        _ => CliError::input(format!("{}: {e}", args.scene.display())),
+    })?;
+    let wall = started.elapsed().as_secs_f64();
+    let write_err = |e: String| CliError::failed(e);
+    write_trace(&out.join("trace.csv"), &result).map_err(|e| {
+        write_err(format!(
+            "cannot write {}: {e}",
+            out.join("trace.csv").display()
+        ))
+    })?;
+    let summary =
+        serde_json::to_string_pretty(&result.summary).map_err(|e| write_err(e.to_string()))?;
+    std::fs::write(out.join("summary.json"), format!("{summary}\n")).map_err(|e| {
+        write_err(format!(
+            "cannot write {}: {e}",
+            out.join("summary.json").display()
+        ))
+    })?;
+    plots::trajectory(&out.join("trajectory.png"), &scene, &view, &result).map_err(write_err)?;
+    plots::forces(&out.join("forces.png"), &result).map_err(write_err)?;
+    if args.delay > 0.0 || args.wave {
+        let label = format!(
+            "{} ms, {}",
+            args.delay,
+            if args.wave { "wave variables" } else { "naive" }
+        );
+        plots::energy(
+            &out.join("energy.png"),
+            &format!("{}: energy in the channel", scene.name),
+            &[(label, &result)],
+        )
+        .map_err(write_err)?;
+    }
+    let s = &result.summary;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(s).map_err(|e| write_err(e.to_string()))?
+        );
+    } else {
+        println!(
+            "{}: {} operator, guidance {}, {}{}",
+            s.scene,
+            s.operator,
+            s.guidance,
+            s.device,
+            if s.delay_ms > 0.0 {
+                format!(
+                    ", {} ms delay ({})",
+                    s.delay_ms,
+                    if s.wave { "wave variables" } else { "naive" }
+                )
+            } else {
+                String::new()
+            }
+        );
+        match s.completion_s {
+            Some(c) => println!("  success at {c:.3} s"),
+            None => println!(
+                "  no success within {} s (goal distance {:.4})",
+                s.duration_s, s.final_goal_distance
+            ),
+        }
+        println!(
+            "  collisions: {} ticks ({:.3} s), max penetration {:.2} mm",
+            s.collisions,
+            s.collision_s,
+            s.max_penetration * 1e3
+        );
+        println!(
+            "  force: max {:.3} N (device max {} N), {:.3} s above continuous {:.3} N",
+            s.max_force_n,
+            s.device_max_force_n,
+            s.time_above_continuous_force_s,
+            s.continuous_force_n
+        );
+        println!("  mean path deviation {:.4}", s.mean_path_deviation);
+        println!(
+            "  channel energy: final {:.4} J, min {:.4} J",
+            s.channel_energy_final_j, s.channel_energy_min_j
+        );
+        println!(
+            "  {} ticks simulated in {wall:.2} s ({:.1}× real time); wrote {}",
+            s.ticks,
+            s.ticks as f64 * 1e-3 / wall.max(1e-9),
+            out.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,816 @@
+//! Zero-copy field sharing over iceoryx2 (issue 7): the planner process (`hfguide serve`)
+//! publishes the flat field block of [`crate::guidance::field`] as one dynamically sized
+//! shared-memory sample; the haptic process (`hfguide haptic`) holds the newest sample and
+//! reads it in place with [`FieldView::from_bytes`] on the sample's payload.
+//!
+//! # Services of an instance `NAME` (see [`Names`])
+//!
+//! | service | pattern | payload | who writes | who reads |
+//! |---|---|---|---|---|
+//! | `hfguide/NAME/field` | publish-subscribe, history 1 | [`FieldMeta`] user header + `[u64]` (the field block) | serve (1 publisher) | haptic, tests |
+//! | `hfguide/NAME/status` | publish-subscribe, history 1 | [`Status`] | serve (heartbeat every 50 ms and on change) | haptic, monitor, replan |
+//! | `hfguide/NAME/goal` | request-response | [`GoalRequest`] → [`GoalReply`] | replan (client) | serve (server) |
+//! | `hfguide/NAME/telemetry` | publish-subscribe, history 1 | [`Telemetry`] | haptic (every tick) | monitor, replan, tests |
+//!
+//! Every service name contains `NAME`, so two instances never share a port. The field
+//! payload is `[u64]` so that the block is 8-byte aligned, as [`FieldView`] requires; the
+//! first [`FieldMeta::field_bytes`] bytes are the block (a multiple of 8 already).
+//! Subscribers never copy the block: [`payload_bytes`] reinterprets the sample's slice.
+//!
+//! Dead processes: every node created here cleans up dead nodes first
+//! ([`cleanup_dead_nodes`]); [`list_nodes`] reports the nodes of an instance with their
+//! state.
+
+pub mod stats;
+
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use iceoryx2::service::port_factory::request_response::PortFactory as ReqResFactory;
+
+use crate::guidance::{FieldBuf, FieldError, FieldView};
+use crate::tree::MAX_DIM;
+
+/// The iceoryx2 service flavour used between processes.
+pub type Svc = ipc::Service;
+
+/// Bytes of the fixed-size text fields (reasons).
+pub const REASON_BYTES: usize = 200;
+/// Bytes of the scene name in [`Status`].
+pub const SCENE_NAME_BYTES: usize = 64;
+/// Magic of every message of this module ("HFGIPC01").
+pub const MAGIC: u64 = u64::from_le_bytes(*b"HFGIPC01");
+/// Largest `--name` length.
+pub const NAME_LIMIT: usize = 48;
+/// The default instance name.
+pub const DEFAULT_NAME: &str = "default";
+/// Most subscribers of the field service (each costs shared memory of the field's size).
+pub const FIELD_MAX_SUBSCRIBERS: usize = 3;
+
+/// A failure of the shared-memory layer, with a message for the user.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{0}")]
+pub struct IpcError(pub String);
+
+/// Result of this module.
+pub type Result<T> = std::result::Result<T, IpcError>;
+
+fn err(context: &str, e: impl std::fmt::Debug) -> IpcError {
+    IpcError(format!("{context}: {e:?}"))
+}
+
+/// Lowers iceoryx2's log level (it warns "No config file was loaded" on every start).
+pub fn quiet_logs() {
+    set_log_level(LogLevel::Error);
+}
+
+/// Nanoseconds since the Unix epoch.
+pub fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Writes `text` into a fixed buffer (truncated at a character boundary, zero padded).
+pub fn put_text<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = text.len().min(N);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&text.as_bytes()[..end]);
+    out
+}
+
+/// Reads a fixed text buffer back.
+pub fn get_text(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+fn fill(v: &[f64]) -> [f64; MAX_DIM] {
+    let mut out = [0.0; MAX_DIM];
+    for (o, x) in out.iter_mut().zip(v) {
+        *o = *x;
+    }
+    out
+}
+
+/// Checks an instance name: 1..=48 characters of `A-Z a-z 0-9 _ - .`.
+pub fn check_name(name: &str) -> std::result::Result<(), String> {
+    if name.is_empty() || name.len() > NAME_LIMIT {
+        return Err(format!(
+            "--name {name:?} must have 1 to {NAME_LIMIT} characters"
+        ));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.')))
+    {
+        return Err(format!(
+            "--name {name:?} contains {c:?}; use letters, digits, '_', '-' and '.'"
+        ));
+    }
+    Ok(())
+}
+
+/// The service and node names of one instance.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Names {
+    /// The instance name (`--name`).
+    pub name: String,
+}
+
+impl Names {
+    /// Names of instance `name` (checked with [`check_name`]).
+    pub fn new(name: &str) -> std::result::Result<Names, String> {
+        check_name(name)?;
+        Ok(Names {
+            name: name.to_string(),
+        })
+    }
+
+    fn service(&self, what: &str) -> Result<ServiceName> {
+        ServiceName::new(&format!("hfguide/{}/{what}", self.name))
+            .map_err(|e| err("service name", e))
+    }
+
+    /// `hfguide/NAME/field`.
+    pub fn field(&self) -> Result<ServiceName> {
+        self.service("field")
+    }
+
+    /// `hfguide/NAME/status`.
+    pub fn status(&self) -> Result<ServiceName> {
+        self.service("status")
+    }
+
+    /// `hfguide/NAME/goal`.
+    pub fn goal(&self) -> Result<ServiceName> {
+        self.service("goal")
+    }
+
+    /// `hfguide/NAME/telemetry`.
+    pub fn telemetry(&self) -> Result<ServiceName> {
+        self.service("telemetry")
+    }
+
+    /// Node name of a role (`serve`, `haptic`, `monitor`, `replan`): `hfguide-ROLE-NAME`.
+    pub fn node_name(&self, role: &str) -> String {
+        format!("hfguide-{role}-{}", self.name)
+    }
+}
+
+/// What a field sample carries besides the block: the user header of the field service.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hfguide::ipc::FieldMeta/1")]
+pub struct FieldMeta {
+    /// [`MAGIC`].
+    pub magic: u64,
+    /// Random id of the publishing serve process (generations restart with a new one).
+    pub serve_id: u64,
+    /// Generation: 1 for the first plan, +1 per successful replan.
+    pub generation: u64,
+    /// [`scene_hash`] of the scene planned.
+    pub scene_hash: u64,
+    /// Bytes of the field block at the start of the payload.
+    pub field_bytes: u64,
+    /// When the sample was sent (Unix ns).
+    pub published_unix_ns: u64,
+    /// Seconds the plan of this generation took.
+    pub plan_seconds: f64,
+    /// C-space dimension.
+    pub dimension: u32,
+    /// Scene kind: [`KIND_CSPACE`], [`KIND_RIGID`], [`KIND_ROBOT`].
+    pub kind: u32,
+    /// Cells of the field.
+    pub cells: u32,
+    /// Always [`STATE_READY`] (a published field is complete).
+    pub status: u32,
+    /// Goal of this generation (first `dimension` entries).
+    pub goal: [f64; MAX_DIM],
+    /// Start of the scene.
+    pub start: [f64; MAX_DIM],
+}
+
+impl Default for FieldMeta {
+    fn default() -> Self {
+        FieldMeta {
+            magic: MAGIC,
+            serve_id: 0,
+            generation: 0,
+            scene_hash: 0,
+            field_bytes: 0,
+            published_unix_ns: 0,
+            plan_seconds: 0.0,
+            dimension: 0,
+            kind: 0,
+            cells: 0,
+            status: STATE_READY,
+            goal: [0.0; MAX_DIM],
+            start: [0.0; MAX_DIM],
+        }
+    }
+}
+
+/// Scene kind `cspace`.
+pub const KIND_CSPACE: u32 = 0;
+/// Scene kind `rigid`.
+pub const KIND_RIGID: u32 = 1;
+/// Scene kind `robot`.
+pub const KIND_ROBOT: u32 = 2;
+
+/// The kind code of a scene.
+pub fn kind_code(scene: &crate::scene::Scene) -> u32 {
+    match scene.kind() {
+        "rigid" => KIND_RIGID,
+        "robot" => KIND_ROBOT,
+        _ => KIND_CSPACE,
+    }
+}
+
+/// Planner state: planning.
+pub const STATE_PLANNING: u32 = 0;
+/// Planner state: a field is published and current.
+pub const STATE_READY: u32 = 1;
+/// Planner state: planning failed and there is no field.
+pub const STATE_FAILED: u32 = 2;
+/// Planner state: the planner is shutting down.
+pub const STATE_STOPPED: u32 = 3;
+
+/// Name of a planner state.
+pub fn state_name(state: u32) -> &'static str {
+    match state {
+        STATE_PLANNING => "planning",
+        STATE_READY => "ready",
+        STATE_FAILED => "failed",
+        STATE_STOPPED => "stopped",
+        _ => "unknown",
+    }
+}
+
+/// Result of the last goal request: none yet.
+pub const RESULT_NONE: u32 = 0;
+/// Result of the last goal request: a new generation.
+pub const RESULT_OK: u32 = 1;
+/// Result of the last goal request: failed, the current field stays.
+pub const RESULT_FAILED: u32 = 2;
+
+/// The planner's status (published by serve every 50 ms: also its heartbeat).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hfguide::ipc::Status/1")]
+pub struct Status {
+    /// [`MAGIC`].
+    pub magic: u64,
+    /// Serve process id (random).
+    pub serve_id: u64,
+    /// Current generation (0: none yet).
+    pub generation: u64,
+    /// Scene hash.
+    pub scene_hash: u64,
+    /// Heartbeat counter.
+    pub heartbeat: u64,
+    /// When sent (Unix ns).
+    pub unix_ns: u64,
+    /// Id of the last goal request answered.
+    pub last_request: u64,
+    /// Seconds the current generation's plan took.
+    pub plan_seconds: f64,
+    /// [`STATE_PLANNING`], [`STATE_READY`], [`STATE_FAILED`], [`STATE_STOPPED`].
+    pub state: u32,
+    /// [`RESULT_NONE`], [`RESULT_OK`], [`RESULT_FAILED`] of the last request.
+    pub last_result: u32,
+    /// Dimension.
+    pub dimension: u32,
+    /// Cells of the current field.
+    pub cells: u32,
+    /// Process id of serve.
+    pub pid: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// Goal of the current generation (or being planned while planning).
+    pub goal: [f64; MAX_DIM],
+    /// Why the last plan failed (empty if it did not).
+    pub reason: [u8; REASON_BYTES],
+    /// Scene name.
+    pub scene: [u8; SCENE_NAME_BYTES],
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        Status {
+            magic: MAGIC,
+            serve_id: 0,
+            generation: 0,
+            scene_hash: 0,
+            heartbeat: 0,
+            unix_ns: 0,
+            last_request: 0,
+            plan_seconds: 0.0,
+            state: STATE_PLANNING,
+            last_result: RESULT_NONE,
+            dimension: 0,
+            cells: 0,
+            pid: 0,
+            _pad: 0,
+            goal: [0.0; MAX_DIM],
+            reason: [0; REASON_BYTES],
+            scene: [0; SCENE_NAME_BYTES],
+        }
+    }
+}
+
+/// A goal change (replan client → serve).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hfguide::ipc::GoalRequest/1")]
+pub struct GoalRequest {
+    /// Chosen by the client (echoed in the reply and the status).
+    pub request_id: u64,
+    /// Coordinates given.
+    pub dimension: u32,
+    /// Padding.
+    pub _pad: u32,
+    /// The goal, unit-cube coordinates.
+    pub goal: [f64; MAX_DIM],
+}
+
+impl GoalRequest {
+    /// A request for `goal`.
+    pub fn new(request_id: u64, goal: &[f64]) -> GoalRequest {
+        GoalRequest {
+            request_id,
+            dimension: goal.len().min(MAX_DIM) as u32,
+            _pad: 0,
+            goal: fill(goal),
+        }
+    }
+}
+
+/// Reply code: the new generation is published.
+pub const REPLY_OK: u32 = 0;
+/// Reply code: planning failed (unreachable, budget); the current field stays.
+pub const REPLY_FAILED: u32 = 1;
+/// Reply code: the goal is invalid (dimension, outside the cube, in collision).
+pub const REPLY_INVALID: u32 = 2;
+
+/// The answer to a [`GoalRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("hfguide::ipc::GoalReply/1")]
+pub struct GoalReply {
+    /// The request's id.
+    pub request_id: u64,
+    /// Serve process id.
+    pub serve_id: u64,
+    /// The generation now current (new on success, unchanged on failure).
+    pub generation: u64,
+    /// Seconds the replan took.
+    pub plan_seconds: f64,
+    /// When the new field was sent (Unix ns; 0 on failure).
+    pub published_unix_ns: u64,
+    /// [`REPLY_OK`], [`REPLY_FAILED`], [`REPLY_INVALID`].
+    pub code: u32,
+    /// Cells of the field now current.
+    pub cells: u32,
+    /// Why it failed.
+    pub reason: [u8; REASON_BYTES],
+}
+
+impl Default for GoalReply {
+    fn default() -> Self {
+        GoalReply {
+            request_id: 0,
+            serve_id: 0,
+            generation: 0,
+            plan_seconds: 0.0,
+            published_unix_ns: 0,
+            code: REPLY_FAILED,
+            cells: 0,
+            reason: [0; REASON_BYTES],
+        }
+    }
+}
+
+/// Haptic field state: no field yet.
+pub const FIELD_NONE: u32 = 0;
+/// Haptic field state: guiding on a live planner's field.
+pub const FIELD_LIVE: u32 = 1;
+/// Haptic field state: the planner is gone past the timeout; guidance fades / has faded.
+pub const FIELD_STALE: u32 = 2;
+
+/// Name of a haptic field state.
+pub fn field_state_name(state: u32) -> &'static str {
+    match state {
+        FIELD_NONE => "none",
+        FIELD_LIVE => "live",
+        FIELD_STALE => "stale",
+        _ => "unknown",
+    }
+}
+
+/// What the haptic loop publishes every tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("hfguide::ipc::Telemetry/1")]
+pub struct Telemetry {
+    /// [`MAGIC`].
+    pub magic: u64,
+    /// Serve id of the field in use (0: none).
+    pub serve_id: u64,
+    /// Generation in use (0: none).
+    pub generation: u64,
+    /// Tick number.
+    pub tick: u64,
+    /// When sent (Unix ns).
+    pub unix_ns: u64,
+    /// Ticks later than the late threshold so far.
+    pub late_ticks: u64,
+    /// Field samples refused (scene hash or layout mismatch).
+    pub refused: u64,
+    /// Lateness percentiles so far (ns), updated once a second.
+    pub lateness_p50_ns: u64,
+    /// 99th percentile.
+    pub lateness_p99_ns: u64,
+    /// Largest lateness so far (ns).
+    pub lateness_max_ns: u64,
+    /// Ticks per second over the last second.
+    pub tick_rate_hz: f64,
+    /// Fade factor applied to guidance (1: full, 0: faded out).
+    pub gain: f64,
+    /// |force| of the rendered wrench (N).
+    pub force_norm: f64,
+    /// The wrench sent to the device (N, N·m).
+    pub wrench: [f64; 6],
+    /// HIP position (unit cube).
+    pub position: [f64; MAX_DIM],
+    /// HIP velocity (units per second).
+    pub velocity: [f64; MAX_DIM],
+    /// Dimension of the field in use.
+    pub dimension: u32,
+    /// [`FIELD_NONE`], [`FIELD_LIVE`], [`FIELD_STALE`].
+    pub field_state: u32,
+    /// Cell of the HIP.
+    pub cell: u32,
+    /// Active guidance bits.
+    pub active: u32,
+    /// Haptic process id.
+    pub pid: u32,
+    /// Padding.
+    pub _pad: u32,
+}
+
+/// A node for a role of an instance; dead nodes are cleaned up first.
+pub fn node(names: &Names, role: &str) -> Result<Node<Svc>> {
+    quiet_logs();
+    let name = NodeName::new(&names.node_name(role)).map_err(|e| err("node name", e))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .create::<Svc>()
+        .map_err(|e| err("cannot create an iceoryx2 node", e))?;
+    node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+/// Removes the resources of dead nodes now: (cleaned, failed).
+pub fn cleanup_dead_nodes(node: &Node<Svc>) -> (u64, u64) {
+    let s = node.try_cleanup_dead_nodes();
+    (s.cleanups, s.failed_cleanups)
+}
+
+/// One node as [`list_nodes`] reports it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NodeInfo {
+    /// Node name (`hfguide-ROLE-NAME`).
+    pub name: String,
+    /// Whether its process is alive.
+    pub alive: bool,
+}
+
+/// The nodes whose name ends with `-NAME` of instance `names` (alive and dead).
+pub fn list_nodes(names: &Names) -> Result<Vec<NodeInfo>> {
+    quiet_logs();
+    let suffix = format!("-{}", names.name);
+    let mut out = Vec::new();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        let (details, alive) = match &state {
+            NodeState::Alive(v) => (v.details().clone(), true),
+            NodeState::Dead(v) => (v.details().clone(), false),
+            _ => (None, false),
+        };
+        if let Some(d) = details {
+            let n = d.name().as_str().to_string();
+            if n.starts_with("hfguide-") && n.ends_with(&suffix) {
+                out.push(NodeInfo { name: n, alive });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("cannot list iceoryx2 nodes", e))?;
+    Ok(out)
+}
+
+/// The field service (opened or created with the same settings by every process).
+pub fn field_service(
+    node: &Node<Svc>,
+    names: &Names,
+) -> Result<PubSubFactory<Svc, [u64], FieldMeta>> {
+    node.service_builder(&names.field()?)
+        .publish_subscribe::<[u64]>()
+        .user_header::<FieldMeta>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(2)
+        .max_publishers(1)
+        .max_subscribers(FIELD_MAX_SUBSCRIBERS)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("cannot open the field service", e))
+}
+
+/// The status service.
+pub fn status_service(node: &Node<Svc>, names: &Names) -> Result<PubSubFactory<Svc, Status, ()>> {
+    node.service_builder(&names.status()?)
+        .publish_subscribe::<Status>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .max_publishers(1)
+        .max_subscribers(16)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("cannot open the status service", e))
+}
+
+/// The telemetry service.
+pub fn telemetry_service(
+    node: &Node<Svc>,
+    names: &Names,
+) -> Result<PubSubFactory<Svc, Telemetry, ()>> {
+    node.service_builder(&names.telemetry()?)
+        .publish_subscribe::<Telemetry>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .max_publishers(1)
+        .max_subscribers(16)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err("cannot open the telemetry service", e))
+}
+
+/// The goal service.
+pub fn goal_service(
+    node: &Node<Svc>,
+    names: &Names,
+) -> Result<ReqResFactory<Svc, GoalRequest, (), GoalReply, ()>> {
+    node.service_builder(&names.goal()?)
+        .request_response::<GoalRequest, GoalReply>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_active_requests_per_client(1)
+        .max_response_buffer_size(1)
+        .open_or_create()
+        .map_err(|e| err("cannot open the goal service", e))
+}
+
+/// The newest sample of a fixed-size subscriber (drains older ones), or `None`.
+pub fn newest<P: std::fmt::Debug + ZeroCopySend, H: std::fmt::Debug + ZeroCopySend>(
+    sub: &Subscriber<Svc, P, H>,
+) -> Option<Sample<Svc, P, H>> {
+    let mut last = None;
+    while let Ok(Some(s)) = sub.receive() {
+        last = Some(s);
+    }
+    last
+}
+
+/// The newest field sample (drains older ones), or `None`.
+pub fn newest_field(
+    sub: &Subscriber<Svc, [u64], FieldMeta>,
+) -> Option<Sample<Svc, [u64], FieldMeta>> {
+    let mut last = None;
+    while let Ok(Some(s)) = sub.receive() {
+        last = Some(s);
+    }
+    last
+}
+
+/// The bytes of a field sample's payload, in place (no copy): the first
+/// `meta.field_bytes` bytes of the `[u64]` slice.
+pub fn payload_bytes(sample: &Sample<Svc, [u64], FieldMeta>) -> &[u8] {
+    let words = sample.payload();
+    let all = std::mem::size_of_val(words);
+    let n = (sample.user_header().field_bytes as usize).min(all);
+    // SAFETY: the slice of u64 covers `all` initialised bytes that live as long as the
+    // sample; u8 has no alignment or validity requirement.
+    unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, n) }
+}
+
+/// Views a field sample in place.
+pub fn view(
+    sample: &Sample<Svc, [u64], FieldMeta>,
+) -> std::result::Result<FieldView<'_>, FieldError> {
+    FieldView::from_bytes(payload_bytes(sample))
+}
+
+/// The field publisher of a serve process.
+pub struct FieldPublisher {
+    publisher: Publisher<Svc, [u64], FieldMeta>,
+}
+
+impl FieldPublisher {
+    /// A publisher on `service` sized for `initial_bytes` (grows by powers of two).
+    pub fn new(
+        service: &PubSubFactory<Svc, [u64], FieldMeta>,
+        initial_bytes: usize,
+    ) -> Result<FieldPublisher> {
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(initial_bytes.div_ceil(8).max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| {
+                IpcError(format!(
+                    "cannot publish the field (is another `hfguide serve` with this --name \
+                     running?): {e:?}"
+                ))
+            })?;
+        Ok(FieldPublisher { publisher })
+    }
+
+    /// Publishes `field` with `meta` (its `field_bytes` and `published_unix_ns` are set
+    /// here): one loan, one copy of the block into shared memory, one send.
+    pub fn publish(&self, field: &FieldBuf, mut meta: FieldMeta) -> Result<()> {
+        let bytes = field.as_bytes();
+        self.publish_bytes(bytes, &mut meta)
+    }
+
+    /// Connects new subscribers and hands them the history (the newest field): call this
+    /// regularly between publications, or late subscribers see nothing until the next one.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.publisher.update_connections();
+    }
+
+    /// Publishes a block given as bytes (8-byte multiple or padded with zeros).
+    pub fn publish_bytes(&self, bytes: &[u8], meta: &mut FieldMeta) -> Result<()> {
+        let words = bytes.len().div_ceil(8);
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(words)
+            .map_err(|e| err("cannot loan a field sample", e))?;
+        meta.magic = MAGIC;
+        meta.field_bytes = bytes.len() as u64;
+        meta.published_unix_ns = unix_ns();
+        *sample.user_header_mut() = *meta;
+        let dst = sample.payload_mut();
+        // SAFETY: `dst` has `words * 8 >= bytes.len()` bytes; the tail word is zeroed
+        // before the copy so that every word is initialised.
+        unsafe {
+            let p = dst.as_mut_ptr() as *mut u8;
+            if words > 0 {
+                std::ptr::write_bytes(p.add((words - 1) * 8), 0, 8);
+            }
+            std::ptr::copy_nonoverlapping(bytes.as_ptr(), p, bytes.len());
+        }
+        // SAFETY: every word was written above.
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| err("cannot send the field sample", e))?;
+        Ok(())
+    }
+}
+
+/// The shared-memory mapping (from `/proc/self/maps`) that contains `ptr`: its path, or
+/// `None` if the address is not in a file-backed shared mapping (e.g. the heap).
+pub fn shared_mapping_of(ptr: *const u8) -> Option<String> {
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    let a = ptr as usize;
+    for line in maps.lines() {
+        let mut it = line.split_whitespace();
+        let range = it.next()?;
+        let perms = it.next().unwrap_or("");
+        let path = it.nth(3).unwrap_or("");
+        let (lo, hi) = range.split_once('-')?;
+        let (lo, hi) = (
+            usize::from_str_radix(lo, 16).ok()?,
+            usize::from_str_radix(hi, 16).ok()?,
+        );
+        if (lo..hi).contains(&a) {
+            return (perms.contains('s') && path.starts_with('/')).then(|| path.to_string());
+        }
+    }
+    None
+}
+
+/// 64-bit FNV-1a.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The scene hash: FNV-1a of the scene file's TOML in canonical form (keys sorted,
+/// formatting and comments ignored), so that the same scene gives the same hash in every
+/// process. Files the scene refers to (meshes, URDF) are not included.
+pub fn scene_hash(path: &std::path::Path) -> std::result::Result<u64, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let value: toml::Value =
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let canonical = canonical_json(&serde_json::to_value(&value).unwrap_or_default());
+    Ok(fnv1a(canonical.as_bytes()))
+}
+
+fn canonical_json(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Object(m) => {
+            let mut keys: Vec<&String> = m.keys().collect();
+            keys.sort();
+            let parts: Vec<String> = keys
+                .iter()
+                .map(|k| format!("{:?}:{}", k, canonical_json(&m[*k])))
+                .collect();
+            format!("{{{}}}", parts.join(","))
+        }
+        serde_json::Value::Array(a) => {
+            let parts: Vec<String> = a.iter().map(canonical_json).collect();
+            format!("[{}]", parts.join(","))
+        }
+        other => other.to_string(),
+    }
+}
+
+/// A random id for a serve process (pid, time, address entropy).
+pub fn random_id() -> u64 {
+    let x = unix_ns() ^ ((std::process::id() as u64) << 40);
+    let local = 0u8;
+    let mut s = crate::guidance::build::SplitMix(x ^ (&local as *const u8 as u64));
+    s.next_u64().max(1)
+}
+
+/// Builds the [`FieldMeta`] of a field.
+pub fn field_meta(
+    serve_id: u64,
+    generation: u64,
+    scene_hash: u64,
+    kind: u32,
+    field: &FieldView,
+    plan_seconds: f64,
+) -> FieldMeta {
+    FieldMeta {
+        magic: MAGIC,
+        serve_id,
+        generation,
+        scene_hash,
+        field_bytes: field.as_bytes().len() as u64,
+        published_unix_ns: 0,
+        plan_seconds,
+        dimension: field.dimension() as u32,
+        kind,
+        cells: field.len() as u32,
+        status: STATE_READY,
+        goal: fill(field.goal()),
+        start: fill(field.start()),
+    }
+}
+
+/// Sleeps until `deadline`, sleeping in the OS until `spin` before it and spinning the rest.
+pub fn sleep_until(deadline: std::time::Instant, spin: Duration) {
+    loop {
+        let now = std::time::Instant::now();
+        if now >= deadline {
+            return;
+        }
+        let left = deadline - now;
+        if left > spin {
+            std::thread::sleep(left - spin);
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Fixed text of a reason, for the wire.
+pub fn reason(text: &str) -> [u8; REASON_BYTES] {
+    put_text::<REASON_BYTES>(text)
+}
+
+/// Fills a fixed-size vector.
+pub fn vector(v: &[f64]) -> [f64; MAX_DIM] {
+    fill(v)
+}

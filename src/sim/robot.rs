@@ -1,0 +1,341 @@
+//! The slave side's kinematics: the teleoperation mapping from the HIP to the commanded
+//! C-space point (scale, offset, clutch), the map from a C-space point to a tool pose in
+//! the robot's frame ([`ToolMap`]), and the Stäubli TX-90 following that pose by inverse
+//! kinematics (damped least squares, [`crate::robot::Chain::ik`]) within its joint
+//! position and speed limits (REFERENCE.md).
+//!
+//! For `cspace` scenes the tool moves in a plane (d = 2) or a box (d = 3) in front of the
+//! robot, pointing down; for `rigid` scenes the robot holds the part, and the scene's
+//! frame sits in front of it.
+
+use parry3d_f64::math::{Pose, Rotation, Vector};
+
+use crate::robot::Chain;
+use crate::tree::MAX_DIM;
+use crate::workspace::{rotation_rpy, rpy_of, Axes};
+
+/// The TX-90 URDF (scenes/robots/tx90.urdf), compiled in.
+pub const TX90_URDF: &str = include_str!("../../scenes/robots/tx90.urdf");
+
+/// Joint speed limits of the TX-90 (deg/s, REFERENCE.md).
+pub const TX90_SPEED_DEG: [f64; 6] = [400.0, 400.0, 430.0, 540.0, 475.0, 760.0];
+
+/// Master → slave: `q_cmd = ½ + scale (q_master − ½) + offset`, with a clutch: while it is
+/// pressed the command holds still and the master moves freely (indexing); on release the
+/// offset absorbs the master's motion so the command continues without a jump.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Teleop {
+    /// Motion scaling (slave C-space units per master unit).
+    pub scale: f64,
+    /// Offset (C-space units).
+    pub offset: [f64; MAX_DIM],
+    held: Option<[f64; MAX_DIM]>,
+    last: [f64; MAX_DIM],
+}
+
+impl Default for Teleop {
+    fn default() -> Self {
+        Teleop {
+            scale: 1.0,
+            offset: [0.0; MAX_DIM],
+            held: None,
+            last: [0.5; MAX_DIM],
+        }
+    }
+}
+
+impl Teleop {
+    /// The commanded point for master point `q` (first `out.len()` axes).
+    pub fn command(&mut self, q: &[f64], out: &mut [f64]) {
+        if let Some(h) = self.held {
+            out.copy_from_slice(&h[..out.len()]);
+            return;
+        }
+        for k in 0..out.len() {
+            out[k] = 0.5 + self.scale * (q[k] - 0.5) + self.offset[k];
+            self.last[k] = out[k];
+        }
+    }
+
+    /// Whether the clutch is pressed.
+    pub fn clutched(&self) -> bool {
+        self.held.is_some()
+    }
+
+    /// Presses the clutch: the command freezes at its last value.
+    pub fn press(&mut self) {
+        self.held = Some(self.last);
+    }
+
+    /// Releases the clutch with the master at `q`: re-indexes so the command is continuous.
+    pub fn release(&mut self, q: &[f64]) {
+        if let Some(h) = self.held.take() {
+            for k in 0..q.len().min(MAX_DIM) {
+                self.offset[k] = h[k] - 0.5 - self.scale * (q[k] - 0.5);
+            }
+        }
+    }
+}
+
+/// C-space point ↔ tool (TCP) pose in the robot's base frame.
+#[derive(Clone, Debug)]
+pub enum ToolMap {
+    /// A point scene: `p = centre + size (q − ½)` on x, y (and z), the tool pointing down.
+    Plane {
+        /// Dimension (1..=3).
+        dimension: usize,
+        /// Centre of the cube's image (m).
+        centre: Vector,
+        /// Metres per C-space unit.
+        size: f64,
+    },
+    /// A rigid-part scene: the part's pose in the scene frame, the scene frame at `world`,
+    /// the tool frame at `grip` in the part frame.
+    Rigid {
+        /// The scene's axes (physical ranges).
+        axes: Axes,
+        /// Scene frame in the robot frame.
+        world: Pose,
+        /// Tool frame in the part frame.
+        grip: Pose,
+    },
+}
+
+/// Tool pointing down: the flange's z axis along −z.
+fn down() -> Rotation {
+    Rotation::from_rotation_x(std::f64::consts::PI)
+}
+
+impl ToolMap {
+    /// The default plane for a point scene: 0.4 m per unit, centred at (0.55, 0, 0.3).
+    pub fn plane(dimension: usize) -> ToolMap {
+        ToolMap::Plane {
+            dimension: dimension.clamp(1, 3),
+            centre: Vector::new(0.55, 0.0, 0.3),
+            size: 0.4,
+        }
+    }
+
+    /// The default placement of a rigid scene: its frame at (0.55, 0, 0.25), the robot
+    /// gripping the part `grip_height` above its frame, pointing down.
+    pub fn rigid(axes: Axes, grip_height: f64) -> ToolMap {
+        ToolMap::Rigid {
+            axes,
+            world: Pose::from_translation(Vector::new(0.55, 0.0, 0.25)),
+            grip: Pose::from_parts(Vector::new(0.0, 0.0, grip_height), down()),
+        }
+    }
+
+    /// C-space dimension.
+    pub fn dimension(&self) -> usize {
+        match self {
+            ToolMap::Plane { dimension, .. } => *dimension,
+            ToolMap::Rigid { axes, .. } => axes.dimension(),
+        }
+    }
+
+    /// The part (or tool point) pose in the scene/world frame of the contact model for
+    /// C-space point `q`: for a plane, the tool point; for a rigid scene, the part.
+    pub fn part_pose(&self, q: &[f64]) -> Pose {
+        match self {
+            ToolMap::Plane {
+                dimension,
+                centre,
+                size,
+            } => {
+                let mut p = *centre;
+                for k in 0..*dimension {
+                    p[k] += size * (q[k] - 0.5);
+                }
+                Pose::from_parts(p, down())
+            }
+            ToolMap::Rigid { axes, .. } => {
+                let mut x = [0.0; 6];
+                physical(axes, q, &mut x);
+                Pose::from_parts(
+                    Vector::new(x[0], x[1], x[2]),
+                    rotation_rpy(x[3], x[4], x[5]),
+                )
+            }
+        }
+    }
+
+    /// The tool pose in the robot frame for C-space point `q`.
+    pub fn tool_pose(&self, q: &[f64]) -> Pose {
+        match self {
+            ToolMap::Plane { .. } => self.part_pose(q),
+            ToolMap::Rigid { world, grip, .. } => *world * self.part_pose(q) * *grip,
+        }
+    }
+
+    /// The C-space point of a tool pose (the inverse of [`ToolMap::tool_pose`]; orientation
+    /// is ignored for a plane).
+    pub fn config(&self, tool: &Pose, out: &mut [f64]) {
+        match self {
+            ToolMap::Plane {
+                dimension,
+                centre,
+                size,
+            } => {
+                for k in 0..(*dimension).min(out.len()) {
+                    out[k] = 0.5 + (tool.translation[k] - centre[k]) / size;
+                }
+            }
+            ToolMap::Rigid {
+                axes, world, grip, ..
+            } => {
+                let part = world.inverse() * *tool * grip.inverse();
+                let rpy = rpy_of(part.rotation);
+                let x = [
+                    part.translation.x,
+                    part.translation.y,
+                    part.translation.z,
+                    rpy[0],
+                    rpy[1],
+                    rpy[2],
+                ];
+                for (i, &a) in axes.free.iter().enumerate().take(out.len()) {
+                    out[i] = (x[a] - axes.lo[a]) / (axes.hi[a] - axes.lo[a]);
+                }
+            }
+        }
+    }
+
+    /// Metres (or radians) per C-space unit on axis `k`, and whether it is a rotation.
+    pub fn axis_scale(&self, k: usize) -> (f64, bool) {
+        match self {
+            ToolMap::Plane { size, .. } => (*size, false),
+            ToolMap::Rigid { axes, .. } => {
+                let a = axes.free.get(k).copied().unwrap_or(0);
+                (axes.hi[a] - axes.lo[a], a >= 3)
+            }
+        }
+    }
+
+    /// Generalised forces per C-space axis (power-conjugate to q̇) of a force (N) and a
+    /// torque (N·m, about the part origin) in the scene/world frame:
+    /// `G_k = F · ∂p/∂q_k` on translations, `τ · e_a ∂θ/∂q_k` on rotations (rpy rates
+    /// taken as rotations about the fixed axes, exact at zero angles).
+    pub fn generalised(&self, force: &Vector, torque: &Vector, out: &mut [f64]) {
+        let d = self.dimension().min(out.len());
+        for (k, o) in out.iter_mut().enumerate().take(d) {
+            *o = match self {
+                ToolMap::Plane { size, .. } => force[k] * size,
+                ToolMap::Rigid { axes, .. } => {
+                    let a = axes.free[k];
+                    let span = axes.hi[a] - axes.lo[a];
+                    if a < 3 {
+                        force[a] * span
+                    } else {
+                        torque[a - 3] * span
+                    }
+                }
+            };
+        }
+    }
+}
+
+/// Physical coordinates (all six axes) of unit point `u`, without allocating.
+pub fn physical(axes: &Axes, u: &[f64], out: &mut [f64; 6]) {
+    for (a, o) in out.iter_mut().enumerate() {
+        *o = axes.lo.get(a).copied().unwrap_or(0.0);
+    }
+    for (i, &a) in axes.free.iter().enumerate() {
+        if a < 6 && i < u.len() {
+            out[a] = axes.lo[a] + u[i] * (axes.hi[a] - axes.lo[a]);
+        }
+    }
+}
+
+/// The TX-90 following a tool pose: joint angles, limits, and what the last tick did.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    /// The chain.
+    pub chain: Chain,
+    /// Base pose.
+    pub base: Pose,
+    /// Tool point in the flange frame.
+    pub tcp: Pose,
+    /// Joint angles (rad).
+    pub q: Vec<f64>,
+    /// Joint lower limits (rad).
+    pub lo: Vec<f64>,
+    /// Joint upper limits (rad).
+    pub hi: Vec<f64>,
+    /// Joint speed limits (rad/s).
+    pub speed: Vec<f64>,
+    /// IK residual of the last tick (m + rad).
+    pub residual: f64,
+    /// Ticks with an IK residual above 1 mm.
+    pub ik_failures: u64,
+    /// Ticks on which a joint speed limit held a joint back.
+    pub speed_limited: u64,
+    /// Largest IK residual seen.
+    pub max_residual: f64,
+}
+
+impl Robot {
+    /// The TX-90 with the tool point `tcp` in the flange frame.
+    pub fn tx90(tcp: Pose) -> Result<Robot, String> {
+        let urdf = urdf_rs::read_from_string(TX90_URDF).map_err(|e| format!("TX-90 URDF: {e}"))?;
+        let chain = Chain::from_urdf(&urdf, std::path::Path::new("."))?;
+        let lo: Vec<f64> = chain.joints.iter().map(|j| j.lower).collect();
+        let hi: Vec<f64> = chain.joints.iter().map(|j| j.upper).collect();
+        let speed = TX90_SPEED_DEG.iter().map(|x| x.to_radians()).collect();
+        let q = vec![0.0, 0.4, 1.6, 0.0, 1.1, 0.0];
+        Ok(Robot {
+            chain,
+            base: Pose::IDENTITY,
+            tcp,
+            q,
+            lo,
+            hi,
+            speed,
+            residual: 0.0,
+            ik_failures: 0,
+            speed_limited: 0,
+            max_residual: 0.0,
+        })
+    }
+
+    /// The tool pose now.
+    pub fn tool(&self) -> Pose {
+        self.chain.flange_pose(&self.base, &self.q) * self.tcp
+    }
+
+    /// Places the robot at `target` without speed limits (the start of a run): IK from
+    /// the current angles. Returns the residual.
+    pub fn place(&mut self, target: &Pose) -> f64 {
+        let (q, r) = self
+            .chain
+            .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
+        self.q = q;
+        self.residual = r;
+        r
+    }
+
+    /// One tick towards `target`: IK from the current angles, then each joint moves at
+    /// most its speed limit × `dt`, within its position limits. Returns the tool pose.
+    pub fn step(&mut self, target: &Pose, dt: f64) -> Pose {
+        let (sol, r) = self
+            .chain
+            .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
+        let mut limited = false;
+        for i in 0..self.q.len() {
+            let max = self.speed[i] * dt;
+            let dq = sol[i] - self.q[i];
+            let step = dq.clamp(-max, max);
+            limited |= step != dq;
+            self.q[i] = (self.q[i] + step).clamp(self.lo[i], self.hi[i]);
+        }
+        if limited {
+            self.speed_limited += 1;
+        }
+        self.residual = r;
+        self.max_residual = self.max_residual.max(r);
+        if r > 1e-3 {
+            self.ik_failures += 1;
+        }
+        self.tool()
+    }
+}

@@ -1,0 +1,850 @@
+//! The 1 kHz loop: master (device, operator, guidance), channel, slave (TX-90, contact,
+//! wrist sensor), with the trace and the summary of a run.
+//!
+//! One tick, in order:
+//! 1. master: the stylus position through the device mapping and the teleoperation
+//!    mapping gives the HIP; the guidance (if any) is queried at it locally, without
+//!    delay (the paper's set-up: the field lives at the master);
+//! 2. the master end of the channel returns the bilateral feedback force;
+//! 3. the device's safety turns guidance + feedback into the output force; the operator's
+//!    hand acts; the stylus moves;
+//! 4. slave: the wrist sensor reads the contact at the robot's current pose; the slave end
+//!    of the channel gives the commanded C-space point; the TX-90 follows its tool pose
+//!    (IK, joint speed and position limits); the new contact is evaluated.
+//!
+//! The run ends when the slave has stayed within the goal tolerance for the dwell time
+//! (success) or at the duration. Everything is seeded: the same configuration gives the
+//! same trace and summary, bit for bit.
+
+use std::io::Write;
+use std::path::Path;
+
+use parry3d_f64::math::{Pose, Vector};
+use serde::Serialize;
+
+use super::channel::{Channel, ChannelParams};
+use super::device::{Device, DeviceParams, AXES};
+use super::operator::{Operator, OperatorParams, Style};
+use super::robot::{Robot, Teleop, ToolMap};
+use super::sensor::{Contact, ContactModel, RigidPenetration, WristSensor};
+use super::{norm3, DT};
+use crate::guidance::build::segment_distance;
+use crate::guidance::{
+    active, BoxPenetration, Device as Preset, FieldBuf, FieldView, Forces, Guide, Hip, Levels,
+    Mapping, PenetrationModel,
+};
+use crate::planner::{Outcome, Planner, PlannerConfig};
+use crate::scene::{Scene, Space};
+use crate::tree::MAX_DIM;
+use crate::workspace::rpy_of;
+
+/// Which guidance the operator gets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GuidanceChoice {
+    /// No guidance and no virtual reaction: only the bilateral feedback.
+    None,
+    /// C-space guidance (HF2) only.
+    CSpace,
+    /// Channel guidance (HF1) only.
+    Channel,
+    /// Path guidance only.
+    Path,
+    /// Every level and the virtual reaction.
+    All,
+}
+
+/// Names accepted by [`GuidanceChoice::by_name`].
+pub const GUIDANCE_NAMES: &[&str] = &["none", "cspace", "channel", "path", "all"];
+
+impl GuidanceChoice {
+    /// The choice called `name`.
+    pub fn by_name(name: &str) -> Option<GuidanceChoice> {
+        match name {
+            "none" => Some(GuidanceChoice::None),
+            "cspace" => Some(GuidanceChoice::CSpace),
+            "channel" => Some(GuidanceChoice::Channel),
+            "path" => Some(GuidanceChoice::Path),
+            "all" => Some(GuidanceChoice::All),
+            _ => None,
+        }
+    }
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        match self {
+            GuidanceChoice::None => "none",
+            GuidanceChoice::CSpace => "cspace",
+            GuidanceChoice::Channel => "channel",
+            GuidanceChoice::Path => "path",
+            GuidanceChoice::All => "all",
+        }
+    }
+
+    /// The guidance levels switched on.
+    pub fn levels(self) -> Levels {
+        let off = Levels {
+            cspace: false,
+            channel: false,
+            path: false,
+            reaction: false,
+        };
+        match self {
+            GuidanceChoice::None => off,
+            GuidanceChoice::CSpace => Levels {
+                cspace: true,
+                ..off
+            },
+            GuidanceChoice::Channel => Levels {
+                channel: true,
+                ..off
+            },
+            GuidanceChoice::Path => Levels { path: true, ..off },
+            GuidanceChoice::All => Levels::default(),
+        }
+    }
+}
+
+/// One run's settings.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// Operator style.
+    pub style: Style,
+    /// Operator parameters (default: the style's).
+    pub operator: Option<OperatorParams>,
+    /// Guidance.
+    pub guidance: GuidanceChoice,
+    /// Device preset.
+    pub device: Preset,
+    /// Channel: delay, jitter, loss, wave variables.
+    pub channel: ChannelParams,
+    /// Seed of everything random.
+    pub seed: u64,
+    /// Longest simulated time (s).
+    pub duration_s: f64,
+    /// Goal tolerance (C-space distance; default 0.03 for point scenes, 0.06 for rigid).
+    pub goal_tolerance: Option<f64>,
+    /// Time the slave must stay within the tolerance (s).
+    pub dwell_s: f64,
+    /// Keep the per-tick trace.
+    pub record_trace: bool,
+    /// Path priority: where path guidance pulls, C-space guidance (HF2) is left out.
+    /// Outside the channel but near the path the two can pull in opposite directions (HF2
+    /// towards the centre of a coarse channel cell, the path towards the nearest path
+    /// segment) and hold a gentle operator in a stalemate; the path is the finer guide.
+    pub path_priority: bool,
+}
+
+impl SimConfig {
+    /// Defaults: careful operator, all guidance, Omni, no delay, seed 1, 60 s.
+    pub fn new(style: Style, guidance: GuidanceChoice, device: Preset, seed: u64) -> SimConfig {
+        SimConfig {
+            style,
+            operator: None,
+            guidance,
+            device,
+            channel: ChannelParams::default(),
+            seed,
+            duration_s: 60.0,
+            goal_tolerance: None,
+            dwell_s: 0.25,
+            record_trace: true,
+            path_priority: true,
+        }
+    }
+}
+
+/// Why a simulation could not run (bad input, not an outcome).
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The scene kind or dimension is not simulated.
+    #[error("{0}")]
+    Unsupported(String),
+    /// The field does not belong to the scene.
+    #[error("the field has dimension {field} but the scene has dimension {scene}")]
+    FieldMismatch {
+        /// Field dimension.
+        field: usize,
+        /// Scene dimension.
+        scene: usize,
+    },
+    /// The TX-90 cannot be set up or reach the start.
+    #[error("robot: {0}")]
+    Robot(String),
+    /// A setting is out of range.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// One tick of the trace.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TraceRow {
+    /// Time (s).
+    pub t: f64,
+    /// HIP: the commanded C-space point at the master.
+    pub hip: [f64; MAX_DIM],
+    /// The slave's C-space point (from the robot's tool pose).
+    pub slave: [f64; MAX_DIM],
+    /// C-space guidance (device force, N; before the guidance limiter).
+    pub f_cspace: [f64; 3],
+    /// Channel guidance.
+    pub f_channel: [f64; 3],
+    /// Path guidance.
+    pub f_path: [f64; 3],
+    /// Virtual reaction.
+    pub f_reaction: [f64; 3],
+    /// Bilateral feedback from the wrist sensor through the channel.
+    pub f_feedback: [f64; 3],
+    /// The operator's hand.
+    pub f_hand: [f64; 3],
+    /// Device output after its safety: force then torque.
+    pub total: [f64; 6],
+    /// Bits of [`active`].
+    pub active: u8,
+    /// Penetration of the slave (m).
+    pub penetration: f64,
+    /// Robot joints (rad).
+    pub joints: [f64; 6],
+    /// Tool pose: x, y, z (m), roll, pitch, yaw (rad), robot frame.
+    pub tool: [f64; 6],
+    /// Channel energy (J).
+    pub energy: f64,
+}
+
+/// What a run measured (written as `summary.json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    /// Scene name.
+    pub scene: String,
+    /// Scene kind.
+    pub kind: String,
+    /// C-space dimension.
+    pub dimension: usize,
+    /// Operator style.
+    pub operator: String,
+    /// Guidance choice.
+    pub guidance: String,
+    /// Device preset.
+    pub device: String,
+    /// One-way delay (ms).
+    pub delay_ms: f64,
+    /// Jitter (ms).
+    pub jitter_ms: f64,
+    /// Loss probability.
+    pub loss: f64,
+    /// Wave variables.
+    pub wave: bool,
+    /// Seed.
+    pub seed: u64,
+    /// Duration limit (s).
+    pub duration_s: f64,
+    /// Ticks simulated.
+    pub ticks: u64,
+    /// The slave reached the goal and stayed.
+    pub success: bool,
+    /// When it reached it for good (s).
+    pub completion_s: Option<f64>,
+    /// Ticks with the slave in penetration.
+    pub collisions: u64,
+    /// The same in seconds.
+    pub collision_s: f64,
+    /// Deepest penetration (m).
+    pub max_penetration: f64,
+    /// Largest device output force (N).
+    pub max_force_n: f64,
+    /// The device's maximum (N).
+    pub device_max_force_n: f64,
+    /// The device's continuous force (N).
+    pub continuous_force_n: f64,
+    /// Time the output force was above the continuous force (s).
+    pub time_above_continuous_force_s: f64,
+    /// Mean C-space distance of the slave from the planned path.
+    pub mean_path_deviation: f64,
+    /// Largest C-space distance of the slave from the planned path.
+    pub max_path_deviation: f64,
+    /// Distance of the slave to the goal at the end.
+    pub final_goal_distance: f64,
+    /// Goal tolerance used.
+    pub goal_tolerance: f64,
+    /// Largest contact force at the slave (N).
+    pub max_contact_force_n: f64,
+    /// Largest bilateral feedback force at the device, before the device's safety (N).
+    pub max_feedback_force_n: f64,
+    /// Mean |device output force| (N).
+    pub mean_force_n: f64,
+    /// Feedback gain α (device N per generalised slave N, scaled).
+    pub force_feedback_gain: f64,
+    /// Channel energy at the end (J).
+    pub channel_energy_final_j: f64,
+    /// Lowest channel energy (J); very negative = the channel generated energy.
+    pub channel_energy_min_j: f64,
+    /// Largest |channel energy| (J).
+    pub channel_energy_max_abs_j: f64,
+    /// Largest master–slave gap (C-space units).
+    pub max_master_slave_gap: f64,
+    /// Packets lost (both ways).
+    pub lost_packets: u64,
+    /// Ticks with an IK residual above 1 mm.
+    pub ik_failures: u64,
+    /// Largest IK residual.
+    pub max_ik_residual: f64,
+    /// Ticks a joint speed limit held the robot back.
+    pub speed_limited_ticks: u64,
+    /// Ticks the device's velocity limit cut the force.
+    pub velocity_cuts: u64,
+    /// Ticks the device clamped the command.
+    pub clamped_ticks: u64,
+    /// Seconds the operator hesitated.
+    pub hesitation_s: f64,
+}
+
+/// A run: its summary, trace (if recorded) and what the plots need.
+#[derive(Clone, Debug)]
+pub struct SimResult {
+    /// The summary.
+    pub summary: Summary,
+    /// The per-tick trace.
+    pub trace: Vec<TraceRow>,
+    /// C-space dimension.
+    pub dimension: usize,
+    /// The planned path (C-space vertices).
+    pub path: Vec<Vec<f64>>,
+    /// The operator's own plan (C-space via points, the goal last).
+    pub operator_plan: Vec<Vec<f64>>,
+    /// The tool map (for workspace plots).
+    pub tool_map: ToolMap,
+}
+
+/// Plans `scene` and builds its field (the library side of `hfguide plan`).
+pub fn plan_field(scene: &Scene, config: PlannerConfig) -> Result<FieldBuf, String> {
+    let mut planner = Planner::new(scene, config);
+    let outcome = planner.plan(&mut |_: &str| {}).map_err(|e| e.to_string())?;
+    let plan = match outcome {
+        Outcome::Solved(plan) => plan,
+        other => return Err(other.into_plan().err().unwrap_or_default()),
+    };
+    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan)
+        .map_err(|e| format!("field: {e}"))
+}
+
+/// Contact stiffness at the slave for point scenes (N/m) and rigid scenes.
+const POINT_STIFFNESS: f64 = 3000.0;
+const RIGID_STIFFNESS: f64 = 20000.0;
+
+/// Wave slave anti-windup: the command leads the robot by at most this (master units).
+const MAX_LEAD: f64 = 0.002;
+
+struct Setup {
+    mapping: Mapping,
+    rotation: [bool; MAX_DIM],
+    tool_map: ToolMap,
+    contact: ContactModel,
+    master_contacts: Box<dyn PenetrationModel>,
+    tcp: Pose,
+    tolerance: f64,
+}
+
+fn setup(scene: &Scene, device: &Preset) -> Result<Setup, SimError> {
+    let d = scene.dimension;
+    match &scene.space {
+        Space::CSpace(boxes) => {
+            if !(1..=3).contains(&d) {
+                return Err(SimError::Unsupported(format!(
+                    "{}: sim drives cspace scenes of dimension 1 to 3 with a 3-d stylus; this \
+                     one has dimension {d}",
+                    scene.name
+                )));
+            }
+            let pen = BoxPenetration::new(d, boxes.boxes(), true);
+            let tool_map = ToolMap::plane(d);
+            let size = match tool_map {
+                ToolMap::Plane { size, .. } => size,
+                _ => 0.4,
+            };
+            Ok(Setup {
+                mapping: Mapping::point(device, d),
+                rotation: [false; MAX_DIM],
+                tool_map,
+                contact: ContactModel::Boxes {
+                    boxes: pen.clone(),
+                    size,
+                    stiffness: POINT_STIFFNESS,
+                    damping: 2.0,
+                },
+                master_contacts: Box::new(pen),
+                tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.1)),
+                tolerance: 0.03,
+            })
+        }
+        Space::Rigid(space) => {
+            if d != 6 || space.axes.free != [0, 1, 2, 3, 4, 5] {
+                return Err(SimError::Unsupported(format!(
+                    "{}: sim drives rigid scenes with all six axes free (a 6-DOF stylus); this \
+                     one has {d}",
+                    scene.name
+                )));
+            }
+            let mut mapping = Mapping::rigid(device);
+            let mut rotation = [false; MAX_DIM];
+            for k in 3..6 {
+                // Rotations 1:1 (the stylus turns as far as the part).
+                mapping.scale[k] = space.axes.hi[k] - space.axes.lo[k];
+                rotation[k] = true;
+            }
+            let top = space
+                .body
+                .pieces
+                .iter()
+                .map(|p| p.shape.compute_aabb(&p.pose).maxs.z)
+                .fold(0.0, f64::max);
+            Ok(Setup {
+                mapping,
+                rotation,
+                tool_map: ToolMap::rigid(space.axes.clone(), top),
+                contact: ContactModel::Rigid {
+                    space: space.clone(),
+                    stiffness: RIGID_STIFFNESS,
+                    damping: 10.0,
+                },
+                master_contacts: Box::new(RigidPenetration::new(space.as_ref().clone())),
+                tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.05)),
+                tolerance: 0.06,
+            })
+        }
+        Space::Robot(_) => Err(SimError::Unsupported(format!(
+            "{}: robot (joint-space) scenes are not simulated; sim drives cspace and rigid \
+             scenes (the TX-90 follows the tool pose)",
+            scene.name
+        ))),
+    }
+}
+
+fn to3(w: &[f64; 6]) -> [f64; 3] {
+    [w[0], w[1], w[2]]
+}
+
+fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Runs one simulation of `scene` over `field`.
+pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResult, SimError> {
+    let d = scene.dimension;
+    if field.dimension() != d {
+        return Err(SimError::FieldMismatch {
+            field: field.dimension(),
+            scene: d,
+        });
+    }
+    if !(cfg.duration_s.is_finite() && cfg.duration_s > 0.0) {
+        return Err(SimError::Config(format!(
+            "duration {} s must be positive",
+            cfg.duration_s
+        )));
+    }
+    let ch = cfg.channel;
+    if !(ch.delay_s.is_finite()
+        && ch.delay_s >= 0.0
+        && ch.jitter_s.is_finite()
+        && ch.jitter_s >= 0.0)
+    {
+        return Err(SimError::Config("delay and jitter must be ≥ 0".into()));
+    }
+    if !(0.0..1.0).contains(&ch.loss) {
+        return Err(SimError::Config(format!(
+            "loss {} must be in [0, 1)",
+            ch.loss
+        )));
+    }
+    let device = &cfg.device;
+    let s = setup(scene, device)?;
+    let mapping = &s.mapping;
+    let tol = cfg.goal_tolerance.unwrap_or(s.tolerance);
+
+    let mut guide = Guide::new(device.clone(), mapping.clone());
+    guide.params.levels = cfg.guidance.levels();
+    let guided = cfg.guidance != GuidanceChoice::None;
+    let mut gstate = guide.state();
+    let mut guide_no_cspace = guide.clone();
+    guide_no_cspace.params.levels.cspace = false;
+
+    // Feedback gain: the stiffest translation axis feels half the device's stiffness.
+    let mut felt = 0.0f64;
+    for k in 0..d {
+        let (sk, rot) = s.tool_map.axis_scale(k);
+        if !rot {
+            felt =
+                felt.max(s.contact.stiffness() * sk * sk / (mapping.scale[k] * mapping.scale[k]));
+        }
+    }
+    let alpha = if felt > 0.0 {
+        0.5 * device.max_stiffness / felt
+    } else {
+        0.0
+    };
+
+    let mut home = [0.0; AXES];
+    let mut xw = [0.0; MAX_DIM];
+    mapping.to_workspace(&scene.start, &mut xw);
+    home[..d].copy_from_slice(&xw[..d]);
+    let mut dev = Device::new(device.clone(), DeviceParams::for_preset(device), &home);
+    let op_params = cfg
+        .operator
+        .unwrap_or_else(|| OperatorParams::for_style(cfg.style));
+    let mut op = Operator::new(
+        cfg.style,
+        op_params,
+        mapping,
+        &s.rotation[..d],
+        &scene.start,
+        &scene.goal,
+        cfg.seed,
+    );
+    let mut robot = Robot::tx90(s.tcp).map_err(SimError::Robot)?;
+    let r0 = robot.place(&s.tool_map.tool_pose(&scene.start));
+    if r0 > 1e-6 {
+        return Err(SimError::Robot(format!(
+            "the TX-90 cannot reach the start tool pose of {} (IK residual {r0:.2e})",
+            scene.name
+        )));
+    }
+    let mut channel = Channel::new(ch, d, &xw[..d], cfg.seed);
+    let mut sensor = WristSensor::new(cfg.seed);
+    let mut teleop = Teleop::default();
+
+    let path: Vec<Vec<f64>> = field.path().chunks(d).map(|c| c.to_vec()).collect();
+    let goal = &scene.goal;
+
+    let mut q_s = [0.0; MAX_DIM];
+    s.tool_map.config(&robot.tool(), &mut q_s[..d]);
+    let mut qd_s = [0.0; MAX_DIM];
+    let mut contact = s.contact.contact(&s.tool_map, &q_s[..d], &qd_s[..d]);
+
+    let ticks_max = (cfg.duration_s / DT).ceil() as u64;
+    let mut trace = Vec::with_capacity(if cfg.record_trace {
+        ticks_max.min(200_000) as usize
+    } else {
+        0
+    });
+    let mut forces = Forces::default();
+    let mut sum = Summary {
+        scene: scene.name.clone(),
+        kind: scene.kind().to_string(),
+        dimension: d,
+        operator: cfg.style.name().to_string(),
+        guidance: cfg.guidance.name().to_string(),
+        device: device.name.to_string(),
+        delay_ms: ch.delay_s * 1e3,
+        jitter_ms: ch.jitter_s * 1e3,
+        loss: ch.loss,
+        wave: ch.wave,
+        seed: cfg.seed,
+        duration_s: cfg.duration_s,
+        ticks: 0,
+        success: false,
+        completion_s: None,
+        collisions: 0,
+        collision_s: 0.0,
+        max_penetration: 0.0,
+        max_force_n: 0.0,
+        device_max_force_n: device.max_force,
+        continuous_force_n: device.continuous_force,
+        time_above_continuous_force_s: 0.0,
+        mean_path_deviation: 0.0,
+        max_path_deviation: 0.0,
+        final_goal_distance: 0.0,
+        goal_tolerance: tol,
+        max_contact_force_n: 0.0,
+        max_feedback_force_n: 0.0,
+        mean_force_n: 0.0,
+        force_feedback_gain: alpha,
+        channel_energy_final_j: 0.0,
+        channel_energy_min_j: 0.0,
+        channel_energy_max_abs_j: 0.0,
+        max_master_slave_gap: 0.0,
+        lost_packets: 0,
+        ik_failures: 0,
+        max_ik_residual: 0.0,
+        speed_limited_ticks: 0,
+        velocity_cuts: 0,
+        clamped_ticks: 0,
+        hesitation_s: 0.0,
+    };
+    let (mut deviation_sum, mut force_sum) = (0.0, 0.0);
+    let mut dwell = 0.0;
+    let mut arrived = 0.0;
+    let mut tick = 0u64;
+    while tick < ticks_max {
+        let t = tick as f64 * DT;
+        // Master: HIP and guidance.
+        let mut q_dev = [0.0; MAX_DIM];
+        mapping.to_cspace(&dev.position[..d], &mut q_dev);
+        let mut q_cmd = [0.0; MAX_DIM];
+        teleop.command(&q_dev[..d], &mut q_cmd[..d]);
+        let mut hip = Hip::at(&q_cmd[..d]);
+        let mut xc = [0.0; MAX_DIM];
+        let mut xdc = [0.0; MAX_DIM];
+        for k in 0..d {
+            let v = if teleop.clutched() {
+                0.0
+            } else {
+                teleop.scale * dev.velocity[k]
+            };
+            hip.velocity[k] = v / mapping.scale[k];
+            xc[k] = mapping.offset[k] + mapping.scale[k] * (q_cmd[k] - 0.5);
+            xdc[k] = v;
+        }
+        if guided {
+            let saved = gstate.clone();
+            let contacts = Some(s.master_contacts.as_ref());
+            guide.query(field, &mut gstate, &hip, contacts, &mut forces);
+            let both = active::PATH | active::CSPACE;
+            if cfg.path_priority && forces.active & both == both {
+                gstate = saved;
+                guide_no_cspace.query(field, &mut gstate, &hip, contacts, &mut forces);
+            }
+        }
+        // Bilateral feedback.
+        let f_m = channel.master(tick, &xc[..d], &xdc[..d]);
+        let mut fb = [0.0; MAX_DIM];
+        for k in 0..d {
+            fb[k] = -f_m[k];
+        }
+        let fb_w = mapping.to_device(&fb[..d]);
+        let mut commanded = [0.0; 6];
+        for k in 0..6 {
+            commanded[k] = fb_w[k] + if guided { forces.wrench[k] } else { 0.0 };
+        }
+        let hand = op.step(&dev.position, &dev.velocity, DT);
+        if hand.hesitating {
+            sum.hesitation_s += DT;
+        }
+        let out = dev.step(&commanded, &hand.wrench, hand.mass, hand.inertia, DT);
+
+        // Slave: sense, communicate, command, move.
+        let reading = sensor.read(&contact, DT);
+        let mut g = [0.0; MAX_DIM];
+        s.tool_map.generalised(
+            &Vector::new(reading[0], reading[1], reading[2]),
+            &Vector::new(reading[3], reading[4], reading[5]),
+            &mut g[..d],
+        );
+        let mut f_s = [0.0; MAX_DIM];
+        for k in 0..d {
+            f_s[k] = -alpha * g[k] / mapping.scale[k];
+        }
+        let x_s = channel.slave(tick, &f_s[..d]);
+        let mut q_sc = [0.0; MAX_DIM];
+        mapping.to_cspace(&x_s[..d], &mut q_sc);
+        let target = s.tool_map.tool_pose(&q_sc[..d]);
+        let tool = robot.step(&target, DT);
+        let prev = q_s;
+        s.tool_map.config(&tool, &mut q_s[..d]);
+        for k in 0..d {
+            qd_s[k] = (q_s[k] - prev[k]) / DT;
+        }
+        contact = s.contact.contact(&s.tool_map, &q_s[..d], &qd_s[..d]);
+        let mut x_act = [0.0; MAX_DIM];
+        mapping.to_workspace(&q_s[..d], &mut x_act);
+        channel.anchor(&x_act[..d], MAX_LEAD);
+
+        // Metrics.
+        let fnorm = norm3(&out.output[..3]);
+        sum.max_force_n = sum.max_force_n.max(fnorm);
+        force_sum += fnorm;
+        if fnorm > device.continuous_force {
+            sum.time_above_continuous_force_s += DT;
+        }
+        sum.max_feedback_force_n = sum.max_feedback_force_n.max(norm3(&fb_w[..3]));
+        if contact.depth > 0.0 {
+            sum.collisions += 1;
+            sum.max_penetration = sum.max_penetration.max(contact.depth);
+        }
+        sum.max_contact_force_n = sum.max_contact_force_n.max(contact.force.length());
+        let dev_path = path
+            .windows(2)
+            .map(|w| segment_distance(&q_s[..d], &w[0], &w[1]))
+            .fold(f64::INFINITY, f64::min);
+        let dev_path = if dev_path.is_finite() {
+            dev_path
+        } else {
+            path.first().map_or(0.0, |p| dist(&q_s[..d], p))
+        };
+        deviation_sum += dev_path;
+        sum.max_path_deviation = sum.max_path_deviation.max(dev_path);
+        sum.max_master_slave_gap = sum.max_master_slave_gap.max(dist(&q_cmd[..d], &q_s[..d]));
+        sum.channel_energy_max_abs_j = sum.channel_energy_max_abs_j.max(channel.energy.abs());
+        if cfg.record_trace {
+            let to_dev = |f: &[f64; MAX_DIM]| to3(&mapping.to_device(&f[..d]));
+            let mut hand3 = [0.0; 3];
+            hand3.copy_from_slice(&hand.wrench[..3]);
+            let rpy = rpy_of(tool.rotation);
+            let mut joints = [0.0; 6];
+            joints.copy_from_slice(&robot.q[..6]);
+            let (fc, fch, fp, fr) = if guided {
+                (
+                    to_dev(&forces.cspace),
+                    to_dev(&forces.channel),
+                    to_dev(&forces.path),
+                    to_dev(&forces.reaction),
+                )
+            } else {
+                ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3])
+            };
+            trace.push(TraceRow {
+                t,
+                hip: q_cmd,
+                slave: q_s,
+                f_cspace: fc,
+                f_channel: fch,
+                f_path: fp,
+                f_reaction: fr,
+                f_feedback: to3(&fb_w),
+                f_hand: hand3,
+                total: out.output,
+                active: if guided { forces.active } else { 0 },
+                penetration: contact.depth,
+                joints,
+                tool: [
+                    tool.translation.x,
+                    tool.translation.y,
+                    tool.translation.z,
+                    rpy[0],
+                    rpy[1],
+                    rpy[2],
+                ],
+                energy: channel.energy,
+            });
+        }
+        tick += 1;
+        // Goal.
+        if dist(&q_s[..d], goal) < tol {
+            if dwell == 0.0 {
+                arrived = t;
+            }
+            dwell += DT;
+            if dwell >= cfg.dwell_s {
+                sum.success = true;
+                sum.completion_s = Some(arrived);
+                break;
+            }
+        } else {
+            dwell = 0.0;
+        }
+    }
+    sum.ticks = tick;
+    sum.collision_s = sum.collisions as f64 * DT;
+    sum.mean_path_deviation = deviation_sum / tick.max(1) as f64;
+    sum.mean_force_n = force_sum / tick.max(1) as f64;
+    sum.final_goal_distance = dist(&q_s[..d], goal);
+    sum.channel_energy_final_j = channel.energy;
+    sum.channel_energy_min_j = channel.min_energy;
+    let (lf, lb) = channel.lost();
+    sum.lost_packets = lf + lb;
+    sum.ik_failures = robot.ik_failures;
+    sum.max_ik_residual = robot.max_residual;
+    sum.speed_limited_ticks = robot.speed_limited;
+    sum.velocity_cuts = dev.stats.velocity_cuts;
+    sum.clamped_ticks = dev.stats.clamped;
+    let operator_plan = op.plan().map(|v| v.to_vec()).collect();
+    Ok(SimResult {
+        summary: sum,
+        trace,
+        dimension: d,
+        path,
+        operator_plan,
+        tool_map: s.tool_map,
+    })
+}
+
+/// Writes the trace as CSV: time, HIP, slave point, each force contribution (device
+/// frame, N), the hand, the output force and torque, active guidance, penetration, robot
+/// joints (deg), tool pose (m, deg), channel energy.
+pub fn write_trace(path: &Path, result: &SimResult) -> std::io::Result<()> {
+    let d = result.dimension;
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut head: Vec<String> = vec!["t".into()];
+    head.extend((0..d).map(|k| format!("hip_{k}")));
+    head.extend((0..d).map(|k| format!("slave_{k}")));
+    for name in [
+        "cspace", "channel", "path", "reaction", "feedback", "hand", "total",
+    ] {
+        for a in ["x", "y", "z"] {
+            head.push(format!("f_{name}_{a}"));
+        }
+    }
+    for a in ["x", "y", "z"] {
+        head.push(format!("torque_total_{a}"));
+    }
+    head.push("f_total_norm".into());
+    head.push("active".into());
+    head.push("penetration_m".into());
+    head.extend((1..=6).map(|j| format!("j{j}_deg")));
+    for a in ["x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg"] {
+        head.push(format!("tool_{a}"));
+    }
+    head.push("channel_energy_j".into());
+    writeln!(w, "{}", head.join(","))?;
+    let mut line = String::with_capacity(1024);
+    for r in &result.trace {
+        use std::fmt::Write as _;
+        line.clear();
+        let _ = write!(line, "{}", r.t);
+        for v in r.hip[..d].iter().chain(&r.slave[..d]) {
+            let _ = write!(line, ",{v}");
+        }
+        for f in [
+            &r.f_cspace,
+            &r.f_channel,
+            &r.f_path,
+            &r.f_reaction,
+            &r.f_feedback,
+            &r.f_hand,
+        ] {
+            for v in f {
+                let _ = write!(line, ",{v}");
+            }
+        }
+        for v in &r.total {
+            let _ = write!(line, ",{v}");
+        }
+        let _ = write!(line, ",{}", norm3(&r.total[..3]));
+        let names: Vec<&str> = active::NAMES
+            .iter()
+            .filter(|(b, _)| r.active & b != 0)
+            .map(|(_, n)| *n)
+            .collect();
+        let _ = write!(
+            line,
+            ",{}",
+            if names.is_empty() {
+                "none".to_string()
+            } else {
+                names.join("+")
+            }
+        );
+        let _ = write!(line, ",{}", r.penetration);
+        for v in &r.joints {
+            let _ = write!(line, ",{}", v.to_degrees());
+        }
+        for (k, v) in r.tool.iter().enumerate() {
+            let v = if k < 3 { *v } else { v.to_degrees() };
+            let _ = write!(line, ",{v}");
+        }
+        let _ = write!(line, ",{}", r.energy);
+        writeln!(w, "{line}")?;
+    }
+    w.flush()
+}
+
+/// The contact of a configuration, for tests: the slave contact model of `scene` at
+/// C-space point `q` at rest.
+pub fn contact_at(scene: &Scene, q: &[f64]) -> Result<Contact, SimError> {
+    let s = setup(scene, &Preset::omni())?;
+    Ok(s.contact
+        .contact(&s.tool_map, q, &[0.0; MAX_DIM][..q.len()]))
+}

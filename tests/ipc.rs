@@ -1,0 +1,402 @@
+//! Issue 7: the real binaries over iceoryx2 — `serve`, `haptic`, `replan --name`,
+//! `monitor`. Every test uses its own `--name` (pid + test), and a guard kills every
+//! spawned process even when the test panics.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use hfguide::guidance::{Device, FieldBuf, Guide, Mapping};
+use hfguide::ipc::{self, Names, Telemetry};
+use hfguide::planner::Planner;
+use hfguide::scene::Scene;
+
+const BIN: &str = env!("CARGO_BIN_EXE_hfguide");
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scene_path(name: &str) -> PathBuf {
+    root().join("scenes").join(name)
+}
+
+/// Kills (SIGKILL) and reaps every child on drop.
+struct Children {
+    kids: Vec<(String, Child)>,
+    dir: tempfile::TempDir,
+}
+
+impl Children {
+    fn new() -> Children {
+        Children {
+            kids: Vec::new(),
+            dir: tempfile::tempdir().expect("tempdir"),
+        }
+    }
+
+    /// Spawns `hfguide ARGS` with stdout/stderr to files; returns its index.
+    fn spawn(&mut self, tag: &str, args: &[&str]) -> usize {
+        let out = std::fs::File::create(self.dir.path().join(format!("{tag}.out"))).unwrap();
+        let err = std::fs::File::create(self.dir.path().join(format!("{tag}.err"))).unwrap();
+        let child = Command::new(BIN)
+            .args(args)
+            .current_dir(root())
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .expect("spawn hfguide");
+        self.kids.push((tag.to_string(), child));
+        self.kids.len() - 1
+    }
+
+    fn kill(&mut self, i: usize) {
+        let _ = self.kids[i].1.kill();
+        let _ = self.kids[i].1.wait();
+    }
+
+    /// Waits for child `i` to exit (at most `limit`), returns its stdout.
+    fn wait(&mut self, i: usize, limit: Duration) -> (Option<i32>, String, String) {
+        let t = Instant::now();
+        loop {
+            if let Ok(Some(status)) = self.kids[i].1.try_wait() {
+                let tag = &self.kids[i].0;
+                return (status.code(), self.read(tag, "out"), self.read(tag, "err"));
+            }
+            assert!(
+                t.elapsed() < limit,
+                "{} did not exit in {limit:?}",
+                self.kids[i].0
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn read(&self, tag: &str, ext: &str) -> String {
+        std::fs::read_to_string(self.dir.path().join(format!("{tag}.{ext}"))).unwrap_or_default()
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.kids {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn unique(tag: &str) -> String {
+    format!("t{}-{tag}", std::process::id())
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("run hfguide")
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| {
+            panic!(
+                "no JSON in stdout {text:?}, stderr {:?}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    serde_json::from_str(line).expect("JSON")
+}
+
+/// Polls `f` until it returns Some or `limit` passes.
+fn until<T>(limit: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let t = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(t.elapsed() < limit, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Telemetry reader of an instance.
+struct Watch {
+    _node: iceoryx2::node::Node<ipc::Svc>,
+    sub: iceoryx2::port::subscriber::Subscriber<ipc::Svc, Telemetry, ()>,
+    last: Option<Telemetry>,
+}
+
+impl Watch {
+    fn new(names: &Names) -> Watch {
+        let node = ipc::node(names, "test").unwrap();
+        let sub = ipc::telemetry_service(&node, names)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        Watch {
+            _node: node,
+            sub,
+            last: None,
+        }
+    }
+
+    fn poll(&mut self) -> Option<Telemetry> {
+        if let Some(s) = ipc::newest(&self.sub) {
+            self.last = Some(*s.payload());
+        }
+        self.last
+    }
+}
+
+fn in_process_field(path: &Path) -> FieldBuf {
+    let scene = Scene::load(path).unwrap();
+    let mut planner = Planner::new(&scene, scene.planner.clone());
+    let plan = planner.plan(&mut |_| {}).unwrap().into_plan().unwrap();
+    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan).unwrap()
+}
+
+#[test]
+fn shared_field_equals_in_process_and_is_read_in_place() {
+    let name = unique("field");
+    let names = Names::new(&name).unwrap();
+    let scene = scene_path("bend_corridor.toml");
+    let mut kids = Children::new();
+    kids.spawn(
+        "serve",
+        &["serve", scene.to_str().unwrap(), "--name", &name],
+    );
+
+    let local = in_process_field(&scene);
+    {
+        let node = ipc::node(&names, "test").unwrap();
+        let sub = ipc::field_service(&node, &names)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        let sample = until(Duration::from_secs(20), "the field sample", || {
+            ipc::newest_field(&sub)
+        });
+        let meta = *sample.user_header();
+        assert_eq!(meta.generation, 1);
+        assert_eq!(meta.dimension, 2);
+        assert_eq!(meta.scene_hash, ipc::scene_hash(&scene).unwrap());
+        let shared = ipc::view(&sample).unwrap();
+        shared.validate().unwrap();
+        // Same bytes, and the payload is read where iceoryx2 put it: in shared memory.
+        assert_eq!(shared.as_bytes(), local.as_bytes());
+        let mapping = ipc::shared_mapping_of(shared.as_bytes().as_ptr());
+        assert!(
+            mapping
+                .as_deref()
+                .is_some_and(|m| m.starts_with("/dev/shm/")),
+            "payload not in a shared mapping: {mapping:?}"
+        );
+        // Guidance from the shared field equals guidance in-process.
+        let device = Device::omni();
+        let guide = Guide::new(device.clone(), Mapping::point(&device, 2));
+        let local_view = local.view().unwrap();
+        for j in 0..25 {
+            for i in 0..25 {
+                let x = [(i as f64 + 0.5) / 25.0, (j as f64 + 0.5) / 25.0];
+                let a = guide.probe(&shared, &x, None);
+                let b = guide.probe(&local_view, &x, None);
+                assert_eq!(a, b, "at {x:?}");
+            }
+        }
+    }
+
+    // A haptic process of another scene refuses the field; another --name sees nothing.
+    let wrong = kids.spawn(
+        "wrong",
+        &[
+            "haptic",
+            "--name",
+            &name,
+            "--scene",
+            "scenes/maze_2d.toml",
+            "--duration",
+            "1.5",
+            "--json",
+        ],
+    );
+    let other_name = format!("{name}-other");
+    let other = kids.spawn(
+        "other",
+        &["haptic", "--name", &other_name, "--duration", "1", "--json"],
+    );
+    let (code, out, err) = kids.wait(wrong, Duration::from_secs(20));
+    assert_eq!(code, Some(0), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(v["generation"], 0, "{out}");
+    assert!(v["refused"].as_u64().unwrap() >= 1, "{out}");
+    assert!(
+        err.contains("refused") && err.contains("another scene"),
+        "{err}"
+    );
+    let (code, out, _) = kids.wait(other, Duration::from_secs(20));
+    assert_eq!(code, Some(0));
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(v["generation"], 0, "{out}");
+    assert_eq!(v["refused"], 0, "{out}");
+}
+
+#[test]
+fn replan_round_trip_and_failed_replan_keeps_the_field() {
+    let name = unique("replan");
+    let names = Names::new(&name).unwrap();
+    let scene = "scenes/bend_corridor.toml";
+    let mut kids = Children::new();
+    kids.spawn("serve", &["serve", scene, "--name", &name]);
+    let haptic = kids.spawn(
+        "haptic",
+        &[
+            "haptic",
+            "--name",
+            &name,
+            "--scene",
+            scene,
+            "--duration",
+            "60",
+            "--json",
+        ],
+    );
+    let mut watch = Watch::new(&names);
+    until(Duration::from_secs(20), "haptic on generation 1", || {
+        watch.poll().filter(|t| t.generation == 1)
+    });
+
+    let out = run(&["replan", "--name", &name, "--goal", "0.5,0.5", "--json"]);
+    assert!(
+        out.status.success(),
+        "{:?}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = json(&out);
+    assert_eq!(v["generation"], 2, "{v}");
+    assert_eq!(v["haptic"], true, "{v}");
+    let latency = v["latency_ms"].as_f64().unwrap();
+    assert!(latency > 0.0 && latency < 10_000.0, "{v}");
+    let t = watch.poll().unwrap();
+    assert_eq!(t.generation, 2);
+
+    // Goal in collision: exit 1 with the reason, generation 2 stays in use.
+    let out = run(&["replan", "--name", &name, "--goal", "0.9,0.9", "--json"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("collision"), "{err}");
+    let v = json(&out);
+    assert_eq!(v["ok"], false);
+    assert_eq!(v["generation"], 2);
+    std::thread::sleep(Duration::from_millis(50));
+    let t = watch.poll().unwrap();
+    assert_eq!(t.generation, 2);
+    assert_eq!(t.field_state, ipc::FIELD_LIVE);
+
+    // Wrong number of coordinates: a usage error, nothing sent.
+    let out = run(&["replan", "--name", &name, "--goal", "0.5,0.5,0.5"]);
+    assert_eq!(out.status.code(), Some(2));
+
+    // The monitor shows both sides.
+    let out = run(&["monitor", "--name", &name, "--once", "--json"]);
+    assert!(out.status.success());
+    let v = json(&out);
+    assert_eq!(v["planner"]["generation"], 2, "{v}");
+    assert_eq!(v["planner"]["last_result"], "failed", "{v}");
+    assert!(v["planner"]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("collision"));
+    assert_eq!(v["haptic"]["generation"], 2, "{v}");
+    assert!(v["haptic"]["tick_rate_hz"].as_f64().unwrap() > 500.0, "{v}");
+
+    // No planner under a name: replan says so.
+    let out = run(&[
+        "replan",
+        "--name",
+        &format!("{name}-none"),
+        "--goal",
+        "0.5,0.5",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    kids.kill(haptic);
+}
+
+#[test]
+fn killing_the_planner_fades_guidance_and_a_new_planner_is_picked_up() {
+    let name = unique("kill");
+    let names = Names::new(&name).unwrap();
+    let scene = "scenes/bend_corridor.toml";
+    let mut kids = Children::new();
+    let serve = kids.spawn("serve", &["serve", scene, "--name", &name]);
+    kids.spawn(
+        "haptic",
+        &[
+            "haptic",
+            "--name",
+            &name,
+            "--duration",
+            "60",
+            "--planner-timeout",
+            "0.3",
+            "--fade",
+            "0.3",
+        ],
+    );
+    let mut watch = Watch::new(&names);
+    let first = until(Duration::from_secs(20), "full guidance", || {
+        watch.poll().filter(|t| t.generation == 1 && t.gain == 1.0)
+    });
+
+    kids.kill(serve); // SIGKILL: no goodbye.
+    let mut trace = Vec::new();
+    let faded = until(Duration::from_secs(5), "the fade", || {
+        let t = watch.poll()?;
+        if trace.last().is_none_or(|l: &Telemetry| l.tick != t.tick) {
+            trace.push(t);
+        }
+        (t.gain == 0.0).then_some(t)
+    });
+    assert_eq!(faded.field_state, ipc::FIELD_STALE);
+    assert_eq!(faded.serve_id, first.serve_id, "the last field stays held");
+    assert!(faded.tick > first.tick + 300, "the loop kept running");
+    // Smooth: between observed ticks the gain changes by at most the fade rate allows.
+    for w in trace.windows(2) {
+        let ticks = (w[1].tick - w[0].tick) as f64;
+        let step = (w[1].gain - w[0].gain).abs();
+        assert!(
+            step <= ticks * 1.5 / 300.0 + 1e-9,
+            "gain jumped {step} over {ticks} ticks"
+        );
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let later = watch.poll().unwrap();
+    assert!(later.tick > faded.tick, "the haptic loop stopped");
+    assert_eq!(later.force_norm, 0.0);
+
+    // The dead planner's node is reported dead, or already cleaned up (iceoryx2 cleans
+    // dead nodes when ports are opened or connections updated); never alive.
+    let nodes = ipc::list_nodes(&names).unwrap();
+    let serve_name = names.node_name("serve");
+    assert!(
+        !nodes.iter().any(|n| n.name == serve_name && n.alive),
+        "{nodes:?}"
+    );
+    kids.spawn("serve2", &["serve", scene, "--name", &name]);
+    let back = until(Duration::from_secs(20), "the new planner's field", || {
+        watch
+            .poll()
+            .filter(|t| t.serve_id != first.serve_id && t.generation == 1 && t.gain == 1.0)
+    });
+    assert_eq!(back.field_state, ipc::FIELD_LIVE);
+    let nodes = ipc::list_nodes(&names).unwrap();
+    assert!(nodes.iter().all(|n| n.alive), "dead nodes left: {nodes:?}");
+}

@@ -1,0 +1,130 @@
+//! The precision problem and its remedy, and replanning when the goal changes.
+
+use std::path::Path;
+
+use hfguide::bench::{run, BenchScene};
+use hfguide::harmonic::{self, FieldKind};
+use hfguide::planner::{Outcome, Planner};
+use hfguide::scene::Scene;
+use hfguide::solvers::by_name;
+
+fn scene(name: &str) -> Scene {
+    Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(name)).unwrap()
+}
+
+#[test]
+fn an_ordinary_tolerance_leaves_the_zigzag_field_flat_and_the_direct_solve_does_not() {
+    let scene = scene("zigzag_2d.toml");
+    let prepared = BenchScene::prepare(&scene, &scene.planner).unwrap();
+    let params = scene.planner.solve_params();
+    assert_eq!(params.tolerance, 1e-12);
+    let hf1 = &prepared.problems[0];
+    // The exact field spans ~90 orders of magnitude here.
+    let direct = run(&prepared, hf1, "cholesky", &params);
+    assert!(direct.valid, "{direct:?}");
+    for solver in ["relaxation", "cg-jacobi", "cg-amg"] {
+        let row = run(&prepared, hf1, solver, &params);
+        assert!(row.error.is_none(), "{solver}: {:?}", row.error);
+        assert!(row.residual <= params.tolerance, "{solver} did not converge: {row:?}");
+        assert!(!row.valid, "{solver} stopped at an ordinary tolerance yet its field is valid");
+    }
+}
+
+#[test]
+fn the_planner_remedies_a_flat_iterative_field_with_the_direct_solver() {
+    let scene = scene("zigzag_2d.toml");
+    let mut config = scene.planner.clone();
+    config.solver = "cg-jacobi".into();
+    let mut planner = Planner::new(&scene, config);
+    let plan = match planner.plan(&mut |_| {}).unwrap() {
+        Outcome::Solved(plan) => plan,
+        other => panic!("{other:?}"),
+    };
+    let remedy = plan.stats.remedy.as_deref().expect("a remedy was needed");
+    assert!(remedy.contains("cg-jacobi") && remedy.contains("cholesky"), "{remedy}");
+    assert_eq!(plan.solver, "cholesky");
+    let graph = planner.graph();
+    let start = planner.tree().locate(&scene.start);
+    let channel = harmonic::descend(graph, &plan.hf1.values, &plan.hf1.roles, start).unwrap();
+    assert_eq!(channel, plan.channel);
+    harmonic::check_descent_everywhere(graph, &plan.hf2.values, &plan.hf2.roles).unwrap();
+}
+
+fn close(a: &[f64], b: &[f64]) -> bool {
+    a.iter()
+        .zip(b)
+        .all(|(x, y)| (x - y).abs() <= 1e-9 * y.abs().max(1e-300))
+}
+
+#[test]
+fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
+    for (file, goals) in [
+        ("bend_corridor.toml", vec![vec![0.1, 0.7], vec![0.55, 0.6], vec![0.85, 0.3]]),
+        ("window_4d.toml", vec![vec![0.9, 0.6, 0.6, 0.6], vec![0.2, 0.9, 0.1, 0.5]]),
+    ] {
+        let scene = scene(file);
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        assert!(matches!(planner.plan(&mut |_| {}).unwrap(), Outcome::Solved(_)));
+        for goal in goals {
+            let plan = match planner.replan(&goal, &mut |_| {}).unwrap() {
+                Outcome::Solved(plan) => plan,
+                other => panic!("{file} {goal:?}: {other:?}"),
+            };
+            assert_eq!(plan.route.path.last().unwrap(), &goal);
+            assert_eq!(plan.route.path[0], scene.start);
+            let graph = planner.graph();
+            let tree = planner.tree();
+            let n = tree.leaf_count();
+            let t: Vec<f64> = (0..n).map(|j| tree.leaf(j).transparency()).collect();
+            let mut low = vec![false; n];
+            low[tree.locate(&goal)] = true;
+            let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
+            let cold = harmonic::solve(
+                FieldKind::Hf1,
+                graph,
+                &t,
+                &low,
+                scene.planner.boundary,
+                fresh.as_mut(),
+                None,
+            )
+            .unwrap();
+            assert!(close(&plan.hf1.values, &cold.values), "{file} {goal:?}: HF1 differs");
+            let mut in_channel = vec![false; n];
+            for &c in &plan.channel {
+                in_channel[c as usize] = true;
+            }
+            let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
+            let cold2 = harmonic::solve(
+                FieldKind::Hf2,
+                graph,
+                &t,
+                &in_channel,
+                scene.planner.boundary,
+                fresh.as_mut(),
+                None,
+            )
+            .unwrap();
+            assert!(close(&plan.hf2.values, &cold2.values), "{file} {goal:?}: HF2 differs");
+            let start = tree.locate(&scene.start);
+            assert_eq!(
+                harmonic::descend(graph, &plan.hf1.values, &plan.hf1.roles, start).unwrap(),
+                plan.channel
+            );
+            harmonic::check_descent_everywhere(graph, &plan.hf2.values, &plan.hf2.roles).unwrap();
+        }
+    }
+}
+
+#[test]
+fn replanning_to_a_bad_goal_is_an_outcome_not_an_error() {
+    let scene = scene("bend_corridor.toml");
+    let mut planner = Planner::new(&scene, scene.planner.clone());
+    planner.plan(&mut |_| {}).unwrap();
+    for goal in [vec![0.2, 0.2], vec![1.5, 0.2], vec![0.5]] {
+        match planner.replan(&goal, &mut |_| {}).unwrap() {
+            Outcome::InvalidGoal(_) => {}
+            other => panic!("{goal:?}: {other:?}"),
+        }
+    }
+}

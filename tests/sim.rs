@@ -1,0 +1,309 @@
+//! The simulated teleoperation loop (issue 6): determinism under a seed, passivity of the
+//! wave-variable channel, IK round trips to 1e-9, and device forces within the maximum in
+//! every run; plus the command's outputs and bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use hfguide::guidance::{Device, FieldBuf};
+use hfguide::scene::Scene;
+use hfguide::sim::channel::{Channel, ChannelParams};
+use hfguide::sim::run::{run, write_trace};
+use hfguide::sim::{plan_field, GuidanceChoice, Rng, Robot, SimConfig, Style};
+use parry3d_f64::math::{Pose, Vector};
+
+fn scene_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
+
+/// The bend corridor planned at max level 5 (fast in the debug profile).
+fn corridor() -> (Scene, FieldBuf) {
+    let scene = Scene::load(&scene_path("bend_corridor.toml")).unwrap();
+    let mut config = scene.planner.clone();
+    config.max_level = 5;
+    let field = plan_field(&scene, config).unwrap();
+    (scene, field)
+}
+
+#[test]
+fn runs_are_deterministic_under_a_seed() {
+    let (scene, field) = corridor();
+    let view = field.view().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut texts = Vec::new();
+    for k in 0..2 {
+        let mut cfg = SimConfig::new(Style::Drifting, GuidanceChoice::All, Device::omni(), 7);
+        cfg.duration_s = 6.0;
+        cfg.channel.delay_s = 0.02;
+        cfg.channel.jitter_s = 0.005;
+        cfg.channel.loss = 0.02;
+        cfg.channel.wave = true;
+        let r = run(&scene, &view, &cfg).unwrap();
+        let p = dir.path().join(format!("trace{k}.csv"));
+        write_trace(&p, &r).unwrap();
+        texts.push((
+            serde_json::to_string(&r.summary).unwrap(),
+            std::fs::read_to_string(&p).unwrap(),
+        ));
+    }
+    assert_eq!(texts[0].0, texts[1].0);
+    assert_eq!(texts[0].1, texts[1].1);
+    assert!(texts[0].1.lines().count() > 1000);
+    // Another seed gives another run.
+    let mut cfg = SimConfig::new(Style::Drifting, GuidanceChoice::All, Device::omni(), 8);
+    cfg.duration_s = 6.0;
+    let other = run(&scene, &view, &cfg).unwrap();
+    assert_ne!(serde_json::to_string(&other.summary).unwrap(), texts[0].0);
+}
+
+#[test]
+fn wave_channel_is_passive_under_delay_jitter_and_loss() {
+    // Master driven by random velocities; slave against a stiff wall and random forces.
+    for (delay, jitter, loss) in [(0.05, 0.0, 0.0), (0.15, 0.02, 0.05), (0.2, 0.05, 0.2)] {
+        let params = ChannelParams {
+            delay_s: delay,
+            jitter_s: jitter,
+            loss,
+            wave: true,
+            impedance: 2.0,
+            drift_gain: 0.0,
+            ..ChannelParams::default()
+        };
+        let mut ch = Channel::new(params, 3, &[0.0; 3], 11);
+        let mut rng = Rng::new(3);
+        let (mut x_m, mut v_m) = ([0.0f64; 3], [0.0f64; 3]);
+        let mut f_s = [0.0f64; 3];
+        for tick in 0..60_000u64 {
+            for k in 0..3 {
+                v_m[k] = 0.9 * v_m[k] + 0.05 * rng.normal();
+                x_m[k] += 1e-3 * v_m[k];
+            }
+            ch.master(tick, &x_m, &v_m);
+            let x_s = ch.slave(tick, &f_s);
+            for k in 0..3 {
+                // A wall at 0 (400 N/m) plus noise.
+                f_s[k] = 400.0 * x_s[k].max(0.0) + 0.1 * rng.normal();
+            }
+            assert!(
+                ch.energy >= -1e-9,
+                "delay {delay}: energy {} at tick {tick}",
+                ch.energy
+            );
+        }
+    }
+    // The naive channel against the same wall is not passive: it generates energy.
+    let params = ChannelParams {
+        delay_s: 0.1,
+        wave: false,
+        ..ChannelParams::default()
+    };
+    let mut ch = Channel::new(params, 1, &[0.0], 1);
+    let mut x = 0.0f64;
+    let mut f = 0.0f64;
+    for tick in 0..5_000u64 {
+        let v = (tick as f64 * 1e-3 * 6.0).cos() * 0.1;
+        x += 1e-3 * v;
+        ch.master(tick, &[x], &[v]);
+        let xs = ch.slave(tick, &[f]);
+        f = 400.0 * xs[0].max(0.0);
+    }
+    assert!(ch.min_energy < -1e-3, "naive min energy {}", ch.min_energy);
+}
+
+#[test]
+fn ik_round_trips_forward_kinematics_to_1e_9() {
+    let robot = Robot::tx90(Pose::from_translation(Vector::new(0.0, 0.0, 0.1))).unwrap();
+    let c = &robot.chain;
+    let mut rng = Rng::new(19);
+    let mut solved = 0;
+    let n = 100;
+    for _ in 0..n {
+        // Inside the limits (70% of each range), away from the wrist singularity.
+        let q: Vec<f64> = (0..6)
+            .map(|i| {
+                let (lo, hi) = (robot.lo[i], robot.hi[i]);
+                let mid = 0.5 * (lo + hi);
+                let x = mid + 0.7 * (hi - lo) * (rng.unit() - 0.5);
+                if i == 4 && x.abs() < 0.2 {
+                    0.5
+                } else {
+                    x
+                }
+            })
+            .collect();
+        let target = c.flange_pose(&robot.base, &q) * robot.tcp;
+        let seed: Vec<f64> = q.iter().map(|x| x + 0.4 * (rng.unit() - 0.5)).collect();
+        let (sol, residual) = c.ik(
+            &robot.base,
+            &robot.tcp,
+            &target,
+            &seed,
+            &robot.lo,
+            &robot.hi,
+        );
+        if residual >= 1e-9 {
+            continue;
+        }
+        solved += 1;
+        let got = c.flange_pose(&robot.base, &sol) * robot.tcp;
+        let dp = (got.translation - target.translation).length();
+        // Rotation error from the quaternion difference (not acos: exact near zero).
+        let mut dr = target.rotation * got.rotation.inverse();
+        if dr.w < 0.0 {
+            dr = -dr;
+        }
+        let da = dr.to_scaled_axis().length();
+        assert!(dp < 1e-9 && da < 1e-9, "{dp} m, {da} rad");
+        for i in 0..6 {
+            assert!(robot.lo[i] <= sol[i] && sol[i] <= robot.hi[i]);
+        }
+    }
+    assert!(solved >= 95, "IK reached 1e-9 on {solved} of {n} targets");
+}
+
+#[test]
+fn device_force_never_exceeds_its_maximum_in_any_run() {
+    let (scene, field) = corridor();
+    let view = field.view().unwrap();
+    let cases = [
+        (
+            Style::Hurried,
+            GuidanceChoice::All,
+            Device::omni(),
+            0.0,
+            false,
+        ),
+        (
+            Style::Careful,
+            GuidanceChoice::None,
+            Device::desktop(),
+            0.15,
+            false,
+        ),
+        (
+            Style::Drifting,
+            GuidanceChoice::Path,
+            Device::premium(),
+            0.1,
+            true,
+        ),
+        (
+            Style::Hurried,
+            GuidanceChoice::CSpace,
+            Device::omni(),
+            0.2,
+            false,
+        ),
+    ];
+    for (seed, (style, g, dev, delay, wave)) in cases.into_iter().enumerate() {
+        let max = dev.max_force;
+        let mut cfg = SimConfig::new(style, g, dev, seed as u64 + 1);
+        cfg.duration_s = 8.0;
+        cfg.channel.delay_s = delay;
+        cfg.channel.wave = wave;
+        let r = run(&scene, &view, &cfg).unwrap();
+        for row in &r.trace {
+            let f = (row.total[0].powi(2) + row.total[1].powi(2) + row.total[2].powi(2)).sqrt();
+            assert!(f <= max + 1e-12, "{f} N > {max} N at {} s", row.t);
+            assert!(row.total.iter().all(|x| x.is_finite()));
+        }
+        assert!(r.summary.max_force_n <= max + 1e-12);
+    }
+}
+
+#[test]
+fn sim_command_writes_its_outputs_and_rejects_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene_path("bend_corridor.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_hfguide"))
+        .args([
+            "sim",
+            scene.to_str().unwrap(),
+            "--max-level",
+            "5",
+            "--duration",
+            "3",
+        ])
+        .args([
+            "--operator",
+            "hurried",
+            "--delay",
+            "50",
+            "--wave",
+            "--json",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "success",
+        "completion_s",
+        "collisions",
+        "max_penetration",
+        "max_force_n",
+        "mean_path_deviation",
+        "time_above_continuous_force_s",
+    ] {
+        assert!(v.get(key).is_some(), "summary lacks {key}: {v}");
+    }
+    for f in [
+        "trace.csv",
+        "summary.json",
+        "trajectory.png",
+        "forces.png",
+        "energy.png",
+    ] {
+        assert!(dir.path().join(f).exists(), "{f} missing");
+    }
+    let head = std::fs::read_to_string(dir.path().join("trace.csv")).unwrap();
+    let head = head.lines().next().unwrap();
+    for col in [
+        "t",
+        "hip_0",
+        "f_path_x",
+        "f_feedback_x",
+        "f_total_norm",
+        "active",
+        "j1_deg",
+        "tool_x_m",
+    ] {
+        assert!(head.split(',').any(|c| c == col), "trace lacks {col}");
+    }
+    for (args, needle) in [
+        (vec!["--operator", "sleepy"], "--operator"),
+        (vec!["--guidance", "some"], "--guidance"),
+        (vec!["--device", "falcon"], "--device"),
+        (vec!["--delay", "-5"], "--delay"),
+        (vec!["--duration", "0"], "--duration"),
+        (vec!["--delay", "10", "--jitter", "20"], "--jitter"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_hfguide"))
+            .args(["sim", scene.to_str().unwrap(), "--out"])
+            .arg(dir.path())
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle) && !err.contains("panicked"), "{err}");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_hfguide"))
+        .args([
+            "sim",
+            scene_path("window_4d.toml").to_str().unwrap(),
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
