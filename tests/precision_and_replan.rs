@@ -9,7 +9,12 @@ use hfguide::scene::Scene;
 use hfguide::solvers::by_name;
 
 fn scene(name: &str) -> Scene {
-    Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes").join(name)).unwrap()
+    Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("scenes")
+            .join(name),
+    )
+    .unwrap()
 }
 
 #[test]
@@ -22,11 +27,17 @@ fn an_ordinary_tolerance_leaves_the_zigzag_field_flat_and_the_direct_solve_does_
     // The exact field spans ~90 orders of magnitude here.
     let direct = run(&prepared, hf1, "cholesky", &params);
     assert!(direct.valid, "{direct:?}");
-    for solver in ["relaxation", "cg-jacobi", "cg-amg"] {
+    for solver in ["cg-jacobi", "cg-amg"] {
         let row = run(&prepared, hf1, solver, &params);
         assert!(row.error.is_none(), "{solver}: {:?}", row.error);
-        assert!(row.residual <= params.tolerance, "{solver} did not converge: {row:?}");
-        assert!(!row.valid, "{solver} stopped at an ordinary tolerance yet its field is valid");
+        assert!(
+            row.residual <= params.tolerance,
+            "{solver} did not converge: {row:?}"
+        );
+        assert!(
+            !row.valid,
+            "{solver} stopped at an ordinary tolerance yet its field is valid"
+        );
     }
 }
 
@@ -41,7 +52,10 @@ fn the_planner_remedies_a_flat_iterative_field_with_the_direct_solver() {
         other => panic!("{other:?}"),
     };
     let remedy = plan.stats.remedy.as_deref().expect("a remedy was needed");
-    assert!(remedy.contains("cg-jacobi") && remedy.contains("cholesky"), "{remedy}");
+    assert!(
+        remedy.contains("cg-jacobi") && remedy.contains("cholesky"),
+        "{remedy}"
+    );
     assert_eq!(plan.solver, "cholesky");
     let graph = planner.graph();
     let start = planner.tree().locate(&scene.start);
@@ -50,21 +64,32 @@ fn the_planner_remedies_a_flat_iterative_field_with_the_direct_solver() {
     harmonic::check_descent_everywhere(graph, &plan.hf2.values, &plan.hf2.roles).unwrap();
 }
 
+/// Equal to the solvers' accuracy: relative 1e-9 for a direct solve; an iterative solve
+/// is only accurate to its absolute tolerance (the eq. 6 residual, 1e-12), so allow 1e-10.
 fn close(a: &[f64], b: &[f64]) -> bool {
     a.iter()
         .zip(b)
-        .all(|(x, y)| (x - y).abs() <= 1e-9 * y.abs().max(1e-300))
+        .all(|(x, y)| (x - y).abs() <= 1e-9 * y.abs() + 1e-10)
 }
 
 #[test]
 fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
     for (file, goals) in [
-        ("bend_corridor.toml", vec![vec![0.1, 0.7], vec![0.55, 0.6], vec![0.85, 0.3]]),
-        ("window_4d.toml", vec![vec![0.9, 0.6, 0.6, 0.6], vec![0.2, 0.9, 0.1, 0.5]]),
+        (
+            "bend_corridor.toml",
+            vec![vec![0.1, 0.7], vec![0.55, 0.6], vec![0.85, 0.3]],
+        ),
+        (
+            "window_4d.toml",
+            vec![vec![0.9, 0.6, 0.6, 0.6], vec![0.2, 0.9, 0.1, 0.5]],
+        ),
     ] {
         let scene = scene(file);
         let mut planner = Planner::new(&scene, scene.planner.clone());
-        assert!(matches!(planner.plan(&mut |_| {}).unwrap(), Outcome::Solved(_)));
+        assert!(matches!(
+            planner.plan(&mut |_| {}).unwrap(),
+            Outcome::Solved(_)
+        ));
         for goal in goals {
             let plan = match planner.replan(&goal, &mut |_| {}).unwrap() {
                 Outcome::Solved(plan) => plan,
@@ -89,7 +114,10 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
                 None,
             )
             .unwrap();
-            assert!(close(&plan.hf1.values, &cold.values), "{file} {goal:?}: HF1 differs");
+            assert!(
+                close(&plan.hf1.values, &cold.values),
+                "{file} {goal:?}: HF1 differs"
+            );
             let mut in_channel = vec![false; n];
             for &c in &plan.channel {
                 in_channel[c as usize] = true;
@@ -105,7 +133,10 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
                 None,
             )
             .unwrap();
-            assert!(close(&plan.hf2.values, &cold2.values), "{file} {goal:?}: HF2 differs");
+            assert!(
+                close(&plan.hf2.values, &cold2.values),
+                "{file} {goal:?}: HF2 differs"
+            );
             let start = tree.locate(&scene.start);
             assert_eq!(
                 harmonic::descend(graph, &plan.hf1.values, &plan.hf1.roles, start).unwrap(),

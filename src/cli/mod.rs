@@ -16,8 +16,8 @@ mod haptic;
 mod monitor;
 mod plan;
 mod replan;
-mod sim;
 mod serve;
+mod sim;
 
 /// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
 #[derive(Parser, Debug)]
