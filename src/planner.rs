@@ -30,6 +30,10 @@ use crate::tree::{Tree, MAX_DIM};
 /// reported instead.
 pub const FALLBACK_CELLS_HIGH_D: usize = 50_000;
 
+/// How many rings of neighbours around a channel the roadmap could not follow are
+/// searched for leaky wall cells.
+const LEAK_RINGS: usize = 2;
+
 /// Finest supported level: cells of side 2^-20.
 pub const LEVEL_LIMIT: u8 = 20;
 
@@ -747,8 +751,9 @@ impl<'s> Planner<'s> {
 
     /// Refines the channel so that the roadmap gets another chance: splits its mixed
     /// cells, the two cells between which the roadmap got stuck (`frontier`: the last
-    /// channel position reached from the start) and every leaky wall cell (mostly opaque
-    /// but not fully, so left unsplit by the partition); when every channel cell is at the
+    /// channel position reached from the start) and the leaky wall cells near the channel
+    /// (mostly opaque but not fully, so left unsplit by the partition); when every channel
+    /// cell is at the
     /// finest level, closes every mixed finest cell of the tree (other than the start's
     /// and the goal's) — at the maximum resolution a partly blocked cell counts as
     /// obstacle, so HF1 then flows through free cells only. Returns false when nothing is
@@ -771,12 +776,35 @@ impl<'s> Planner<'s> {
             .collect();
         // Leaky walls: mostly-opaque cells that still hold a free sample pass a little of
         // the field through, and far from the goal that little beats the long way round,
-        // so the channel keeps cutting through them. Refine them all at once.
+        // so the channel keeps cutting through them, one neighbour after the other.
+        // Refine those within LEAK_RINGS cells of the channel at once.
         let threshold = self.config.split_transparency;
-        chosen.extend(tree.leaf_nodes().iter().copied().filter(|&v| {
-            let t = node(v).transparency();
-            node(v).level < max_level && t > -1.0 && t <= -threshold
-        }));
+        let mut near = vec![false; tree.leaf_count()];
+        let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
+        for &c in &ring {
+            near[c] = true;
+        }
+        for _ in 0..LEAK_RINGS {
+            let mut next = Vec::new();
+            for &c in &ring {
+                for &j in self.graph.neighbours(c).0 {
+                    if !near[j as usize] {
+                        near[j as usize] = true;
+                        next.push(j as usize);
+                    }
+                }
+            }
+            ring = next;
+        }
+        chosen.extend(
+            (0..tree.leaf_count())
+                .filter(|&j| near[j])
+                .map(|j| tree.leaf_nodes()[j])
+                .filter(|&v| {
+                    let t = node(v).transparency();
+                    node(v).level < max_level && t > -1.0 && t <= -threshold
+                }),
+        );
         chosen.sort_unstable();
         chosen.dedup();
         if chosen.is_empty() {
