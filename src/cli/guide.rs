@@ -86,9 +86,7 @@ pub fn run(args: GuideArgs) -> Result<(), CliError> {
     let mapping = Mapping::point(&device, scene.dimension);
     let guide = Guide::new(device, mapping);
     let contacts = penetration(&scene);
-    let contacts = contacts
-        .as_ref()
-        .map(|c| c as &dyn crate::guidance::PenetrationModel);
+    let contacts = contacts.as_deref();
     let forces = guide.probe(&view, &x, contacts);
     if args.json {
         println!("{}", json(&scene, &guide, &view, &x, &forces));
@@ -98,12 +96,19 @@ pub fn run(args: GuideArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The reaction model of a point scene's obstacles (the cube's outside is a wall). Other
-/// scene kinds get no reaction force here until their contact model implements
-/// [`crate::guidance::PenetrationModel`].
-pub fn penetration(scene: &Scene) -> Option<BoxPenetration> {
+/// The reaction model of a scene's obstacles: boxes in C-space for point scenes (the
+/// cube's outside is a wall), parry contact depth and normal of the part for rigid scenes
+/// (`sim::sensor::RigidPenetration`). Robot scenes get none here yet.
+pub fn penetration(scene: &Scene) -> Option<Box<dyn crate::guidance::PenetrationModel>> {
     match &scene.space {
-        Space::CSpace(boxes) => Some(BoxPenetration::new(scene.dimension, boxes.boxes(), true)),
+        Space::CSpace(boxes) => Some(Box::new(BoxPenetration::new(
+            scene.dimension,
+            boxes.boxes(),
+            true,
+        ))),
+        Space::Rigid(space) => Some(Box::new(crate::sim::sensor::RigidPenetration::new(
+            space.as_ref().clone(),
+        ))),
         #[allow(unreachable_patterns)]
         _ => None,
     }

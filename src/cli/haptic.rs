@@ -15,7 +15,7 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::guidance::{Device, Forces, Guide, Hip, Mapping, PenetrationModel, DEVICE_NAMES};
+use crate::guidance::{Device, Forces, Guide, Hip, Mapping, DEVICE_NAMES};
 use crate::ipc::stats::TickStats;
 use crate::ipc::{self, Names, Telemetry};
 use crate::scene::Scene;
@@ -174,7 +174,7 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
         None => (None, None),
     };
     let contacts = scene.as_ref().and_then(super::guide::penetration);
-    let contacts = contacts.as_ref().map(|c| c as &dyn PenetrationModel);
+    let contacts = contacts.as_deref();
 
     let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
     let node = ipc::node(&names, "haptic").map_err(ipc_err)?;
