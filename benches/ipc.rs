@@ -6,7 +6,9 @@
 //!    receive time does not grow with the field);
 //! 2. tick lateness of `hfguide haptic` at 1 kHz over `HFGUIDE_IPC_BENCH_SECONDS` (default
 //!    60) seconds, without and with concurrent replanning (`hfguide replan --name` in a
-//!    loop on a 6-d scene);
+//!    loop on a 6-d scene), under the normal scheduler and with `haptic --realtime` (serve
+//!    `--avoid-cpu` the loop's CPU); `HFGUIDE_IPC_BENCH_REALTIME` = 0, 1 or both (default),
+//!    `HFGUIDE_IPC_BENCH_PARTS` = publish and/or lateness (default both);
 //! 3. the replan end-to-end latency (request → haptic loop ticking on the new field) on
 //!    that 6-d scene (`HFGUIDE_IPC_BENCH_SCENE`, default scenes/bench/window_6d_130k.toml).
 
@@ -45,18 +47,37 @@ fn publish_bench() {
         field.as_bytes().len() as f64 / 1e6,
         t.elapsed().as_secs_f64()
     );
-    let names = Names::new(&format!("bench-{}", std::process::id())).unwrap();
+    for prepared in [false, true] {
+        publish_rounds(&field, prepared);
+    }
+}
+
+/// Publishes `field` 30 times; with `prepared`, as `hfguide serve` does: the data segment
+/// (every sample slot) is faulted in first ([`ipc::FieldPublisher::prepare`]).
+fn publish_rounds(field: &hfguide::guidance::FieldBuf, prepared: bool) {
+    let view = field.view().unwrap();
+    let names = Names::new(&format!("bench-{}-{prepared}", std::process::id())).unwrap();
     let node = ipc::node(&names, "bench").unwrap();
     let service = ipc::field_service(&node, &names).unwrap();
-    let publisher = ipc::FieldPublisher::new(&service, field.as_bytes().len()).unwrap();
+    let publisher = ipc::FieldPublisher::new(&service, 1 << 16).unwrap();
     let sub = service.subscriber_builder().create().unwrap();
-    let rounds = 30;
+    publisher.set_prefault(prepared);
+    if prepared {
+        let (bytes, s) = publisher.prepare(field.as_bytes().len()).unwrap();
+        println!(
+            "prepare: data segment of {:.1} MB (all sample slots) faulted in in {:.1} ms, before \
+             the first publication",
+            bytes as f64 / 1e6,
+            s * 1e3
+        );
+    }
+    let rounds = 60;
     let (mut pub_ms, mut recv_us) = (Vec::new(), Vec::new());
     let mut first_ms = 0.0;
     for g in 0..rounds {
         let meta = ipc::field_meta(1, g + 1, 0, 0, &view, 0.0);
         let t = Instant::now();
-        publisher.publish(&field, meta).unwrap();
+        publisher.publish(field, meta).unwrap();
         let ms = t.elapsed().as_secs_f64() * 1e3;
         if g == 0 {
             first_ms = ms;
@@ -85,11 +106,27 @@ fn publish_bench() {
             assert_eq!(shared.as_bytes(), field.as_bytes());
         }
     }
+    let over: Vec<String> = pub_ms
+        .iter()
+        .enumerate()
+        .filter(|(_, &ms)| ms >= 10.0)
+        .map(|(i, ms)| format!("#{}: {ms:.1} ms", i + 2))
+        .collect();
     let (lo, med, hi) = stats(&mut pub_ms);
     println!(
-        "publish 2^20-cell field: first {first_ms:.2} ms (fresh shared memory pages), then min \
-         {lo:.2} / median {med:.2} / max {hi:.2} ms over {} rounds (target < 10 ms)",
-        rounds - 1
+        "publish 2^20-cell field, {}: first {first_ms:.2} ms, then min {lo:.2} / median \
+         {med:.2} / max {hi:.2} ms over {} rounds (target < 10 ms); rounds >= 10 ms: [{}]; \
+         loadavg {}",
+        if prepared {
+            "segment prepared (as serve does)"
+        } else {
+            "not prepared (fresh pages at first use of each slot)"
+        },
+        rounds - 1,
+        over.join(", "),
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
     );
     let (lo, med, hi) = stats(&mut recv_us);
     println!(
@@ -109,12 +146,31 @@ impl Drop for Kill {
     }
 }
 
-fn lateness_bench(seconds: f64, scene: &str) {
-    let name = format!("bench-rt-{}", std::process::id());
+fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
+    let name = format!("bench-rt-{}-{realtime}", std::process::id());
     let mut kids = Kill(Vec::new());
+    // With --realtime the loop is pinned to the last CPU and the planner keeps off it.
+    let cpu = hfguide::ipc::rt::default_loop_cpu()
+        .unwrap_or(0)
+        .to_string();
+    let mut serve_args = vec!["serve", scene, "--name", &name, "--quiet"];
+    let mut haptic_extra: Vec<&str> = Vec::new();
+    if realtime {
+        serve_args.extend(["--avoid-cpu", &cpu]);
+        haptic_extra.extend(["--realtime", "--cpu", &cpu]);
+    }
+    println!(
+        "--- haptic {}; serve {}",
+        if realtime {
+            format!("--realtime --cpu {cpu}")
+        } else {
+            "(normal scheduler)".into()
+        },
+        serve_args[2..].join(" ")
+    );
     kids.0.push(
         Command::new(BIN)
-            .args(["serve", scene, "--name", &name, "--quiet"])
+            .args(&serve_args)
             .stdout(Stdio::null())
             .spawn()
             .unwrap(),
@@ -155,6 +211,7 @@ fn lateness_bench(seconds: f64, scene: &str) {
                 "--json",
                 "--quiet",
             ])
+            .args(&haptic_extra)
             .stdout(Stdio::piped())
             .spawn()
             .unwrap();
@@ -196,9 +253,11 @@ fn lateness_bench(seconds: f64, scene: &str) {
             .unwrap_or("{}");
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
         let l = &v["lateness_us"];
+        let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
         println!(
             "tick lateness, {seconds} s at 1 kHz, {}: {} ticks, p50 {} µs, p99 {} µs, p99.9 {} \
-             µs, max {} µs, {} ticks later than {} µs; {} field switches",
+             µs, max {} µs, {} ticks later than {} µs; {} field switches; real time {}; \
+             hypervisor steal on {} {} ms; loadavg {}",
             if replanning {
                 format!("with {} concurrent replans", latencies.len())
             } else {
@@ -211,7 +270,11 @@ fn lateness_bench(seconds: f64, scene: &str) {
             l["max"],
             v["late_ticks"],
             v["late_threshold_us"],
-            v["switches"]
+            v["switches"],
+            v["realtime"]["policy"].as_str().unwrap_or("not requested"),
+            v["steal_cpus"].as_str().unwrap_or("?"),
+            v["steal_ms"],
+            load.trim()
         );
         if replanning && !latencies.is_empty() {
             let (lo, med, hi) = stats(&mut latencies);
@@ -231,12 +294,26 @@ fn main() {
         return;
     }
     ipc::quiet_logs();
-    publish_bench();
+    // HFGUIDE_IPC_BENCH_PARTS: publish, lateness (default both); HFGUIDE_IPC_BENCH_REALTIME:
+    // 0 (normal scheduler), 1 (--realtime) or both (default).
+    let parts =
+        std::env::var("HFGUIDE_IPC_BENCH_PARTS").unwrap_or_else(|_| "publish,lateness".into());
+    let rt = std::env::var("HFGUIDE_IPC_BENCH_REALTIME").unwrap_or_else(|_| "both".into());
+    if parts.contains("publish") {
+        publish_bench();
+    }
+    if !parts.contains("lateness") {
+        return;
+    }
     let seconds: f64 = std::env::var("HFGUIDE_IPC_BENCH_SECONDS")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(60.0);
     let scene = std::env::var("HFGUIDE_IPC_BENCH_SCENE")
         .unwrap_or_else(|_| "scenes/bench/window_6d_130k.toml".to_string());
-    lateness_bench(seconds, &scene);
+    for realtime in [false, true] {
+        if rt == "both" || (rt == "1") == realtime {
+            lateness_bench(seconds, &scene, realtime);
+        }
+    }
 }

@@ -33,6 +33,12 @@ fn main() -> Result<(), String> {
     let scenes = arg(&args, "--scenes").unwrap_or_else(|| "bend_corridor,peg_in_hole".into());
     let out = PathBuf::from(arg(&args, "--out").unwrap_or_else(|| "out/sim_batch".into()));
     let priority = !args.iter().any(|a| a == "--no-priority");
+    let device = match arg(&args, "--device").as_deref() {
+        None | Some("omni") => Device::omni(),
+        Some("desktop") => Device::desktop(),
+        Some("premium") => Device::premium(),
+        Some(other) => return Err(format!("--device {other}: omni, desktop or premium")),
+    };
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
     let styles = [Style::Careful, Style::Hurried, Style::Drifting];
@@ -55,7 +61,7 @@ fn main() -> Result<(), String> {
                     let runs: Vec<_> = (1..=seeds)
                         .into_par_iter()
                         .map(|seed| {
-                            let mut cfg = SimConfig::new(style, g, Device::omni(), seed);
+                            let mut cfg = SimConfig::new(style, g, device.clone(), seed);
                             cfg.record_trace = false;
                             cfg.path_priority = priority;
                             run(&scene, &view, &cfg).map(|r| r.summary)
@@ -95,41 +101,48 @@ fn main() -> Result<(), String> {
     let field = plan_field(&scene, scene.planner.clone())?;
     let view = field.view().map_err(|e| e.to_string())?;
     println!();
-    println!("| delay ms | channel | success | completion s | energy min J | energy final J | max |energy| J | max feedback N | max force N | collision ticks | max gap |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| set-up | delay ms | channel | success | completion s | energy min J | energy final J | max |energy| J | max feedback N | max force N | collision ticks | max gap |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut curves = Vec::new();
-    for delay in [50.0, 100.0, 200.0] {
-        for wave in [false, true] {
-            let runs: Vec<_> = (1..=seeds.min(10))
-                .into_par_iter()
-                .map(|seed| {
-                    let mut cfg =
-                        SimConfig::new(Style::Careful, GuidanceChoice::None, Device::omni(), seed);
-                    cfg.duration_s = 30.0;
-                    cfg.channel = ChannelParams {
-                        delay_s: delay * 1e-3,
-                        wave,
-                        ..ChannelParams::default()
-                    };
-                    cfg.record_trace = seed == 1;
-                    run(&scene, &view, &cfg)
-                })
-                .collect::<Result<_, _>>()
-                .map_err(|e| e.to_string())?;
-            let n = runs.len();
-            let ok: Vec<f64> = runs.iter().filter_map(|r| r.summary.completion_s).collect();
-            let fold = |f: &dyn Fn(&hfguide::sim::Summary) -> f64, min: bool| {
-                runs.iter().map(|r| f(&r.summary)).fold(
-                    if min {
-                        f64::INFINITY
-                    } else {
-                        f64::NEG_INFINITY
-                    },
-                    if min { f64::min } else { f64::max },
-                )
-            };
-            println!(
-                "| {delay} | {} | {}/{n} | {} | {:.4} | {:.4} | {:.4} | {:.2} | {:.2} | {:.0} | {:.3} |",
+    // The default set-up (Omni, feedback gain 1), then a stiff one (Premium, the contact
+    // felt 8× stiffer) where the naive channel's delay makes the contact active.
+    for (setup, dev, gain) in [
+        ("omni x1", Device::omni(), 1.0),
+        ("premium x8", Device::premium(), 8.0),
+    ] {
+        for delay in [50.0, 100.0, 200.0] {
+            for wave in [false, true] {
+                let runs: Vec<_> = (1..=seeds.min(10))
+                    .into_par_iter()
+                    .map(|seed| {
+                        let mut cfg =
+                            SimConfig::new(Style::Careful, GuidanceChoice::None, dev.clone(), seed);
+                        cfg.duration_s = 30.0;
+                        cfg.feedback_scale = gain;
+                        cfg.channel = ChannelParams {
+                            delay_s: delay * 1e-3,
+                            wave,
+                            ..ChannelParams::default()
+                        };
+                        cfg.record_trace = seed == 1;
+                        run(&scene, &view, &cfg)
+                    })
+                    .collect::<Result<_, _>>()
+                    .map_err(|e| e.to_string())?;
+                let n = runs.len();
+                let ok: Vec<f64> = runs.iter().filter_map(|r| r.summary.completion_s).collect();
+                let fold = |f: &dyn Fn(&hfguide::sim::Summary) -> f64, min: bool| {
+                    runs.iter().map(|r| f(&r.summary)).fold(
+                        if min {
+                            f64::INFINITY
+                        } else {
+                            f64::NEG_INFINITY
+                        },
+                        if min { f64::min } else { f64::max },
+                    )
+                };
+                println!(
+                "| {setup} | {delay} | {} | {}/{n} | {} | {:.4} | {:.4} | {:.4} | {:.2} | {:.2} | {:.0} | {:.3} |",
                 if wave { "wave" } else { "naive" },
                 ok.len(),
                 if ok.is_empty() { "-".into() } else { format!("{:.2}", ok.iter().sum::<f64>() / ok.len() as f64) },
@@ -141,18 +154,19 @@ fn main() -> Result<(), String> {
                 runs.iter().map(|r| r.summary.collisions as f64).sum::<f64>() / n as f64,
                 fold(&|s| s.max_master_slave_gap, false),
             );
-            let first = runs.into_iter().next().ok_or("no run")?;
-            curves.push((
-                format!("{delay} ms {}", if wave { "wave" } else { "naive" }),
-                first,
-            ));
+                let first = runs.into_iter().next().ok_or("no run")?;
+                curves.push((
+                    format!("{setup} {delay} ms {}", if wave { "wave" } else { "naive" }),
+                    first,
+                ));
+            }
         }
     }
     let refs: Vec<(String, &hfguide::sim::SimResult)> =
         curves.iter().map(|(l, r)| (l.clone(), r)).collect();
     plots::energy(
         &out.join("energy_compare.png"),
-        "bend-corridor, careful operator, no guidance, seed 1: energy in the channel",
+        "bend-corridor, careful operator, no guidance, seed 1: physical energy in the channel",
         &refs,
     )?;
     println!("\nwrote {}", out.join("energy_compare.png").display());

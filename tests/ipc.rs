@@ -400,3 +400,64 @@ fn killing_the_planner_fades_guidance_and_a_new_planner_is_picked_up() {
     let nodes = ipc::list_nodes(&names).unwrap();
     assert!(nodes.iter().all(|n| n.alive), "dead nodes left: {nodes:?}");
 }
+
+#[test]
+fn realtime_haptic_runs_and_reports_what_was_granted() {
+    // Granted or not (CI may lack CAP_SYS_NICE / CAP_IPC_LOCK), the loop runs and the exit
+    // statistics say which real-time steps were granted.
+    let name = unique("rt");
+    let out = run(&[
+        "haptic",
+        "--name",
+        &name,
+        "--realtime",
+        "--priority",
+        "10",
+        "--duration",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = json(&out);
+    assert!(v["ticks"].as_u64().unwrap() >= 500, "{v}");
+    let rt = &v["realtime"];
+    let fifo = rt["sched_fifo"].as_bool().expect("sched_fifo reported");
+    let policy = rt["policy"].as_str().unwrap();
+    assert_eq!(fifo, policy == "SCHED_FIFO 10", "{rt}");
+    let steps = rt["steps"].as_array().unwrap();
+    for step in ["cpu_affinity", "mlockall", "prefault_stack", "sched_fifo"] {
+        let s = steps
+            .iter()
+            .find(|s| s["step"] == step)
+            .unwrap_or_else(|| panic!("no {step} step in {rt}"));
+        if s["granted"] == false {
+            // A refused step is said on stderr, and the loop went on without it.
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains(s["detail"].as_str().unwrap()), "{err}");
+        }
+    }
+    eprintln!("real time granted: {fifo} ({policy}); {rt}");
+    // Without --realtime there is no report; an invalid priority is refused, not fatal.
+    let out = run(&["haptic", "--name", &name, "--duration", "0.2", "--json"]);
+    assert!(out.status.success());
+    assert!(json(&out)["realtime"].is_null());
+    let out = run(&[
+        "haptic",
+        "--name",
+        &name,
+        "--realtime",
+        "--priority",
+        "500",
+        "--duration",
+        "0.2",
+        "--json",
+    ]);
+    assert!(out.status.success());
+    let v = json(&out);
+    assert_eq!(v["realtime"]["sched_fifo"], false, "{v}");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("outside SCHED_FIFO"));
+}

@@ -307,3 +307,27 @@ fn sim_command_writes_its_outputs_and_rejects_bad_input() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// Issue 6 regression: at 50 ms the wave channel used to fall into a growing bounce
+/// (942 J in the channel and 489 N of commanded feedback for this seed) because the
+/// device's safety did not render the `F_m` the waves assumed and the speed-limited
+/// TX-90 did not move at the commanded `ẋ_s`. With the port budgets taken on what is
+/// really rendered and moved, and the matched slave, it stays bounded and succeeds.
+#[test]
+fn wave_channel_stays_bounded_at_50_ms_delay() {
+    let (scene, field) = corridor();
+    let view = field.view().unwrap();
+    let dev = Device::omni();
+    let max = dev.max_force;
+    let mut cfg = SimConfig::new(Style::Careful, GuidanceChoice::None, dev, 1);
+    cfg.duration_s = 25.0;
+    cfg.record_trace = false;
+    cfg.channel.delay_s = 0.05;
+    cfg.channel.wave = true;
+    let s = run(&scene, &view, &cfg).unwrap().summary;
+    assert!(s.channel_energy_min_j >= -1e-3, "{:?}", s);
+    assert!(s.channel_energy_max_abs_j <= 0.05, "{:?}", s);
+    assert!(s.max_feedback_force_n <= max, "{:?}", s);
+    assert!(s.max_penetration <= 0.005, "{:?}", s);
+    assert!(s.max_force_n <= max + 1e-12);
+}

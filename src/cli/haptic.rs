@@ -60,6 +60,24 @@ pub struct HapticArgs {
     /// Spin this long before each deadline instead of sleeping (µs).
     #[arg(long = "spin-us", default_value_t = 200.0)]
     pub spin_us: f64,
+    /// Real-time setup of the loop thread: SCHED_FIFO at --priority, mlockall, pre-faulted
+    /// stack and buffers, pinned to --cpu. A step that is not permitted is skipped with a
+    /// message; the exit statistics say what was granted.
+    #[arg(long)]
+    pub realtime: bool,
+    /// SCHED_FIFO priority with --realtime (1..=99).
+    #[arg(long, default_value_t = 80)]
+    pub priority: i32,
+    /// CPU to pin the loop to with --realtime (default: the last allowed CPU; start the
+    /// planner with `serve --avoid-cpu` that CPU).
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// With --realtime: do not pin the loop to a CPU.
+    #[arg(long = "no-pin")]
+    pub no_pin: bool,
+    /// With --realtime: do not lock memory.
+    #[arg(long = "no-mlock")]
+    pub no_mlock: bool,
     /// Print the exit statistics as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -236,7 +254,10 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     let mut refused = 0u64;
     let mut refused_from = 0u64;
     let mut switches = 0u64;
-    let mut generations: Vec<(u64, u64)> = Vec::new();
+    // Field switches kept for the exit statistics (the first GENERATIONS_KEPT; the loop
+    // never allocates for them).
+    const GENERATIONS_KEPT: usize = 4096;
+    let mut generations: Vec<(u64, u64)> = Vec::with_capacity(GENERATIONS_KEPT);
     let mut tel = Telemetry {
         magic: ipc::MAGIC,
         pid: std::process::id(),
@@ -246,11 +267,49 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     // Only report a fade-out after guidance was on.
     let mut faded_out_reported = true;
 
+    // Real-time setup, last before the loop (so that mlockall covers every buffer).
+    let realtime = if args.realtime {
+        let config = ipc::rt::RealtimeConfig {
+            priority: args.priority,
+            cpu: if args.no_pin {
+                None
+            } else {
+                args.cpu.or_else(ipc::rt::default_loop_cpu)
+            },
+            mlock: !args.no_mlock,
+        };
+        stats.prefault();
+        ipc::rt::prefault_uninit(generations.spare_capacity_mut());
+        let report = config.apply();
+        for step in report.refused() {
+            eprintln!("haptic {:?}: --realtime: {}", names.name, step.detail);
+        }
+        say(format!(
+            "haptic {:?}: real time: {}",
+            names.name,
+            report
+                .steps
+                .iter()
+                .map(|s| format!("{}{}", if s.granted { "" } else { "NOT " }, s.detail))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ));
+        Some(report)
+    } else {
+        None
+    };
+
+    // The loop's CPU, for the hypervisor's steal time over the run (exit statistics).
+    let loop_cpu = ipc::rt::allowed_cpus()
+        .first()
+        .copied()
+        .filter(|_| ipc::rt::allowed_cpus().len() == 1);
+    let steal_start = ipc::rt::steal_ms(loop_cpu);
     let start = Instant::now();
     let mut deadline = start + period;
     let mut tick = 0u64;
     loop {
-        ipc::sleep_until(deadline, spin);
+        ipc::rt::sleep_until(deadline, spin);
         let now = Instant::now();
         let late = now.saturating_duration_since(deadline).as_nanos() as u64;
         stats.record(late);
@@ -319,23 +378,28 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
                         .as_ref()
                         .is_some_and(|h| h.d == d.min(AXES) && h.goal[..h.d] == view.goal()[..h.d]);
                     if !same_goal && d <= AXES {
-                        let rotation: Vec<bool> = (0..d)
-                            .map(|k| {
-                                matches!(g.mapping.roles[k], crate::guidance::AxisRole::Rotation(_))
-                            })
-                            .collect();
+                        let mut rotation = [false; MAX_DIM];
+                        for (k, r) in rotation.iter_mut().enumerate().take(d) {
+                            *r = matches!(
+                                g.mapping.roles[k],
+                                crate::guidance::AxisRole::Rotation(_)
+                            );
+                        }
                         // Start where the stylus is (or at the field's start the first time).
-                        let start: Vec<f64> = match &hand {
-                            Some(h) if h.d == d => h.hip(&g.mapping).position[..d].to_vec(),
-                            _ => view.start().to_vec(),
-                        };
+                        let mut start = [0.0; MAX_DIM];
+                        match &hand {
+                            Some(h) if h.d == d => {
+                                start[..d].copy_from_slice(&h.hip(&g.mapping).position[..d])
+                            }
+                            _ => start[..d].copy_from_slice(&view.start()[..d]),
+                        }
                         let seed = meta.generation ^ (std::process::id() as u64) << 20;
                         let mut h = Hand::new(
                             &device,
                             style,
                             &g.mapping,
-                            &rotation,
-                            &start,
+                            &rotation[..d],
+                            &start[..d],
                             view.goal(),
                             seed,
                         );
@@ -347,15 +411,19 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
                         hand = Some(h);
                     }
                     switches += 1;
-                    generations.push((meta.serve_id, meta.generation));
+                    if generations.len() < GENERATIONS_KEPT {
+                        generations.push((meta.serve_id, meta.generation));
+                    }
                     tel.serve_id = meta.serve_id;
                     tel.generation = meta.generation;
                     tel.dimension = d as u32;
                     held = Some(sample);
-                    say(format!(
-                        "tick {tick}: using generation {} ({} cells, {} bytes, read in place)",
-                        meta.generation, meta.cells, meta.field_bytes
-                    ));
+                    if !args.quiet {
+                        say(format!(
+                            "tick {tick}: using generation {} ({} cells, {} bytes, read in place)",
+                            meta.generation, meta.cells, meta.field_bytes
+                        ));
+                    }
                 }
             }
         }
@@ -448,6 +516,13 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     }
 
     let wall = start.elapsed().as_secs_f64();
+    let steal = steal_start
+        .zip(ipc::rt::steal_ms(loop_cpu))
+        .map(|(a, b)| b - a);
+    let steal_where = match loop_cpu {
+        Some(c) => format!("CPU {c}"),
+        None => "all CPUs".to_string(),
+    };
     let summary = stats.summary();
     let shm = held.as_ref().map(|s| {
         let p = ipc::payload_bytes(s).as_ptr();
@@ -476,6 +551,14 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             "gain": tel.gain,
             "payload_address": shm.as_ref().map(|s| format!("{:#x}", s.0)),
             "payload_mapping": shm.as_ref().and_then(|s| s.1.clone()),
+            "steal_ms": steal,
+            "steal_cpus": steal_where,
+            "realtime": realtime.as_ref().map(|r| serde_json::json!({
+                "granted": r.granted,
+                "sched_fifo": r.sched_fifo,
+                "policy": r.policy,
+                "steps": r.steps,
+            })),
         });
         println!("{value}");
     } else {
@@ -494,6 +577,29 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             summary.late_threshold_us,
             tel.generation
         );
+        if let Some(ms) = steal {
+            println!(
+                "  hypervisor steal on {steal_where} during the run: {ms:.0} ms (nothing runs \
+                 on a stolen CPU, real time or not)"
+            );
+        }
+        match &realtime {
+            Some(r) => println!(
+                "  real time: {} ({}){}",
+                if r.granted {
+                    "granted"
+                } else if r.sched_fifo {
+                    "partly granted"
+                } else {
+                    "NOT granted"
+                },
+                r.policy,
+                r.refused()
+                    .map(|s| format!("; not granted: {}", s.detail))
+                    .collect::<String>()
+            ),
+            None => println!("  real time: not requested (normal scheduler; see --realtime)"),
+        }
         if let Some((addr, mapping)) = shm {
             println!(
                 "  field payload at {addr:#x}: {}",

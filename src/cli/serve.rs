@@ -31,9 +31,53 @@ pub struct ServeArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Planner threads (the rayon pool): default one less than the allowed CPUs (at least
+    /// one), so that a core stays free for the haptic loop.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Keep every thread of the planner off this CPU (e.g. the CPU the haptic loop is
+    /// pinned to with `haptic --realtime --cpu`).
+    #[arg(long = "avoid-cpu")]
+    pub avoid_cpu: Option<usize>,
     /// Print nothing but errors.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// Places the planner: off `--avoid-cpu`, a rayon pool of `--threads` (before any thread
+/// starts, so that every later thread inherits the affinity). Returns a line for the user.
+fn place_threads(args: &ServeArgs) -> Result<String, CliError> {
+    let cpus = ipc::rt::allowed_cpus();
+    let mut notes = Vec::new();
+    let mut usable = cpus.len();
+    if let Some(cpu) = args.avoid_cpu {
+        let step = ipc::rt::avoid_cpu(cpu);
+        if step.granted {
+            usable = ipc::rt::allowed_cpus().len();
+            notes.push(step.detail);
+        } else {
+            eprintln!("serve: --avoid-cpu {cpu}: {}", step.detail);
+            notes.push(format!("not off CPU {cpu}"));
+        }
+    }
+    let threads = match args.threads {
+        Some(0) => return Err(CliError::input("--threads must be at least 1")),
+        Some(n) => n,
+        None if args.avoid_cpu.is_some() => usable.max(1),
+        None => cpus.len().saturating_sub(1).max(1),
+    };
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("planner-{i}"))
+        .build_global()
+    {
+        Ok(()) => notes.push(format!("{threads} planner thread(s)")),
+        Err(e) => notes.push(format!(
+            "{} planner thread(s) (the pool was already built: {e})",
+            rayon::current_num_threads()
+        )),
+    }
+    Ok(notes.join(", "))
 }
 
 type Active =
@@ -121,6 +165,7 @@ fn check_goal(req: &ipc::GoalRequest, d: usize) -> Result<Vec<f64>, String> {
 /// Runs `hfguide serve`.
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
+    let placement = place_threads(&args)?;
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let scene_hash = ipc::scene_hash(&args.scene).map_err(CliError::input)?;
     let kind = ipc::kind_code(&scene);
@@ -177,7 +222,7 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
         }
     };
     say(format!(
-        "serve {:?}: planning {} (d = {d}, scene hash {scene_hash:016x})",
+        "serve {:?}: planning {} (d = {d}, scene hash {scene_hash:016x}; {placement})",
         names.name, scene.name
     ));
     let _ = job_tx.send(Job {
@@ -223,6 +268,17 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
                         &view,
                         done.seconds,
                     );
+                    // Every sample slot of a new data segment is faulted in before the
+                    // publication (so that no publication writes fresh pages).
+                    let (touched, touch_s) =
+                        publisher.prepare(field.as_bytes().len()).map_err(ipc_err)?;
+                    if touched > 0 {
+                        say(format!(
+                            "field segment: {:.1} MB (all sample slots) faulted in in {:.1} ms",
+                            touched as f64 / 1e6,
+                            touch_s * 1e3
+                        ));
+                    }
                     let t = Instant::now();
                     publisher.publish(field, meta).map_err(ipc_err)?;
                     let publish_ms = t.elapsed().as_secs_f64() * 1e3;

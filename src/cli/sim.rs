@@ -42,6 +42,11 @@ pub struct SimArgs {
     /// Wave impedance b (N·s/m).
     #[arg(long, default_value_t = 2.0, allow_hyphen_values = true)]
     pub impedance: f64,
+    /// Multiplies the bilateral feedback gain (1: the contact feels half the device's
+    /// maximum stiffness; larger: stiffer, the set-up where a delayed naive channel goes
+    /// unstable).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    pub feedback_scale: f64,
     /// Seed of the operator, sensor and channel.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -155,6 +160,13 @@ pub fn run(args: SimArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::failed(format!("field: {e}")))?;
     let mut cfg = SimConfig::new(style, guidance, device, args.seed);
     cfg.duration_s = args.duration;
+    if !(args.feedback_scale.is_finite() && args.feedback_scale >= 0.0) {
+        return Err(CliError::input(format!(
+            "--feedback-scale {} must be ≥ 0",
+            args.feedback_scale
+        )));
+    }
+    cfg.feedback_scale = args.feedback_scale;
     cfg.channel = ChannelParams {
         delay_s: args.delay * 1e-3,
         jitter_s: args.jitter * 1e-3,

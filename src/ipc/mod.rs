@@ -21,6 +21,7 @@
 //! ([`cleanup_dead_nodes`]); [`list_nodes`] reports the nodes of an instance with their
 //! state.
 
+pub mod rt;
 pub mod stats;
 
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -623,8 +624,20 @@ pub fn view(
 }
 
 /// The field publisher of a serve process.
+///
+/// Its data segment holds every sample slot of the service (one per sample that may be in
+/// flight: history, subscriber buffers and borrows, the loan); iceoryx2 maps it fresh when
+/// the field outgrows the last one. Writing a fresh slot costs a page fault and a zeroed page
+/// per 4 KiB (17 ms for a 50 MB field), so [`FieldPublisher::prepare`] faults in the whole
+/// segment once, when it is new, before the publication is timed.
 pub struct FieldPublisher {
     publisher: Publisher<Svc, [u64], FieldMeta>,
+    /// The data-segment mapping already faulted in: `[start, end)`.
+    touched: std::cell::Cell<(usize, usize)>,
+    /// (bytes, seconds) of the last fault-in.
+    last_prefault: std::cell::Cell<Option<(usize, f64)>>,
+    /// Whether new segments are faulted in (on by default; off only to measure the cost).
+    prefault: std::cell::Cell<bool>,
 }
 
 impl FieldPublisher {
@@ -645,7 +658,58 @@ impl FieldPublisher {
                      running?): {e:?}"
                 ))
             })?;
-        Ok(FieldPublisher { publisher })
+        Ok(FieldPublisher {
+            publisher,
+            touched: std::cell::Cell::new((0, 0)),
+            last_prefault: std::cell::Cell::new(None),
+            prefault: std::cell::Cell::new(true),
+        })
+    }
+
+    /// Makes sure the data segment that a field of `bytes` bytes goes to is faulted in: a
+    /// loan of that size (which makes iceoryx2 allocate a larger segment if needed), then,
+    /// if the segment is new, every page of it is faulted in for writing without changing
+    /// it ([`rt::populate_write`]: all sample slots at once). Returns the bytes faulted in
+    /// (0 when the segment was already) and the seconds it took.
+    pub fn prepare(&self, bytes: usize) -> Result<(usize, f64)> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(bytes.div_ceil(8).max(1))
+            .map_err(|e| err("cannot loan a field sample", e))?;
+        let addr = sample.payload().as_ptr() as usize;
+        drop(sample);
+        self.touch(addr)
+    }
+
+    /// Turns the fault-in of new segments off (or back on): off, the first publication
+    /// into each fresh sample slot pays its page faults (for benchmarks).
+    pub fn set_prefault(&self, on: bool) {
+        self.prefault.set(on);
+    }
+
+    fn touch(&self, addr: usize) -> Result<(usize, f64)> {
+        let (lo, hi) = self.touched.get();
+        if !self.prefault.get() || (lo..hi).contains(&addr) {
+            return Ok((0, 0.0));
+        }
+        let t = std::time::Instant::now();
+        let (start, end, writable) = rt::mapping_range(addr)
+            .ok_or_else(|| IpcError(format!("no mapping contains the sample at {addr:#x}")))?;
+        if !writable {
+            return Err(IpcError(format!(
+                "the sample mapping {start:#x}-{end:#x} is not writable"
+            )));
+        }
+        let n = rt::populate_write(start, end).map_err(IpcError)?;
+        self.touched.set((start, end));
+        let out = (n, t.elapsed().as_secs_f64());
+        self.last_prefault.set(Some(out));
+        Ok(out)
+    }
+
+    /// (bytes, seconds) of the last fault-in of a new data segment.
+    pub fn last_prefault(&self) -> Option<(usize, f64)> {
+        self.last_prefault.get()
     }
 
     /// Publishes `field` with `meta` (its `field_bytes` and `published_unix_ns` are set
@@ -669,6 +733,8 @@ impl FieldPublisher {
             .publisher
             .loan_slice_uninit(words)
             .map_err(|e| err("cannot loan a field sample", e))?;
+        // A segment not prepared (a field larger than announced): fault it in now.
+        self.touch(sample.payload().as_ptr() as usize)?;
         meta.magic = MAGIC;
         meta.field_bytes = bytes.len() as u64;
         meta.published_unix_ns = unix_ns();

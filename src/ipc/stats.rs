@@ -64,6 +64,11 @@ impl TickStats {
         }
     }
 
+    /// Writes every page of the histogram once (so that recording never faults).
+    pub fn prefault(&mut self) {
+        super::rt::prefault(&mut self.counts);
+    }
+
     /// Ticks recorded.
     pub fn ticks(&self) -> u64 {
         self.ticks

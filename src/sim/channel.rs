@@ -13,8 +13,26 @@
 //! delivered, in each direction. A constant delay delivers at most what was sent; jitter,
 //! loss and the receiver's hold of the last sample could deliver more, so each packet
 //! carries the sender's cumulative wave energy and the receiver scales a wave down when
-//! delivering it would exceed that budget. Hence `E(t) ≥ 0` for any delay, jitter and
-//! loss: the channel is passive.
+//! delivering it would exceed that budget. Hence the wave energy delivered never exceeds
+//! the wave energy sent, for any delay, jitter and loss.
+//!
+//! **Port passivity.** The wave transform assumes that the master *renders* `F_m` and that
+//! the slave *moves* at `ẋ_s`. Neither holds here: the device's safety clamps the force to
+//! a few newtons and limits its rate of change, and the TX-90 is held back by its joint
+//! speed limits (and the anchor). The gap is energy out of nothing — a termination that
+//! is active as far as the waves are concerned: with the feedback clamped, the master
+//! reflects every wave instead of absorbing it, and the slave, commanded at 20 m/s away
+//! from a wall it cannot leave that fast, sends back the reflection of energy the
+//! environment never returned (measured: 39 J "absorbed" at the master against −2.6 J
+//! physically, 727 J "returned" by the slave against 0.9 J physically, 50 ms, bend
+//! corridor). So each port also keeps a physical budget: the run reports what was really
+//! rendered ([`Channel::master_rendered`]) and how the robot really moved
+//! ([`Channel::slave_moved`]), and a port never sends more wave energy than it has
+//! received plus what it physically took in (master: `½∫u² ≤ ½∫v² + ∫F_rendered·ẋ_m`;
+//! slave: `½∫v² ≤ ½∫u² − ∫F_s·ẋ_robot`). With both ports reported, the channel's energy
+//! is the physical one, `E = ∫ F_rendered·ẋ_m − ∫ F_s·ẋ_robot ≥ 0` (to one tick): the
+//! channel is passive with respect to what really happens at its ends. Without the
+//! reports the ideal rendering and motion are assumed.
 //!
 //! **Naive**: the slave is commanded the delayed master position and the master renders
 //! the delayed slave force; `E` is computed the same way and is not bounded below.
@@ -134,6 +152,11 @@ pub struct ChannelParams {
     /// Wave channel: the slave's command is pulled towards the delayed master position at
     /// this rate (1/s) against position drift; 0 keeps the channel strictly passive.
     pub drift_gain: f64,
+    /// Wave channel: damping of the slave's matched termination, as a fraction of b
+    /// (1: impedance-matched — the slave absorbs an incoming wave instead of reflecting
+    /// it; 0: the textbook slave `ẋ_s = (√(2b) u_s − F_s)/b`, which reflects every wave
+    /// in free space).
+    pub slave_matching: f64,
     /// Servo period (s).
     pub dt: f64,
 }
@@ -147,6 +170,7 @@ impl Default for ChannelParams {
             wave: false,
             impedance: 2.0,
             drift_gain: 0.5,
+            slave_matching: 1.0,
             dt: super::DT,
         }
     }
@@ -174,6 +198,18 @@ pub struct Channel {
     pub min_energy: f64,
     /// The slave velocity of the last tick (master units).
     pub slave_velocity: [f64; MAX_DIM],
+    /// The master's velocity of this tick (for [`Channel::master_rendered`]).
+    master_velocity: [f64; MAX_DIM],
+    /// The force the master port assumed rendered this tick.
+    master_force: [f64; MAX_DIM],
+    /// The slave's force of this tick (for [`Channel::slave_moved`]).
+    slave_force: [f64; MAX_DIM],
+    /// The robot's last reported position (master units).
+    slave_actual: [f64; MAX_DIM],
+    /// Physical energy into the channel at the master, ∫ F·ẋ_m dt (J).
+    pub master_work: f64,
+    /// Physical energy out of the channel at the slave, ∫ F_s·ẋ_s dt (J).
+    pub slave_work: f64,
 }
 
 impl Channel {
@@ -209,6 +245,12 @@ impl Channel {
             energy: 0.0,
             min_energy: 0.0,
             slave_velocity: [0.0; MAX_DIM],
+            master_velocity: [0.0; MAX_DIM],
+            master_force: [0.0; MAX_DIM],
+            slave_force: [0.0; MAX_DIM],
+            slave_actual: pos,
+            master_work: 0.0,
+            slave_work: 0.0,
         }
     }
 
@@ -268,7 +310,11 @@ impl Channel {
                 u.value[k] = r * xd_m[k] - v[k];
                 u.aux[k] = x_m[k];
             }
-            self.sent_forward += Channel::half_sq(&u.value[..d]) * dt;
+            // Port budget: what came in as waves plus the physical work taken in (this
+            // tick's assumed ideal; corrected by `master_rendered`).
+            let work: f64 = (0..d).map(|k| f[k] * xd_m[k]).sum::<f64>() * dt;
+            let budget = self.delivered_backward + self.master_work + work;
+            Channel::limit_wave(&mut u.value[..d], &mut self.sent_forward, budget, dt);
             u.energy = self.sent_forward;
             self.forward.send(now, u);
         } else {
@@ -278,8 +324,45 @@ impl Channel {
             self.forward.send(now, p);
         }
         let power: f64 = (0..d).map(|k| f[k] * xd_m[k]).sum();
+        self.master_work += power * dt;
         self.energy += power * dt;
+        self.master_velocity[..d].copy_from_slice(&xd_m[..d]);
+        self.master_force = f;
         f
+    }
+
+    /// Reports the force the master actually exerted on the channel this tick (the
+    /// negative of the feedback the device really rendered, after its safety), when it
+    /// differs from the `F_m` that [`Channel::master`] returned: the port's work and the
+    /// channel's energy are corrected to the physical ones, and the budget of the master's
+    /// next waves with them.
+    pub fn master_rendered(&mut self, f: &[f64]) {
+        let d = self.d.min(f.len());
+        let dw: f64 = (0..d)
+            .map(|k| (f[k] - self.master_force[k]) * self.master_velocity[k])
+            .sum::<f64>()
+            * self.params.dt;
+        self.master_work += dw;
+        self.energy += dw;
+        self.master_force[..d].copy_from_slice(&f[..d]);
+        self.min_energy = self.min_energy.min(self.energy);
+    }
+
+    /// Reports where the robot actually is after this tick (master units), when it does
+    /// not follow the command exactly: the slave's work is taken at the robot's real
+    /// velocity, and the budget of the slave's next waves with it.
+    pub fn slave_moved(&mut self, actual: &[f64]) {
+        let d = self.d.min(actual.len());
+        let dt = self.params.dt;
+        let mut dw = 0.0;
+        for k in 0..d {
+            let real = (actual[k] - self.slave_actual[k]) / dt;
+            dw += self.slave_force[k] * (real - self.slave_velocity[k]) * dt;
+            self.slave_actual[k] = actual[k];
+        }
+        self.slave_work += dw;
+        self.energy -= dw;
+        self.min_energy = self.min_energy.min(self.energy);
     }
 
     /// The slave end at tick `now` with `f_s`, the force the slave exerts on its
@@ -295,15 +378,28 @@ impl Channel {
             let mut u = [0.0; MAX_DIM];
             u[..d].copy_from_slice(&pkt.value[..d]);
             Channel::limit_wave(&mut u[..d], &mut self.delivered_forward, pkt.energy, dt);
+            // The slave port's force is the environment's plus a matching damper
+            // `b_s ẋ_s`: `ẋ_s = (√(2b) u_s − F_s)/(b + b_s)`,
+            // `v_s = u_s − √(2/b) (F_s + b_s ẋ_s)`; with `b_s = b` a free slave reflects
+            // nothing (v_s = 0) and follows ẋ_m delayed exactly.
+            let bs = self.params.slave_matching.max(0.0) * b;
             let mut v = Packet::ZERO;
             for k in 0..d {
-                xd[k] = (r * u[k] - f_s[k]) / b;
-                v.value[k] = u[k] - (2.0 / b).sqrt() * f_s[k];
+                xd[k] = (r * u[k] - f_s[k]) / (b + bs);
+                v.value[k] = u[k] - (2.0 / b).sqrt() * (f_s[k] + bs * xd[k]);
             }
-            self.sent_backward += Channel::half_sq(&v.value[..d]) * dt;
+            // Port budget: the waves received less the physical work done and the
+            // damper's dissipation (this tick's assumed at the commanded velocity;
+            // corrected by `slave_moved`).
+            let work: f64 = (0..d).map(|k| (f_s[k] + bs * xd[k]) * xd[k]).sum::<f64>() * dt;
+            let budget = self.delivered_forward - self.slave_work - work;
+            Channel::limit_wave(&mut v.value[..d], &mut self.sent_backward, budget, dt);
             v.energy = self.sent_backward;
             self.backward.send(now, v);
-            let g = self.params.drift_gain;
+            // The drift correction moves the slave outside the wave transform: only while
+            // the port has energy to spare.
+            let spare = budget - self.sent_backward > 0.0;
+            let g = if spare { self.params.drift_gain } else { 0.0 };
             for k in 0..d {
                 self.slave_position[k] += dt * (xd[k] + g * (pkt.aux[k] - self.slave_position[k]));
             }
@@ -318,7 +414,14 @@ impl Channel {
         }
         self.last_slave_command = self.slave_position;
         self.slave_velocity = xd;
-        let power: f64 = (0..d).map(|k| f_s[k] * xd[k]).sum();
+        let bs = if self.params.wave {
+            self.params.slave_matching.max(0.0) * self.params.impedance
+        } else {
+            0.0
+        };
+        let power: f64 = (0..d).map(|k| (f_s[k] + bs * xd[k]) * xd[k]).sum();
+        self.slave_work += power * dt;
+        self.slave_force[..d].copy_from_slice(&f_s[..d]);
         self.energy -= power * dt;
         self.min_energy = self.min_energy.min(self.energy);
         self.slave_position

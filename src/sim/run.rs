@@ -132,6 +132,10 @@ pub struct SimConfig {
     /// towards the centre of a coarse channel cell, the path towards the nearest path
     /// segment) and hold a gentle operator in a stalemate; the path is the finer guide.
     pub path_priority: bool,
+    /// Multiplies the bilateral feedback gain α (1: the stiffest axis feels half the
+    /// device's maximum stiffness). Larger makes the contact feel stiffer at the master —
+    /// the set-up in which a delayed naive channel goes unstable.
+    pub feedback_scale: f64,
 }
 
 impl SimConfig {
@@ -149,6 +153,7 @@ impl SimConfig {
             dwell_s: 0.25,
             record_trace: true,
             path_priority: true,
+            feedback_scale: 1.0,
         }
     }
 }
@@ -481,7 +486,7 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
         }
     }
     let alpha = if felt > 0.0 {
-        0.5 * device.max_stiffness / felt
+        0.5 * cfg.feedback_scale.max(0.0) * device.max_stiffness / felt
     } else {
         0.0
     };
@@ -623,6 +628,25 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
             sum.hesitation_s += DT;
         }
         let out = dev.step(&commanded, &hand.wrench, hand.mass, hand.inertia, DT);
+        // What of the feedback the device really rendered (its safety scales, clamps and
+        // rate-limits the sum): the fraction of the command along the command.
+        let c2: f64 = commanded.iter().map(|c| c * c).sum();
+        let kept = if c2 > 0.0 {
+            (commanded
+                .iter()
+                .zip(&out.output)
+                .map(|(c, o)| c * o)
+                .sum::<f64>()
+                / c2)
+                .clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let mut f_real = [0.0; MAX_DIM];
+        for k in 0..d {
+            f_real[k] = kept * f_m[k];
+        }
+        channel.master_rendered(&f_real[..d]);
 
         // Slave: sense, communicate, command, move.
         let reading = sensor.read(&contact, DT);
@@ -649,6 +673,7 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
         contact = s.contact.contact(&s.tool_map, &q_s[..d], &qd_s[..d]);
         let mut x_act = [0.0; MAX_DIM];
         mapping.to_workspace(&q_s[..d], &mut x_act);
+        channel.slave_moved(&x_act[..d]);
         channel.anchor(&x_act[..d], MAX_LEAD);
 
         // Metrics.
