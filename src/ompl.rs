@@ -69,16 +69,17 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
         .map(|r| r.memory_bytes as f64 / 1048576.0)
         .fold(0.0, f64::max);
     let mut out = String::new();
-    let _ = writeln!(out, "hfguide version {}", env!("CARGO_PKG_VERSION"));
+    // The optional "OMPL version" and "N experiment properties" lines are left out: older
+    // versions of ompl_benchmark_statistics.py read the preamble by position.
     let _ = writeln!(
         out,
         "Experiment {}",
         experiment.name.replace(char::is_whitespace, "_")
     );
-    let _ = writeln!(out, "0 experiment properties");
     let _ = writeln!(out, "Running on {}", host());
     let _ = writeln!(out, "Starting at {}", date());
     let _ = writeln!(out, "<<<|");
+    let _ = writeln!(out, "hfguide {}", env!("CARGO_PKG_VERSION"));
     for line in experiment.setup.lines() {
         let _ = writeln!(out, "{line}");
     }
@@ -86,7 +87,13 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
     let _ = writeln!(out, "{} is the random seed", experiment.seed);
     let _ = writeln!(out, "{max_time} seconds per run");
     let _ = writeln!(out, "{max_mb} MB per run");
-    let _ = writeln!(out, "{} runs per planner", experiment.runs);
+    // Runs per planner in this log: every field and scene of a solver counts.
+    let runs = solvers
+        .iter()
+        .map(|s| rows.iter().filter(|r| r.solver == *s).count())
+        .max()
+        .unwrap_or(experiment.runs);
+    let _ = writeln!(out, "{runs} runs per planner");
     let _ = writeln!(
         out,
         "{} seconds spent to collect the data",
