@@ -1,0 +1,227 @@
+//! `hfguide bench` and `hfguide export` write what other tools read: bench.json with
+//! exactly the documented keys, an OMPL benchmark log in the layout the statistics
+//! script reads, and Matrix Market systems whose x solves A x = b.
+
+use std::path::Path;
+use std::process::Command;
+
+fn hfguide(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hfguide"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+const SCENE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/bend_corridor.toml");
+
+#[test]
+fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("b");
+    let o = hfguide(&[
+        "bench",
+        SCENE,
+        "--solvers",
+        "relaxation,cholesky",
+        "--runs",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Map<String, serde_json::Value>> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    assert_eq!(rows.len(), 2 * 2 * 2, "2 fields x 2 solvers x 2 runs");
+    let mut keys: Vec<&str> = rows[0].keys().map(|k| k.as_str()).collect();
+    keys.sort();
+    let mut expected = vec![
+        "scene",
+        "field",
+        "cells",
+        "nnz",
+        "solver",
+        "setup_s",
+        "solve_s",
+        "iterations",
+        "residual",
+        "matvecs",
+        "valid",
+    ];
+    expected.sort();
+    assert_eq!(keys, expected);
+    assert!(rows.iter().all(|r| r["valid"] == true));
+
+    // The OMPL log, read the way ompl_benchmark_statistics.py reads it.
+    let log = std::fs::read_to_string(out.join("bench.log")).unwrap();
+    let mut lines = log.lines();
+    assert!(lines.next().unwrap().starts_with("Experiment "));
+    assert!(lines.next().unwrap().starts_with("Running on "));
+    assert!(lines.next().unwrap().starts_with("Starting at "));
+    assert_eq!(lines.next().unwrap(), "<<<|");
+    for l in lines.by_ref() {
+        if l.starts_with("|>>>") {
+            break;
+        }
+    }
+    let first = |l: Option<&str>| l.unwrap().split_whitespace().next().unwrap().to_string();
+    let _seed: u64 = first(lines.next()).parse().unwrap();
+    let _time: f64 = first(lines.next()).parse().unwrap();
+    let _memory: f64 = first(lines.next()).parse().unwrap();
+    let _runs: f64 = first(lines.next()).parse().unwrap();
+    let _total: f64 = first(lines.next()).parse().unwrap();
+    let enums: usize = first(lines.next()).parse().unwrap();
+    for _ in 0..enums {
+        assert!(lines.next().unwrap().starts_with("status|"));
+    }
+    let planners: usize = first(lines.next()).parse().unwrap();
+    assert_eq!(planners, 2);
+    for _ in 0..planners {
+        let name = lines.next().unwrap();
+        assert!(name == "relaxation" || name == "cholesky");
+        let common: usize = first(lines.next()).parse().unwrap();
+        for _ in 0..common {
+            lines.next();
+        }
+        let props: usize = first(lines.next()).parse().unwrap();
+        let names: Vec<String> = (0..props)
+            .map(|_| lines.next().unwrap().to_string())
+            .collect();
+        for p in [
+            "time REAL",
+            "memory REAL",
+            "solved BOOLEAN",
+            "iterations INTEGER",
+            "residual REAL",
+        ] {
+            assert!(names.iter().any(|n| n == p), "missing run property {p}");
+        }
+        let runs: usize = first(lines.next()).parse().unwrap();
+        assert_eq!(runs, 4);
+        for _ in 0..runs {
+            let values: Vec<&str> = lines.next().unwrap().split("; ").collect();
+            assert_eq!(values.len(), props + 1, "each value followed by '; '");
+            for v in &values[..props] {
+                assert!(v.is_empty() || v.parse::<f64>().is_ok(), "{v:?}");
+            }
+        }
+        assert_eq!(lines.next().unwrap(), ".");
+    }
+}
+
+fn read_vector(path: &Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines().filter(|l| !l.starts_with('%'));
+    let n: usize = lines
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let v: Vec<f64> = lines.map(|l| l.trim().parse().unwrap()).collect();
+    assert_eq!(v.len(), n);
+    v
+}
+
+#[test]
+fn exported_systems_are_symmetric_matrix_market_and_x_solves_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("e");
+    let o = hfguide(&["export", SCENE, "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for field in ["hf1", "hf2"] {
+        let text = std::fs::read_to_string(out.join(format!("{field}_A.mtx"))).unwrap();
+        assert!(text.starts_with("%%MatrixMarket matrix coordinate real symmetric\n"));
+        let mut lines = text.lines().filter(|l| !l.starts_with('%'));
+        let head: Vec<usize> = lines
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .map(|w| w.parse().unwrap())
+            .collect();
+        let n = head[0];
+        let mut entries = Vec::new();
+        for l in lines {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            let (i, j): (usize, usize) = (w[0].parse().unwrap(), w[1].parse().unwrap());
+            assert!(j <= i && i <= n, "lower triangle, 1-based");
+            entries.push((i - 1, j - 1, w[2].parse::<f64>().unwrap()));
+        }
+        assert_eq!(entries.len(), head[2]);
+        let b = read_vector(&out.join(format!("{field}_b.mtx")));
+        let x = read_vector(&out.join(format!("{field}_x.mtx")));
+        let cells = read_vector(&out.join(format!("{field}_cells.mtx")));
+        assert_eq!((b.len(), x.len(), cells.len()), (n, n, n));
+        let mut ax = vec![0.0; n];
+        let mut diag = vec![0.0; n];
+        for &(i, j, a) in &entries {
+            ax[i] += a * x[j];
+            if i != j {
+                ax[j] += a * x[i];
+            } else {
+                diag[i] = a;
+            }
+        }
+        for k in 0..n {
+            assert!(
+                ((b[k] - ax[k]) / diag[k]).abs() < 1e-12,
+                "{field}: row {k} not solved"
+            );
+        }
+    }
+}
+
+#[test]
+fn replan_writes_one_plan_per_goal_ending_at_that_goal() {
+    let dir = tempfile::tempdir().unwrap();
+    let goals = dir.path().join("goals.txt");
+    std::fs::write(&goals, "# two goals\n0.1 0.7\n0.55, 0.6\n").unwrap();
+    let out = dir.path().join("r");
+    let o = hfguide(&[
+        "replan",
+        SCENE,
+        "--goals",
+        goals.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for (label, goal) in [("goal-001", [0.1, 0.7]), ("goal-002", [0.55, 0.6])] {
+        let plan: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(label).join("plan.json")).unwrap(),
+        )
+        .unwrap();
+        let path = plan["path"].as_array().unwrap();
+        let last: Vec<f64> = path
+            .last()
+            .unwrap()
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(last, goal);
+    }
+    let timing: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("replan.json")).unwrap()).unwrap();
+    assert_eq!(timing.len(), 3, "cold + two goals");
+
+    // A malformed goals file: exit 2 naming the line, nothing written.
+    std::fs::write(&goals, "0.1 0.7\n0.2 banana\n").unwrap();
+    let out2 = dir.path().join("r2");
+    let o = hfguide(&[
+        "replan",
+        SCENE,
+        "--goals",
+        goals.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(":2:") && err.contains("banana"), "{err}");
+    assert!(!out2.exists());
+}
