@@ -216,7 +216,18 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
             row.matvecs = info.matvecs;
             row.valid = scene.validate(problem, &x);
         }
-        Err(e) => row.error = Some(e.to_string()),
+        Err(e) => {
+            if let hfguide_solvers::SolveError::NoConvergence {
+                iterations,
+                residual,
+                ..
+            } = &e
+            {
+                row.iterations = *iterations;
+                row.residual = *residual;
+            }
+            row.error = Some(e.to_string());
+        }
     }
     row.memory_bytes = peak_rss_bytes().unwrap_or(0);
     row

@@ -507,6 +507,12 @@ impl<'s> Planner<'s> {
             self.tree.finest_of_point(goal, &mut f);
             f
         });
+        if self.tree.nodes()[cell as usize].closed {
+            // Closed as impassable for an earlier channel; holding the goal, it must be
+            // reachable again.
+            self.tree.node_mut(cell).closed = false;
+            self.tree_version += 1;
+        }
         if self.tree.nodes()[cell as usize].transparency() <= -1.0 {
             // An opaque cell cannot hold the goal: the goal is a free sample there, which
             // makes the cell mixed and lets the partition refine it.
@@ -687,6 +693,17 @@ impl<'s> Planner<'s> {
             let route = match route {
                 Ok(route) => {
                     self.stats.motion_checks += route.checks;
+                    // Paths of physical scenes are re-checked at a finer resolution than
+                    // the planner's before anything uses them.
+                    if let Err(why) = self.scene.recheck_path(&route.path) {
+                        if !self.refine_channel(&channel, 0) {
+                            return Ok(Outcome::Unreachable(format!(
+                                "the path through the channel fails its fine re-check ({why}) \
+                                 and the channel cannot be refined further"
+                            )));
+                        }
+                        continue;
+                    }
                     route
                 }
                 Err(failure) => {
@@ -753,11 +770,10 @@ impl<'s> Planner<'s> {
     /// cells, the two cells between which the roadmap got stuck (`frontier`: the last
     /// channel position reached from the start) and the leaky wall cells near the channel
     /// (mostly opaque but not fully, so left unsplit by the partition); when every channel
-    /// cell is at the
-    /// finest level, closes every mixed finest cell of the tree (other than the start's
-    /// and the goal's) — at the maximum resolution a partly blocked cell counts as
-    /// obstacle, so HF1 then flows through free cells only. Returns false when nothing is
-    /// left to refine or close.
+    /// cell is at the finest level, closes the channel's mixed cells and the stuck pair
+    /// (other than the start's and the goal's) — at the maximum resolution a cell the
+    /// roadmap cannot cross counts as obstacle, and HF1 looks for another way. Returns
+    /// false when nothing is left to refine or close.
     fn refine_channel(&mut self, channel: &[u32], frontier: usize) -> bool {
         let nodes: Vec<u32> = channel
             .iter()
@@ -808,13 +824,37 @@ impl<'s> Planner<'s> {
         chosen.sort_unstable();
         chosen.dedup();
         if chosen.is_empty() {
+            // Close what the roadmap showed impassable: the channel's mixed finest cells and
+            // the pair it got stuck between (even if all their samples are free: a sliver
+            // thinner than the samples' spacing), never the start's or the goal's cell.
+            // Their mixed finest face neighbours go too: the next channel would otherwise
+            // slide into them one round at a time.
             let ends = [nodes[0], nodes[nodes.len() - 1]];
-            let closing: Vec<u32> = tree
-                .leaf_nodes()
+            let mut closing: Vec<u32> = nodes
                 .iter()
-                .copied()
-                .filter(|&v| node(v).level == max_level && mixed(v) && !ends.contains(&v))
+                .enumerate()
+                .filter(|&(k, &v)| {
+                    node(v).level == max_level
+                        && !node(v).closed
+                        && (mixed(v) || stuck.contains(&k))
+                        && !ends.contains(&v)
+                })
+                .map(|(_, &v)| v)
                 .collect();
+            for &c in channel {
+                for &j in self.graph.neighbours(c as usize).0 {
+                    let v = tree.leaf_nodes()[j as usize];
+                    if node(v).level == max_level
+                        && !node(v).closed
+                        && mixed(v)
+                        && !ends.contains(&v)
+                    {
+                        closing.push(v);
+                    }
+                }
+            }
+            closing.sort_unstable();
+            closing.dedup();
             for &v in &closing {
                 self.tree.node_mut(v).closed = true;
             }

@@ -42,6 +42,7 @@ use crate::cspace::ValidityChecker;
 use crate::planner::PlannerConfig;
 use crate::scene::{PlannerKeys, Scene, SceneError, Space};
 use crate::workspace::shape::vec3;
+use crate::workspace::MIN_RESOLUTION;
 use crate::workspace::{
     all_in_bisection_order, rotation_rpy, steps_for, Axes, Body, CheckCounter, Obstacles, Piece,
     ShapeKeys, Workspace,
@@ -167,7 +168,9 @@ impl Workspace for RigidSpace {
 
     fn motion_free_within(&self, a: &[f64], b: &[f64], epsilon: f64) -> bool {
         let (pa, pb) = (self.pose_at(a), self.pose_at(b));
-        let n = steps_for(self.displacement_bound(&pa, &pb), epsilon);
+        let Some(n) = steps_for(self.displacement_bound(&pa, &pb), epsilon) else {
+            return false; // more checks than any motion may take: not shown free
+        };
         all_in_bisection_order(n, |k| {
             self.pose_free(&RigidSpace::interpolate(&pa, &pb, k as f64 / n as f64))
         })
@@ -305,10 +308,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
         ));
     }
     let epsilon = file.motion_resolution.unwrap_or(DEFAULT_RESOLUTION);
-    if !(epsilon.is_finite() && epsilon > 0.0) {
+    if !(epsilon.is_finite() && (MIN_RESOLUTION..=1.0).contains(&epsilon)) {
         return Err(invalid(
             "motion_resolution",
-            format!("= {epsilon} must be a positive length (m)"),
+            format!(
+                "= {epsilon} must be a length between {MIN_RESOLUTION:e} m and 1 m (finer \
+                 checks would take billions of collision queries per motion)"
+            ),
         ));
     }
     if file.part.is_empty() {

@@ -36,6 +36,7 @@ use crate::planner::PlannerConfig;
 use crate::rigid::{base_dir, build_pieces, PoseKeys};
 use crate::scene::{PlannerKeys, Scene, SceneError, Space};
 use crate::workspace::shape::pose_of;
+use crate::workspace::MIN_RESOLUTION;
 use crate::workspace::{
     all_in_bisection_order, steps_for, Axes, CheckCounter, Obstacles, Piece, ShapeKeys, Workspace,
 };
@@ -283,7 +284,9 @@ impl Workspace for RobotSpace {
 
     fn motion_free_within(&self, a: &[f64], b: &[f64], epsilon: f64) -> bool {
         let (qa, qb) = (self.joints(a), self.joints(b));
-        let n = steps_for(self.displacement_bound(&qa, &qb), epsilon);
+        let Some(n) = steps_for(self.displacement_bound(&qa, &qb), epsilon) else {
+            return false; // more checks than any motion may take: not shown free
+        };
         let mut q = qa.clone();
         all_in_bisection_order(n, |k| {
             let t = k as f64 / n as f64;
@@ -390,10 +393,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
         ));
     }
     let epsilon = file.motion_resolution.unwrap_or(DEFAULT_RESOLUTION);
-    if !(epsilon.is_finite() && epsilon > 0.0) {
+    if !(epsilon.is_finite() && (MIN_RESOLUTION..=1.0).contains(&epsilon)) {
         return Err(invalid(
             "motion_resolution",
-            format!("= {epsilon} must be a positive length (m)"),
+            format!(
+                "= {epsilon} must be a length between {MIN_RESOLUTION:e} m and 1 m (finer \
+                 checks would take billions of collision queries per motion)"
+            ),
         ));
     }
     let tcp = match &file.tcp {

@@ -233,13 +233,24 @@ pub trait Workspace: Sync {
     fn checks(&self) -> u64;
 }
 
+/// Finest motion resolution ε a scene may ask for (metres).
+pub const MIN_RESOLUTION: f64 = 1e-6;
+
+/// Most checks one motion may take; a motion needing more counts as not free.
+pub const MAX_STEPS: usize = 1 << 26;
+
 /// Number of equal steps that keep a motion whose points move at most `bound` metres under
-/// `epsilon` per step.
-pub fn steps_for(bound: f64, epsilon: f64) -> usize {
-    if bound <= 0.0 || !bound.is_finite() {
-        return 1;
+/// `epsilon` per step, or `None` when that is more than [`MAX_STEPS`] (or not finite).
+pub fn steps_for(bound: f64, epsilon: f64) -> Option<usize> {
+    if bound <= 0.0 {
+        return Some(1);
     }
-    ((bound / epsilon).ceil() as usize).max(1)
+    let n = (bound / epsilon).ceil();
+    if n.is_finite() && n <= MAX_STEPS as f64 {
+        Some((n as usize).max(1))
+    } else {
+        None
+    }
 }
 
 /// Visits 0..=n in an order that halves the gaps first (0, n, n/2, n/4, 3n/4, ...), so a
@@ -248,7 +259,9 @@ pub fn all_in_bisection_order(n: usize, mut f: impl FnMut(usize) -> bool) -> boo
     if !f(0) || !f(n) {
         return false;
     }
-    let mut stride = n.next_power_of_two();
+    let Some(mut stride) = n.checked_next_power_of_two() else {
+        return false;
+    };
     while stride > 1 {
         let half = stride / 2;
         let mut k = half;
