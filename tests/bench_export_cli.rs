@@ -225,3 +225,29 @@ fn replan_writes_one_plan_per_goal_ending_at_that_goal() {
     assert!(err.contains(":2:") && err.contains("banana"), "{err}");
     assert!(!out2.exists());
 }
+
+/// Regression (review): an absurdly fine motion resolution used to overflow the step
+/// count, so motions were checked at their endpoints only and a colliding path passed.
+#[test]
+fn an_absurd_motion_resolution_is_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenes/peg_in_hole.toml"
+    ))
+    .unwrap();
+    let text = text.replace("motion_resolution = 0.0003", "motion_resolution = 1e-300");
+    assert!(text.contains("1e-300"));
+    let scene = dir.path().join("peg.toml");
+    std::fs::write(&scene, text).unwrap();
+    let out = dir.path().join("o");
+    let o = hfguide(&[
+        "plan",
+        scene.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("motion_resolution"));
+    assert!(!out.exists());
+}

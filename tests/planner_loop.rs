@@ -86,3 +86,68 @@ fn a_slot_narrower_than_the_finest_cells_is_reported_unreachable() {
         other => panic!("expected unreachable, got {other:?}"),
     }
 }
+
+/// Plans `text` and checks the path against `boxes` densely.
+fn plans_around(text: &str, boxes: &[([f64; 2], [f64; 2])]) {
+    let scene = Scene::parse(text, Path::new("regression.toml")).unwrap();
+    let mut planner = Planner::new(&scene, scene.planner.clone());
+    let plan = match planner.plan(&mut |_| {}).unwrap() {
+        Outcome::Solved(plan) => plan,
+        other => panic!("{other:?}"),
+    };
+    let path = &plan.route.path;
+    assert_eq!(
+        (&path[0], &path[path.len() - 1]),
+        (&scene.start, &scene.goal)
+    );
+    for w in path.windows(2) {
+        for k in 0..=100_000 {
+            let t = k as f64 / 100_000.0;
+            let q = [
+                w[0][0] + t * (w[1][0] - w[0][0]),
+                w[0][1] + t * (w[1][1] - w[0][1]),
+            ];
+            assert!(
+                !boxes
+                    .iter()
+                    .any(|(lo, hi)| (0..2).all(|i| lo[i] <= q[i] && q[i] <= hi[i])),
+                "path point {q:?} inside an obstacle"
+            );
+        }
+    }
+}
+
+/// Regression (review): when the short gap is blocked by a thin bar, closing cells must
+/// not also close the narrow gap that is passable.
+#[test]
+fn closing_a_blocked_gap_keeps_the_other_gap_open() {
+    let boxes = [
+        ([0.0, 0.45], [0.3, 0.55]),
+        ([0.5, 0.45], [0.806, 0.55]),
+        ([0.8115, 0.45], [1.0, 0.55]),
+        ([0.3, 0.496], [0.5, 0.504]),
+    ];
+    let mut text =
+        String::from("kind = \"cspace\"\ndimension = 2\nstart = [0.4, 0.2]\ngoal = [0.4, 0.8]\n");
+    for (lo, hi) in &boxes {
+        text += &format!("[[obstacle]]\nmin = {lo:?}\nmax = {hi:?}\n");
+    }
+    plans_around(&text, &boxes);
+}
+
+/// Regression (review): a bar thinner than the samples' spacing leaves cells that look
+/// fully free; the roadmap's failure there must close them, not end in "unreachable".
+#[test]
+fn a_bar_thinner_than_the_sample_spacing_is_gone_around() {
+    let boxes = [
+        ([0.0, 0.45], [0.4, 0.55]),
+        ([0.6, 0.45], [0.9, 0.55]),
+        ([0.4, 0.4995], [0.6, 0.5005]),
+    ];
+    let mut text =
+        String::from("kind = \"cspace\"\ndimension = 2\nstart = [0.5, 0.2]\ngoal = [0.5, 0.8]\n");
+    for (lo, hi) in &boxes {
+        text += &format!("[[obstacle]]\nmin = {lo:?}\nmax = {hi:?}\n");
+    }
+    plans_around(&text, &boxes);
+}
