@@ -331,3 +331,39 @@ fn wave_channel_stays_bounded_at_50_ms_delay() {
     assert!(s.max_penetration <= 0.005, "{:?}", s);
     assert!(s.max_force_n <= max + 1e-12);
 }
+
+/// Issue 6: on a rigid scene the operator first brings the part to an approach pose with
+/// the goal's orientation (a tilted peg pushed diagonally jams on the hole's edge once the
+/// device renders the contact torque), and the approach pose stays off the plate.
+#[test]
+fn rigid_operator_aligns_the_part_before_the_insertion() {
+    use hfguide::guidance::Mapping;
+    use hfguide::sim::{Operator, OperatorParams};
+    let scene = Scene::load(&scene_path("peg_in_hole.toml")).unwrap();
+    let mapping = Mapping::rigid(&Device::premium());
+    let rotation = [false, false, false, true, true, true];
+    for style in [Style::Careful, Style::Hurried, Style::Drifting] {
+        for seed in 1..=5 {
+            let op = Operator::new(
+                style,
+                OperatorParams::for_style(style),
+                &mapping,
+                &rotation,
+                &scene.start,
+                &scene.goal,
+                seed,
+            );
+            let plan: Vec<Vec<f64>> = op.plan().map(|v| v.to_vec()).collect();
+            assert_eq!(plan.last().unwrap(), &scene.goal);
+            let approach = &plan[plan.len() - 2];
+            for k in 3..6 {
+                assert!(
+                    (approach[k] - scene.goal[k]).abs() < 0.05,
+                    "{style:?} seed {seed}: approach {approach:?} is not aligned"
+                );
+            }
+            // Backed off along the insertion axis (z): the peg's bottom is above the plate.
+            assert!(approach[2] > 0.125, "{style:?} seed {seed}: {approach:?}");
+        }
+    }
+}

@@ -362,7 +362,22 @@ impl Guide {
                 } else {
                     &mut out.cspace
                 };
-                if point_attraction(x, &t.centre[..d], t.radius, v, &p.cell, &mut f[..d]) {
+                // Into the goal cell: attract to the goal itself, not the cell's centre. A
+                // coarse goal cell can be far larger than the clearance at the goal (peg in
+                // hole: a level-3 cell, its centre 2 mm off the axis of a hole with 1 mm
+                // clearance and 3° tilted on each rotation axis, inside the plate), so its
+                // centre is no place to pull the HIP to.
+                let (centre, radius) = if in_channel && t.next == field.goal_cell() {
+                    let (mut g, mut e) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+                    for k in 0..d {
+                        g[k] = field.goal()[k];
+                        e[k] = g[k] - x[k];
+                    }
+                    (g, t.radius.max(primitives::norm(&e[..d])))
+                } else {
+                    (t.centre, t.radius)
+                };
+                if point_attraction(x, &centre[..d], radius, v, &p.cell, &mut f[..d]) {
                     out.active |= bit;
                 }
             }

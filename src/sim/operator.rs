@@ -3,7 +3,9 @@
 //! The operator knows where the task starts and ends (they see the scene) and nothing of
 //! the harmonic field or the planned path. Before moving they make a plan of their own:
 //! the straight line from start to goal through a few via points, each displaced by a
-//! random error (their misjudgement of the scene). While moving:
+//! random error (their misjudgement of the scene); for a rigid part the last via point
+//! is an approach pose, aligned with the goal and backed off along the insertion axis
+//! ([`APPROACH`]), passed only when near. While moving:
 //!
 //! - **intent**: a desired velocity towards the next via point, building up with a time
 //!   constant, slowing down to a proportional approach near the goal; a via point is
@@ -37,6 +39,15 @@ pub const STALL_S: f64 = 1.5;
 
 /// Via points of the operator's plan, the goal included (at most).
 pub const MAX_VIA: usize = 8;
+
+/// Rigid-part tasks (some C-space axis a rotation): the operator first brings the part
+/// to an approach pose — the goal's orientation, the goal's position backed off along the
+/// task's dominant translation axis (the insertion axis) by this fraction of the start's
+/// offset — and only then moves in. Nobody pushes a tilted peg diagonally into a hole
+/// with 1 mm clearance; on a device that renders torque (Premium) the straight line jams
+/// the peg on the hole's edge for good (the contact torque holds the gimbal), while a
+/// 3-DOF device lets the hand turn the part through the edge unopposed.
+pub const APPROACH: f64 = 0.2;
 
 /// How the operator moves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -201,6 +212,8 @@ pub struct Operator {
     goal: [f64; MAX_DIM],
     via: [[f64; MAX_DIM]; MAX_VIA],
     via_count: usize,
+    /// Index of the approach via point (passed only when near), or `MAX_VIA`.
+    approach: usize,
     next: usize,
     reference: [f64; AXES],
     drift: [f64; MAX_DIM],
@@ -243,6 +256,7 @@ impl Operator {
             goal: [0.0; MAX_DIM],
             via: [[0.0; MAX_DIM]; MAX_VIA],
             via_count: 0,
+            approach: MAX_VIA,
             next: 0,
             reference: [0.0; AXES],
             drift: [0.0; MAX_DIM],
@@ -259,13 +273,34 @@ impl Operator {
             op.goal[k] = goal[k];
             op.rotation[k] = rotation.get(k).copied().unwrap_or(false);
         }
-        let n = params.via_points.min(MAX_VIA - 1);
+        // Rigid part: an approach pose before the goal (see [`APPROACH`]).
+        let rigid = op.rotation[..d].iter().any(|&r| r);
+        let mut end = op.goal;
+        if rigid {
+            let axis = (0..d).filter(|&k| !op.rotation[k]).max_by(|&a, &b| {
+                let (ea, eb) = ((start[a] - goal[a]).abs(), (start[b] - goal[b]).abs());
+                ea.total_cmp(&eb)
+            });
+            if let Some(a) = axis {
+                end[a] = goal[a] + APPROACH * (start[a] - goal[a]);
+            }
+        }
+        let n = params.via_points.min(MAX_VIA - 2);
         for i in 0..n {
             let t = (i + 1) as f64 / (n + 1) as f64;
             for k in 0..d {
-                let v = start[k] + t * (goal[k] - start[k]) + params.plan_noise * rng.normal();
+                let v = start[k] + t * (end[k] - start[k]) + params.plan_noise * rng.normal();
                 op.via[i][k] = v.clamp(0.0, 1.0);
             }
+        }
+        let mut n = n;
+        if rigid {
+            // The approach pose is judged more closely (the part is near and in view).
+            for k in 0..d {
+                op.via[n][k] = (end[k] + 0.3 * params.plan_noise * rng.normal()).clamp(0.0, 1.0);
+            }
+            op.approach = n;
+            n += 1;
         }
         op.via[n] = op.goal;
         op.via_count = n + 1;
@@ -326,8 +361,9 @@ impl Operator {
         while self.next + 1 < self.via_count {
             let v = self.via[self.next];
             let dist = dist(&q[..d], &v[..d]);
-            let passed =
-                dist < 0.5 * p.slow_radius || self.progress(&q[..d]) >= self.progress(&v[..d]);
+            let near = dist < 0.5 * p.slow_radius;
+            let passed = near
+                || (self.next != self.approach && self.progress(&q[..d]) >= self.progress(&v[..d]));
             // Stuck (no progress towards it for a while): give the via point up.
             if passed || self.stalled > STALL_S {
                 self.next += 1;
@@ -373,8 +409,12 @@ impl Operator {
         }
         if p.drift > 0.0 {
             let a = (dt / p.drift_tau).min(1.0);
-            let s = (2.0 * a).sqrt();
-            let near = if last {
+            // Per-axis noise 1/√d: the heading bias is `drift` of the speed in magnitude
+            // whatever the dimension (unnormalised, a 6-d task drifted √3 times harder
+            // than a 2-d one, faster than the intent itself).
+            let s = (2.0 * a / d.max(1) as f64).sqrt();
+            // Near the goal or the approach pose the operator concentrates: less drift.
+            let near = if last || self.next == self.approach {
                 (to_target / p.slow_radius).min(1.0)
             } else {
                 1.0

@@ -335,6 +335,13 @@ pub fn plan_field(scene: &Scene, config: PlannerConfig) -> Result<FieldBuf, Stri
 const POINT_STIFFNESS: f64 = 3000.0;
 const RIGID_STIFFNESS: f64 = 20000.0;
 
+/// Path guidance reach on rigid scenes (C-space units). The guidance default (0.04) is
+/// 1.3 mm or 1.9° on peg-in-hole — less than the operator's own plan error over six axes
+/// (σ 0.03 per axis, about 0.07 in all) — so the path level was almost never active and
+/// the coarse cell guidance did all the guiding. 0.08 keeps it active around the approach
+/// and the insertion (measured: 0.04, 0.08 and 0.12; 0.12 slows the Premium down).
+const RIGID_PATH_REACH: f64 = 0.08;
+
 /// Wave slave anti-windup: the command leads the robot by at most this (master units).
 const MAX_LEAD: f64 = 0.002;
 
@@ -346,6 +353,8 @@ struct Setup {
     master_contacts: Box<dyn PenetrationModel>,
     tcp: Pose,
     tolerance: f64,
+    /// Path guidance reach (C-space units) where the guidance default does not fit.
+    path_reach: Option<f64>,
 }
 
 fn setup(scene: &Scene, device: &Preset) -> Result<Setup, SimError> {
@@ -378,6 +387,7 @@ fn setup(scene: &Scene, device: &Preset) -> Result<Setup, SimError> {
                 master_contacts: Box::new(pen),
                 tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.1)),
                 tolerance: 0.03,
+                path_reach: None,
             })
         }
         Space::Rigid(space) => {
@@ -413,6 +423,7 @@ fn setup(scene: &Scene, device: &Preset) -> Result<Setup, SimError> {
                 master_contacts: Box::new(RigidPenetration::new(space.as_ref().clone())),
                 tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.05)),
                 tolerance: 0.06,
+                path_reach: Some(RIGID_PATH_REACH),
             })
         }
         Space::Robot(_) => Err(SimError::Unsupported(format!(
@@ -471,6 +482,9 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
 
     let mut guide = Guide::new(device.clone(), mapping.clone());
     guide.params.levels = cfg.guidance.levels();
+    if let Some(r) = s.path_reach {
+        guide.params.path_reach = r;
+    }
     let guided = cfg.guidance != GuidanceChoice::None;
     let mut gstate = guide.state();
     let mut guide_no_cspace = guide.clone();
