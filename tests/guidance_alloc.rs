@@ -1,8 +1,10 @@
 //! Zero heap allocations per guidance query (STYLE.md: no allocation on the haptic path),
-//! shown with a counting global allocator. This file holds a single test so that no other
-//! test thread allocates while it counts.
+//! shown with a counting global allocator. Only the measuring thread's allocations are
+//! counted (a thread-local switch), so that other threads — the test harness, rayon's
+//! workers winding down after the field was built — cannot disturb the count.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use hfguide::guidance::{
@@ -14,16 +16,28 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether allocations on this thread are counted (const-initialised: reading it
+    /// never allocates).
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -77,6 +91,7 @@ fn a_guidance_query_allocates_nothing() {
             })
             .collect();
         let before = ALLOCATIONS.load(Ordering::SeqCst);
+        COUNTING.with(|c| c.set(true));
         let mut sum = 0.0;
         for hip in &hips {
             guide.query(
@@ -88,6 +103,7 @@ fn a_guidance_query_allocates_nothing() {
             );
             sum += out.wrench[0];
         }
+        COUNTING.with(|c| c.set(false));
         let after = ALLOCATIONS.load(Ordering::SeqCst);
         assert!(sum.is_finite());
         assert_eq!(
