@@ -87,83 +87,46 @@ pub struct System {
 }
 
 impl System {
-    /// Assembles the system for `graph`, transparencies and cell roles.
+    /// Assembles the system for `graph`, transparencies and cell roles: the unknowns are
+    /// the free cells (fixed cells are eliminated into the right-hand side).
     pub fn assemble(
         graph: &CellGraph,
         transparency: &[f64],
         roles: &[Role],
         boundary: Boundary,
     ) -> Result<System, MatrixError> {
-        let n_cells = graph.len();
-        let mut index = vec![u32::MAX; n_cells];
-        let mut unknowns = Vec::new();
-        for (j, role) in roles.iter().enumerate() {
-            if *role == Role::Free {
-                index[j] = unknowns.len() as u32;
-                unknowns.push(j as u32);
-            }
-        }
-        let n = unknowns.len();
-        let mut row_ptr = Vec::with_capacity(n + 1);
-        let mut col_idx = Vec::with_capacity(graph.adjacency_count() + n);
-        let mut values = Vec::with_capacity(graph.adjacency_count() + n);
-        let mut rhs = vec![0.0; n];
-        row_ptr.push(0);
-        for (row, &j) in unknowns.iter().enumerate() {
-            let j = j as usize;
-            let (nb, w) = graph.neighbours(j);
-            let degree: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
-            let diagonal = 2.0 * degree / (1.0 + transparency[j]);
-            let mut placed_diagonal = false;
-            for (&i, &wij) in nb.iter().zip(w) {
-                let i = i as usize;
-                match roles[i] {
-                    Role::Free => {
-                        let col = index[i] as usize;
-                        if col > row && !placed_diagonal {
-                            col_idx.push(row);
-                            values.push(diagonal);
-                            placed_diagonal = true;
-                        }
-                        col_idx.push(col);
-                        values.push(-wij);
-                    }
-                    Role::Low => rhs[row] += wij * LOW,
-                    Role::High => rhs[row] += wij * HIGH,
-                }
-            }
-            if !placed_diagonal {
-                col_idx.push(row);
-                values.push(diagonal);
-            }
-            row_ptr.push(col_idx.len());
-        }
-        let matrix = SymCsr::try_new(n, row_ptr, col_idx, values)?;
-        Ok(System {
-            matrix,
-            rhs,
-            unknowns,
-        })
+        System::assemble_with(graph, transparency, roles, boundary, false)
     }
 
     /// The same equations on a pattern that does not depend on which cells are low: every
     /// cell that is not opaque is an unknown, a low cell's row is the identity (`H_j = -1`)
     /// and its couplings to free cells are kept as explicit zeros (their contribution
     /// moves to the right-hand side). HF1 for any goal, HF2 for any channel and the
-    /// Green's-function matrix of [`System::assemble_full`] then share one sparsity
-    /// pattern (the Green's-function matrix is the case without low cells), so a direct
-    /// solver's symbolic analysis is done once per tree.
+    /// Green's-function matrix then share one sparsity pattern (the Green's-function
+    /// matrix is the case without low cells), so a direct solver's symbolic analysis is
+    /// done once per tree.
     pub fn assemble_on_shared_pattern(
         graph: &CellGraph,
         transparency: &[f64],
         roles: &[Role],
         boundary: Boundary,
     ) -> Result<System, MatrixError> {
-        let n_cells = graph.len();
-        let mut index = vec![u32::MAX; n_cells];
+        System::assemble_with(graph, transparency, roles, boundary, true)
+    }
+
+    /// Both forms: `keep_low` keeps the low cells as identity rows (shared pattern).
+    fn assemble_with(
+        graph: &CellGraph,
+        transparency: &[f64],
+        roles: &[Role],
+        boundary: Boundary,
+        keep_low: bool,
+    ) -> Result<System, MatrixError> {
+        let is_unknown = |r: Role| r == Role::Free || (keep_low && r == Role::Low);
+        let mut index = vec![u32::MAX; graph.len()];
         let mut unknowns = Vec::new();
-        for (j, role) in roles.iter().enumerate() {
-            if *role != Role::High {
+        for (j, &role) in roles.iter().enumerate() {
+            if is_unknown(role) {
                 index[j] = unknowns.len() as u32;
                 unknowns.push(j as u32);
             }
@@ -188,8 +151,11 @@ impl System {
             let mut placed_diagonal = false;
             for (&i, &wij) in nb.iter().zip(w) {
                 let i = i as usize;
-                if roles[i] == Role::High {
-                    continue; // U_H = 0 contributes nothing
+                if !own_low && roles[i] == Role::Low {
+                    rhs[row] += wij * LOW;
+                }
+                if !is_unknown(roles[i]) {
+                    continue; // eliminated: U_H = 0 adds nothing, U_L went to the rhs
                 }
                 let col = index[i] as usize;
                 if col > row && !placed_diagonal {
@@ -200,9 +166,6 @@ impl System {
                 col_idx.push(col);
                 let couples = !own_low && roles[i] == Role::Free;
                 values.push(if couples { -wij } else { 0.0 });
-                if !own_low && roles[i] == Role::Low {
-                    rhs[row] += wij * LOW;
-                }
             }
             if !placed_diagonal {
                 col_idx.push(row);
