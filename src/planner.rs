@@ -338,9 +338,6 @@ pub enum PlanError {
     /// The configured solver does not exist.
     #[error("unknown solver {0:?} (known: {known})", known = SOLVER_NAMES.join(", "))]
     UnknownSolver(String),
-    /// A broken internal invariant (a bug), reported rather than panicking.
-    #[error("internal error: {0} missing")]
-    Internal(&'static str),
 }
 
 /// The planner over one scene. Keeps its tree, samples and cell graph, so that the caller
