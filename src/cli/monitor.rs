@@ -131,16 +131,7 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
     let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
     let node = ipc::node(&names, "monitor").map_err(ipc_err)?;
     let (cleaned, _) = ipc::cleanup_dead_nodes(&node);
-    let status_sub = ipc::status_service(&node, &names)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to the status: {e:?}")))?;
-    let tel_sub = ipc::telemetry_service(&node, &names)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to telemetry: {e:?}")))?;
+    let (status_sub, tel_sub) = ipc::watch(&node, &names).map_err(ipc_err)?;
     let mut status: Option<Status> = None;
     let mut tel: Option<Telemetry> = None;
     let started = Instant::now();

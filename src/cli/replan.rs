@@ -319,16 +319,7 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
     }
     let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
     let node = ipc::node(&names, "replan").map_err(ipc_err)?;
-    let status_sub = ipc::status_service(&node, &names)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to the status: {e:?}")))?;
-    let tel_sub = ipc::telemetry_service(&node, &names)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to telemetry: {e:?}")))?;
+    let (status_sub, tel_sub) = ipc::watch(&node, &names).map_err(ipc_err)?;
     let goal_service = ipc::goal_service(&node, &names).map_err(ipc_err)?;
     let client = goal_service
         .client_builder()

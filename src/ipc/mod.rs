@@ -568,6 +568,23 @@ pub fn telemetry_service(
         .map_err(|e| err("cannot open the telemetry service", e))
 }
 
+/// Subscribers to the status and telemetry services: what a client (`monitor`,
+/// `replan --name`) watches.
+pub fn watch(
+    node: &Node<Svc>,
+    names: &Names,
+) -> Result<(Subscriber<Svc, Status, ()>, Subscriber<Svc, Telemetry, ()>)> {
+    let status = status_service(node, names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| err("cannot subscribe to the status", e))?;
+    let telemetry = telemetry_service(node, names)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| err("cannot subscribe to telemetry", e))?;
+    Ok((status, telemetry))
+}
+
 /// The goal service.
 pub fn goal_service(
     node: &Node<Svc>,
