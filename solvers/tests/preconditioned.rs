@@ -4,10 +4,10 @@
 
 mod common;
 
-use common::grid_system;
+use common::{cholesky_solution, grid_system, max_abs_diff, solve_with};
 use hfguide_solvers::{
     by_name, AmgOptions, CgAmg, CgIc0, CgSsor, Cholesky, Factorization, Smoother, SolveError,
-    SolveInfo, SolveParams, Solver, SymCsr,
+    SolveParams, Solver, SymCsr,
 };
 
 const NEW_SOLVERS: &[&str] = &["ldlt", "cg-ssor", "cg-ic0", "cg-amg"];
@@ -21,24 +21,6 @@ fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
         ("3-d 8x8x8", a3, b3),
         ("2-d 60x50", a4, b4),
     ]
-}
-
-fn solve_with(solver: &mut dyn Solver, a: &SymCsr, b: &[f64], x: &mut [f64]) -> SolveInfo {
-    solver.setup(a).expect("setup");
-    solver.solve(a, b, x).expect("solve")
-}
-
-fn cholesky_solution(a: &SymCsr, b: &[f64]) -> Vec<f64> {
-    let mut x = vec![0.0; a.n()];
-    solve_with(&mut Cholesky::new(SolveParams::default()), a, b, &mut x);
-    x
-}
-
-fn max_abs_diff(u: &[f64], v: &[f64]) -> f64 {
-    u.iter()
-        .zip(v)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max)
 }
 
 /// AMG that really builds levels on the small test systems.

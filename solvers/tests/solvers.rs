@@ -3,36 +3,17 @@
 //! "obstacle" rows.
 
 use hfguide_solvers::{
-    by_name, CgJacobi, Cholesky, Relaxation, SolveError, SolveInfo, SolveParams, Solver, SymCsr,
-    SOLVER_NAMES,
+    by_name, CgJacobi, Cholesky, Relaxation, SolveError, SolveParams, Solver, SymCsr, SOLVER_NAMES,
 };
 
 mod common;
 
-use common::{grid_system, Lcg};
+use common::{cholesky_solution, grid_system, max_abs_diff, solve_with, Lcg};
 
 fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
     let (a2, b2) = grid_system(&[20, 20], 1);
     let (a3, b3) = grid_system(&[8, 8, 8], 2);
     vec![("2-d 20x20", a2, b2), ("3-d 8x8x8", a3, b3)]
-}
-
-fn solve_with(solver: &mut dyn Solver, a: &SymCsr, b: &[f64], x: &mut [f64]) -> SolveInfo {
-    solver.setup(a).expect("setup");
-    solver.solve(a, b, x).expect("solve")
-}
-
-fn cholesky_solution(a: &SymCsr, b: &[f64]) -> Vec<f64> {
-    let mut x = vec![0.0; a.n()];
-    solve_with(&mut Cholesky::new(SolveParams::default()), a, b, &mut x);
-    x
-}
-
-fn max_abs_diff(u: &[f64], v: &[f64]) -> f64 {
-    u.iter()
-        .zip(v)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max)
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! System builders shared by the solver tests.
 #![allow(dead_code)]
 
-use hfguide_solvers::SymCsr;
+use hfguide_solvers::{Cholesky, SolveInfo, SolveParams, Solver, SymCsr};
 
 /// Tiny deterministic generator (64-bit LCG, upper bits).
 pub struct Lcg(pub u64);
@@ -68,4 +68,25 @@ pub fn grid_system(shape: &[usize], seed: u64) -> (SymCsr, Vec<f64>) {
     }
     let a = SymCsr::try_new(n, row_ptr, col_idx, values).expect("grid system is valid");
     (a, b)
+}
+
+/// Sets `solver` up on `a` and solves `a x = b` (panics on failure: a test helper).
+pub fn solve_with(solver: &mut dyn Solver, a: &SymCsr, b: &[f64], x: &mut [f64]) -> SolveInfo {
+    solver.setup(a).expect("setup");
+    solver.solve(a, b, x).expect("solve")
+}
+
+/// The direct solution, the reference every solver is compared with.
+pub fn cholesky_solution(a: &SymCsr, b: &[f64]) -> Vec<f64> {
+    let mut x = vec![0.0; a.n()];
+    solve_with(&mut Cholesky::new(SolveParams::default()), a, b, &mut x);
+    x
+}
+
+/// Largest absolute difference of two vectors.
+pub fn max_abs_diff(u: &[f64], v: &[f64]) -> f64 {
+    u.iter()
+        .zip(v)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max)
 }
