@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use hfguide_solvers::{SolveParams, SOLVER_NAMES};
+use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
 use serde::Serialize;
 
 use crate::graph::CellGraph;
@@ -178,8 +178,26 @@ pub struct BenchRow {
     pub memory_bytes: u64,
 }
 
+/// The paper's relaxation with the paper's stopping rule: Gauss-Seidel sweeps "until a
+/// channel is found" — until the field passes the same validity check as every other
+/// solver's (eq. 4-6 and descent). Where an ordinary residual tolerance already gives a
+/// valid field this is `relaxation`; where it does not (the precision problem) the sweeps
+/// go on. This is the baseline of "faster than relaxation to the same valid channel".
+pub const RELAXATION_TO_VALID: &str = "relaxation-valid";
+
+/// Every name `hfguide bench` accepts: the solvers of `hfguide_solvers`, then
+/// [`RELAXATION_TO_VALID`].
+pub fn bench_solver_names() -> Vec<&'static str> {
+    let mut names = SOLVER_NAMES.to_vec();
+    names.push(RELAXATION_TO_VALID);
+    names
+}
+
 /// Solves `problem` with the solver `name` (set-up from scratch) and validates the result.
 pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolveParams) -> BenchRow {
+    if name == RELAXATION_TO_VALID {
+        return relax_to_valid(scene, problem, params);
+    }
     let mut row = BenchRow {
         scene: scene.name.clone(),
         field: problem.field.to_string(),
@@ -229,6 +247,87 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
             row.error = Some(e.to_string());
         }
     }
+    row.memory_bytes = peak_rss_bytes().unwrap_or(0);
+    row
+}
+
+/// [`RELAXATION_TO_VALID`]: relaxation to the ordinary tolerance, then further sweeps,
+/// warm-started, validated every `max(10, sweeps / 8)` sweeps (so at most ~12 % more
+/// sweeps than the first valid one), until the field is valid or `params.max_iterations`
+/// sweeps are spent. Only the sweeps are timed, not the validity checks between them.
+fn relax_to_valid(scene: &BenchScene, problem: &Problem, params: &SolveParams) -> BenchRow {
+    let a = &problem.system.matrix;
+    let mut row = BenchRow {
+        scene: scene.name.clone(),
+        field: problem.field.to_string(),
+        cells: scene.cells,
+        nnz: a.nnz(),
+        solver: RELAXATION_TO_VALID.to_string(),
+        setup_s: 0.0,
+        solve_s: 0.0,
+        iterations: 0,
+        residual: f64::NAN,
+        matvecs: 0.0,
+        valid: false,
+        error: None,
+        memory_bytes: 0,
+    };
+    let mut x = vec![0.0; a.n()];
+    let mut relax = hfguide_solvers::Relaxation::gauss_seidel(params.clone());
+    let first = relax.setup(a).and_then(|setup_s| {
+        row.setup_s = setup_s;
+        relax.solve(a, &problem.system.rhs, &mut x)
+    });
+    let first = match first {
+        Ok(first) => first,
+        Err(e) => {
+            row.error = Some(e.to_string());
+            return row;
+        }
+    };
+    row.valid = scene.validate(problem, &x);
+    let (mut sweeps, mut matvecs, mut solve_s) = (first.iterations, first.matvecs, first.solve_s);
+    let mut residual = first.residual;
+    let mut chunk_params = params.clone();
+    chunk_params.tolerance = 0.0;
+    while !row.valid {
+        if sweeps >= params.max_iterations {
+            row.error = Some(format!(
+                "the field is still not valid after {sweeps} sweeps (max_iterations)"
+            ));
+            break;
+        }
+        let chunk = (sweeps / 8).max(10).min(params.max_iterations - sweeps);
+        chunk_params.max_iterations = chunk;
+        let mut more = hfguide_solvers::Relaxation::gauss_seidel(chunk_params.clone());
+        let t = Instant::now();
+        let result = more
+            .setup(a)
+            .and_then(|_| more.solve(a, &problem.system.rhs, &mut x));
+        solve_s += t.elapsed().as_secs_f64();
+        match result {
+            Err(hfguide_solvers::SolveError::NoConvergence { residual: r, .. }) => {
+                residual = r;
+                sweeps += chunk;
+                // One sweep each, one residual evaluation per 10 sweeps and at the end.
+                matvecs += chunk as f64 + (chunk / 10 + 1) as f64;
+            }
+            Ok(info) => {
+                residual = info.residual;
+                sweeps += info.iterations;
+                matvecs += info.matvecs;
+            }
+            Err(e) => {
+                row.error = Some(e.to_string());
+                break;
+            }
+        }
+        row.valid = scene.validate(problem, &x);
+    }
+    row.iterations = sweeps;
+    row.matvecs = matvecs;
+    row.solve_s = solve_s;
+    row.residual = residual;
     row.memory_bytes = peak_rss_bytes().unwrap_or(0);
     row
 }

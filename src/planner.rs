@@ -84,8 +84,10 @@ impl PlannerConfig {
             samples_per_cell: (4u64 << d).min(64),
             jitter: Some(1),
             // Direct in the plane and in 3-d; in higher dimension the factor fills in badly
-            // (measured: `hfguide bench scenes/bench/*.toml`), IC(0)-preconditioned CG wins.
-            solver: if d <= 3 { "cholesky" } else { "cg-ic0" }.into(),
+            // (measured: `hfguide bench scenes/bench/*.toml`) and CG preconditioned by
+            // diagonal incomplete Cholesky wins: IC(0)'s iteration count at one matrix-vector
+            // product per step and a set-up 5-20x cheaper than IC(0)'s.
+            solver: if d <= 3 { "cholesky" } else { "cg-dic" }.into(),
             tolerance: 1e-12,
             max_iterations: 1_000_000,
             max_cells: 2_000_000,

@@ -251,3 +251,58 @@ fn an_absurd_motion_resolution_is_bad_input() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("motion_resolution"));
     assert!(!out.exists());
 }
+
+#[test]
+fn relaxation_to_valid_sweeps_on_where_the_ordinary_tolerance_leaves_an_invalid_field() {
+    // zigzag_3d: Gauss-Seidel stopped at the ordinary tolerance leaves HF1 invalid (the
+    // precision problem); the paper's stopping rule sweeps on until the field is valid.
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_3d.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("b");
+    let o = hfguide(&[
+        "bench",
+        scene,
+        "--solvers",
+        "relaxation,relaxation-valid",
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let row = |field: &str, solver: &str| {
+        rows.iter()
+            .find(|r| r["field"] == field && r["solver"] == solver)
+            .unwrap_or_else(|| panic!("no row {field} {solver}"))
+            .clone()
+    };
+    let (plain, to_valid) = (row("HF1", "relaxation"), row("HF1", "relaxation-valid"));
+    assert_eq!(plain["valid"], false, "{plain}");
+    assert_eq!(to_valid["valid"], true, "{to_valid}");
+    let sweeps = |r: &serde_json::Value| r["iterations"].as_u64().unwrap();
+    assert!(sweeps(&to_valid) > sweeps(&plain), "{plain} vs {to_valid}");
+    // Where the ordinary tolerance already gives a valid field, the two are the same.
+    let (plain, to_valid) = (row("HF2", "relaxation"), row("HF2", "relaxation-valid"));
+    assert_eq!(plain["valid"], true, "{plain}");
+    assert_eq!(sweeps(&to_valid), sweeps(&plain));
+}
+
+#[test]
+fn every_solver_is_named_in_the_help_and_in_the_unknown_solver_error() {
+    let help = String::from_utf8(hfguide(&["plan", "--help"]).stdout).unwrap();
+    let o = hfguide(&["bench", SCENE, "--solvers", "banana", "-q"]);
+    assert_eq!(o.status.code(), Some(2));
+    let error = String::from_utf8_lossy(&o.stderr).to_string();
+    for &name in hfguide_solvers::SOLVER_NAMES {
+        assert!(
+            help.contains(name),
+            "plan --help does not name {name}:\n{help}"
+        );
+        assert!(
+            error.contains(name),
+            "the error does not name {name}: {error}"
+        );
+    }
+    assert!(error.contains("relaxation-valid"), "{error}");
+}

@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use crate::pcg::{Pcg, Preconditioner};
+use crate::eisenstat::{Diagonal, Eisenstat};
 use crate::solver::{check_solve_inputs, check_tolerance, SetupKey};
 use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
@@ -18,24 +18,19 @@ const NAME: &str = "cg-ssor";
 /// gain from `ω > 1` is small and sensitive; [`CgSsor::with_omega`] uses
 /// `params.omega`, which must lie in `(0, 2)`.
 ///
-/// Applying `M^{-1}` is one forward and one backward triangular sweep over the
-/// rows of `A`, reading every stored entry once: `matvecs` counts it as 1
-/// (plus 1 per product with `A`, see the shared PCG loop). Stopping rule as
-/// for [`crate::CgJacobi`]. Setup only stores the diagonal.
+/// Each CG step is one backward and one forward sweep over the off-diagonal
+/// entries of `A` (Eisenstat's trick, see the `eisenstat` module): `matvecs`
+/// counts it as 1, where the textbook form costs 2 (a product with `A` and an
+/// application of `M^{-1}`). The true scaled residual `max_j |b_j - (A x)_j| /
+/// a_jj` decides convergence, as for every solver. Setup only stores the
+/// diagonal.
 #[derive(Clone, Debug)]
 pub struct CgSsor {
     params: SolveParams,
     omega: f64,
     setup: Option<SetupKey>,
-    pre: Ssor,
-    pcg: Pcg,
+    cg: Eisenstat,
     setup_s: f64,
-}
-
-#[derive(Clone, Debug, Default)]
-struct Ssor {
-    omega: f64,
-    inv_diag: Vec<f64>,
 }
 
 impl CgSsor {
@@ -57,8 +52,7 @@ impl CgSsor {
             params,
             omega,
             setup: None,
-            pre: Ssor::default(),
-            pcg: Pcg::default(),
+            cg: Eisenstat::default(),
             setup_s: 0.0,
         }
     }
@@ -66,34 +60,6 @@ impl CgSsor {
     /// The relaxation factor used.
     pub fn omega(&self) -> f64 {
         self.omega
-    }
-}
-
-impl Preconditioner for Ssor {
-    fn apply(&mut self, a: &SymCsr, r: &[f64], z: &mut [f64]) {
-        let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
-        let omega = self.omega;
-        let scale = omega * (2.0 - omega);
-        // Forward: (D + ωL) y = ω(2-ω) r.
-        for i in 0..z.len() {
-            let mut s = scale * r[i];
-            for p in rp[i]..dp[i] {
-                s -= omega * v[p] * z[ci[p]];
-            }
-            z[i] = s * self.inv_diag[i];
-        }
-        // Backward: (D + ωU) z = D y, in place.
-        for i in (0..z.len()).rev() {
-            let mut s = 0.0;
-            for p in dp[i] + 1..rp[i + 1] {
-                s += v[p] * z[ci[p]];
-            }
-            z[i] -= omega * s * self.inv_diag[i];
-        }
-    }
-
-    fn cost(&self) -> f64 {
-        1.0
     }
 }
 
@@ -112,9 +78,12 @@ impl Solver for CgSsor {
                 detail: format!("omega must lie in (0, 2), got {}", self.omega),
             });
         }
-        self.pre.omega = self.omega;
-        self.pre.inv_diag = a.diag().iter().map(|d| 1.0 / d).collect();
-        self.pcg.prepare(a);
+        self.cg
+            .prepare(a, Diagonal::Ssor(self.omega))
+            .map_err(|(row, d)| SolveError::NotPositiveDefinite {
+                solver: NAME.to_owned(),
+                detail: format!("diagonal entry {d:e} at row {row}"),
+            })?;
         self.setup = Some(SetupKey::of(a));
         self.setup_s = start.elapsed().as_secs_f64();
         Ok(self.setup_s)
@@ -123,16 +92,8 @@ impl Solver for CgSsor {
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
         let start = Instant::now();
         check_solve_inputs(NAME, self.setup, a, b, x)?;
-        self.pcg.solve(
-            NAME,
-            &self.params,
-            self.setup_s,
-            start,
-            a,
-            b,
-            x,
-            &mut self.pre,
-        )
+        self.cg
+            .solve(NAME, &self.params, self.setup_s, start, a, b, x)
     }
 
     fn describe(&self) -> String {

@@ -10,6 +10,8 @@
 //! - `ldlt`: sparse direct `L D L^T` via faer ([`Cholesky::ldlt`]);
 //! - `cg-jacobi`: Jacobi-preconditioned conjugate gradients ([`CgJacobi`]);
 //! - `cg-ssor`: CG preconditioned by symmetric Gauss-Seidel ([`CgSsor`]);
+//! - `cg-dic`: CG preconditioned by diagonal incomplete Cholesky, one
+//!   matrix-vector product per step ([`CgDic`]);
 //! - `cg-ic0`: CG preconditioned by incomplete Cholesky IC(0) ([`CgIc0`]);
 //! - `cg-amg`: CG preconditioned by a smoothed-aggregation algebraic
 //!   multigrid V-cycle ([`CgAmg`]).
@@ -22,16 +24,19 @@
 
 mod amg;
 mod cg;
+mod cg_dic;
 mod cg_ic0;
 mod cg_ssor;
 mod cholesky;
 mod csr;
+mod eisenstat;
 mod pcg;
 mod relaxation;
 mod solver;
 
 pub use amg::{AmgOptions, CgAmg, LevelStats, Smoother};
 pub use cg::CgJacobi;
+pub use cg_dic::CgDic;
 pub use cg_ic0::CgIc0;
 pub use cg_ssor::CgSsor;
 pub use cholesky::{Cholesky, Factorization};
@@ -47,6 +52,7 @@ pub const SOLVER_NAMES: &[&str] = &[
     "ldlt",
     "cg-jacobi",
     "cg-ssor",
+    "cg-dic",
     "cg-ic0",
     "cg-amg",
 ];
@@ -60,6 +66,7 @@ pub fn by_name(name: &str, params: SolveParams) -> Option<Box<dyn Solver>> {
         "ldlt" => Box::new(Cholesky::ldlt(params)),
         "cg-jacobi" => Box::new(CgJacobi::new(params)),
         "cg-ssor" => Box::new(CgSsor::new(params)),
+        "cg-dic" => Box::new(CgDic::new(params)),
         "cg-ic0" => Box::new(CgIc0::new(params)),
         "cg-amg" => Box::new(CgAmg::new(params)),
         _ => return None,

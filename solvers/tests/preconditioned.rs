@@ -1,6 +1,7 @@
-//! The preconditioned CG solvers (`cg-ssor`, `cg-ic0`, `cg-amg`) and `ldlt`:
-//! agreement with Cholesky, non-convergence, warm starts, multigrid scaling,
-//! hierarchy reuse, and (ignored) a timing table at n = 10^6.
+//! The preconditioned CG solvers (`cg-ssor`, `cg-dic`, `cg-ic0`, `cg-amg`) and
+//! `ldlt`: agreement with Cholesky, non-convergence, warm starts, multigrid
+//! scaling, hierarchy reuse, Eisenstat's trick against textbook PCG, and
+//! (ignored) a timing table at n = 10^6.
 
 mod common;
 
@@ -10,7 +11,7 @@ use hfguide_solvers::{
     SolveParams, Solver, SymCsr,
 };
 
-const NEW_SOLVERS: &[&str] = &["ldlt", "cg-ssor", "cg-ic0", "cg-amg"];
+const NEW_SOLVERS: &[&str] = &["ldlt", "cg-ssor", "cg-dic", "cg-ic0", "cg-amg"];
 
 fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
     let (a2, b2) = grid_system(&[20, 20], 1);
@@ -117,7 +118,7 @@ fn new_solvers_report_no_convergence() {
         max_iterations: 2,
         ..SolveParams::default()
     };
-    for name in ["cg-ssor", "cg-ic0", "cg-amg"] {
+    for name in ["cg-ssor", "cg-dic", "cg-ic0", "cg-amg"] {
         let mut solver = by_name(name, params.clone()).unwrap();
         solver.setup(&a).unwrap();
         let mut x = vec![0.0; a.n()];
@@ -159,7 +160,7 @@ fn warm_start_from_the_solution_converges_at_once() {
 fn non_spd_matrices_are_rejected() {
     let a = SymCsr::try_new(2, vec![0, 2, 4], vec![0, 1, 0, 1], vec![1.0, 2.0, 2.0, 1.0]).unwrap();
     let b = [1.0, -1.0];
-    for name in ["ldlt", "cg-ic0", "cg-amg"] {
+    for name in ["ldlt", "cg-dic", "cg-ic0", "cg-amg"] {
         let mut solver = by_name(name, SolveParams::default()).unwrap();
         let err = solver.setup(&a).unwrap_err();
         assert!(
@@ -330,6 +331,7 @@ fn timing_table_at_one_million_unknowns() {
         "ldlt",
         "cg-jacobi",
         "cg-ssor",
+        "cg-dic",
         "cg-ic0",
         "cg-amg",
     ];
@@ -396,5 +398,102 @@ fn timing_table_at_one_million_unknowns() {
                 amg.cycle_cost()
             );
         }
+    }
+}
+
+/// Textbook PCG with `M = (D̃ + L) D̃^{-1} (D̃ + L)^T` applied by explicit
+/// triangular solves and a separate product with `A`: the number of steps until
+/// the scaled residual `max_j |r_j| / a_jj` of the recursive residual reaches
+/// `tolerance`, from `x = 0`.
+fn textbook_steps(a: &SymCsr, b: &[f64], dt: &[f64], tolerance: f64) -> usize {
+    let n = a.n();
+    let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
+    let apply = |r: &[f64]| {
+        // (D̃ + L) y = r, then (D̃ + L)^T z = D̃ y.
+        let mut y = vec![0.0; n];
+        for i in 0..n {
+            let s: f64 = (rp[i]..dp[i]).map(|p| v[p] * y[ci[p]]).sum();
+            y[i] = (r[i] - s) / dt[i];
+        }
+        let mut z = vec![0.0; n];
+        for i in (0..n).rev() {
+            let s: f64 = (dp[i] + 1..rp[i + 1]).map(|p| v[p] * z[ci[p]]).sum();
+            z[i] = (dt[i] * y[i] - s) / dt[i];
+        }
+        z
+    };
+    let scaled = |r: &[f64]| (0..n).map(|i| r[i].abs() / v[dp[i]]).fold(0.0, f64::max);
+    let mut r = b.to_vec();
+    let mut z = apply(&r);
+    let mut p = z.clone();
+    let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+    let mut q = vec![0.0; n];
+    for step in 1..10_000 {
+        a.matvec(&p, &mut q);
+        let alpha = rz / p.iter().zip(&q).map(|(a, b)| a * b).sum::<f64>();
+        for i in 0..n {
+            r[i] -= alpha * q[i];
+        }
+        if scaled(&r) <= tolerance {
+            return step;
+        }
+        z = apply(&r);
+        let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        for i in 0..n {
+            p[i] = z[i] + rz_new / rz * p[i];
+        }
+        rz = rz_new;
+    }
+    panic!("textbook PCG did not converge");
+}
+
+#[test]
+fn eisenstat_steps_match_textbook_pcg_at_one_matvec_each() {
+    for (label, a, b) in systems() {
+        let (v, dp, rp, ci) = (a.values(), a.diag_positions(), a.row_ptr(), a.col_idx());
+        let d: Vec<f64> = dp.iter().map(|&p| v[p]).collect();
+        let mut dic = vec![0.0; a.n()];
+        for i in 0..a.n() {
+            dic[i] = d[i]
+                - (rp[i]..dp[i])
+                    .map(|p| v[p] * v[p] / dic[ci[p]])
+                    .sum::<f64>();
+        }
+        let tolerance = 1e-10;
+        let params = SolveParams {
+            tolerance,
+            ..SolveParams::default()
+        };
+        for (name, dt) in [("cg-ssor", &d), ("cg-dic", &dic)] {
+            let expected = textbook_steps(&a, &b, dt, tolerance);
+            let mut solver = by_name(name, params.clone()).unwrap();
+            let mut x = vec![0.0; a.n()];
+            let info = solve_with(solver.as_mut(), &a, &b, &mut x);
+            // The split form stops on an estimate of the same residual, then
+            // checks the true one: a step or two either way.
+            assert!(
+                info.iterations + 2 >= expected && info.iterations <= expected + 2,
+                "{name} on {label}: {} steps, textbook PCG {expected}",
+                info.iterations
+            );
+            // One matvec per step, plus the initial residual, the conversions
+            // and the final check (a restart adds 2 more).
+            assert!(
+                info.matvecs <= info.iterations as f64 + 4.0 + 1e-9,
+                "{name} on {label}: {info:?}"
+            );
+            assert!(max_abs_diff(&x, &cholesky_solution(&a, &b)) < 1e-7);
+        }
+        // DIC keeps A's diagonal: it is at least as good as SSOR here.
+        let mut ssor = by_name("cg-ssor", params.clone()).unwrap();
+        let mut dicsolver = by_name("cg-dic", params.clone()).unwrap();
+        let mut x = vec![0.0; a.n()];
+        let s = solve_with(ssor.as_mut(), &a, &b, &mut x);
+        x.fill(0.0);
+        let t = solve_with(dicsolver.as_mut(), &a, &b, &mut x);
+        assert!(
+            t.iterations <= s.iterations,
+            "{label}: dic {t:?} vs ssor {s:?}"
+        );
     }
 }

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use hfguide_solvers::SOLVER_NAMES;
 
-use crate::bench::{run as run_solver, BenchRow, BenchScene};
+use crate::bench::{bench_solver_names, run as run_solver, BenchRow, BenchScene};
 use crate::ompl::{log, Experiment};
 use crate::output::write_atomically;
 
@@ -17,7 +17,7 @@ pub struct BenchArgs {
     /// Scene files (TOML).
     #[arg(required = true)]
     pub scenes: Vec<PathBuf>,
-    /// Comma-separated solver names [default: all].
+    /// Comma-separated solver names [default: all but relaxation-valid].
     #[arg(long, value_delimiter = ',')]
     pub solvers: Option<Vec<String>>,
     /// Solves per solver, field and scene (each from a fresh set-up).
@@ -40,10 +40,11 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         Some(list) => list.iter().map(|s| s.trim().to_string()).collect(),
         None => SOLVER_NAMES.iter().map(|s| s.to_string()).collect(),
     };
-    if let Some(bad) = solvers.iter().find(|s| !SOLVER_NAMES.contains(&s.as_str())) {
+    let known = bench_solver_names();
+    if let Some(bad) = solvers.iter().find(|s| !known.contains(&s.as_str())) {
         return Err(CliError::input(format!(
             "--solvers: {bad:?} is not a known solver (known: {})",
-            SOLVER_NAMES.join(", ")
+            known.join(", ")
         )));
     }
     if args.runs == 0 {
@@ -156,7 +157,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
 
 fn print_table(rows: &[BenchRow]) {
     println!(
-        "{:<18} {:<5} {:>9} {:>10} {:<12} {:>9} {:>9} {:>7} {:>9} {:>9} {:<5}",
+        "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9} {:>9} {:>7} {:>9} {:>9} {:<5}",
         "scene",
         "field",
         "cells",
@@ -171,7 +172,7 @@ fn print_table(rows: &[BenchRow]) {
     );
     for r in rows {
         println!(
-            "{:<18} {:<5} {:>9} {:>10} {:<12} {:>9.4} {:>9.4} {:>7} {:>9.1e} {:>9.1} {:<5}",
+            "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9.4} {:>9.4} {:>7} {:>9.1e} {:>9.1} {:<5}",
             r.scene,
             r.field,
             r.cells,

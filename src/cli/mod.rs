@@ -96,7 +96,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
 /// Scene options shared by the subcommands that plan.
 #[derive(clap::Args, Debug, Clone)]
 pub struct PlannerOverrides {
-    /// Linear solver for HF1/HF2 (relaxation, sor, cholesky, cg-jacobi).
+    /// Linear solver for HF1/HF2: relaxation, sor, cholesky, ldlt, cg-jacobi, cg-ssor,
+    /// cg-dic, cg-ic0, cg-amg.
     #[arg(long)]
     pub solver: Option<String>,
     /// Maximum level M (finest cells have side 2^-M); overrides the scene's.
