@@ -3,7 +3,8 @@
 //! `setup + solve` from scratch, and every result is checked for validity once before
 //! timing starts.
 //!
-//! `cargo bench --bench solvers` (all scenes) or `cargo bench --bench solvers -- bend`.
+//! `cargo bench --bench solvers` (all scenes) or `cargo bench --bench solvers -- bend`;
+//! the 6-d scene (1.3·10^5 leaves) skips the direct solvers.
 
 use std::path::Path;
 
@@ -13,7 +14,18 @@ use hfguide::bench::{run, BenchScene};
 use hfguide::scene::Scene;
 use hfguide::solvers::{by_name, SOLVER_NAMES};
 
-const SCENES: &[&str] = &["scenes/bend_corridor.toml", "scenes/window_4d.toml"];
+const SCENES: &[&str] = &[
+    "scenes/bend_corridor.toml",
+    "scenes/window_4d.toml",
+    "scenes/bench/window_6d_130k.toml",
+];
+
+/// Direct factors of 6-d systems this size take seconds each (fill-in): left to
+/// `hfguide bench`, which runs them once.
+fn affordable(name: &str, dimension: usize, cells: usize) -> bool {
+    let direct = matches!(name, "cholesky" | "ldlt");
+    !(direct && dimension > 4 && cells > 50_000)
+}
 
 fn solvers(c: &mut Criterion) {
     for path in SCENES {
@@ -26,6 +38,9 @@ fn solvers(c: &mut Criterion) {
         group.sample_size(10);
         for problem in &prepared.problems {
             for &name in SOLVER_NAMES {
+                if !affordable(name, scene.dimension, prepared.cells) {
+                    continue;
+                }
                 let row = run(&prepared, problem, name, &params);
                 assert!(
                     row.valid,
