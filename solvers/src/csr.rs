@@ -180,7 +180,7 @@ impl SymCsr {
             });
         }
         let diag_pos = check_rows(n, &row_ptr, &col_idx, &values)?;
-        check_symmetry(n, &row_ptr, &col_idx, &values)?;
+        check_symmetry(n, &row_ptr, &col_idx, &values, &diag_pos)?;
         let fingerprint = fingerprint(n, &row_ptr, &col_idx);
         Ok(Self {
             n,
@@ -406,32 +406,53 @@ fn check_rows(
 }
 
 /// Checks that every stored `(i, j)` has a stored mirror `(j, i)` with the
-/// identical value. Assumes [`check_rows`] passed (sorted, in-range columns).
+/// identical value. Assumes [`check_rows`] passed (sorted, in-range columns,
+/// `diag_pos` the diagonal positions).
+///
+/// One pass, O(nnz): rows are visited in order, and the strictly upper
+/// entries `(i, j)` of row `i` meet the strictly lower entries of row `j` in
+/// their (sorted) order, so a cursor per row pairs each with its mirror.
 fn check_symmetry(
     n: usize,
     row_ptr: &[usize],
     col_idx: &[usize],
     values: &[f64],
+    diag_pos: &[usize],
 ) -> Result<(), MatrixError> {
+    // cursor[j]: the next strictly lower entry of row j still to be mirrored.
+    let mut cursor: Vec<usize> = row_ptr[..n].to_vec();
     for row in 0..n {
-        for p in row_ptr[row]..row_ptr[row + 1] {
+        for p in diag_pos[row] + 1..row_ptr[row + 1] {
             let col = col_idx[p];
-            if col == row {
-                continue;
+            let q = cursor[col];
+            let lower_end = diag_pos[col];
+            if q < lower_end && col_idx[q] < row {
+                // Row col holds (col, col_idx[q]) whose mirror row col_idx[q] lacks.
+                return Err(MatrixError::AsymmetricPattern {
+                    row: col,
+                    col: col_idx[q],
+                });
             }
-            let start = row_ptr[col];
-            let q = col_idx[start..row_ptr[col + 1]]
-                .binary_search(&row)
-                .map_err(|_| MatrixError::AsymmetricPattern { row, col })?;
-            let mirror = values[start + q];
-            if values[p] != mirror {
+            if q == lower_end || col_idx[q] != row {
+                return Err(MatrixError::AsymmetricPattern { row, col });
+            }
+            if values[p] != values[q] {
                 return Err(MatrixError::AsymmetricValues {
                     row,
                     col,
                     value: values[p],
-                    mirror,
+                    mirror: values[q],
                 });
             }
+            cursor[col] = q + 1;
+        }
+    }
+    for row in 0..n {
+        if cursor[row] < diag_pos[row] {
+            return Err(MatrixError::AsymmetricPattern {
+                row,
+                col: col_idx[cursor[row]],
+            });
         }
     }
     Ok(())
@@ -493,6 +514,32 @@ mod tests {
             "{err:?}"
         );
         assert!(err.to_string().contains("a[1][2]"), "{err}");
+    }
+
+    #[test]
+    fn every_single_missing_mirror_is_found() {
+        // A dense symmetric 5x5 pattern; dropping any one off-diagonal entry
+        // must be reported as exactly that entry's asymmetry.
+        let n = 5;
+        for drop in (0..n * n).filter(|k| k / n != k % n) {
+            let (mut rp, mut ci, mut v) = (vec![0], Vec::new(), Vec::new());
+            for i in 0..n {
+                for j in 0..n {
+                    if i * n + j != drop {
+                        ci.push(j);
+                        v.push(if i == j { 10.0 } else { -1.0 });
+                    }
+                }
+                rp.push(ci.len());
+            }
+            let err = SymCsr::try_new(n, rp, ci, v).unwrap_err();
+            let (row, col) = (drop % n, drop / n);
+            assert_eq!(
+                err,
+                MatrixError::AsymmetricPattern { row, col },
+                "drop {drop}"
+            );
+        }
     }
 
     #[test]
