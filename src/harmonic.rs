@@ -120,8 +120,38 @@ pub fn solve(
     solver: &mut dyn Solver,
     warm_start: Option<&[f64]>,
 ) -> Result<Field, HarmonicError> {
+    solve_with_base(
+        kind,
+        graph,
+        transparency,
+        low,
+        boundary,
+        solver,
+        warm_start,
+        None,
+    )
+}
+
+/// [`solve`], with the system derived from `base` (the shared-pattern system without
+/// low cells of the same tree, e.g. [`Green::system`]) by [`System::with_low_cells`]
+/// where it applies, which skips the assembly's walk over the graph.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_with_base(
+    kind: FieldKind,
+    graph: &CellGraph,
+    transparency: &[f64],
+    low: &[bool],
+    boundary: Boundary,
+    solver: &mut dyn Solver,
+    warm_start: Option<&[f64]>,
+    base: Option<&System>,
+) -> Result<Field, HarmonicError> {
     let roles = roles(transparency, low);
-    let system = System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
+    let derived = base.and_then(|base| base.with_low_cells(&roles));
+    let system = derived
+        .unwrap_or_else(|| {
+            System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
+        })
         .map_err(|source| HarmonicError::Matrix {
             field: kind,
             source,
@@ -221,6 +251,11 @@ pub struct Green {
 }
 
 impl Green {
+    /// The shared-pattern system without low cells (the Green's-function matrix).
+    pub fn system(&self) -> &System {
+        &self.system
+    }
+
     /// Assembles the Green's-function matrix and sets `solver` up on it (the expensive,
     /// goal-independent part). Returns the set-up seconds.
     pub fn new(

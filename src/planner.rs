@@ -725,7 +725,7 @@ impl<'s> Planner<'s> {
             for &c in &channel {
                 in_channel[c as usize] = true;
             }
-            let hf2 = harmonic::solve(
+            let hf2 = harmonic::solve_with_base(
                 FieldKind::Hf2,
                 &self.graph,
                 &self.transparency,
@@ -733,6 +733,7 @@ impl<'s> Planner<'s> {
                 boundary,
                 hf2_solver.as_mut(),
                 self.last_hf2.as_deref(),
+                self.green.as_ref().map(|g| g.system()),
             )
             .and_then(|hf2| {
                 harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)

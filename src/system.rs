@@ -12,6 +12,7 @@
 //! `|r_j| / a_j` of this system is exactly the violation of eq. 6 at cell j.
 
 use hfguide_solvers::{MatrixError, SymCsr};
+use rayon::prelude::*;
 
 use crate::graph::CellGraph;
 
@@ -112,6 +113,74 @@ impl System {
         boundary: Boundary,
     ) -> Result<System, MatrixError> {
         System::assemble_with(graph, transparency, roles, boundary, true)
+    }
+
+    /// The shared-pattern system for `roles`, derived from `self`, the shared-pattern
+    /// system of the same graph, transparencies and boundary without low cells (the
+    /// Green's-function matrix): the rows of low cells become the identity, their
+    /// couplings explicit zeros, and what they contributed moves to the right-hand side.
+    /// The result equals [`System::assemble_on_shared_pattern`] for `roles` (tested), is
+    /// made in parallel without walking the graph again, and shares `self`'s pattern
+    /// ([`SymCsr::with_values`]). `None` when `self` has low cells or `roles` makes
+    /// another set of cells unknown (an opaque cell low, a cell's opacity changed).
+    pub fn with_low_cells(&self, roles: &[Role]) -> Option<Result<System, MatrixError>> {
+        let a = &self.matrix;
+        let (rp, ci, base) = (a.row_ptr(), a.col_idx(), a.values());
+        let n = self.unknowns.len();
+        if self.rhs.iter().any(|&b| b != 0.0) {
+            return None;
+        }
+        let mut low = vec![false; n];
+        for (k, &c) in self.unknowns.iter().enumerate() {
+            match roles.get(c as usize) {
+                Some(Role::Low) => low[k] = true,
+                Some(Role::Free) => {}
+                _ => return None,
+            }
+        }
+        let unknown_count = roles.iter().filter(|&&r| r != Role::High).count();
+        if unknown_count != n {
+            return None;
+        }
+        let mut values = base.to_vec();
+        let mut rhs = vec![0.0; n];
+        // Rows in chunks, each chunk's values and right-hand side a disjoint slice.
+        const ROWS: usize = 8192;
+        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
+        let (mut rest_v, mut rest_b) = (&mut values[..], &mut rhs[..]);
+        for first in (0..n).step_by(ROWS) {
+            let last = (first + ROWS).min(n);
+            let (v, tail_v) = rest_v.split_at_mut(rp[last] - rp[first]);
+            let (b, tail_b) = rest_b.split_at_mut(last - first);
+            jobs.push((first, v, b));
+            (rest_v, rest_b) = (tail_v, tail_b);
+        }
+        jobs.into_par_iter().for_each(|(first, v, b)| {
+            let offset = rp[first];
+            for (k, bi) in b.iter_mut().enumerate() {
+                let row = first + k;
+                let entries = rp[row] - offset..rp[row + 1] - offset;
+                if low[row] {
+                    for (q, value) in entries.clone().zip(&mut v[entries]) {
+                        *value = if ci[q + offset] == row { 1.0 } else { 0.0 };
+                    }
+                    *bi = LOW;
+                    continue;
+                }
+                for q in entries {
+                    if low[ci[q + offset]] {
+                        // The coupling -w_ij to a low cell: w_ij U_L on the right.
+                        *bi += -v[q] * LOW;
+                        v[q] = 0.0;
+                    }
+                }
+            }
+        });
+        Some(a.with_values(values).map(|matrix| System {
+            matrix,
+            rhs,
+            unknowns: self.unknowns.clone(),
+        }))
     }
 
     /// Both forms: `keep_low` keeps the low cells as identity rows (shared pattern).

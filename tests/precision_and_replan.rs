@@ -159,3 +159,72 @@ fn replanning_to_a_bad_goal_is_an_outcome_not_an_error() {
         }
     }
 }
+
+/// The fast path of HF2 (and of every field on a tree after the first): the system
+/// derived from the Green's-function matrix equals the one assembled from the graph.
+#[test]
+fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
+    use hfguide::system::{roles, Role, System};
+    for name in ["maze_2d.toml", "two_windows_3d.toml"] {
+        let s = scene(name);
+        let p = BenchScene::prepare(&s, &s.planner).unwrap();
+        let n = p.graph.len();
+        let none = vec![false; n];
+        let base = System::assemble_on_shared_pattern(
+            &p.graph,
+            &p.transparency,
+            &roles(&p.transparency, &none),
+            p.boundary,
+        )
+        .unwrap();
+        // Low sets: one cell, the plan's HF2 low cells (its channel), every third free cell.
+        let free: Vec<usize> = (0..n).filter(|&j| p.transparency[j] > -1.0).collect();
+        let hf2_roles = &p.problems[1].roles;
+        let sets: Vec<Vec<bool>> = vec![
+            (0..n).map(|j| j == free[free.len() / 2]).collect(),
+            hf2_roles.iter().map(|&r| r == Role::Low).collect(),
+            (0..n).map(|j| free.contains(&j) && j % 3 == 0).collect(),
+        ];
+        for low in &sets {
+            let r = roles(&p.transparency, low);
+            let assembled =
+                System::assemble_on_shared_pattern(&p.graph, &p.transparency, &r, p.boundary)
+                    .unwrap();
+            let derived = base.with_low_cells(&r).expect("applies").unwrap();
+            assert!(derived.matrix.shares_pattern_with(&base.matrix));
+            assert_eq!(derived.unknowns, assembled.unknowns, "{name}");
+            assert_eq!(
+                derived.matrix.row_ptr(),
+                assembled.matrix.row_ptr(),
+                "{name}"
+            );
+            assert_eq!(
+                derived.matrix.col_idx(),
+                assembled.matrix.col_idx(),
+                "{name}"
+            );
+            assert_eq!(derived.matrix.values(), assembled.matrix.values(), "{name}");
+            for (a, b) in derived.rhs.iter().zip(&assembled.rhs) {
+                assert!(
+                    (a - b).abs() <= 1e-15 * b.abs().max(1.0),
+                    "{name}: rhs {a} vs {b}"
+                );
+            }
+        }
+        // An opaque cell cannot be low: the derivation declines.
+        let opaque = (0..n).find(|&j| p.transparency[j] <= -1.0).unwrap();
+        let mut low = vec![false; n];
+        low[opaque] = true;
+        let mut r = roles(&p.transparency, &low);
+        r[opaque] = Role::Low;
+        assert!(base.with_low_cells(&r).is_none(), "{name}");
+        // A base that already has low cells is not a Green's-function matrix.
+        let derived = base
+            .with_low_cells(&roles(&p.transparency, &sets[0]))
+            .unwrap()
+            .unwrap();
+        assert!(derived
+            .with_low_cells(&roles(&p.transparency, &sets[1]))
+            .is_none());
+    }
+}

@@ -1,6 +1,7 @@
 //! Symmetric sparse matrices in compressed sparse row form.
 
 use std::fmt;
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
@@ -19,12 +20,22 @@ const ROW_CHUNK: usize = 4_096;
 ///
 /// A `SymCsr` can only be built through [`SymCsr::try_new`], which checks every
 /// invariant; the solvers rely on them.
+///
+/// The sparsity pattern is shared (reference-counted) between matrices made
+/// from one another with [`SymCsr::with_values`]: systems that differ only in
+/// their numbers cost no copy of the pattern and no second validation of it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SymCsr {
+    pattern: Arc<Pattern>,
+    values: Vec<f64>,
+}
+
+/// The validated sparsity pattern of a [`SymCsr`].
+#[derive(Debug, PartialEq)]
+struct Pattern {
     n: usize,
     row_ptr: Vec<usize>,
     col_idx: Vec<usize>,
-    values: Vec<f64>,
     /// Position of the diagonal entry of each row in `col_idx` / `values`.
     diag_pos: Vec<usize>,
     fingerprint: u64,
@@ -183,33 +194,74 @@ impl SymCsr {
         check_symmetry(n, &row_ptr, &col_idx, &values, &diag_pos)?;
         let fingerprint = fingerprint(n, &row_ptr, &col_idx);
         Ok(Self {
-            n,
-            row_ptr,
-            col_idx,
+            pattern: Arc::new(Pattern {
+                n,
+                row_ptr,
+                col_idx,
+                diag_pos,
+                fingerprint,
+            }),
             values,
-            diag_pos,
-            fingerprint,
         })
+    }
+
+    /// The matrix with this one's sparsity pattern (shared, not copied) and
+    /// new `values`, one per stored entry in the same order. Checks what
+    /// [`Self::try_new`] checks of the values: the length, that every value is
+    /// finite, every diagonal entry `> 0`, and exact symmetry.
+    pub fn with_values(&self, values: Vec<f64>) -> Result<Self, MatrixError> {
+        let p = &*self.pattern;
+        if values.len() != p.col_idx.len() {
+            return Err(MatrixError::ValuesLength {
+                expected: p.col_idx.len(),
+                got: values.len(),
+            });
+        }
+        for row in 0..p.n {
+            for q in p.row_ptr[row]..p.row_ptr[row + 1] {
+                if !values[q].is_finite() {
+                    return Err(MatrixError::NonFinite {
+                        row,
+                        col: p.col_idx[q],
+                    });
+                }
+            }
+            let d = values[p.diag_pos[row]];
+            if d <= 0.0 {
+                return Err(MatrixError::NonPositiveDiagonal { row, value: d });
+            }
+        }
+        check_symmetry(p.n, &p.row_ptr, &p.col_idx, &values, &p.diag_pos)?;
+        Ok(Self {
+            pattern: Arc::clone(&self.pattern),
+            values,
+        })
+    }
+
+    /// Whether `self` and `other` share one pattern object (made from one
+    /// another with [`Self::with_values`]).
+    pub fn shares_pattern_with(&self, other: &SymCsr) -> bool {
+        Arc::ptr_eq(&self.pattern, &other.pattern)
     }
 
     /// The dimension `n` of the `n x n` matrix.
     pub fn n(&self) -> usize {
-        self.n
+        self.pattern.n
     }
 
     /// The number of stored entries (both triangles and the diagonal).
     pub fn nnz(&self) -> usize {
-        self.col_idx.len()
+        self.pattern.col_idx.len()
     }
 
     /// Row pointers: the entries of row `i` are at `row_ptr[i]..row_ptr[i + 1]`.
     pub fn row_ptr(&self) -> &[usize] {
-        &self.row_ptr
+        &self.pattern.row_ptr
     }
 
     /// Column index of each stored entry.
     pub fn col_idx(&self) -> &[usize] {
-        &self.col_idx
+        &self.pattern.col_idx
     }
 
     /// Value of each stored entry.
@@ -221,12 +273,16 @@ impl SymCsr {
     /// [`Self::values`]: entries before it in the row are the strictly lower
     /// triangle, entries after it the strictly upper triangle.
     pub fn diag_positions(&self) -> &[usize] {
-        &self.diag_pos
+        &self.pattern.diag_pos
     }
 
     /// The diagonal entries `a_ii` (all `> 0`).
     pub fn diag(&self) -> Vec<f64> {
-        self.diag_pos.iter().map(|&p| self.values[p]).collect()
+        self.pattern
+            .diag_pos
+            .iter()
+            .map(|&p| self.values[p])
+            .collect()
     }
 
     /// Computes `y = A x`.
@@ -238,9 +294,17 @@ impl SymCsr {
     /// Panics if `x.len()` or `y.len()` differs from [`Self::n`]. The solvers
     /// check lengths before calling it.
     pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
-        assert_eq!(x.len(), self.n, "SymCsr::matvec: x has the wrong length");
-        assert_eq!(y.len(), self.n, "SymCsr::matvec: y has the wrong length");
-        if self.n >= PARALLEL_ROWS {
+        assert_eq!(
+            x.len(),
+            self.pattern.n,
+            "SymCsr::matvec: x has the wrong length"
+        );
+        assert_eq!(
+            y.len(),
+            self.pattern.n,
+            "SymCsr::matvec: y has the wrong length"
+        );
+        if self.pattern.n >= PARALLEL_ROWS {
             y.par_chunks_mut(ROW_CHUNK)
                 .enumerate()
                 .for_each(|(chunk, y)| self.matvec_rows(chunk * ROW_CHUNK, x, y));
@@ -259,8 +323,8 @@ impl SymCsr {
     /// `(A x)_i`.
     #[inline]
     pub(crate) fn row_dot(&self, i: usize, x: &[f64]) -> f64 {
-        let range = self.row_ptr[i]..self.row_ptr[i + 1];
-        self.col_idx[range.clone()]
+        let range = self.pattern.row_ptr[i]..self.pattern.row_ptr[i + 1];
+        self.pattern.col_idx[range.clone()]
             .iter()
             .zip(&self.values[range])
             .map(|(&j, &a)| a * x[j])
@@ -278,19 +342,23 @@ impl SymCsr {
     pub fn scaled_residual(&self, b: &[f64], x: &[f64]) -> f64 {
         assert_eq!(
             b.len(),
-            self.n,
+            self.pattern.n,
             "SymCsr::scaled_residual: b has the wrong length"
         );
         assert_eq!(
             x.len(),
-            self.n,
+            self.pattern.n,
             "SymCsr::scaled_residual: x has the wrong length"
         );
-        let row = |i: usize| (b[i] - self.row_dot(i, x)).abs() / self.values[self.diag_pos[i]];
-        if self.n >= PARALLEL_ROWS {
-            (0..self.n).into_par_iter().map(row).reduce(|| 0.0, nan_max)
+        let row =
+            |i: usize| (b[i] - self.row_dot(i, x)).abs() / self.values[self.pattern.diag_pos[i]];
+        if self.pattern.n >= PARALLEL_ROWS {
+            (0..self.pattern.n)
+                .into_par_iter()
+                .map(row)
+                .reduce(|| 0.0, nan_max)
         } else {
-            (0..self.n).map(row).fold(0.0, nan_max)
+            (0..self.pattern.n).map(row).fold(0.0, nan_max)
         }
     }
 
@@ -299,7 +367,7 @@ impl SymCsr {
     pub(crate) fn residual_into(&self, b: &[f64], x: &[f64], r: &mut [f64]) -> f64 {
         self.matvec(x, r);
         let mut largest = 0.0;
-        for ((ri, &bi), &p) in r.iter_mut().zip(b).zip(&self.diag_pos) {
+        for ((ri, &bi), &p) in r.iter_mut().zip(b).zip(&self.pattern.diag_pos) {
             *ri = bi - *ri;
             largest = nan_max(largest, ri.abs() / self.values[p]);
         }
@@ -320,7 +388,7 @@ impl SymCsr {
     /// Computed once by [`Self::try_new`]; equal patterns always give equal
     /// fingerprints.
     pub fn pattern_fingerprint(&self) -> u64 {
-        self.fingerprint
+        self.pattern.fingerprint
     }
 }
 
