@@ -10,15 +10,38 @@
 //!    `--avoid-cpu` the loop's CPU); `HFGUIDE_IPC_BENCH_REALTIME` = 0, 1 or both (default),
 //!    `HFGUIDE_IPC_BENCH_PARTS` = publish and/or lateness (default both);
 //! 3. the replan end-to-end latency (request → haptic loop ticking on the new field) on
-//!    that 6-d scene (`HFGUIDE_IPC_BENCH_SCENE`, default scenes/bench/window_6d_130k.toml).
+//!    that 6-d scene (`HFGUIDE_IPC_BENCH_SCENE`, default scenes/bench/window_6d_130k.toml);
+//! 4. with 2, in the same run and with the same settings, a baseline: a loop that does
+//!    nothing per tick but wake on the same 1 ms deadlines with the same
+//!    [`ipc::rt::sleep_until`] (and spin), with the haptic loop's real-time setup
+//!    ([`ipc::rt::RealtimeConfig`]: pinned to the same CPU, mlockall, SCHED_FIFO at the same
+//!    priority, timer slack) under `--realtime`, and none without. It is this bench binary
+//!    run again as a child process ([`BASELINE_ENV`]), before and after the haptic run
+//!    without replanning and once more under the same replanning load as the haptic run with
+//!    replans, so that late ticks the baseline shows too come from the machine (the
+//!    hypervisor, the kernel), not from the haptic loop. Each window reports ticks,
+//!    lateness p50 / p99 / p99.9 / max, ticks later than 1 ms and the hypervisor's steal time
+//!    (`/proc/stat`, [`ipc::rt::steal_ms`]) on the loop's CPU during the loop and on all CPUs
+//!    around the process; a table compares the windows.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hfguide::guidance::Synthetic;
+use hfguide::ipc::stats::TickStats;
 use hfguide::ipc::{self, Names};
 
 const BIN: &str = env!("CARGO_BIN_EXE_hfguide");
+
+/// Set (to `SECONDS:REALTIME:CPU`), this bench binary runs the baseline loop and prints its
+/// statistics as one JSON line instead of benchmarking.
+const BASELINE_ENV: &str = "HFGUIDE_IPC_BENCH_BASELINE_CHILD";
+
+/// Loop settings given to `hfguide haptic` and used by the baseline loop alike.
+const RATE_HZ: f64 = 1000.0;
+const SPIN_US: f64 = 200.0;
+const LATE_US: f64 = 1000.0;
+const PRIORITY: i32 = 80;
 
 fn stats(v: &mut [f64]) -> (f64, f64, f64) {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -146,6 +169,245 @@ impl Drop for Kill {
     }
 }
 
+/// The baseline loop (in the child process): the haptic loop's schedule — the same
+/// real-time setup, [`ipc::rt::sleep_until`] with the same spin, the same lateness
+/// statistics and catch-up rule — with nothing done per tick. Prints one JSON line.
+fn baseline_child(spec: &str) {
+    let parts: Vec<&str> = spec.split(':').collect();
+    let seconds: f64 = parts[0].parse().expect("seconds");
+    let realtime = parts[1] == "1";
+    let cpu: usize = parts[2].parse().expect("cpu");
+    let period = Duration::from_secs_f64(1.0 / RATE_HZ);
+    let spin = Duration::from_secs_f64(SPIN_US * 1e-6);
+    let mut stats = TickStats::new((LATE_US * 1e3) as u64);
+    // As `hfguide haptic --realtime --cpu CPU`: buffers pre-faulted, then the setup, last.
+    let report = realtime.then(|| {
+        stats.prefault();
+        let report = ipc::rt::RealtimeConfig {
+            priority: PRIORITY,
+            cpu: Some(cpu),
+            mlock: true,
+        }
+        .apply();
+        for step in report.refused() {
+            eprintln!("baseline: --realtime: {}", step.detail);
+        }
+        report
+    });
+    let loop_cpu = ipc::rt::allowed_cpus()
+        .first()
+        .copied()
+        .filter(|_| ipc::rt::allowed_cpus().len() == 1);
+    let steal_start = ipc::rt::steal_ms(loop_cpu);
+    let start = Instant::now();
+    let mut deadline = start + period;
+    loop {
+        ipc::rt::sleep_until(deadline, spin);
+        let now = Instant::now();
+        stats.record(now.saturating_duration_since(deadline).as_nanos() as u64);
+        deadline += period;
+        if now > deadline + 20 * period {
+            deadline = now + period;
+        }
+        if start.elapsed().as_secs_f64() >= seconds {
+            break;
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let steal = steal_start
+        .zip(ipc::rt::steal_ms(loop_cpu))
+        .map(|(a, b)| b - a);
+    let m = stats.summary();
+    let value = serde_json::json!({
+        "ticks": m.ticks,
+        "seconds": wall,
+        "late_ticks": m.late_ticks,
+        "late_threshold_us": m.late_threshold_us,
+        "lateness_us": {
+            "p50": m.p50_us, "p99": m.p99_us, "p999": m.p999_us, "max": m.max_us,
+            "mean": m.mean_us,
+        },
+        "steal_ms": steal,
+        "steal_cpus": match loop_cpu {
+            Some(c) => format!("CPU {c}"),
+            None => "all CPUs".to_string(),
+        },
+        "realtime": report.map(|r| serde_json::json!({
+            "granted": r.granted, "sched_fifo": r.sched_fifo, "policy": r.policy,
+            "steps": r.steps,
+        })),
+    });
+    println!("{value}");
+}
+
+/// One measured window: its label, the loop's exit statistics (JSON) and the steal time on
+/// all CPUs around the process (ms).
+struct Window {
+    label: String,
+    v: serde_json::Value,
+    steal_all_ms: Option<f64>,
+}
+
+/// The last JSON line of a child's stdout.
+fn last_json(out: &std::process::Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| {
+            panic!(
+                "no statistics from the loop (stdout {text:?}, stderr {:?})",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
+    serde_json::from_str(line).unwrap()
+}
+
+/// Runs the baseline loop for `seconds` in a child process (this binary again); with
+/// `replan`, replans of that instance run meanwhile as during the haptic run with replans.
+fn baseline(seconds: f64, realtime: bool, cpu: &str, label: &str, replan: Option<&str>) -> Window {
+    let steal0 = ipc::rt::steal_ms(None);
+    let child = Command::new(std::env::current_exe().unwrap())
+        .env(
+            BASELINE_ENV,
+            format!("{seconds}:{}:{cpu}", if realtime { 1 } else { 0 }),
+        )
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let replans = replan.map(|name| replan_loop(name, seconds, Instant::now(), false).0.len());
+    let out = child.wait_with_output().unwrap();
+    let steal_all_ms = steal0.zip(ipc::rt::steal_ms(None)).map(|(a, b)| b - a);
+    let w = Window {
+        label: match replans {
+            Some(n) => format!("{label}, {n} concurrent replans"),
+            None => label.to_string(),
+        },
+        v: last_json(&out),
+        steal_all_ms,
+    };
+    print_window(seconds, &w, "");
+    w
+}
+
+/// Replans instance `name` in a loop (cycling through three goals of the 6-d scene) until 5
+/// s before `seconds` after `start`: the end-to-end latencies and the plan times (ms) of the
+/// replans that the haptic loop picked up (`haptic`), or, without a haptic loop, of every
+/// successful one (`replan` then does not wait for a haptic loop to switch).
+fn replan_loop(name: &str, seconds: f64, start: Instant, haptic: bool) -> (Vec<f64>, Vec<f64>) {
+    let goals = [
+        "0.85,0.7,0.3,0.3,0.3,0.3",
+        "0.9,0.25,0.25,0.25,0.25,0.25",
+        "0.8,0.3,0.7,0.3,0.6,0.3",
+    ];
+    let mut latencies = Vec::new();
+    let mut plans = Vec::new();
+    let mut k = 0;
+    std::thread::sleep(Duration::from_millis(500));
+    while start.elapsed().as_secs_f64() < seconds - 5.0 {
+        let out = Command::new(BIN)
+            .args([
+                "replan",
+                "--name",
+                name,
+                "--goal",
+                goals[k % goals.len()],
+                "--json",
+            ])
+            .args(if haptic {
+                &[][..]
+            } else {
+                &["--haptic-timeout", "0"][..]
+            })
+            .output()
+            .unwrap();
+        k += 1;
+        let text = String::from_utf8_lossy(&out.stdout);
+        if let Some(line) = text.lines().find(|l| l.starts_with('{')) {
+            let v: serde_json::Value = serde_json::from_str(line).unwrap();
+            if v["ok"] == true && (v["haptic"] == true || !haptic) {
+                latencies.push(v["latency_ms"].as_f64().unwrap());
+                plans.push(v["plan_ms"].as_f64().unwrap());
+            } else {
+                println!("  replan: {line}");
+            }
+        }
+    }
+    (latencies, plans)
+}
+
+/// One line per window, in the format of the haptic runs.
+fn print_window(seconds: f64, w: &Window, extra: &str) {
+    let v = &w.v;
+    let l = &v["lateness_us"];
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "tick lateness, {seconds} s at 1 kHz, {}: {} ticks, p50 {} µs, p99 {} µs, p99.9 {} µs, \
+         max {} µs, {} ticks later than {} µs;{extra} real time {}; hypervisor steal on {} {} \
+         ms (all CPUs: {}); loadavg {}",
+        w.label,
+        v["ticks"],
+        l["p50"],
+        l["p99"],
+        l["p999"],
+        l["max"],
+        v["late_ticks"],
+        v["late_threshold_us"],
+        v["realtime"]["policy"].as_str().unwrap_or("not requested"),
+        v["steal_cpus"].as_str().unwrap_or("?"),
+        v["steal_ms"],
+        w.steal_all_ms
+            .map(|s| format!("{s:.0} ms"))
+            .unwrap_or_else(|| "?".into()),
+        load.trim()
+    );
+}
+
+/// The windows side by side.
+fn print_table(windows: &[Window], mode: &str) {
+    let steal_cpus = windows
+        .first()
+        .and_then(|w| w.v["steal_cpus"].as_str())
+        .unwrap_or("loop CPU")
+        .to_string();
+    println!(
+        "summary, {mode} (period 1 ms, sleep_until with {SPIN_US} µs spin; late: > {LATE_US} \
+         µs):"
+    );
+    println!(
+        "  {:<38} {:>7} {:>8} {:>8} {:>9} {:>10} {:>6} {:>15} {:>14}",
+        "window",
+        "ticks",
+        "p50 µs",
+        "p99 µs",
+        "p99.9 µs",
+        "max µs",
+        "late",
+        format!("steal {steal_cpus}"),
+        "steal all CPUs"
+    );
+    let f = |x: &serde_json::Value| x.as_f64().map_or("?".into(), |x| format!("{x:.1}"));
+    for w in windows {
+        let l = &w.v["lateness_us"];
+        println!(
+            "  {:<38} {:>7} {:>8} {:>8} {:>9} {:>10} {:>6} {:>12} ms {:>11} ms",
+            w.label,
+            w.v["ticks"].to_string(),
+            f(&l["p50"]),
+            f(&l["p99"]),
+            f(&l["p999"]),
+            f(&l["max"]),
+            w.v["late_ticks"].to_string(),
+            w.v["steal_ms"]
+                .as_f64()
+                .map_or("?".into(), |x| format!("{x:.0}")),
+            w.steal_all_ms.map_or("?".into(), |x| format!("{x:.0}")),
+        );
+    }
+}
+
 fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
     let name = format!("bench-rt-{}-{realtime}", std::process::id());
     let mut kids = Kill(Vec::new());
@@ -154,10 +416,16 @@ fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
         .unwrap_or(0)
         .to_string();
     let mut serve_args = vec!["serve", scene, "--name", &name, "--quiet"];
-    let mut haptic_extra: Vec<&str> = Vec::new();
+    let (rate, spin, late, priority) = (
+        RATE_HZ.to_string(),
+        SPIN_US.to_string(),
+        LATE_US.to_string(),
+        PRIORITY.to_string(),
+    );
+    let mut haptic_extra: Vec<&str> = vec!["--rate", &rate, "--spin-us", &spin, "--late-us", &late];
     if realtime {
         serve_args.extend(["--avoid-cpu", &cpu]);
-        haptic_extra.extend(["--realtime", "--cpu", &cpu]);
+        haptic_extra.extend(["--realtime", "--cpu", &cpu, "--priority", &priority]);
     }
     println!(
         "--- haptic {}; serve {}",
@@ -195,12 +463,15 @@ fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
         "{scene}: first plan ready after {:.1} s",
         t.elapsed().as_secs_f64()
     );
-    let goals = [
-        "0.85,0.7,0.3,0.3,0.3,0.3",
-        "0.9,0.25,0.25,0.25,0.25,0.25",
-        "0.8,0.3,0.7,0.3,0.6,0.3",
-    ];
+    let mut windows = vec![baseline(
+        seconds,
+        realtime,
+        &cpu,
+        "baseline loop (before)",
+        None,
+    )];
     for replanning in [false, true] {
+        let steal0 = ipc::rt::steal_ms(None);
         let haptic = Command::new(BIN)
             .args([
                 "haptic",
@@ -215,67 +486,38 @@ fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
             .stdout(Stdio::piped())
             .spawn()
             .unwrap();
-        let start = Instant::now();
-        let mut latencies = Vec::new();
-        let mut plans = Vec::new();
-        let mut k = 0;
-        std::thread::sleep(Duration::from_millis(500));
-        while replanning && start.elapsed().as_secs_f64() < seconds - 5.0 {
-            let out = Command::new(BIN)
-                .args([
-                    "replan",
-                    "--name",
-                    &name,
-                    "--goal",
-                    goals[k % goals.len()],
-                    "--json",
-                ])
-                .output()
-                .unwrap();
-            k += 1;
-            let text = String::from_utf8_lossy(&out.stdout);
-            if let Some(line) = text.lines().find(|l| l.starts_with('{')) {
-                let v: serde_json::Value = serde_json::from_str(line).unwrap();
-                if v["ok"] == true && v["haptic"] == true {
-                    latencies.push(v["latency_ms"].as_f64().unwrap());
-                    plans.push(v["plan_ms"].as_f64().unwrap());
-                } else {
-                    println!("  replan: {line}");
-                }
-            }
-        }
+        let (mut latencies, mut plans) = if replanning {
+            replan_loop(&name, seconds, Instant::now(), true)
+        } else {
+            (Vec::new(), Vec::new())
+        };
         let out = haptic.wait_with_output().unwrap();
-        let text = String::from_utf8_lossy(&out.stdout);
-        let line = text
-            .lines()
-            .rev()
-            .find(|l| l.starts_with('{'))
-            .unwrap_or("{}");
-        let v: serde_json::Value = serde_json::from_str(line).unwrap();
-        let l = &v["lateness_us"];
-        let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-        println!(
-            "tick lateness, {seconds} s at 1 kHz, {}: {} ticks, p50 {} µs, p99 {} µs, p99.9 {} \
-             µs, max {} µs, {} ticks later than {} µs; {} field switches; real time {}; \
-             hypervisor steal on {} {} ms; loadavg {}",
-            if replanning {
-                format!("with {} concurrent replans", latencies.len())
+        let steal_all_ms = steal0.zip(ipc::rt::steal_ms(None)).map(|(a, b)| b - a);
+        let v = last_json(&out);
+        let w = Window {
+            label: if replanning {
+                format!("haptic, {} concurrent replans", latencies.len())
             } else {
-                "no replanning".to_string()
+                "haptic, no replanning".to_string()
             },
-            v["ticks"],
-            l["p50"],
-            l["p99"],
-            l["p999"],
-            l["max"],
-            v["late_ticks"],
-            v["late_threshold_us"],
-            v["switches"],
-            v["realtime"]["policy"].as_str().unwrap_or("not requested"),
-            v["steal_cpus"].as_str().unwrap_or("?"),
-            v["steal_ms"],
-            load.trim()
+            steal_all_ms,
+            v,
+        };
+        print_window(
+            seconds,
+            &w,
+            &format!(" {} field switches;", w.v["switches"]),
         );
+        windows.push(w);
+        if !replanning {
+            windows.push(baseline(
+                seconds,
+                realtime,
+                &cpu,
+                "baseline loop (after)",
+                None,
+            ));
+        }
         if replanning && !latencies.is_empty() {
             let (lo, med, hi) = stats(&mut latencies);
             let (plo, pmed, phi) = stats(&mut plans);
@@ -287,9 +529,29 @@ fn lateness_bench(seconds: f64, scene: &str, realtime: bool) {
             );
         }
     }
+    // The baseline under the same replanning load (the planner on the other CPU).
+    windows.push(baseline(
+        seconds,
+        realtime,
+        &cpu,
+        "baseline loop",
+        Some(&name),
+    ));
+    print_table(
+        &windows,
+        &if realtime {
+            format!("--realtime --cpu {cpu}")
+        } else {
+            "normal scheduler".to_string()
+        },
+    );
 }
 
 fn main() {
+    if let Ok(spec) = std::env::var(BASELINE_ENV) {
+        baseline_child(&spec);
+        return;
+    }
     if std::env::args().any(|a| a == "--list") {
         return;
     }

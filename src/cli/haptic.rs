@@ -503,7 +503,7 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             tel.lateness_p50_ns = stats.quantile_ns(0.5);
             tel.lateness_p99_ns = stats.quantile_ns(0.99);
         }
-        let _ = telemetry.send_copy(tel);
+        ipc::publish_telemetry(&telemetry, &tel);
 
         if tick % 50 == 0 && node.wait(Duration::ZERO).is_err() {
             break;

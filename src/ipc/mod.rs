@@ -50,8 +50,36 @@ pub const MAGIC: u64 = u64::from_le_bytes(*b"HFGIPC01");
 pub const NAME_LIMIT: usize = 48;
 /// The default instance name.
 pub const DEFAULT_NAME: &str = "default";
-/// Most subscribers of the field service (each costs shared memory of the field's size).
+/// Most subscribers of the field service (each costs [`FIELD_MAX_BORROWED`] sample slots of
+/// the field's size in the publisher's data segment, see [`FIELD_SLOTS`]).
 pub const FIELD_MAX_SUBSCRIBERS: usize = 3;
+/// Field samples a subscriber may hold at once: the one in use and, during a switch, the
+/// newer one (`hfguide haptic` receives the new sample before it lets go of the old one, so
+/// that a refused sample leaves the old field in use).
+pub const FIELD_MAX_BORROWED: usize = 2;
+/// Samples in the field service's history (the newest field, for late subscribers).
+pub const FIELD_HISTORY: usize = 1;
+/// Field samples the publisher loans at once (the one being written).
+pub const FIELD_MAX_LOANS: usize = 1;
+/// Sample slots of the field publisher's data segment: the loan, the newest sample (history),
+/// and what the subscribers may hold.
+///
+/// iceoryx2 0.10 reserves `max_subscribers * (subscriber_max_buffer_size +
+/// subscriber_max_borrowed_samples) + history_size + max_loaned_samples` slots
+/// (`StaticConfig::required_amount_of_samples_per_data_segment`): 3 · (1 + 2) + 1 + 1 = 11,
+/// counting every subscriber's receive buffer as a slot of its own. With a buffer of one
+/// sample, safe overflow and history 1, the buffers never hold a slot of their own: every
+/// send pushes the new sample into every connected subscriber's buffer, overflowing (and
+/// releasing) what was there, and into the history; a new subscriber gets the history's
+/// sample. So whenever the publisher loans, the slots in use are at most the newest sample
+/// (history and every buffer), [`FIELD_MAX_BORROWED`] older ones per subscriber (iceoryx2
+/// refuses a subscriber's receive beyond that), and the loan: 1 + 3 · 2 + 1 = 8, which
+/// `tests/ipc_slots.rs` reaches. The publisher is made with exactly this many
+/// (`override_sample_preallocation`). Too few would not fail a loan: iceoryx2 would map a
+/// second segment with more slots next to the first (with 7, the test's schedule makes it do
+/// so at the first loan that needs the eighth).
+pub const FIELD_SLOTS: usize =
+    FIELD_MAX_LOANS + FIELD_HISTORY + FIELD_MAX_SUBSCRIBERS * FIELD_MAX_BORROWED;
 
 /// A failure of the shared-memory layer, with a message for the user.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -527,9 +555,9 @@ pub fn field_service(
     node.service_builder(&names.field()?)
         .publish_subscribe::<[u64]>()
         .user_header::<FieldMeta>()
-        .history_size(1)
+        .history_size(FIELD_HISTORY)
         .subscriber_max_buffer_size(1)
-        .subscriber_max_borrowed_samples(2)
+        .subscriber_max_borrowed_samples(FIELD_MAX_BORROWED)
         .max_publishers(1)
         .max_subscribers(FIELD_MAX_SUBSCRIBERS)
         .enable_safe_overflow(true)
@@ -600,6 +628,23 @@ pub fn goal_service(
         .map_err(|e| err("cannot open the goal service", e))
 }
 
+/// Publishes one [`Telemetry`] sample (the haptic loop does, every tick); `false` if it
+/// could not be sent.
+///
+/// This makes one heap allocation of 48 bytes, inside iceoryx2 0.10, and no publish-subscribe
+/// call avoids it: every loan (`send_copy`, `loan_uninit`, `loan`, `loan_slice_uninit`) goes
+/// through `SampleMutUninit::new` (iceoryx2 `src/sample_mut_uninit.rs:327`), which calls
+/// `ChunkMutSharedState::new` (`src/port/details/chunk_mut_shared_state.rs:102`), which puts
+/// the loan's state (4 words) into a fresh `Rc` (`ipc::Service`'s
+/// `ArcThreadSafetyPolicy` is `SingleThreaded`, iceoryx2-cal
+/// `src/arc_sync_policy/single_threaded.rs:69`: 16 bytes of counts + 32), freed again when
+/// `send` returns. `tests/ipc_alloc.rs` holds the per-tick IPC work of the loop to that one
+/// allocation. (A blackboard entry's `update_with_copy` allocates nothing, but it is
+/// another messaging pattern for every telemetry reader.)
+pub fn publish_telemetry(publisher: &Publisher<Svc, Telemetry, ()>, telemetry: &Telemetry) -> bool {
+    publisher.send_copy(*telemetry).is_ok()
+}
+
 /// The newest sample of a fixed-size subscriber (drains older ones), or `None`.
 pub fn newest<P: std::fmt::Debug + ZeroCopySend, H: std::fmt::Debug + ZeroCopySend>(
     sub: &Subscriber<Svc, P, H>,
@@ -642,8 +687,8 @@ pub fn view(
 
 /// The field publisher of a serve process.
 ///
-/// Its data segment holds every sample slot of the service (one per sample that may be in
-/// flight: history, subscriber buffers and borrows, the loan); iceoryx2 maps it fresh when
+/// Its data segment holds [`FIELD_SLOTS`] sample slots (one per sample that may be in use at
+/// once: the newest one, subscriber borrows, the loan); iceoryx2 maps it fresh when
 /// the field outgrows the last one. Writing a fresh slot costs a page fault and a zeroed page
 /// per 4 KiB (17 ms for a 50 MB field), so [`FieldPublisher::prepare`] faults in the whole
 /// segment once, when it is new, before the publication is timed.
@@ -667,7 +712,8 @@ impl FieldPublisher {
             .publisher_builder()
             .initial_max_slice_len(initial_bytes.div_ceil(8).max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .max_loaned_samples(1)
+            .max_loaned_samples(FIELD_MAX_LOANS)
+            .override_sample_preallocation(|worst_case| FIELD_SLOTS.min(worst_case))
             .create()
             .map_err(|e| {
                 IpcError(format!(

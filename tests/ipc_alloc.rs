@@ -1,0 +1,138 @@
+//! Heap allocations of the IPC work the haptic loop does every tick, in steady state: look
+//! for a new field sample and a status sample, publish the telemetry (with a reader
+//! connected), poll the node every 50 ticks. Counted with a counting global allocator, on
+//! the measuring thread only (as `tests/guidance_alloc.rs`).
+//!
+//! The one allocation per tick is iceoryx2 0.10's: every publisher loan puts its state into
+//! a fresh 48-byte `Rc` ([`ipc::publish_telemetry`] says where). The test allows that one
+//! per tick, of that size, and nothing else.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use hfguide::ipc::{self, Names, Status, Telemetry};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+static BYTES: AtomicUsize = AtomicUsize::new(0);
+static OTHER_SIZES: AtomicUsize = AtomicUsize::new(0);
+
+/// The size of the allocation iceoryx2 makes per loan.
+const LOAN_STATE_BYTES: usize = 48;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count(size: usize) {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        BYTES.fetch_add(size, Ordering::SeqCst);
+        if size != LOAN_STATE_BYTES {
+            OTHER_SIZES.fetch_add(1, Ordering::SeqCst);
+        }
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count(layout.size());
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count(new_size);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
+    let names = Names::new(&format!("t{}-alloc", std::process::id())).unwrap();
+    let node = ipc::node(&names, "haptic").unwrap();
+    let field_sub = ipc::field_service(&node, &names)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let status_service = ipc::status_service(&node, &names).unwrap();
+    let status_sub = status_service.subscriber_builder().create().unwrap();
+    let status_pub = status_service.publisher_builder().create().unwrap();
+    let telemetry = ipc::telemetry_service(&node, &names)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    // A monitor's subscriber, so that every tick's sample is delivered somewhere.
+    let monitor = ipc::node(&names, "monitor").unwrap();
+    let (_, tel_sub) = ipc::watch(&monitor, &names).unwrap();
+
+    let mut tel = Telemetry {
+        magic: ipc::MAGIC,
+        ..Default::default()
+    };
+    let mut seen = 0u64;
+    let tick = |tel: &mut Telemetry| {
+        tel.tick += 1;
+        if tel.tick % 50 == 0 {
+            // serve's heartbeat (another process in real life: not counted).
+            let counting = COUNTING.with(|c| c.replace(false));
+            status_pub
+                .send_copy(Status {
+                    heartbeat: tel.tick,
+                    ..Default::default()
+                })
+                .unwrap();
+            COUNTING.with(|c| c.set(counting));
+        }
+        assert!(ipc::newest_field(&field_sub).is_none());
+        if let Some(s) = ipc::newest(&status_sub) {
+            assert_eq!(s.payload().heartbeat, tel.tick);
+        }
+        assert!(ipc::publish_telemetry(&telemetry, tel));
+        if tel.tick % 50 == 0 {
+            assert!(node.wait(Duration::ZERO).is_ok());
+        }
+    };
+    // Warm-up: connections made, every queue used once.
+    for _ in 0..200 {
+        tick(&mut tel);
+    }
+    let ticks = 10_000u64;
+    let before = (
+        ALLOCATIONS.load(Ordering::SeqCst),
+        BYTES.load(Ordering::SeqCst),
+    );
+    COUNTING.with(|c| c.set(true));
+    for _ in 0..ticks {
+        tick(&mut tel);
+    }
+    COUNTING.with(|c| c.set(false));
+    let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before.0;
+    let bytes = BYTES.load(Ordering::SeqCst) - before.1;
+    while let Ok(Some(t)) = tel_sub.receive() {
+        seen = seen.max(t.payload().tick);
+    }
+    assert_eq!(seen, tel.tick, "the reader did not get the last tick");
+    println!(
+        "{allocations} allocations ({bytes} bytes) in {ticks} ticks: {:.3} per tick",
+        allocations as f64 / ticks as f64
+    );
+    assert_eq!(
+        OTHER_SIZES.load(Ordering::SeqCst),
+        0,
+        "allocations of another size than iceoryx2's {LOAN_STATE_BYTES}-byte loan state"
+    );
+    assert!(
+        allocations as u64 <= ticks,
+        "{allocations} allocations in {ticks} ticks: more than iceoryx2's one per loan"
+    );
+}
