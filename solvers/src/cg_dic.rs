@@ -51,6 +51,7 @@ impl Solver for CgDic {
         let start = Instant::now();
         self.setup = None;
         check_tolerance(NAME, &self.params)?;
+        Eisenstat::fits(NAME, a)?;
         self.cg.prepare(a, Diagonal::Dic).map_err(|(row, pivot)| {
             SolveError::NotPositiveDefinite {
                 solver: NAME.to_owned(),

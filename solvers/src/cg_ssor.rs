@@ -72,6 +72,7 @@ impl Solver for CgSsor {
         let start = Instant::now();
         self.setup = None;
         check_tolerance(NAME, &self.params)?;
+        Eisenstat::fits(NAME, a)?;
         if !(self.omega > 0.0 && self.omega < 2.0) {
             return Err(SolveError::InvalidParameter {
                 solver: NAME.to_owned(),

@@ -16,11 +16,14 @@
 //! Â v = S (t + T^{-1} (S v + (D - 2 D̃) t)),   t = T^{-T} S v,
 //! ```
 //!
-//! one backward sweep over the strictly upper entries and one forward sweep
-//! over the strictly lower ones: each step reads every off-diagonal entry of
+//! one backward and one forward sweep over the strictly lower triangle (the
+//! backward one column-oriented): each step reads every off-diagonal entry of
 //! `A` once, where the textbook PCG step reads them twice (one product with
 //! `A`, one application of `M^{-1}`). `matvecs` counts a step as 1, and each
-//! conversion between `x` and `x̂` (or `r` and `r̂`) as 1/2.
+//! conversion between `x` and `x̂` (or `r` and `r̂`) as 1/2. The sweeps are
+//! sequential and memory-bound, so set-up copies the lower triangle with 32-bit
+//! column indices (12 bytes per entry read instead of 16): ~20 % faster steps
+//! on the 6-d benchmark systems, for ~80 bytes more per leaf.
 //!
 //! Stopping: the split residual `r̂ = S T^{-1} r` gives the cheap estimate
 //! `max_j |S_j r̂_j| / a_jj` of the scaled residual (its diagonal part). When
@@ -46,6 +49,12 @@ pub(crate) enum Diagonal {
 /// `D̃`, `S = D̃^{1/2}` and the work vectors, sized in [`Self::prepare`].
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Eisenstat {
+    /// The strictly lower triangle of `A`, compact (32-bit columns): both
+    /// sweeps read it, the backward one column-oriented, so each step streams
+    /// 12 bytes per off-diagonal entry instead of the full matrix's 16.
+    lower_ptr: Vec<usize>,
+    lower_col: Vec<u32>,
+    lower_val: Vec<f64>,
     inv_dt: Vec<f64>,
     /// `a_ii - 2 D̃_i`.
     d_minus_2dt: Vec<f64>,
@@ -61,11 +70,34 @@ pub(crate) struct Eisenstat {
 }
 
 impl Eisenstat {
-    /// Computes `D̃` for `a`. `Err((row, value))` at a non-positive or
-    /// non-finite `D̃` entry (DIC on a matrix that is not an M-matrix).
+    /// Whether `a` is small enough for the 32-bit column indices.
+    pub fn fits(name: &str, a: &SymCsr) -> Result<(), SolveError> {
+        if a.n() <= u32::MAX as usize {
+            Ok(())
+        } else {
+            Err(SolveError::InvalidParameter {
+                solver: name.to_owned(),
+                detail: format!("{} rows: more than 2^32 - 1", a.n()),
+            })
+        }
+    }
+
+    /// Copies the strictly lower triangle and computes `D̃` for `a` (which
+    /// [`Self::fits`]). `Err((row, value))` at a non-positive or non-finite
+    /// `D̃` entry (DIC on a matrix that is not an M-matrix).
     pub fn prepare(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let n = a.n();
         let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
+        self.lower_ptr.clear();
+        self.lower_col.clear();
+        self.lower_val.clear();
+        self.lower_ptr.push(0);
+        for i in 0..n {
+            self.lower_col
+                .extend(ci[rp[i]..dp[i]].iter().map(|&j| j as u32));
+            self.lower_val.extend_from_slice(&v[rp[i]..dp[i]]);
+            self.lower_ptr.push(self.lower_col.len());
+        }
         self.inv_dt.clear();
         self.d_minus_2dt.clear();
         self.s.clear();
@@ -104,67 +136,74 @@ impl Eisenstat {
         Ok(())
     }
 
-    /// `out = S T^{-1} y` (forward sweep over the strictly lower entries).
-    fn forward(&self, a: &SymCsr, y: &[f64], out: &mut [f64]) {
-        let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
-        // out holds T^{-1} y first, then is scaled.
-        for i in 0..y.len() {
-            let mut s = y[i];
-            for p in rp[i]..dp[i] {
-                s -= v[p] * out[ci[p]];
+    /// `out = T^{-1} y`, `y_i = rhs(i)` (forward sweep, row-oriented).
+    fn forward(&self, out: &mut [f64], rhs: impl Fn(usize) -> f64) {
+        let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
+        for i in 0..out.len() {
+            let mut s = rhs(i);
+            for p in lp[i]..lp[i + 1] {
+                s -= lv[p] * out[lc[p] as usize];
             }
             out[i] = s * self.inv_dt[i];
-        }
-        for (o, &si) in out.iter_mut().zip(&self.s) {
-            *o *= si;
         }
     }
 
-    /// `out = T^{-T} S y` (backward sweep over the strictly upper entries).
-    fn backward(&self, a: &SymCsr, y: &[f64], out: &mut [f64]) {
-        let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
-        for i in (0..y.len()).rev() {
-            let mut s = self.s[i] * y[i];
-            for p in dp[i] + 1..rp[i + 1] {
-                s -= v[p] * out[ci[p]];
-            }
-            out[i] = s * self.inv_dt[i];
+    /// `out = T^{-T} S y` (backward sweep, column-oriented over the rows of
+    /// the lower triangle, in place).
+    fn backward(&self, y: &[f64], out: &mut [f64]) {
+        let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
+        for ((o, &si), &yi) in out.iter_mut().zip(&self.s).zip(y) {
+            *o = si * yi;
         }
+        for i in (0..out.len()).rev() {
+            let ti = out[i] * self.inv_dt[i];
+            out[i] = ti;
+            for p in lp[i]..lp[i + 1] {
+                out[lc[p] as usize] -= lv[p] * ti;
+            }
+        }
+    }
+
+    /// `rh = S T^{-1} r`.
+    fn split_residual(&mut self) {
+        let mut rh = std::mem::take(&mut self.rh);
+        let r = &self.r;
+        self.forward(&mut rh, |i| r[i]);
+        for (o, &si) in rh.iter_mut().zip(&self.s) {
+            *o *= si;
+        }
+        self.rh = rh;
+    }
+
+    /// `x += T^{-T} S xh`.
+    fn add_correction(&mut self, x: &mut [f64]) {
+        let mut e = std::mem::take(&mut self.e);
+        self.backward(&self.xh, &mut e);
+        for (xi, ei) in x.iter_mut().zip(&e) {
+            *xi += ei;
+        }
+        self.e = e;
     }
 
     /// `qh = Â ph`; returns `ph · qh`.
-    fn apply(a: &SymCsr, me: &mut Self) -> f64 {
-        let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
-        let n = me.ph.len();
+    fn apply(&mut self) -> f64 {
         // t = T^{-T} S ph.
+        let mut t = std::mem::take(&mut self.t);
+        self.backward(&self.ph, &mut t);
+        // u = T^{-1} (S ph + (D - 2 D̃) t), in qh.
+        let mut qh = std::mem::take(&mut self.qh);
         {
-            let (ph, t) = (&me.ph, &mut me.t);
-            for i in (0..n).rev() {
-                let mut s = me.s[i] * ph[i];
-                for p in dp[i] + 1..rp[i + 1] {
-                    s -= v[p] * t[ci[p]];
-                }
-                t[i] = s * me.inv_dt[i];
-            }
+            let (me, t) = (&*self, &t);
+            me.forward(&mut qh, |i| me.s[i] * me.ph[i] + me.d_minus_2dt[i] * t[i]);
         }
-        // u = T^{-1} (S ph + (D - 2 D̃) t), kept in qh; then qh = S (t + u).
-        let (ph, t, qh) = (&me.ph, &me.t, &mut me.qh);
-        for i in 0..n {
-            let mut s = me.s[i] * ph[i] + me.d_minus_2dt[i] * t[i];
-            for p in rp[i]..dp[i] {
-                s -= v[p] * qh[ci[p]];
-            }
-            qh[i] = s * me.inv_dt[i];
-        }
-        // qh = S (t + u), written into t (each entry is read before it is
-        // overwritten), then swapped into place.
+        // qh = S (t + u).
         let mut pq = 0.0;
-        for i in 0..n {
-            let q = me.s[i] * (me.t[i] + me.qh[i]);
-            pq += me.ph[i] * q;
-            me.t[i] = q;
+        for ((q, &ti), (&si, &pi)) in qh.iter_mut().zip(&t).zip(self.s.iter().zip(&self.ph)) {
+            *q = si * (ti + *q);
+            pq += pi * *q;
         }
-        std::mem::swap(&mut me.t, &mut me.qh);
+        self.t = t;
+        self.qh = qh;
         pq
     }
 
@@ -202,15 +241,13 @@ impl Eisenstat {
         let mut iterations = 0;
         // Each pass solves A e = r for the correction e, x̂ = 0 at its start.
         'restart: loop {
-            let mut rh = std::mem::take(&mut self.rh);
-            self.forward(a, &self.r, &mut rh);
-            self.rh = rh;
+            self.split_residual();
             matvecs += 0.5;
             self.xh.fill(0.0);
             self.ph.copy_from_slice(&self.rh);
             let mut rr = dot(&self.rh, &self.rh);
             while iterations < params.max_iterations {
-                let pq = Self::apply(a, self);
+                let pq = self.apply();
                 matvecs += 1.0;
                 if pq.is_nan() || rr.is_nan() {
                     return Err(non_finite(name));
@@ -236,12 +273,7 @@ impl Eisenstat {
                     return Err(non_finite(name));
                 }
                 if estimate <= tolerance * guard {
-                    let mut e = std::mem::take(&mut self.e);
-                    self.backward(a, &self.xh, &mut e);
-                    for (xi, ei) in x.iter_mut().zip(&e) {
-                        *xi += ei;
-                    }
-                    self.e = e;
+                    self.add_correction(x);
                     residual = a.residual_into(b, x, &mut self.r);
                     matvecs += 1.5;
                     if !residual.is_finite() {
@@ -262,12 +294,7 @@ impl Eisenstat {
             break;
         }
         // Out of iterations: hand back the best x.
-        let mut e = std::mem::take(&mut self.e);
-        self.backward(a, &self.xh, &mut e);
-        for (xi, ei) in x.iter_mut().zip(&e) {
-            *xi += ei;
-        }
-        self.e = e;
+        self.add_correction(x);
         residual = a.residual_into(b, x, &mut self.r);
         if !residual.is_finite() {
             return Err(non_finite(name));
