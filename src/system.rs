@@ -201,47 +201,78 @@ impl System {
             }
         }
         let n = unknowns.len();
+        // Row lengths (the unknown neighbours and the diagonal), then the rows in parallel
+        // chunks, each chunk's entries a disjoint slice.
         let mut row_ptr = Vec::with_capacity(n + 1);
-        let mut col_idx = Vec::with_capacity(graph.adjacency_count() + n);
-        let mut values = Vec::with_capacity(graph.adjacency_count() + n);
-        let mut rhs = vec![0.0; n];
         row_ptr.push(0);
-        for (row, &j) in unknowns.iter().enumerate() {
-            let j = j as usize;
-            let (nb, w) = graph.neighbours(j);
-            let own_low = roles[j] == Role::Low;
-            let diagonal = if own_low {
-                rhs[row] = LOW;
-                1.0
-            } else {
-                let degree: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
-                2.0 * degree / (1.0 + transparency[j])
-            };
-            let mut placed_diagonal = false;
-            for (&i, &wij) in nb.iter().zip(w) {
-                let i = i as usize;
-                if !own_low && roles[i] == Role::Low {
-                    rhs[row] += wij * LOW;
-                }
-                if !is_unknown(roles[i]) {
-                    continue; // eliminated: U_H = 0 adds nothing, U_L went to the rhs
-                }
-                let col = index[i] as usize;
-                if col > row && !placed_diagonal {
-                    col_idx.push(row);
-                    values.push(diagonal);
-                    placed_diagonal = true;
-                }
-                col_idx.push(col);
-                let couples = !own_low && roles[i] == Role::Free;
-                values.push(if couples { -wij } else { 0.0 });
-            }
-            if !placed_diagonal {
-                col_idx.push(row);
-                values.push(diagonal);
-            }
-            row_ptr.push(col_idx.len());
+        let lengths: Vec<usize> = unknowns
+            .par_iter()
+            .map(|&j| {
+                let (nb, _) = graph.neighbours(j as usize);
+                1 + nb
+                    .iter()
+                    .filter(|&&i| is_unknown(roles[i as usize]))
+                    .count()
+            })
+            .collect();
+        for len in lengths {
+            row_ptr.push(row_ptr.last().copied().unwrap_or(0) + len);
         }
+        let nnz = row_ptr[n];
+        let mut col_idx = vec![0usize; nnz];
+        let mut values = vec![0.0; nnz];
+        let mut rhs = vec![0.0; n];
+        const ROWS: usize = 8192;
+        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
+        let (mut rest_c, mut rest_v, mut rest_b) =
+            (&mut col_idx[..], &mut values[..], &mut rhs[..]);
+        for first in (0..n).step_by(ROWS) {
+            let last = (first + ROWS).min(n);
+            let (c, tail_c) = rest_c.split_at_mut(row_ptr[last] - row_ptr[first]);
+            let (v, tail_v) = rest_v.split_at_mut(row_ptr[last] - row_ptr[first]);
+            let (b, tail_b) = rest_b.split_at_mut(last - first);
+            jobs.push((first, c, v, b));
+            (rest_c, rest_v, rest_b) = (tail_c, tail_v, tail_b);
+        }
+        jobs.into_par_iter().for_each(|(first, c, v, b)| {
+            let mut at = 0;
+            for (k, bi) in b.iter_mut().enumerate() {
+                let row = first + k;
+                let j = unknowns[row] as usize;
+                let (nb, w) = graph.neighbours(j);
+                let own_low = roles[j] == Role::Low;
+                let diagonal = if own_low {
+                    *bi = LOW;
+                    1.0
+                } else {
+                    let degree: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
+                    2.0 * degree / (1.0 + transparency[j])
+                };
+                let mut placed_diagonal = false;
+                for (&i, &wij) in nb.iter().zip(w) {
+                    let i = i as usize;
+                    if !own_low && roles[i] == Role::Low {
+                        *bi += wij * LOW;
+                    }
+                    if !is_unknown(roles[i]) {
+                        continue; // eliminated: U_H = 0 adds nothing, U_L went to the rhs
+                    }
+                    let col = index[i] as usize;
+                    if col > row && !placed_diagonal {
+                        (c[at], v[at]) = (row, diagonal);
+                        at += 1;
+                        placed_diagonal = true;
+                    }
+                    let couples = !own_low && roles[i] == Role::Free;
+                    (c[at], v[at]) = (col, if couples { -wij } else { 0.0 });
+                    at += 1;
+                }
+                if !placed_diagonal {
+                    (c[at], v[at]) = (row, diagonal);
+                    at += 1;
+                }
+            }
+        });
         let matrix = SymCsr::try_new(n, row_ptr, col_idx, values)?;
         Ok(System {
             matrix,

@@ -441,36 +441,55 @@ fn check_rows(
     col_idx: &[usize],
     values: &[f64],
 ) -> Result<Vec<usize>, MatrixError> {
-    let mut diag_pos = Vec::with_capacity(n);
-    for row in 0..n {
-        let mut diag = None;
-        let mut prev = None;
-        for p in row_ptr[row]..row_ptr[row + 1] {
-            let col = col_idx[p];
-            if col >= n {
-                return Err(MatrixError::ColumnOutOfRange { row, col, n });
-            }
-            if prev.is_some_and(|prev| col <= prev) {
-                return Err(MatrixError::ColumnsNotSorted { row, col });
-            }
-            prev = Some(col);
-            if !values[p].is_finite() {
-                return Err(MatrixError::NonFinite { row, col });
-            }
-            if col == row {
-                diag = Some(p);
-            }
+    // The rows in parallel; on any failure the sequential pass names the first bad row.
+    if n >= PARALLEL_ROWS {
+        let diag_pos: Option<Vec<usize>> = (0..n)
+            .into_par_iter()
+            .map(|row| check_row(n, row, row_ptr, col_idx, values).ok())
+            .collect();
+        if let Some(diag_pos) = diag_pos {
+            return Ok(diag_pos);
         }
-        let p = diag.ok_or(MatrixError::MissingDiagonal { row })?;
-        if values[p] <= 0.0 {
-            return Err(MatrixError::NonPositiveDiagonal {
-                row,
-                value: values[p],
-            });
-        }
-        diag_pos.push(p);
     }
-    Ok(diag_pos)
+    (0..n)
+        .map(|row| check_row(n, row, row_ptr, col_idx, values))
+        .collect()
+}
+
+/// [`check_rows`] for one row: the position of its diagonal entry.
+fn check_row(
+    n: usize,
+    row: usize,
+    row_ptr: &[usize],
+    col_idx: &[usize],
+    values: &[f64],
+) -> Result<usize, MatrixError> {
+    let mut diag = None;
+    let mut prev = None;
+    for p in row_ptr[row]..row_ptr[row + 1] {
+        let col = col_idx[p];
+        if col >= n {
+            return Err(MatrixError::ColumnOutOfRange { row, col, n });
+        }
+        if prev.is_some_and(|prev| col <= prev) {
+            return Err(MatrixError::ColumnsNotSorted { row, col });
+        }
+        prev = Some(col);
+        if !values[p].is_finite() {
+            return Err(MatrixError::NonFinite { row, col });
+        }
+        if col == row {
+            diag = Some(p);
+        }
+    }
+    let p = diag.ok_or(MatrixError::MissingDiagonal { row })?;
+    if values[p] <= 0.0 {
+        return Err(MatrixError::NonPositiveDiagonal {
+            row,
+            value: values[p],
+        });
+    }
+    Ok(p)
 }
 
 /// Checks that every stored `(i, j)` has a stored mirror `(j, i)` with the
