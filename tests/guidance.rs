@@ -17,6 +17,8 @@ use hfguide::scene::{Scene, Space};
 struct Planned {
     scene: Scene,
     from_plan: FieldBuf,
+    /// The same field with the neighbours taken from the planner's cell graph.
+    from_graph: FieldBuf,
     record: PlanRecord,
     tree_locate: Vec<(Vec<f64>, usize)>,
     graph_rows: Vec<Vec<u32>>,
@@ -30,6 +32,14 @@ fn plan_scene(scene: Scene) -> Option<Planned> {
     };
     let record = PlanRecord::new(&scene, planner.tree(), &plan, false);
     let from_plan = FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan).unwrap();
+    let from_graph = FieldBuf::from_plan_with_graph(
+        &scene.start,
+        &scene.goal,
+        planner.tree(),
+        planner.graph(),
+        &plan,
+    )
+    .unwrap();
     let mut rng = SplitMix(7);
     let tree_locate = (0..2000)
         .map(|_| {
@@ -45,6 +55,7 @@ fn plan_scene(scene: Scene) -> Option<Planned> {
     Some(Planned {
         scene,
         from_plan,
+        from_graph,
         record,
         tree_locate,
         graph_rows,
@@ -68,11 +79,18 @@ fn contacts(scene: &Scene) -> BoxPenetration {
 
 #[test]
 fn field_view_matches_the_planner() {
-    for name in ["bend_corridor.toml", "maze_2d.toml", "two_windows_3d.toml"] {
+    for name in [
+        "bend_corridor.toml",
+        "maze_2d.toml",
+        "two_windows_3d.toml",
+        "bench/window_6d_6k.toml",
+    ] {
         let p = shipped(name);
-        // The plan.json route and the in-process route give the same bytes.
+        // The plan.json route and the in-process routes (neighbours searched for, or taken
+        // from the planner's graph) give the same bytes.
         let from_record = FieldBuf::from_record(&p.record).unwrap();
         assert_eq!(from_record.as_bytes(), p.from_plan.as_bytes(), "{name}");
+        assert_eq!(p.from_graph.as_bytes(), p.from_plan.as_bytes(), "{name}");
         let view = p.from_plan.view().unwrap();
         view.validate().unwrap();
         // Depth-first leaf ids are Morton order: binary-search location agrees with the

@@ -163,8 +163,14 @@ fn plan_field(
             )))
         }
     };
-    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan)
-        .map_err(|e| CliError::failed(format!("{}: field: {e}", scene.name)))
+    FieldBuf::from_plan_with_graph(
+        &scene.start,
+        &scene.goal,
+        planner.tree(),
+        planner.graph(),
+        &plan,
+    )
+    .map_err(|e| CliError::failed(format!("{}: field: {e}", scene.name)))
 }
 
 fn vector(v: &[f64]) -> serde_json::Value {
@@ -293,7 +299,13 @@ pub fn plan_arrows(
     if scene.dimension != 2 || scene.kind() != "cspace" {
         return Vec::new();
     }
-    let Ok(field) = FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), plan) else {
+    let Ok(field) = FieldBuf::from_plan_with_graph(
+        &scene.start,
+        &scene.goal,
+        planner.tree(),
+        planner.graph(),
+        plan,
+    ) else {
         return Vec::new();
     };
     let Ok(view) = field.view() else {

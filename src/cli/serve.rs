@@ -113,10 +113,14 @@ fn worker(
         };
         let result = match outcome {
             Err(e) => Err((ipc::REPLY_FAILED, format!("planning error: {e}"))),
-            Ok(Outcome::Solved(plan)) => {
-                FieldBuf::from_plan(&scene.start, &goal, planner.tree(), &plan)
-                    .map_err(|e| (ipc::REPLY_FAILED, format!("field: {e}")))
-            }
+            Ok(Outcome::Solved(plan)) => FieldBuf::from_plan_with_graph(
+                &scene.start,
+                &goal,
+                planner.tree(),
+                planner.graph(),
+                &plan,
+            )
+            .map_err(|e| (ipc::REPLY_FAILED, format!("field: {e}"))),
             Ok(Outcome::InvalidGoal(why)) => {
                 Err((ipc::REPLY_INVALID, format!("invalid goal: {why}")))
             }

@@ -9,6 +9,7 @@ use super::field::{
     FIELD_LEVEL_LIMIT, FIELD_MAGIC, FIELD_VERSION, GOAL, HEADER_BYTES, LOOKUP_BITS, NONE, OPAQUE,
     SECTION_COUNT, START,
 };
+use crate::graph::CellGraph;
 use crate::output::PlanRecord;
 use crate::planner::Plan;
 use crate::tree::{Tree, MAX_DIM};
@@ -81,6 +82,145 @@ fn lowest(h: &[f64], nb: &[u32], i: usize) -> u32 {
     }
 }
 
+/// Checks what [`FieldBuf::from_parts`] needs of `parts`: dimension and levels in range,
+/// section lengths, Morton order.
+fn check_parts(parts: &FieldParts) -> Result<(), FieldError> {
+    let d = parts.dimension;
+    let m = parts.max_level as u32;
+    if !(1..=MAX_DIM).contains(&d) {
+        return Err(FieldError::Header(format!(
+            "dimension {d} outside 1..={MAX_DIM}"
+        )));
+    }
+    if m > FIELD_LEVEL_LIMIT {
+        return Err(FieldError::Header(format!(
+            "max_level {m} above {FIELD_LEVEL_LIMIT}"
+        )));
+    }
+    let n = parts.levels.len();
+    if n == 0 || n > (u32::MAX - 1) as usize {
+        return Err(FieldError::Header(format!("{n} cells")));
+    }
+    for (name, len, want) in [
+        ("corners", parts.corners.len(), n * d),
+        ("transparency", parts.transparency.len(), n),
+        ("hf1", parts.hf1.len(), n),
+        ("hf2", parts.hf2.len(), n),
+        ("start", parts.start.len(), d),
+        ("goal", parts.goal.len(), d),
+    ] {
+        if len != want {
+            return Err(content(
+                0,
+                format!("{name} has {len} values, expected {want}"),
+            ));
+        }
+    }
+    if parts.path.len() % d != 0 {
+        return Err(content(0, "path length is not a multiple of the dimension"));
+    }
+    if let Some(i) = (0..n).find(|&i| parts.levels[i] as u32 > m) {
+        return Err(content(
+            i,
+            format!("level {} above max_level {m}", parts.levels[i]),
+        ));
+    }
+    // Morton order is what point location relies on; check it before searching.
+    if parts.corners[..d].iter().any(|&c| c != 0) {
+        return Err(content(0, "the first cell does not start at the origin"));
+    }
+    if let Some(i) = (1..n).find(|&i| {
+        let (a, b) = (
+            &parts.corners[(i - 1) * d..i * d],
+            &parts.corners[i * d..(i + 1) * d],
+        );
+        a == b || !super::field::morton_le(a, b)
+    }) {
+        return Err(content(
+            i,
+            "cells are not in strictly increasing Morton (depth-first) order",
+        ));
+    }
+    Ok(())
+}
+
+/// Face neighbours of every cell (CSR, rows sorted), found from the corners exactly as
+/// `graph.rs` finds them, each pair once from the smaller (or, at equal size, the lower)
+/// cell. Needs [`check_parts`] to have passed.
+fn face_neighbours(parts: &FieldParts) -> Result<(Vec<u32>, Vec<u32>), FieldError> {
+    let d = parts.dimension;
+    let m = parts.max_level as u32;
+    let n = parts.levels.len();
+    let corners = &parts.corners;
+    let levels = &parts.levels;
+    // Face neighbours, each pair found once from the smaller (or, at equal size, the
+    // lower) cell, as graph.rs does.
+    let found: Vec<Vec<u32>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let level = levels[i] as u32;
+            let span = 1u64 << (m - level);
+            let base = &corners[i * d..(i + 1) * d];
+            let mut out = Vec::new();
+            for axis in 0..d {
+                for upward in [true, false] {
+                    let mut q = [0u32; MAX_DIM];
+                    q[..d].copy_from_slice(base);
+                    if upward {
+                        let beyond = base[axis] as u64 + span;
+                        if beyond >= 1u64 << m {
+                            continue;
+                        }
+                        q[axis] = beyond as u32;
+                    } else {
+                        if base[axis] == 0 {
+                            continue;
+                        }
+                        q[axis] = base[axis] - 1;
+                    }
+                    let j = search_sorted(corners, d, &q[..d]) as usize;
+                    let other = levels[j] as u32;
+                    if other < level || (other == level && upward) {
+                        out.push(j as u32);
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let mut degree = vec![0u32; n];
+    for (i, list) in found.iter().enumerate() {
+        degree[i] += list.len() as u32;
+        for &j in list {
+            degree[j as usize] += 1;
+        }
+    }
+    let mut offsets = Vec::with_capacity(n + 1);
+    offsets.push(0u32);
+    for k in 0..n {
+        let next = offsets[k] as u64 + degree[k] as u64;
+        if next > u32::MAX as u64 {
+            return Err(content(k, "too many neighbours for u32 offsets"));
+        }
+        offsets.push(next as u32);
+    }
+    let mut fill: Vec<u32> = offsets[..n].to_vec();
+    let mut neighbours = vec![0u32; offsets[n] as usize];
+    for (i, list) in found.iter().enumerate() {
+        for &j in list {
+            neighbours[fill[i] as usize] = j;
+            fill[i] += 1;
+            neighbours[fill[j as usize] as usize] = i as u32;
+            fill[j as usize] += 1;
+        }
+    }
+    drop(found);
+    for i in 0..n {
+        neighbours[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable();
+    }
+    Ok((offsets, neighbours))
+}
+
 impl FieldBuf {
     /// The block's bytes (what shared memory publishes).
     pub fn as_bytes(&self) -> &[u8] {
@@ -114,129 +254,23 @@ impl FieldBuf {
     /// Lays out `parts` as a block: computes face neighbours, flags and the lowest
     /// neighbours of HF1 and HF2, then validates the result.
     pub fn from_parts(parts: &FieldParts) -> Result<FieldBuf, FieldError> {
+        check_parts(parts)?;
+        let (offsets, neighbours) = face_neighbours(parts)?;
+        FieldBuf::lay_out(parts, offsets, neighbours)
+    }
+
+    /// [`FieldBuf::from_parts`] with the face neighbours given (CSR: `offsets` of `n + 1`
+    /// entries, each row sorted by cell id) instead of searched for.
+    fn lay_out(
+        parts: &FieldParts,
+        offsets: Vec<u32>,
+        neighbours: Vec<u32>,
+    ) -> Result<FieldBuf, FieldError> {
         let d = parts.dimension;
         let m = parts.max_level as u32;
-        if !(1..=MAX_DIM).contains(&d) {
-            return Err(FieldError::Header(format!(
-                "dimension {d} outside 1..={MAX_DIM}"
-            )));
-        }
-        if m > FIELD_LEVEL_LIMIT {
-            return Err(FieldError::Header(format!(
-                "max_level {m} above {FIELD_LEVEL_LIMIT}"
-            )));
-        }
         let n = parts.levels.len();
-        if n == 0 || n > (u32::MAX - 1) as usize {
-            return Err(FieldError::Header(format!("{n} cells")));
-        }
-        for (name, len, want) in [
-            ("corners", parts.corners.len(), n * d),
-            ("transparency", parts.transparency.len(), n),
-            ("hf1", parts.hf1.len(), n),
-            ("hf2", parts.hf2.len(), n),
-            ("start", parts.start.len(), d),
-            ("goal", parts.goal.len(), d),
-        ] {
-            if len != want {
-                return Err(content(
-                    0,
-                    format!("{name} has {len} values, expected {want}"),
-                ));
-            }
-        }
-        if parts.path.len() % d != 0 {
-            return Err(content(0, "path length is not a multiple of the dimension"));
-        }
-        if let Some(i) = (0..n).find(|&i| parts.levels[i] as u32 > m) {
-            return Err(content(
-                i,
-                format!("level {} above max_level {m}", parts.levels[i]),
-            ));
-        }
-        // Morton order is what point location relies on; check it before searching.
-        if parts.corners[..d].iter().any(|&c| c != 0) {
-            return Err(content(0, "the first cell does not start at the origin"));
-        }
-        if let Some(i) = (1..n).find(|&i| {
-            let (a, b) = (
-                &parts.corners[(i - 1) * d..i * d],
-                &parts.corners[i * d..(i + 1) * d],
-            );
-            a == b || !super::field::morton_le(a, b)
-        }) {
-            return Err(content(
-                i,
-                "cells are not in strictly increasing Morton (depth-first) order",
-            ));
-        }
         let corners = &parts.corners;
         let levels = &parts.levels;
-        // Face neighbours, each pair found once from the smaller (or, at equal size, the
-        // lower) cell, as graph.rs does.
-        let found: Vec<Vec<u32>> = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let level = levels[i] as u32;
-                let span = 1u64 << (m - level);
-                let base = &corners[i * d..(i + 1) * d];
-                let mut out = Vec::new();
-                for axis in 0..d {
-                    for upward in [true, false] {
-                        let mut q = [0u32; MAX_DIM];
-                        q[..d].copy_from_slice(base);
-                        if upward {
-                            let beyond = base[axis] as u64 + span;
-                            if beyond >= 1u64 << m {
-                                continue;
-                            }
-                            q[axis] = beyond as u32;
-                        } else {
-                            if base[axis] == 0 {
-                                continue;
-                            }
-                            q[axis] = base[axis] - 1;
-                        }
-                        let j = search_sorted(corners, d, &q[..d]) as usize;
-                        let other = levels[j] as u32;
-                        if other < level || (other == level && upward) {
-                            out.push(j as u32);
-                        }
-                    }
-                }
-                out
-            })
-            .collect();
-        let mut degree = vec![0u32; n];
-        for (i, list) in found.iter().enumerate() {
-            degree[i] += list.len() as u32;
-            for &j in list {
-                degree[j as usize] += 1;
-            }
-        }
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0u32);
-        for k in 0..n {
-            let next = offsets[k] as u64 + degree[k] as u64;
-            if next > u32::MAX as u64 {
-                return Err(content(k, "too many neighbours for u32 offsets"));
-            }
-            offsets.push(next as u32);
-        }
-        let mut fill: Vec<u32> = offsets[..n].to_vec();
-        let mut neighbours = vec![0u32; offsets[n] as usize];
-        for (i, list) in found.iter().enumerate() {
-            for &j in list {
-                neighbours[fill[i] as usize] = j;
-                fill[i] += 1;
-                neighbours[fill[j as usize] as usize] = i as u32;
-                fill[j as usize] += 1;
-            }
-        }
-        drop(found);
-        for i in 0..n {
-            neighbours[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable();
-        }
         let row = |i: usize| &neighbours[offsets[i] as usize..offsets[i + 1] as usize];
 
         let mut q = [0u32; MAX_DIM];
@@ -355,21 +389,28 @@ impl FieldBuf {
             let put = |bytes: &mut [u8], s: Section, data: &[u8]| {
                 bytes[s.offset as usize..s.offset as usize + data.len()].copy_from_slice(data);
             };
-            let u32s = |v: &[u32]| v.iter().flat_map(|x| x.to_ne_bytes()).collect::<Vec<u8>>();
-            let f64s = |v: &[f64]| v.iter().flat_map(|x| x.to_ne_bytes()).collect::<Vec<u8>>();
+            // The sections hold native-endian words: the slices' own bytes.
+            // SAFETY: u32 and f64 have no padding and every byte of them is initialised;
+            // the byte slices borrow the vectors and cover exactly their elements.
+            let u32s = |v: &[u32]| unsafe {
+                std::slice::from_raw_parts(v.as_ptr() as *const u8, v.len() * 4)
+            };
+            let f64s = |v: &[f64]| unsafe {
+                std::slice::from_raw_parts(v.as_ptr() as *const u8, v.len() * 8)
+            };
             use section::*;
-            put(bytes, sections[CORNERS], &u32s(corners));
+            put(bytes, sections[CORNERS], u32s(corners));
             put(bytes, sections[LEVELS], levels);
             put(bytes, sections[FLAGS], &flags);
-            put(bytes, sections[HF1], &f64s(&parts.hf1));
-            put(bytes, sections[HF2], &f64s(&parts.hf2));
-            put(bytes, sections[NEIGHBOUR_OFFSETS], &u32s(&offsets));
-            put(bytes, sections[NEIGHBOURS], &u32s(&neighbours));
-            put(bytes, sections[NEXT_HF1], &u32s(&next_hf1));
-            put(bytes, sections[NEXT_HF2], &u32s(&next_hf2));
-            put(bytes, sections[PATH], &f64s(&parts.path));
-            put(bytes, sections[ENDPOINTS], &f64s(&endpoints));
-            put(bytes, sections[LOOKUP], &u32s(&lookup));
+            put(bytes, sections[HF1], f64s(&parts.hf1));
+            put(bytes, sections[HF2], f64s(&parts.hf2));
+            put(bytes, sections[NEIGHBOUR_OFFSETS], u32s(&offsets));
+            put(bytes, sections[NEIGHBOURS], u32s(&neighbours));
+            put(bytes, sections[NEXT_HF1], u32s(&next_hf1));
+            put(bytes, sections[NEXT_HF2], u32s(&next_hf2));
+            put(bytes, sections[PATH], f64s(&parts.path));
+            put(bytes, sections[ENDPOINTS], f64s(&endpoints));
+            put(bytes, sections[LOOKUP], u32s(&lookup));
         }
         buf.view()?.validate()?;
         Ok(buf)
@@ -435,32 +476,72 @@ impl FieldBuf {
         tree: &Tree,
         plan: &Plan,
     ) -> Result<FieldBuf, FieldError> {
-        let d = tree.dimension();
-        let m = tree.max_level();
-        let n = tree.leaf_count();
-        let mut parts = FieldParts {
-            dimension: d,
-            max_level: m,
-            corners: Vec::with_capacity(n * d),
-            levels: Vec::with_capacity(n),
-            transparency: plan.transparency.clone(),
-            hf1: plan.hf1.values.clone(),
-            hf2: plan.hf2.values.clone(),
-            channel: plan.channel.clone(),
-            path: plan.route.path.iter().flatten().copied().collect(),
-            start: start.to_vec(),
-            goal: goal.to_vec(),
-        };
-        for id in 0..n {
-            let leaf = tree.leaf(id);
-            let shift = m - leaf.level;
-            parts
-                .corners
-                .extend(leaf.coords[..d].iter().map(|&c| c << shift));
-            parts.levels.push(leaf.level);
-        }
-        FieldBuf::from_parts(&parts)
+        FieldBuf::from_parts(&parts_of_plan(start, goal, tree, plan))
     }
+
+    /// [`FieldBuf::from_plan`] with the face neighbours taken from the planner's cell graph
+    /// of the same tree ([`crate::planner::Planner::graph`]) instead of searched for from
+    /// the corners: the same block (tested), without the search that dominates building a
+    /// large field (on a 6-d tree of 1.3·10^5 leaves, 140 ms of the 150).
+    pub fn from_plan_with_graph(
+        start: &[f64],
+        goal: &[f64],
+        tree: &Tree,
+        graph: &CellGraph,
+        plan: &Plan,
+    ) -> Result<FieldBuf, FieldError> {
+        let parts = parts_of_plan(start, goal, tree, plan);
+        check_parts(&parts)?;
+        let n = parts.levels.len();
+        if graph.len() != n {
+            return Err(content(
+                0,
+                format!("the cell graph has {} cells, the tree {n}", graph.len()),
+            ));
+        }
+        let (graph_offsets, graph_neighbours, _) = graph.raw_parts();
+        let Ok(offsets) = graph_offsets
+            .iter()
+            .map(|&o| u32::try_from(o))
+            .collect::<Result<Vec<u32>, _>>()
+        else {
+            return Err(content(0, "too many neighbours for u32 offsets"));
+        };
+        let mut neighbours = graph_neighbours.to_vec();
+        for i in 0..n {
+            neighbours[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable();
+        }
+        FieldBuf::lay_out(&parts, offsets, neighbours)
+    }
+}
+
+/// The parts of an in-process plan over `tree`.
+fn parts_of_plan(start: &[f64], goal: &[f64], tree: &Tree, plan: &Plan) -> FieldParts {
+    let d = tree.dimension();
+    let m = tree.max_level();
+    let n = tree.leaf_count();
+    let mut parts = FieldParts {
+        dimension: d,
+        max_level: m,
+        corners: Vec::with_capacity(n * d),
+        levels: Vec::with_capacity(n),
+        transparency: plan.transparency.clone(),
+        hf1: plan.hf1.values.clone(),
+        hf2: plan.hf2.values.clone(),
+        channel: plan.channel.clone(),
+        path: plan.route.path.iter().flatten().copied().collect(),
+        start: start.to_vec(),
+        goal: goal.to_vec(),
+    };
+    for id in 0..n {
+        let leaf = tree.leaf(id);
+        let shift = m - leaf.level;
+        parts
+            .corners
+            .extend(leaf.coords[..d].iter().map(|&c| c << shift));
+        parts.levels.push(leaf.level);
+    }
+    parts
 }
 
 /// A synthetic field for tests and benches: a 2^d-tree refined to `fine` near the segment

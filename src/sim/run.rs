@@ -327,8 +327,14 @@ pub fn plan_field(scene: &Scene, config: PlannerConfig) -> Result<FieldBuf, Stri
         Outcome::Solved(plan) => plan,
         other => return Err(other.into_plan().err().unwrap_or_default()),
     };
-    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan)
-        .map_err(|e| format!("field: {e}"))
+    FieldBuf::from_plan_with_graph(
+        &scene.start,
+        &scene.goal,
+        planner.tree(),
+        planner.graph(),
+        &plan,
+    )
+    .map_err(|e| format!("field: {e}"))
 }
 
 /// Contact stiffness at the slave for point scenes (N/m) and rigid scenes.
