@@ -178,6 +178,27 @@ pub struct BenchRow {
     pub memory_bytes: u64,
 }
 
+impl BenchRow {
+    /// The row of `solver` on `problem` before it runs: nothing measured, not valid.
+    fn unsolved(scene: &BenchScene, problem: &Problem, solver: &str) -> BenchRow {
+        BenchRow {
+            scene: scene.name.clone(),
+            field: problem.field.to_string(),
+            cells: scene.cells,
+            nnz: problem.system.matrix.nnz(),
+            solver: solver.to_string(),
+            setup_s: 0.0,
+            solve_s: 0.0,
+            iterations: 0,
+            residual: f64::NAN,
+            matvecs: 0.0,
+            valid: false,
+            error: None,
+            memory_bytes: 0,
+        }
+    }
+}
+
 /// The paper's relaxation with the paper's stopping rule: Gauss-Seidel sweeps "until a
 /// channel is found" — until the field passes the same validity check as every other
 /// solver's (eq. 4-6 and descent). Where an ordinary residual tolerance already gives a
@@ -198,21 +219,7 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
     if name == RELAXATION_TO_VALID {
         return relax_to_valid(scene, problem, params);
     }
-    let mut row = BenchRow {
-        scene: scene.name.clone(),
-        field: problem.field.to_string(),
-        cells: scene.cells,
-        nnz: problem.system.matrix.nnz(),
-        solver: name.to_string(),
-        setup_s: 0.0,
-        solve_s: 0.0,
-        iterations: 0,
-        residual: f64::NAN,
-        matvecs: 0.0,
-        valid: false,
-        error: None,
-        memory_bytes: 0,
-    };
+    let mut row = BenchRow::unsolved(scene, problem, name);
     let Some(mut solver) = hfguide_solvers::by_name(name, params.clone()) else {
         row.error = Some(format!(
             "unknown solver {name:?} (known: {})",
@@ -257,21 +264,7 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
 /// sweeps are spent. Only the sweeps are timed, not the validity checks between them.
 fn relax_to_valid(scene: &BenchScene, problem: &Problem, params: &SolveParams) -> BenchRow {
     let a = &problem.system.matrix;
-    let mut row = BenchRow {
-        scene: scene.name.clone(),
-        field: problem.field.to_string(),
-        cells: scene.cells,
-        nnz: a.nnz(),
-        solver: RELAXATION_TO_VALID.to_string(),
-        setup_s: 0.0,
-        solve_s: 0.0,
-        iterations: 0,
-        residual: f64::NAN,
-        matvecs: 0.0,
-        valid: false,
-        error: None,
-        memory_bytes: 0,
-    };
+    let mut row = BenchRow::unsolved(scene, problem, RELAXATION_TO_VALID);
     let mut x = vec![0.0; a.n()];
     let mut relax = hfguide_solvers::Relaxation::gauss_seidel(params.clone());
     let first = relax.setup(a).and_then(|setup_s| {
