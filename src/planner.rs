@@ -925,44 +925,57 @@ impl<'s> Planner<'s> {
     /// Draws the missing samples of every leaf's subsequence and classifies them in
     /// parallel, a bounded batch at a time so that memory stays small.
     fn top_up_samples(&mut self) {
-        const BATCH: usize = 1 << 18;
+        // Leaves per parallel job, and per batch (bounding the colours held at once).
+        const JOB: usize = 512;
+        const BATCH: usize = 1 << 16;
         let t = Instant::now();
         let d = self.scene.dimension;
         let target = self.config.samples_per_cell;
         let leaves: Vec<u32> = self.tree.leaf_nodes().to_vec();
-        let mut owners: Vec<u32> = Vec::with_capacity(BATCH);
-        let mut points: Vec<f64> = Vec::with_capacity(BATCH * d);
-        let mut q = [0u32; MAX_DIM];
-        let mut x = vec![0.0; d];
-        let mut next = 0;
-        while next < leaves.len() {
-            owners.clear();
-            points.clear();
-            while next < leaves.len() && owners.len() < BATCH {
-                let v = leaves[next];
-                let node = &self.tree.nodes()[v as usize];
-                let mut j = node.drawn;
-                while j < target
-                    && self
-                        .sequence
-                        .sample_in_cell(node.level, &node.coords, j, &mut q, &mut x)
-                {
-                    owners.push(v);
-                    points.extend_from_slice(&x);
-                    j += 1;
+        for batch in leaves.chunks(BATCH) {
+            // Generate and classify in parallel: per job, the leaves that drew samples (with
+            // how many) and the colours, each leaf's consecutive and in index order.
+            let (nodes, sequence, checker) =
+                (self.tree.nodes(), &self.sequence, self.scene.checker());
+            let jobs: Vec<(Vec<(u32, u32)>, Vec<bool>)> = batch
+                .par_chunks(JOB)
+                .map(|job| {
+                    let mut q = [0u32; MAX_DIM];
+                    let mut x = [0.0; MAX_DIM];
+                    let (mut drawn, mut colours) = (Vec::new(), Vec::new());
+                    for &v in job {
+                        let node = &nodes[v as usize];
+                        let before = colours.len();
+                        let mut j = node.drawn;
+                        while j < target
+                            && sequence.sample_in_cell(
+                                node.level,
+                                &node.coords,
+                                j,
+                                &mut q,
+                                &mut x[..d],
+                            )
+                        {
+                            colours.push(checker.is_free(&x[..d]));
+                            j += 1;
+                        }
+                        if colours.len() > before {
+                            drawn.push((v, (colours.len() - before) as u32));
+                        }
+                    }
+                    (drawn, colours)
+                })
+                .collect();
+            if jobs.iter().any(|(drawn, _)| !drawn.is_empty()) {
+                self.tree_version += 1;
+            }
+            for (drawn, colours) in jobs {
+                let mut colours = colours.into_iter();
+                for (v, count) in drawn {
+                    for f in colours.by_ref().take(count as usize) {
+                        self.tree.node_mut(v).push_sample(f);
+                    }
                 }
-                next += 1;
-            }
-            if owners.is_empty() {
-                continue;
-            }
-            self.tree_version += 1;
-            let checker = self.scene.checker();
-            let free: Vec<bool> = points.par_chunks(d).map(|p| checker.is_free(p)).collect();
-            // Each leaf's samples are consecutive and in index order, so pushing in this
-            // order keeps its colours a prefix of its subsequence.
-            for (&v, &f) in owners.iter().zip(&free) {
-                self.tree.node_mut(v).push_sample(f);
             }
         }
         self.stats.seconds.sampling += t.elapsed().as_secs_f64();
