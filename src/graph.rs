@@ -108,20 +108,38 @@ impl CellGraph {
         graph
     }
 
+    /// Sorts every row by neighbour id, rows in parallel chunks.
     fn sort_rows(&mut self) {
-        for i in 0..self.offsets.len() - 1 {
-            let (a, b) = (self.offsets[i], self.offsets[i + 1]);
-            let mut row: Vec<(u32, f64)> = self.neighbours[a..b]
-                .iter()
-                .copied()
-                .zip(self.weights[a..b].iter().copied())
-                .collect();
-            row.sort_by_key(|&(j, _)| j);
-            for (k, (j, w)) in row.into_iter().enumerate() {
-                self.neighbours[a + k] = j;
-                self.weights[a + k] = w;
-            }
+        const ROWS: usize = 4096;
+        let n = self.len();
+        let offsets = &self.offsets;
+        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
+        let (mut rest_n, mut rest_w) = (&mut self.neighbours[..], &mut self.weights[..]);
+        for first in (0..n).step_by(ROWS) {
+            let last = (first + ROWS).min(n);
+            let len = offsets[last] - offsets[first];
+            let (nb, tail_n) = rest_n.split_at_mut(len);
+            let (w, tail_w) = rest_w.split_at_mut(len);
+            jobs.push((first, last, nb, w));
+            (rest_n, rest_w) = (tail_n, tail_w);
         }
+        jobs.into_par_iter().for_each(|(first, last, nb, w)| {
+            let base = offsets[first];
+            let mut row: Vec<(u32, f64)> = Vec::new();
+            for i in first..last {
+                let (a, b) = (offsets[i] - base, offsets[i + 1] - base);
+                if nb[a..b].windows(2).all(|p| p[0] < p[1]) {
+                    continue;
+                }
+                row.clear();
+                row.extend(nb[a..b].iter().copied().zip(w[a..b].iter().copied()));
+                row.sort_by_key(|&(j, _)| j);
+                for (k, (j, wj)) in row.iter().enumerate() {
+                    nb[a + k] = *j;
+                    w[a + k] = *wj;
+                }
+            }
+        });
     }
 
     /// Number of cells.
