@@ -218,13 +218,12 @@ impl SymCsr {
             });
         }
         for row in 0..p.n {
-            for q in p.row_ptr[row]..p.row_ptr[row + 1] {
-                if !values[q].is_finite() {
-                    return Err(MatrixError::NonFinite {
-                        row,
-                        col: p.col_idx[q],
-                    });
-                }
+            let entries = p.row_ptr[row]..p.row_ptr[row + 1];
+            if let Some(k) = values[entries.clone()].iter().position(|v| !v.is_finite()) {
+                return Err(MatrixError::NonFinite {
+                    row,
+                    col: p.col_idx[entries.start + k],
+                });
             }
             let d = values[p.diag_pos[row]];
             if d <= 0.0 {
