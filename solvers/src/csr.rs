@@ -577,6 +577,42 @@ mod tests {
     }
 
     #[test]
+    fn new_values_share_the_pattern_and_are_checked() {
+        let (rp, ci, v) = path3();
+        let a = SymCsr::try_new(3, rp, ci, v.clone()).unwrap();
+        let doubled: Vec<f64> = v.iter().map(|x| 2.0 * x).collect();
+        let b = a.with_values(doubled.clone()).unwrap();
+        assert!(b.shares_pattern_with(&a));
+        assert_eq!(b.values(), &doubled[..]);
+        assert_eq!(b.pattern_fingerprint(), a.pattern_fingerprint());
+        assert_eq!(
+            a.with_values(vec![1.0; 3]).unwrap_err(),
+            MatrixError::ValuesLength {
+                expected: 7,
+                got: 3
+            }
+        );
+        let mut nan = v.clone();
+        nan[4] = f64::NAN; // a[1][2]
+        assert_eq!(
+            a.with_values(nan).unwrap_err(),
+            MatrixError::NonFinite { row: 1, col: 2 }
+        );
+        let mut zero_diag = v.clone();
+        zero_diag[6] = 0.0; // a[2][2]
+        assert!(matches!(
+            a.with_values(zero_diag).unwrap_err(),
+            MatrixError::NonPositiveDiagonal { row: 2, .. }
+        ));
+        let mut asym = v;
+        asym[1] = -0.5; // a[0][1] but not a[1][0]
+        assert!(matches!(
+            a.with_values(asym).unwrap_err(),
+            MatrixError::AsymmetricValues { row: 0, col: 1, .. }
+        ));
+    }
+
+    #[test]
     fn accepts_valid_matrix() {
         let (rp, ci, v) = path3();
         let a = SymCsr::try_new(3, rp, ci, v).unwrap();
