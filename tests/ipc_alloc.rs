@@ -3,9 +3,10 @@
 //! connected), poll the node every 50 ticks. Counted with a counting global allocator, on
 //! the measuring thread only (as `tests/guidance_alloc.rs`).
 //!
-//! The one allocation per tick is iceoryx2 0.10's: every publisher loan puts its state into
-//! a fresh 48-byte `Rc` ([`ipc::publish_telemetry`] says where). The test allows that one
-//! per tick, of that size, and nothing else.
+//! The telemetry goes through [`ipc::TelemetryPort`]: the loop only copies it into a ring,
+//! and the port's own thread publishes it (iceoryx2 0.10 allocates 48 bytes per publisher
+//! loan, on that thread, not counted here). The loop's work must allocate nothing, and the
+//! reader must still get every tick's sample up to the last.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -18,10 +19,6 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 static BYTES: AtomicUsize = AtomicUsize::new(0);
-static OTHER_SIZES: AtomicUsize = AtomicUsize::new(0);
-
-/// The size of the allocation iceoryx2 makes per loan.
-const LOAN_STATE_BYTES: usize = 48;
 
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
@@ -31,9 +28,6 @@ fn count(size: usize) {
     if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
         ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
         BYTES.fetch_add(size, Ordering::SeqCst);
-        if size != LOAN_STATE_BYTES {
-            OTHER_SIZES.fetch_add(1, Ordering::SeqCst);
-        }
     }
 }
 
@@ -55,7 +49,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 #[test]
-fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
+fn the_loops_ipc_per_tick_allocates_nothing() {
     let names = Names::new(&format!("t{}-alloc", std::process::id())).unwrap();
     let node = ipc::node(&names, "haptic").unwrap();
     let field_sub = ipc::field_service(&node, &names)
@@ -66,11 +60,7 @@ fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
     let status_service = ipc::status_service(&node, &names).unwrap();
     let status_sub = status_service.subscriber_builder().create().unwrap();
     let status_pub = status_service.publisher_builder().create().unwrap();
-    let telemetry = ipc::telemetry_service(&node, &names)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
+    let mut telemetry = ipc::TelemetryPort::start(&names, None).unwrap();
     // A monitor's subscriber, so that every tick's sample is delivered somewhere.
     let monitor = ipc::node(&names, "monitor").unwrap();
     let (_, tel_sub) = ipc::watch(&monitor, &names).unwrap();
@@ -80,7 +70,7 @@ fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
         ..Default::default()
     };
     let mut seen = 0u64;
-    let tick = |tel: &mut Telemetry| {
+    let mut tick = |tel: &mut Telemetry| {
         tel.tick += 1;
         if tel.tick % 50 == 0 {
             // serve's heartbeat (another process in real life: not counted).
@@ -97,7 +87,9 @@ fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
         if let Some(s) = ipc::newest(&status_sub) {
             assert_eq!(s.payload().heartbeat, tel.tick);
         }
-        assert!(ipc::publish_telemetry(&telemetry, tel));
+        assert!(telemetry.push(tel));
+        // The loop's pace, roughly (1 kHz with the work): the port's thread keeps up.
+        std::thread::sleep(Duration::from_micros(200));
         if tel.tick % 50 == 0 {
             assert!(node.wait(Duration::ZERO).is_ok());
         }
@@ -106,7 +98,7 @@ fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
     for _ in 0..200 {
         tick(&mut tel);
     }
-    let ticks = 10_000u64;
+    let ticks = 5_000u64;
     let before = (
         ALLOCATIONS.load(Ordering::SeqCst),
         BYTES.load(Ordering::SeqCst),
@@ -118,21 +110,16 @@ fn the_loops_ipc_per_tick_allocates_only_iceoryx2s_loan_state() {
     COUNTING.with(|c| c.set(false));
     let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before.0;
     let bytes = BYTES.load(Ordering::SeqCst) - before.1;
+    assert_eq!(telemetry.dropped(), 0);
+    // Dropping the port publishes what is queued.
+    drop(telemetry);
     while let Ok(Some(t)) = tel_sub.receive() {
         seen = seen.max(t.payload().tick);
     }
     assert_eq!(seen, tel.tick, "the reader did not get the last tick");
-    println!(
-        "{allocations} allocations ({bytes} bytes) in {ticks} ticks: {:.3} per tick",
-        allocations as f64 / ticks as f64
-    );
+    println!("{allocations} allocations ({bytes} bytes) in {ticks} ticks");
     assert_eq!(
-        OTHER_SIZES.load(Ordering::SeqCst),
-        0,
-        "allocations of another size than iceoryx2's {LOAN_STATE_BYTES}-byte loan state"
-    );
-    assert!(
-        allocations as u64 <= ticks,
-        "{allocations} allocations in {ticks} ticks: more than iceoryx2's one per loan"
+        allocations, 0,
+        "{allocations} allocations ({bytes} bytes) in {ticks} ticks of the loop's IPC work"
     );
 }

@@ -3,7 +3,9 @@
 //! planner and reads it in place (`FieldView::from_bytes` on the sample's payload, no
 //! copy), runs the guidance loop at 1 kHz in real time (OS sleep until shortly before the
 //! deadline, then a spin), switches to a newer generation only between ticks, publishes the
-//! device state and forces every tick, and prints tick-timing statistics at exit.
+//! device state and forces every tick (queued without allocating into an
+//! [`ipc::TelemetryPort`], whose own thread publishes them), and prints tick-timing
+//! statistics at exit.
 //!
 //! The planner gone past `--planner-timeout`: guidance fades smoothly to zero over `--fade`
 //! seconds (never a jump) while the loop keeps running; the planner back: the new field is
@@ -198,7 +200,6 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     let node = ipc::node(&names, "haptic").map_err(ipc_err)?;
     let field_service = ipc::field_service(&node, &names).map_err(ipc_err)?;
     let status_service = ipc::status_service(&node, &names).map_err(ipc_err)?;
-    let telemetry_service = ipc::telemetry_service(&node, &names).map_err(ipc_err)?;
     let field_sub = field_service
         .subscriber_builder()
         .create()
@@ -207,16 +208,17 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
         .subscriber_builder()
         .create()
         .map_err(|e| CliError::failed(format!("cannot subscribe to the status: {e:?}")))?;
-    let telemetry = telemetry_service
-        .publisher_builder()
-        .create()
-        .map_err(|e| {
-            CliError::failed(format!(
-                "cannot publish telemetry for {:?} (is another haptic process running with this \
-             --name?): {e:?}",
-                names.name
-            ))
-        })?;
+    // The loop's CPU, if it will be pinned: the telemetry thread stays off it.
+    let loop_cpu_planned = (args.realtime && !args.no_pin)
+        .then(|| args.cpu.or_else(ipc::rt::default_loop_cpu))
+        .flatten();
+    let mut telemetry = ipc::TelemetryPort::start(&names, loop_cpu_planned).map_err(|e| {
+        CliError::failed(format!(
+            "cannot publish telemetry for {:?} (is another haptic process running with this \
+             --name?): {}",
+            names.name, e.0
+        ))
+    })?;
 
     let say = |text: String| {
         if !args.quiet {
@@ -503,7 +505,7 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             tel.lateness_p50_ns = stats.quantile_ns(0.5);
             tel.lateness_p99_ns = stats.quantile_ns(0.99);
         }
-        ipc::publish_telemetry(&telemetry, &tel);
+        telemetry.push(&tel);
 
         if tick % 50 == 0 && node.wait(Duration::ZERO).is_err() {
             break;
@@ -516,6 +518,9 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     }
 
     let wall = start.elapsed().as_secs_f64();
+    // Publishes what is still queued before the summary.
+    let telemetry_dropped = telemetry.dropped();
+    drop(telemetry);
     let steal = steal_start
         .zip(ipc::rt::steal_ms(loop_cpu))
         .map(|(a, b)| b - a);
@@ -545,6 +550,7 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             },
             "generation": tel.generation,
             "switches": switches,
+            "telemetry_dropped": telemetry_dropped,
             "generations": generations.iter().map(|g| g.1).collect::<Vec<_>>(),
             "refused": refused,
             "field_state": ipc::field_state_name(tel.field_state),

@@ -10,7 +10,7 @@
 //! | `hfguide/NAME/field` | publish-subscribe, history 1 | [`FieldMeta`] user header + `[u64]` (the field block) | serve (1 publisher) | haptic, tests |
 //! | `hfguide/NAME/status` | publish-subscribe, history 1 | [`Status`] | serve (heartbeat every 50 ms and on change) | haptic, monitor, replan |
 //! | `hfguide/NAME/goal` | request-response | [`GoalRequest`] → [`GoalReply`] | replan (client) | serve (server) |
-//! | `hfguide/NAME/telemetry` | publish-subscribe, history 1 | [`Telemetry`] | haptic (every tick) | monitor, replan, tests |
+//! | `hfguide/NAME/telemetry` | publish-subscribe, history 1 | [`Telemetry`] | haptic (every tick, from its [`TelemetryPort`] thread) | monitor, replan, tests |
 //!
 //! Every service name contains `NAME`, so two instances never share a port. The field
 //! payload is `[u64]` so that the block is 8-byte aligned, as [`FieldView`] requires; the
@@ -190,7 +190,8 @@ impl Names {
         self.service("telemetry")
     }
 
-    /// Node name of a role (`serve`, `haptic`, `monitor`, `replan`): `hfguide-ROLE-NAME`.
+    /// Node name of a role (`serve`, `haptic`, `telemetry` — the haptic process's telemetry
+    /// thread —, `monitor`, `replan`): `hfguide-ROLE-NAME`.
     pub fn node_name(&self, role: &str) -> String {
         format!("hfguide-{role}-{}", self.name)
     }
@@ -628,21 +629,120 @@ pub fn goal_service(
         .map_err(|e| err("cannot open the goal service", e))
 }
 
-/// Publishes one [`Telemetry`] sample (the haptic loop does, every tick); `false` if it
-/// could not be sent.
+/// The haptic loop's telemetry publisher, on a thread of its own so that the loop allocates
+/// nothing: [`TelemetryPort::push`] copies the tick's [`Telemetry`] into a preallocated
+/// single-producer single-consumer ring (`rtrb`, wait-free), and the thread publishes every
+/// entry on the telemetry service, each tick's sample as one sample, within about half a
+/// millisecond.
 ///
-/// This makes one heap allocation of 48 bytes, inside iceoryx2 0.10, and no publish-subscribe
-/// call avoids it: every loan (`send_copy`, `loan_uninit`, `loan`, `loan_slice_uninit`) goes
-/// through `SampleMutUninit::new` (iceoryx2 `src/sample_mut_uninit.rs:327`), which calls
-/// `ChunkMutSharedState::new` (`src/port/details/chunk_mut_shared_state.rs:102`), which puts
-/// the loan's state (4 words) into a fresh `Rc` (`ipc::Service`'s
-/// `ArcThreadSafetyPolicy` is `SingleThreaded`, iceoryx2-cal
-/// `src/arc_sync_policy/single_threaded.rs:69`: 16 bytes of counts + 32), freed again when
-/// `send` returns. `tests/ipc_alloc.rs` holds the per-tick IPC work of the loop to that one
-/// allocation. (A blackboard entry's `update_with_copy` allocates nothing, but it is
-/// another messaging pattern for every telemetry reader.)
-pub fn publish_telemetry(publisher: &Publisher<Svc, Telemetry, ()>, telemetry: &Telemetry) -> bool {
-    publisher.send_copy(*telemetry).is_ok()
+/// Why a thread: every iceoryx2 0.10 publisher loan (`send_copy`, `loan_uninit`, `loan`)
+/// makes one 48-byte heap allocation — `SampleMutUninit::new` (iceoryx2
+/// `src/sample_mut_uninit.rs:327`) calls `ChunkMutSharedState::new`
+/// (`src/port/details/chunk_mut_shared_state.rs:102`), which puts the loan's state into a
+/// fresh `Rc` (`ipc::Service`'s `ArcThreadSafetyPolicy` is `SingleThreaded`, iceoryx2-cal
+/// `src/arc_sync_policy/single_threaded.rs:69`). iceoryx2's ports of this service are not
+/// `Send`, so the thread makes its own node (`hfguide-telemetry-NAME`) and publisher.
+pub struct TelemetryPort {
+    producer: rtrb::Producer<Telemetry>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    dropped: u64,
+}
+
+/// Ticks of telemetry the ring holds (one second at 1 kHz).
+pub const TELEMETRY_RING: usize = 1024;
+
+impl TelemetryPort {
+    /// Starts the publishing thread, kept off `avoid_cpu` (the loop's CPU) when given.
+    /// Fails, with iceoryx2's reason, when the node or the publisher cannot be made (the
+    /// service allows one publisher: another haptic process of this instance).
+    pub fn start(names: &Names, avoid_cpu: Option<usize>) -> Result<TelemetryPort> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let (producer, mut consumer) = rtrb::RingBuffer::<Telemetry>::new(TELEMETRY_RING);
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
+        let names = names.clone();
+        let stopping = std::sync::Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("telemetry".into())
+            .spawn(move || {
+                if let Some(cpu) = avoid_cpu {
+                    // Best effort: where it is refused the thread shares the loop's CPU.
+                    let _ = rt::avoid_cpu(cpu);
+                }
+                let made = node(&names, "telemetry").and_then(|node| {
+                    let publisher = telemetry_service(&node, &names)?
+                        .publisher_builder()
+                        .create()
+                        .map_err(|e| err("cannot create the telemetry publisher", e))?;
+                    Ok((node, publisher))
+                });
+                let (_node, publisher) = match made {
+                    Ok(made) => {
+                        let _ = ready_tx.send(Ok(()));
+                        made
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                loop {
+                    // Read the flag first: what was pushed before it was set is drained below.
+                    let stopping = stopping.load(Ordering::Acquire);
+                    while let Ok(t) = consumer.pop() {
+                        let _ = publisher.send_copy(t);
+                    }
+                    if stopping || consumer.is_abandoned() {
+                        break;
+                    }
+                    std::thread::sleep(std::time::Duration::from_micros(500));
+                }
+            })
+            .map_err(|e| IpcError(format!("cannot start the telemetry thread: {e}")))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(TelemetryPort {
+                producer,
+                stop,
+                thread: Some(thread),
+                dropped: 0,
+            }),
+            Ok(Err(e)) => {
+                let _ = thread.join();
+                Err(e)
+            }
+            Err(_) => {
+                let _ = thread.join();
+                Err(IpcError(
+                    "the telemetry thread stopped before it was ready".into(),
+                ))
+            }
+        }
+    }
+
+    /// Queues one tick's telemetry: wait-free and without allocating. `false` when the ring
+    /// is full (the publishing thread is more than [`TELEMETRY_RING`] ticks behind) and the
+    /// sample is dropped; [`Self::dropped`] counts those.
+    pub fn push(&mut self, telemetry: &Telemetry) -> bool {
+        let queued = self.producer.push(*telemetry).is_ok();
+        self.dropped += u64::from(!queued);
+        queued
+    }
+
+    /// Samples dropped because the ring was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+impl Drop for TelemetryPort {
+    /// Publishes what is still queued, then stops the thread.
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
 }
 
 /// The newest sample of a fixed-size subscriber (drains older ones), or `None`.
