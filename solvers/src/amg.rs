@@ -559,7 +559,38 @@ fn aggregate(a: &SymCsr, theta: f64) -> (Vec<usize>, usize) {
     (agg, count)
 }
 
-/// `P = (I - ω D^{-1} A) P_tent` with `P_tent[i, agg[i]] = 1`.
+/// Most entries of the smoothed Galerkin operator per entry of the fine one for which a
+/// level keeps the smoothed prolongator (else plain aggregation).
+const SMOOTHED_FILL_LIMIT: f64 = 1.0;
+
+/// Stored entries of `R A P` (symbolic: distinct columns per row), rows in parallel,
+/// without forming `A P`.
+fn galerkin_nnz(r: &Csr, a: &SymCsr, p: &Csr) -> usize {
+    let (arp, aci) = (a.row_ptr(), a.col_idx());
+    (0..r.nrows())
+        .into_par_iter()
+        .map_init(
+            || vec![usize::MAX; p.ncols],
+            |seen, row| {
+                let mut count = 0;
+                for &i in &r.col_idx[r.row_ptr[row]..r.row_ptr[row + 1]] {
+                    for &k in &aci[arp[i]..arp[i + 1]] {
+                        for &j in &p.col_idx[p.row_ptr[k]..p.row_ptr[k + 1]] {
+                            if seen[j] != row {
+                                seen[j] = row;
+                                count += 1;
+                            }
+                        }
+                    }
+                }
+                count
+            },
+        )
+        .sum()
+}
+
+/// `P = (I - ω D^{-1} A) P_tent` with `P_tent[i, agg[i]] = 1`; `damping = 0` gives
+/// `P_tent` itself.
 fn smoothed_prolongator(a: &SymCsr, agg: &[usize], nc: usize, damping: f64) -> Csr {
     let rho = gershgorin(a);
     let omega = if rho > 0.0 { damping / rho } else { 0.0 };
@@ -574,6 +605,9 @@ fn smoothed_prolongator(a: &SymCsr, agg: &[usize], nc: usize, damping: f64) -> C
                 continue;
             }
             let w = if j == i { 1.0 } else { 0.0 } - scale * v[p];
+            if w == 0.0 && j != i {
+                continue; // damping 0: the tentative prolongator, with its own pattern
+            }
             match row.iter_mut().find(|e| e.0 == g) {
                 Some(e) => e.1 += w,
                 None => row.push((g, w)),
@@ -588,9 +622,8 @@ fn smoothed_prolongator(a: &SymCsr, agg: &[usize], nc: usize, damping: f64) -> C
 }
 
 /// `R A P`, symmetrised (`(c_IJ + c_JI) / 2`) and validated as a [`SymCsr`].
-fn galerkin(a: &SymCsr, p: &Csr, r: &Csr) -> Result<SymCsr, SolveError> {
-    let ap = spgemm(a, p);
-    let mut c = spgemm(r, &ap);
+fn galerkin(ap: &Csr, r: &Csr) -> Result<SymCsr, SolveError> {
+    let mut c = spgemm(r, ap);
     let n = c.nrows();
     // Ensure a diagonal entry in each row (it is structurally present for
     // any aggregate, but keep the invariant explicit).
@@ -707,9 +740,25 @@ impl Hierarchy {
                     (agg, nc)
                 }
             };
-            let p = smoothed_prolongator(a, &aggregates, n_coarse, options.prolongator_damping);
-            let r = p.transpose();
-            let coarse_op = galerkin(a, &p, &r)?;
+            let mut p = smoothed_prolongator(a, &aggregates, n_coarse, options.prolongator_damping);
+            let mut r = p.transpose();
+            // Smoothing widens P by a ring of neighbours. Where an aggregate touches dozens
+            // of others (high dimension, and the planner's adaptive trees, whose cells of
+            // different sizes meet), the Galerkin operator R A P then has more entries than
+            // the fine one and the cycle costs more than it saves; such a level uses the
+            // tentative prolongator (plain aggregation). The size is counted before the
+            // product is formed. Measured (set-up + solve, HF1): 6-d 1.3·10^5 leaves
+            // 0.20 -> 0.10 s, peg-in-hole 1.2·10^6 23 -> 2.0 s, 4-d window 1.31 -> 0.11 s,
+            // 3-d two windows 0.32 -> 0.025 s, at 1-3 more iterations; the 2-d and 3-d
+            // test grids keep the smoothed prolongator (their fill stays below 0.65).
+            if options.prolongator_damping > 0.0
+                && galerkin_nnz(&r, a, &p) as f64 > SMOOTHED_FILL_LIMIT * a.nnz() as f64
+            {
+                p = smoothed_prolongator(a, &aggregates, n_coarse, 0.0);
+                r = p.transpose();
+            }
+            let ap = spgemm(a, &p);
+            let coarse_op = galerkin(&ap, &r)?;
             let inv_diag: Vec<f64> = a.diag().iter().map(|d| 1.0 / d).collect();
             let rho = gershgorin(a);
             levels.push(Level {
