@@ -497,3 +497,45 @@ fn eisenstat_steps_match_textbook_pcg_at_one_matvec_each() {
         );
     }
 }
+
+#[test]
+fn amg_falls_back_to_plain_aggregation_where_smoothing_fills_in() {
+    // A 6-d grid: every aggregate touches dozens of others, and the smoothed Galerkin
+    // operator would have more entries than the fine one. The hierarchy stays light
+    // and still solves; the 2-d grid keeps smoothed aggregation's fast convergence.
+    let (a6, b6) = grid_system(&[5, 5, 5, 5, 5, 5], 11);
+    let mut amg = small_amg(SolveParams::default());
+    let mut x = vec![0.0; a6.n()];
+    let info = solve_with(&mut amg, &a6, &b6, &mut x);
+    let levels = amg.levels();
+    assert!(levels.len() >= 2, "{levels:?}");
+    assert!(
+        levels[1].nnz < levels[0].nnz,
+        "the first coarse operator outgrew the fine one: {levels:?}"
+    );
+    assert!(
+        amg.operator_complexity() < 1.5,
+        "{}",
+        amg.operator_complexity()
+    );
+    assert!(
+        info.residual <= SolveParams::default().tolerance,
+        "{info:?}"
+    );
+    assert!(info.iterations <= 25, "{info:?}");
+    let mut unsmoothed = CgAmg::with_options(
+        SolveParams::default(),
+        AmgOptions {
+            max_coarse: 10,
+            prolongator_damping: 0.0,
+            ..AmgOptions::default()
+        },
+    );
+    let (a2, b2) = grid_system(&[128, 128], 12);
+    let mut smoothed = small_amg(SolveParams::default());
+    let mut y = vec![0.0; a2.n()];
+    let s = solve_with(&mut smoothed, &a2, &b2, &mut y);
+    y.fill(0.0);
+    let u = solve_with(&mut unsmoothed, &a2, &b2, &mut y);
+    assert!(s.iterations < u.iterations, "smoothed {s:?} vs plain {u:?}");
+}
