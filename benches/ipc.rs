@@ -13,7 +13,7 @@
 //!    that 6-d scene (`HFGUIDE_IPC_BENCH_SCENE`, default scenes/bench/window_6d_130k.toml);
 //! 4. with 2, in the same run and with the same settings, a baseline: a loop that does
 //!    nothing per tick but wake on the same 1 ms deadlines with the same
-//!    [`ipc::rt::sleep_until`] (and spin), with the haptic loop's real-time setup
+//!    [`ipc::rt::Schedule`] (and spin), with the haptic loop's real-time setup
 //!    ([`ipc::rt::RealtimeConfig`]: pinned to the same CPU, mlockall, SCHED_FIFO at the same
 //!    priority, timer slack) under `--realtime`, and none without. It is this bench binary
 //!    run again as a child process ([`BASELINE_ENV`]), before and after the haptic run
@@ -170,7 +170,7 @@ impl Drop for Kill {
 }
 
 /// The baseline loop (in the child process): the haptic loop's schedule — the same
-/// real-time setup, [`ipc::rt::sleep_until`] with the same spin, the same lateness
+/// real-time setup, [`ipc::rt::Schedule`] with the same spin, the same lateness
 /// statistics and catch-up rule — with nothing done per tick. Prints one JSON line.
 fn baseline_child(spec: &str) {
     let parts: Vec<&str> = spec.split(':').collect();
@@ -194,21 +194,12 @@ fn baseline_child(spec: &str) {
         }
         report
     });
-    let loop_cpu = ipc::rt::allowed_cpus()
-        .first()
-        .copied()
-        .filter(|_| ipc::rt::allowed_cpus().len() == 1);
+    let loop_cpu = ipc::rt::pinned_cpu();
     let steal_start = ipc::rt::steal_ms(loop_cpu);
     let start = Instant::now();
-    let mut deadline = start + period;
+    let mut schedule = ipc::rt::Schedule::new(period, spin);
     loop {
-        ipc::rt::sleep_until(deadline, spin);
-        let now = Instant::now();
-        stats.record(now.saturating_duration_since(deadline).as_nanos() as u64);
-        deadline += period;
-        if now > deadline + 20 * period {
-            deadline = now + period;
-        }
+        stats.record(schedule.wait());
         if start.elapsed().as_secs_f64() >= seconds {
             break;
         }

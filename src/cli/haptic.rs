@@ -302,24 +302,13 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
     };
 
     // The loop's CPU, for the hypervisor's steal time over the run (exit statistics).
-    let loop_cpu = ipc::rt::allowed_cpus()
-        .first()
-        .copied()
-        .filter(|_| ipc::rt::allowed_cpus().len() == 1);
+    let loop_cpu = ipc::rt::pinned_cpu();
     let steal_start = ipc::rt::steal_ms(loop_cpu);
     let start = Instant::now();
-    let mut deadline = start + period;
+    let mut schedule = ipc::rt::Schedule::new(period, spin);
     let mut tick = 0u64;
     loop {
-        ipc::rt::sleep_until(deadline, spin);
-        let now = Instant::now();
-        let late = now.saturating_duration_since(deadline).as_nanos() as u64;
-        stats.record(late);
-        deadline += period;
-        if now > deadline + 20 * period {
-            // Far behind (the process was stopped): start a new schedule, no burst.
-            deadline = now + period;
-        }
+        stats.record(schedule.wait());
         tick += 1;
 
         // Between ticks: the newest field sample and the planner's heartbeat.

@@ -24,7 +24,7 @@
 pub mod rt;
 pub mod stats;
 
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
@@ -1015,22 +1015,6 @@ pub fn field_meta(
         status: STATE_READY,
         goal: fill(field.goal()),
         start: fill(field.start()),
-    }
-}
-
-/// Sleeps until `deadline`, sleeping in the OS until `spin` before it and spinning the rest.
-pub fn sleep_until(deadline: std::time::Instant, spin: Duration) {
-    loop {
-        let now = std::time::Instant::now();
-        if now >= deadline {
-            return;
-        }
-        let left = deadline - now;
-        if left > spin {
-            std::thread::sleep(left - spin);
-        } else {
-            std::hint::spin_loop();
-        }
     }
 }
 

@@ -434,6 +434,49 @@ pub fn sleep_until(deadline: Instant, spin: Duration) {
     }
 }
 
+/// The schedule of a periodic real-time loop: deadlines one period apart, each waited for
+/// with [`sleep_until`]; a loop that falls more than 20 periods behind (the process was
+/// stopped) starts a new schedule instead of bursting to catch up. `hfguide haptic` and the
+/// lateness bench's do-nothing baseline both tick by it.
+#[derive(Clone, Copy, Debug)]
+pub struct Schedule {
+    period: Duration,
+    spin: Duration,
+    deadline: Instant,
+}
+
+impl Schedule {
+    /// The first deadline one period from now.
+    pub fn new(period: Duration, spin: Duration) -> Schedule {
+        Schedule {
+            period,
+            spin,
+            deadline: Instant::now() + period,
+        }
+    }
+
+    /// Waits for the next deadline; returns how late the wake-up was, in nanoseconds.
+    pub fn wait(&mut self) -> u64 {
+        sleep_until(self.deadline, self.spin);
+        let now = Instant::now();
+        let late = now.saturating_duration_since(self.deadline).as_nanos() as u64;
+        self.deadline += self.period;
+        if now > self.deadline + 20 * self.period {
+            self.deadline = now + self.period;
+        }
+        late
+    }
+}
+
+/// The CPU this thread is pinned to, if it is allowed exactly one.
+pub fn pinned_cpu() -> Option<usize> {
+    let allowed = allowed_cpus();
+    match allowed[..] {
+        [cpu] => Some(cpu),
+        _ => None,
+    }
+}
+
 /// Faults in (for writing) every page of the mapping `[start, end)` of this process
 /// without changing its contents: `madvise(MADV_POPULATE_WRITE)` (Linux 5.14), or, where
 /// that is refused, an atomic `fetch_or(0)` on one word of every page (safe even on words
