@@ -14,11 +14,10 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::Criterion;
-use hfguide::cspace::AaBox;
-use hfguide::guidance::{
-    build::SplitMix, BoxPenetration, Device, FieldBuf, FieldView, Forces, Guide, Hip, Mapping,
-    PenetrationModel, Synthetic,
-};
+use hfguide::field::{FieldBuf, FieldView, Synthetic};
+use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
+use hfguide::rng::SplitMix;
+use hfguide::space::boxes::AaBox;
 
 struct Case {
     name: String,

@@ -27,7 +27,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hfguide::guidance::Synthetic;
+use hfguide::field::Synthetic;
 use hfguide::ipc::stats::TickStats;
 use hfguide::ipc::{self, Names};
 
@@ -77,7 +77,7 @@ fn publish_bench() {
 
 /// Publishes `field` 30 times; with `prepared`, as `hfguide serve` does: the data segment
 /// (every sample slot) is faulted in first ([`ipc::FieldPublisher::prepare`]).
-fn publish_rounds(field: &hfguide::guidance::FieldBuf, prepared: bool) {
+fn publish_rounds(field: &hfguide::field::FieldBuf, prepared: bool) {
     let view = field.view().unwrap();
     let names = Names::new(&format!("bench-{}-{prepared}", std::process::id())).unwrap();
     let node = ipc::node(&names, "bench").unwrap();

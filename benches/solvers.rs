@@ -10,7 +10,7 @@ use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use hfguide::bench::{run, BenchScene};
+use hfguide::report::bench::{run, BenchScene};
 use hfguide::scene::Scene;
 use hfguide::solvers::{by_name, SOLVER_NAMES};
 

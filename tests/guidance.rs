@@ -4,15 +4,14 @@
 
 use std::path::Path;
 
-use hfguide::cspace::AaBox;
-use hfguide::guidance::field::{CHANNEL, GOAL};
-use hfguide::guidance::{
-    build::SplitMix, BoxPenetration, Device, FieldBuf, FieldView, Forces, Guide, Hip, Mapping,
-    PenetrationModel, Synthetic, NONE,
-};
-use hfguide::output::PlanRecord;
-use hfguide::planner::{Outcome, Planner};
+use hfguide::field::{FieldBuf, FieldView, Synthetic, NONE};
+use hfguide::field::{CHANNEL, GOAL};
+use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
+use hfguide::plan::planner::{Outcome, Planner};
+use hfguide::report::plan_json::PlanRecord;
+use hfguide::rng::SplitMix;
 use hfguide::scene::{Scene, Space};
+use hfguide::space::boxes::AaBox;
 
 struct Planned {
     scene: Scene,

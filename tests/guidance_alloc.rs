@@ -7,10 +7,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use hfguide::guidance::{
-    build::SplitMix, BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel,
-    Synthetic,
-};
+use hfguide::field::Synthetic;
+use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
+use hfguide::rng::SplitMix;
 
 struct Counting;
 
@@ -61,7 +60,7 @@ fn a_guidance_query_allocates_nothing() {
         .build()
         .unwrap();
         let view = field.view().unwrap();
-        let boxes = vec![hfguide::cspace::AaBox {
+        let boxes = vec![hfguide::space::boxes::AaBox {
             min: vec![0.4; d],
             max: vec![0.6; d],
         }];

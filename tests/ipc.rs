@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use hfguide::guidance::{Device, FieldBuf, Guide, Mapping};
+use hfguide::field::FieldBuf;
+use hfguide::guidance::{Device, Guide, Mapping};
 use hfguide::ipc::{self, Names, Telemetry};
-use hfguide::planner::Planner;
+use hfguide::plan::planner::Planner;
 use hfguide::scene::Scene;
 
 const BIN: &str = env!("CARGO_BIN_EXE_hfguide");

@@ -5,8 +5,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use hfguide::output::PlanRecord;
-use hfguide::planner::{Outcome, Planner};
+use hfguide::plan::planner::{Outcome, Planner};
+use hfguide::report::plan_json::PlanRecord;
 use hfguide::scene::Scene;
 
 struct Boxes(Vec<(Vec<f64>, Vec<f64>)>);

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use hfguide::planner::{Outcome, Planner};
+use hfguide::plan::planner::{Outcome, Planner};
 use hfguide::scene::Scene;
 
 const WALL: &str = r#"

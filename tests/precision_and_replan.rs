@@ -2,9 +2,9 @@
 
 use std::path::Path;
 
-use hfguide::bench::{run, BenchScene};
-use hfguide::harmonic::{self, FieldKind};
-use hfguide::planner::{Outcome, Planner};
+use hfguide::plan::harmonic::{self, FieldKind};
+use hfguide::plan::planner::{Outcome, Planner};
+use hfguide::report::bench::{run, BenchScene};
 use hfguide::scene::Scene;
 use hfguide::solvers::by_name;
 
@@ -164,7 +164,7 @@ fn replanning_to_a_bad_goal_is_an_outcome_not_an_error() {
 /// derived from the Green's-function matrix equals the one assembled from the graph.
 #[test]
 fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
-    use hfguide::system::{roles, Role, System};
+    use hfguide::plan::system::{roles, Role, System};
     for name in ["maze_2d.toml", "two_windows_3d.toml"] {
         let s = scene(name);
         let p = BenchScene::prepare(&s, &s.planner).unwrap();

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use hfguide::robot::Chain;
+use hfguide::space::robot::Chain;
 use parry3d_f64::math::{Pose, Vector};
 
 fn urdf() -> Chain {
@@ -44,13 +44,6 @@ fn close(p: &Pose, r: &Isometry3<f64>) -> (f64, f64) {
         p.rotation.z,
     ));
     (dp, q.angle_to(&r.rotation))
-}
-
-fn lcg(state: &mut u64) -> f64 {
-    *state = state
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (*state >> 11) as f64 / (1u64 << 53) as f64
 }
 
 #[test]
@@ -94,12 +87,12 @@ fn forward_kinematics_matches_the_reference_chain() {
         &[0.0, 90f64.to_radians(), 0.0, 0.0, 0.0, 0.0],
     );
     assert!((f.translation - Vector::new(1.0, 0.05, 0.478)).length() < 1e-12);
-    let mut s = 7u64;
+    let mut s = hfguide::rng::Lcg(7);
     for _ in 0..200 {
         let q: Vec<f64> = c
             .joints
             .iter()
-            .map(|j| j.lower + lcg(&mut s) * (j.upper - j.lower))
+            .map(|j| j.lower + s.unit() * (j.upper - j.lower))
             .collect();
         let (dp, dr) = close(&c.flange_pose(&Pose::IDENTITY, &q), &reference_flange(&q));
         assert!(dp < 1e-12 && dr < 1e-9);
@@ -112,13 +105,13 @@ fn inverse_kinematics_round_trips() {
     let lo: Vec<f64> = c.joints.iter().map(|j| j.lower).collect();
     let hi: Vec<f64> = c.joints.iter().map(|j| j.upper).collect();
     let tcp = Pose::from_translation(Vector::new(0.0, 0.0, 0.12));
-    let mut s = 11u64;
+    let mut s = hfguide::rng::Lcg(11);
     let mut solved = 0;
     for _ in 0..50 {
         // Away from the limits and from the wrist singularity (J5 = 0).
         let q: Vec<f64> = (0..6)
             .map(|i| {
-                let x = lo[i] * 0.7 + lcg(&mut s) * (hi[i] - lo[i]) * 0.7;
+                let x = lo[i] * 0.7 + s.unit() * (hi[i] - lo[i]) * 0.7;
                 if i == 4 && x.abs() < 0.2 {
                     0.5
                 } else {
@@ -128,7 +121,7 @@ fn inverse_kinematics_round_trips() {
             .collect();
         let target = c.flange_pose(&Pose::IDENTITY, &q) * tcp;
         // Seed: the answer perturbed by up to ±0.3 rad per joint.
-        let seed: Vec<f64> = q.iter().map(|x| x + 0.6 * (lcg(&mut s) - 0.5)).collect();
+        let seed: Vec<f64> = q.iter().map(|x| x + 0.6 * (s.unit() - 0.5)).collect();
         let (sol, residual) = c.ik(&Pose::IDENTITY, &tcp, &target, &seed, &lo, &hi);
         let reached = c.flange_pose(&Pose::IDENTITY, &sol) * tcp;
         if residual < 1e-9 {

@@ -5,11 +5,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use hfguide::guidance::{Device, FieldBuf};
+use hfguide::field::FieldBuf;
+use hfguide::guidance::Device;
+use hfguide::rng::SplitMix;
 use hfguide::scene::Scene;
 use hfguide::sim::channel::{Channel, ChannelParams};
 use hfguide::sim::run::{run, write_trace};
-use hfguide::sim::{plan_field, GuidanceChoice, Rng, Robot, SimConfig, Style};
+use hfguide::sim::{plan_field, GuidanceChoice, Robot, SimConfig, Style};
 use parry3d_f64::math::{Pose, Vector};
 
 fn scene_path(name: &str) -> PathBuf {
@@ -72,7 +74,7 @@ fn wave_channel_is_passive_under_delay_jitter_and_loss() {
             ..ChannelParams::default()
         };
         let mut ch = Channel::new(params, 3, &[0.0; 3], 11);
-        let mut rng = Rng::new(3);
+        let mut rng = SplitMix::new(3);
         let (mut x_m, mut v_m) = ([0.0f64; 3], [0.0f64; 3]);
         let mut f_s = [0.0f64; 3];
         for tick in 0..60_000u64 {
@@ -116,7 +118,7 @@ fn wave_channel_is_passive_under_delay_jitter_and_loss() {
 fn ik_round_trips_forward_kinematics_to_1e_9() {
     let robot = Robot::tx90(Pose::from_translation(Vector::new(0.0, 0.0, 0.1))).unwrap();
     let c = &robot.chain;
-    let mut rng = Rng::new(19);
+    let mut rng = SplitMix::new(19);
     let mut solved = 0;
     let n = 100;
     for _ in 0..n {

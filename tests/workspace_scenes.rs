@@ -14,8 +14,8 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use parry3d_f64::math::{Pose, Rotation, Vector};
 use parry3d_f64::query::intersection_test;
 
-use hfguide::output::PlanRecord;
-use hfguide::planner::{Outcome, Planner};
+use hfguide::plan::planner::{Outcome, Planner};
+use hfguide::report::plan_json::PlanRecord;
 use hfguide::scene::{Scene, Space};
 
 fn scene_path(name: &str) -> PathBuf {
@@ -42,7 +42,7 @@ fn to_pose(iso: &Isometry3<f64>) -> Pose {
 }
 
 /// Every obstacle, brute force, against pieces given in world poses.
-fn collides(scene: &Scene, pieces: &[(Pose, hfguide::workspace::Piece)]) -> bool {
+fn collides(scene: &Scene, pieces: &[(Pose, hfguide::space::workspace::Piece)]) -> bool {
     let ws = scene.workspace().unwrap();
     pieces.iter().any(|(pose, piece)| {
         ws.obstacles().iter().any(|ob| {

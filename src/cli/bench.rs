@@ -5,9 +5,9 @@ use std::time::Instant;
 
 use hfguide_solvers::SOLVER_NAMES;
 
-use crate::bench::{bench_solver_names, run as run_solver, BenchRow, BenchScene};
-use crate::ompl::{log, Experiment};
-use crate::output::write_atomically;
+use crate::report::bench::{bench_solver_names, run as run_solver, BenchRow, BenchScene};
+use crate::report::ompl::{log, Experiment};
+use crate::report::plan_json::write_atomically;
 
 use super::{load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
 

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
-use crate::bench::BenchScene;
-use crate::matrix_market::{symmetric_matrix, vector};
-use crate::output::write_atomically;
+use crate::report::bench::BenchScene;
+use crate::report::matrix_market::{symmetric_matrix, vector};
+use crate::report::plan_json::write_atomically;
 
 use super::{load_scene, prepare_out_dir, CliError, PlannerOverrides};
 

@@ -4,11 +4,10 @@
 
 use std::path::PathBuf;
 
-use crate::guidance::{
-    BoxPenetration, Device, FieldBuf, FieldView, Forces, Guide, Mapping, DEVICE_NAMES, NONE,
-};
-use crate::output::PlanRecord;
-use crate::planner::{Outcome, Planner};
+use crate::field::{FieldBuf, FieldView, NONE};
+use crate::guidance::{BoxPenetration, Device, Forces, Guide, Mapping, DEVICE_NAMES};
+use crate::plan::planner::{Outcome, Planner};
+use crate::report::plan_json::PlanRecord;
 use crate::scene::{Scene, Space};
 
 use super::{load_scene, spinner, CliError, PlannerOverrides};
@@ -139,7 +138,7 @@ fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError
 /// Plans the scene and builds its field.
 fn plan_field(
     scene: &Scene,
-    config: crate::planner::PlannerConfig,
+    config: crate::plan::planner::PlannerConfig,
     quiet: bool,
 ) -> Result<FieldBuf, CliError> {
     let mut planner = Planner::new(scene, config);
@@ -196,7 +195,7 @@ fn json(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &Forces) -
         "active": f.active_names().collect::<Vec<_>>(),
         "cell": f.cell,
         "cell_level": view.level(cell),
-        "in_channel": view.flags(cell) & crate::guidance::field::CHANNEL != 0,
+        "in_channel": view.flags(cell) & crate::field::CHANNEL != 0,
         "target": id(f.target),
         "segment": id(f.segment),
         "levels": {
@@ -243,7 +242,7 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
             unrendered.join(", ")
         );
     }
-    let in_channel = view.flags(cell) & crate::guidance::field::CHANNEL != 0;
+    let in_channel = view.flags(cell) & crate::field::CHANNEL != 0;
     println!(
         "  cell {cell} (level {}{})",
         view.level(cell),
@@ -294,7 +293,7 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
 pub fn plan_arrows(
     scene: &Scene,
     planner: &Planner,
-    plan: &crate::planner::Plan,
+    plan: &crate::plan::planner::Plan,
 ) -> Vec<([f64; 2], [f64; 2])> {
     if scene.dimension != 2 || scene.kind() != "cspace" {
         return Vec::new();

@@ -22,7 +22,7 @@ use crate::ipc::stats::TickStats;
 use crate::ipc::{self, Names, Telemetry};
 use crate::scene::Scene;
 use crate::sim::{Device as SimDevice, DeviceParams, Operator, OperatorParams, Style, AXES};
-use crate::tree::MAX_DIM;
+use crate::space::MAX_DIM;
 
 use super::CliError;
 

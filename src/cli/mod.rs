@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
 
-use crate::planner::{check_solver, PlannerConfig, LEVEL_LIMIT};
+use crate::plan::planner::{check_solver, PlannerConfig, LEVEL_LIMIT};
 use crate::scene::Scene;
 
 mod bench;

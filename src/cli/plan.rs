@@ -2,10 +2,10 @@
 
 use std::path::PathBuf;
 
-use crate::output::{write_atomically, PlanRecord};
-use crate::planner::{Plan, Planner};
-use crate::render::{render_plan, PlanPicture};
-use crate::roadmap::path_length;
+use crate::plan::planner::{Plan, Planner};
+use crate::plan::roadmap::path_length;
+use crate::report::plan_json::{write_atomically, PlanRecord};
+use crate::report::render::{render_plan, PlanPicture};
 use crate::scene::Scene;
 
 use super::{default_out_dir, load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
@@ -127,10 +127,11 @@ pub fn draw(
     };
     // Workspace kinds: the HF slice above two views of the workspace with the body at
     // several configurations along the path.
-    let slice = crate::render::plan_image(&picture).map_err(|e| CliError::input(e.to_string()))?;
-    let configs = crate::render_workspace::along(&plan.route.path, 5);
-    let views = crate::render_workspace::render_workspace(ws, &configs);
-    let img = crate::render_workspace::compose(&slice, &views);
+    let slice =
+        crate::report::render::plan_image(&picture).map_err(|e| CliError::input(e.to_string()))?;
+    let configs = crate::report::render_workspace::along(&plan.route.path, 5);
+    let views = crate::report::render_workspace::render_workspace(ws, &configs);
+    let img = crate::report::render_workspace::compose(&slice, &views);
     let mut bytes = Vec::new();
     img.write_to(
         &mut std::io::Cursor::new(&mut bytes),
@@ -165,7 +166,7 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         );
     }
     if let Some(ws) = scene.workspace() {
-        let (rate, free) = crate::workspace::checks_per_second(ws, scene.dimension, 20_000);
+        let (rate, free) = crate::space::workspace::checks_per_second(ws, scene.dimension, 20_000);
         println!(
             "  workspace: {} configuration checks while planning ({:.0}/s over the sampling and \
              roadmap stages); {rate:.0} checks/s single-threaded on random configurations \

@@ -6,8 +6,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::output::{seconds_object, write_atomically, PlanRecord};
-use crate::planner::{Outcome, Planner, StageSeconds};
+use crate::plan::planner::{Outcome, Planner, StageSeconds};
+use crate::report::plan_json::{seconds_object, write_atomically, PlanRecord};
 
 use super::{default_out_dir, load_scene, prepare_out_dir, CliError, PlannerOverrides};
 
@@ -168,7 +168,7 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         .into_plan()
         .map_err(|why| CliError::failed(format!("{}: cold plan: {why}", scene.name)))?;
     let cold_s = t.elapsed().as_secs_f64();
-    let record = |planner: &Planner, plan: &crate::planner::Plan| {
+    let record = |planner: &Planner, plan: &crate::plan::planner::Plan| {
         let r = PlanRecord::new(&scene, planner.tree(), plan, false);
         serde_json::to_string_pretty(&r)
             .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))

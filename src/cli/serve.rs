@@ -11,9 +11,9 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use crate::guidance::FieldBuf;
+use crate::field::FieldBuf;
 use crate::ipc::{self, FieldPublisher, GoalReply, Names, Status};
-use crate::planner::{Outcome, Planner, PlannerConfig};
+use crate::plan::planner::{Outcome, Planner, PlannerConfig};
 use crate::scene::Scene;
 
 use super::{load_scene, CliError, PlannerOverrides};

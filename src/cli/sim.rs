@@ -5,8 +5,9 @@
 
 use std::path::PathBuf;
 
-use crate::guidance::{Device, FieldBuf, DEVICE_NAMES};
-use crate::output::PlanRecord;
+use crate::field::FieldBuf;
+use crate::guidance::{Device, DEVICE_NAMES};
+use crate::report::plan_json::PlanRecord;
 use crate::scene::Scene;
 use crate::sim::run::{run as simulate, write_trace, GUIDANCE_NAMES};
 use crate::sim::{plan_field, plots, ChannelParams, GuidanceChoice, SimConfig, Style, STYLE_NAMES};

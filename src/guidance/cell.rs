@@ -15,9 +15,9 @@
 //! - the balls leave the corners of a cell uncovered (B_home is inscribed); while the HIP
 //!   is inside the tracked cell i itself the attraction to B_next(i) stays on.
 
-use super::field::{FieldView, NONE};
 use super::primitives::{norm, Vector};
-use crate::tree::MAX_DIM;
+use crate::field::{FieldView, NONE};
+use crate::space::MAX_DIM;
 
 /// At most this many B_home entries are followed in one tick.
 pub const MAX_ADVANCE: usize = 8;

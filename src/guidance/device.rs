@@ -9,7 +9,7 @@
 //! and [`Mapping::translation_only`] says so.
 
 use super::primitives::Vector;
-use crate::tree::MAX_DIM;
+use crate::space::MAX_DIM;
 
 /// Names accepted by [`Device::by_name`].
 pub const DEVICE_NAMES: &[&str] = &["omni", "desktop", "premium"];

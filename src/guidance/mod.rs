@@ -16,24 +16,21 @@
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
 //! fresh state and the clamp only (no ramp, no slew), as `hfguide guide` prints it.
 
-pub mod build;
 pub mod cell;
 pub mod device;
-pub mod field;
 pub mod path;
 pub mod primitives;
 pub mod reaction;
 pub mod safety;
 
-pub use build::{FieldBuf, FieldParts, Synthetic};
 pub use cell::{CellTarget, CellTracker};
 pub use device::{AxisRole, Device, Mapping, Wrench, DEVICE_NAMES};
-pub use field::{FieldError, FieldHeader, FieldView, NONE};
 pub use primitives::{Effect, Vector};
 pub use reaction::{BoxPenetration, Penetration, PenetrationModel};
 pub use safety::{Limiter, SafetyLimits};
 
-use crate::tree::MAX_DIM;
+use crate::field::{self, FieldView, NONE};
+use crate::space::MAX_DIM;
 use primitives::{point_attraction, saturate};
 
 /// Which guidance levels are switched on.

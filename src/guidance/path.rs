@@ -1,9 +1,9 @@
 //! Path guidance (paper section 4.2): segment attraction towards the nearest segment of the
 //! solution path while the HIP is within a distance of it.
 
-use super::field::FieldView;
 use super::primitives::{nearest_on_segment, segment_attraction, Effect};
-use crate::tree::MAX_DIM;
+use crate::field::FieldView;
+use crate::space::MAX_DIM;
 
 /// The nearest path segment within `reach` of `x`: its index and distance. Each segment is
 /// first rejected by its bounding box grown by `reach`, so a query far from the path costs

@@ -8,7 +8,7 @@
 //! carries the per-axis gains that include the workspace scale (see `device.rs`). All
 //! vectors are fixed `[f64; MAX_DIM]` arrays: nothing here allocates.
 
-use crate::tree::MAX_DIM;
+use crate::space::MAX_DIM;
 
 /// A fixed-size vector; only the first `d` entries are used.
 pub type Vector = [f64; MAX_DIM];

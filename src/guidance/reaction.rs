@@ -9,8 +9,8 @@
 //! part is the normal and whose rotation part is the lever arm × normal): force and torque
 //! then come out of the same code.
 
-use crate::cspace::AaBox;
-use crate::tree::MAX_DIM;
+use crate::space::boxes::AaBox;
+use crate::space::MAX_DIM;
 
 /// How a configuration penetrates an obstacle.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,5 +1,5 @@
 //! Zero-copy field sharing over iceoryx2 (issue 7): the planner process (`hfguide serve`)
-//! publishes the flat field block of [`crate::guidance::field`] as one dynamically sized
+//! publishes the flat field block of [`crate::field`] as one dynamically sized
 //! shared-memory sample; the haptic process (`hfguide haptic`) holds the newest sample and
 //! reads it in place with [`FieldView::from_bytes`] on the sample's payload.
 //!
@@ -34,8 +34,8 @@ use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::request_response::PortFactory as ReqResFactory;
 
-use crate::guidance::{FieldBuf, FieldError, FieldView};
-use crate::tree::MAX_DIM;
+use crate::field::{FieldBuf, FieldError, FieldView};
+use crate::space::MAX_DIM;
 
 /// The iceoryx2 service flavour used between processes.
 pub type Svc = ipc::Service;
@@ -988,7 +988,7 @@ fn canonical_json(v: &serde_json::Value) -> String {
 pub fn random_id() -> u64 {
     let x = unix_ns() ^ ((std::process::id() as u64) << 40);
     let local = 0u8;
-    let mut s = crate::guidance::build::SplitMix(x ^ (&local as *const u8 as u64));
+    let mut s = crate::rng::SplitMix(x ^ (&local as *const u8 as u64));
     s.next_u64().max(1)
 }
 

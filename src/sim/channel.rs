@@ -37,8 +37,8 @@
 //! **Naive**: the slave is commanded the delayed master position and the master renders
 //! the delayed slave force; `E` is computed the same way and is not bounded below.
 
-use super::Rng;
-use crate::tree::MAX_DIM;
+use crate::rng::SplitMix;
+use crate::space::MAX_DIM;
 
 /// What travels in one packet.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -73,7 +73,7 @@ pub struct DelayLine {
     loss: f64,
     last_arrival: u64,
     held: Packet,
-    rng: Rng,
+    rng: SplitMix,
     /// Packets lost so far.
     pub lost: u64,
 }
@@ -92,7 +92,7 @@ impl DelayLine {
             loss: loss.clamp(0.0, 1.0),
             last_arrival: 0,
             held: initial,
-            rng: Rng::new(seed),
+            rng: SplitMix::new(seed),
             lost: 0,
         }
     }

@@ -363,14 +363,14 @@ impl Device {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::Rng;
+    use crate::rng::SplitMix;
 
     #[test]
     fn output_never_exceeds_the_maximum_whatever_the_command() {
         for preset in [Preset::omni(), Preset::desktop(), Preset::premium()] {
             let params = DeviceParams::for_preset(&preset);
             let mut dev = Device::new(preset.clone(), params, &[0.0; AXES]);
-            let mut rng = Rng::new(5);
+            let mut rng = SplitMix::new(5);
             for i in 0..20_000 {
                 let mut w = [0.0; 6];
                 for x in &mut w {

@@ -27,9 +27,9 @@
 //! radians. [`Operator::step`] is fixed-size and never allocates.
 
 use super::device::AXES;
-use super::Rng;
 use crate::guidance::Mapping;
-use crate::tree::MAX_DIM;
+use crate::rng::SplitMix;
+use crate::space::MAX_DIM;
 
 /// Names accepted by [`Style::by_name`].
 pub const STYLE_NAMES: &[&str] = &["careful", "hurried", "drifting"];
@@ -223,7 +223,7 @@ pub struct Operator {
     time: f64,
     best: f64,
     stalled: f64,
-    rng: Rng,
+    rng: SplitMix,
 }
 
 impl Operator {
@@ -244,7 +244,7 @@ impl Operator {
             .min(AXES)
             .min(start.len())
             .min(goal.len());
-        let mut rng = Rng::new(seed ^ 0x6f70_6572_6174_6f72);
+        let mut rng = SplitMix::new(seed ^ 0x6f70_6572_6174_6f72);
         let mut op = Operator {
             params,
             style,
@@ -266,7 +266,7 @@ impl Operator {
             time: 0.0,
             best: f64::INFINITY,
             stalled: 0.0,
-            rng: Rng::new(0),
+            rng: SplitMix::new(0),
         };
         for k in 0..d {
             op.start[k] = start[k];

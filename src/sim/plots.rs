@@ -8,9 +8,10 @@ use image::{Rgb, RgbImage};
 
 use super::robot::{physical, ToolMap};
 use super::run::SimResult;
-use crate::guidance::{BoxPenetration, FieldView, PenetrationModel};
+use crate::field::FieldView;
+use crate::guidance::{BoxPenetration, PenetrationModel};
 use crate::scene::{Scene, Space};
-use crate::tree::MAX_DIM;
+use crate::space::MAX_DIM;
 
 /// An RGB colour.
 pub type Colour = [u8; 3];
@@ -329,7 +330,7 @@ pub fn trajectory(
                             0.0
                         };
                         let c = heat(v);
-                        if field.flags(cell) & crate::guidance::field::CHANNEL != 0 {
+                        if field.flags(cell) & crate::field::CHANNEL != 0 {
                             lighten(c, 0.55)
                         } else {
                             c

@@ -1,7 +1,7 @@
 //! The slave side's kinematics: the teleoperation mapping from the HIP to the commanded
 //! C-space point (scale, offset, clutch), the map from a C-space point to a tool pose in
 //! the robot's frame ([`ToolMap`]), and the Stäubli TX-90 following that pose by inverse
-//! kinematics (damped least squares, [`crate::robot::Chain::ik`]) within its joint
+//! kinematics (damped least squares, [`crate::space::robot::Chain::ik`]) within its joint
 //! position and speed limits (REFERENCE.md).
 //!
 //! For `cspace` scenes the tool moves in a plane (d = 2) or a box (d = 3) in front of the
@@ -10,9 +10,9 @@
 
 use parry3d_f64::math::{Pose, Rotation, Vector};
 
-use crate::robot::Chain;
-use crate::tree::MAX_DIM;
-use crate::workspace::{rotation_rpy, rpy_of, Axes};
+use crate::space::robot::Chain;
+use crate::space::workspace::{rotation_rpy, rpy_of, Axes};
+use crate::space::MAX_DIM;
 
 /// The TX-90 URDF (scenes/robots/tx90.urdf), compiled in.
 pub const TX90_URDF: &str = include_str!("../../scenes/robots/tx90.urdf");

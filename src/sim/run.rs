@@ -28,15 +28,15 @@ use super::operator::{Operator, OperatorParams, Style};
 use super::robot::{Robot, Teleop, ToolMap};
 use super::sensor::{Contact, ContactModel, RigidPenetration, WristSensor};
 use super::{norm3, DT};
-use crate::guidance::build::segment_distance;
+use crate::field::build::segment_distance;
+use crate::field::{FieldBuf, FieldView};
 use crate::guidance::{
-    active, BoxPenetration, Device as Preset, FieldBuf, FieldView, Forces, Guide, Hip, Levels,
-    Mapping, PenetrationModel,
+    active, BoxPenetration, Device as Preset, Forces, Guide, Hip, Levels, Mapping, PenetrationModel,
 };
-use crate::planner::{Outcome, Planner, PlannerConfig};
+use crate::plan::planner::{Outcome, Planner, PlannerConfig};
 use crate::scene::{Scene, Space};
-use crate::tree::MAX_DIM;
-use crate::workspace::rpy_of;
+use crate::space::workspace::rpy_of;
+use crate::space::MAX_DIM;
 
 /// Which guidance the operator gets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

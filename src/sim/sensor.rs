@@ -16,10 +16,10 @@ use parry3d_f64::math::{Pose, Vector};
 use parry3d_f64::query;
 
 use super::robot::{physical, ToolMap};
-use super::Rng;
 use crate::guidance::{BoxPenetration, Penetration, PenetrationModel};
-use crate::rigid::RigidSpace;
-use crate::tree::MAX_DIM;
+use crate::rng::SplitMix;
+use crate::space::rigid::RigidSpace;
+use crate::space::MAX_DIM;
 
 /// The contact state of the part this tick.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -150,7 +150,7 @@ pub struct WristSensor {
     /// Cut-off frequency (Hz).
     pub cutoff_hz: f64,
     state: [f64; 6],
-    rng: Rng,
+    rng: SplitMix,
 }
 
 impl WristSensor {
@@ -161,7 +161,7 @@ impl WristSensor {
             torque_noise: 0.001,
             cutoff_hz: 200.0,
             state: [0.0; 6],
-            rng: Rng::new(seed ^ 0x5e45_0a),
+            rng: SplitMix::new(seed ^ 0x5e45_0a),
         }
     }
 

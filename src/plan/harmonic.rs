@@ -13,8 +13,8 @@ use std::fmt;
 
 use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
 
-use crate::graph::CellGraph;
-use crate::system::{equation_residual, roles, Boundary, Role, System, LOW};
+use crate::plan::graph::CellGraph;
+use crate::plan::system::{equation_residual, roles, Boundary, Role, System, LOW};
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
 pub const EQUATION_TOLERANCE: f64 = 1e-9;

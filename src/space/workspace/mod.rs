@@ -212,7 +212,7 @@ impl CheckCounter {
 }
 
 /// What the planner's output, the picture and the tests need of a workspace scene
-/// beyond the [`crate::cspace::ValidityChecker`].
+/// beyond the [`crate::space::ValidityChecker`].
 pub trait Workspace: Sync {
     /// Names (with units) of the physical coordinates of a configuration.
     fn physical_axes(&self) -> Vec<String>;
@@ -279,18 +279,9 @@ pub fn all_in_bisection_order(n: usize, mut f: impl FnMut(usize) -> bool) -> boo
 /// Single-threaded configuration checks per second on `count` pseudo-random unit-cube
 /// points (fixed seed), and the fraction of them that is free.
 pub fn checks_per_second(ws: &dyn Workspace, d: usize, count: usize) -> (f64, f64) {
-    let mut state = 0x2545f4914f6cdd1du64;
+    let mut lcg = crate::rng::Lcg(0x2545f4914f6cdd1d);
     let points: Vec<Vec<f64>> = (0..count)
-        .map(|_| {
-            (0..d)
-                .map(|_| {
-                    state = state
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    (state >> 11) as f64 / (1u64 << 53) as f64
-                })
-                .collect()
-        })
+        .map(|_| (0..d).map(|_| lcg.unit()).collect())
         .collect();
     let t = std::time::Instant::now();
     let free = points.iter().filter(|u| ws.free_at(u)).count();

@@ -31,15 +31,16 @@ use std::path::Path;
 use parry3d_f64::math::Pose;
 use serde::Deserialize;
 
-use crate::cspace::ValidityChecker;
-use crate::planner::PlannerConfig;
-use crate::rigid::{base_dir, build_pieces, PoseKeys};
+use crate::plan::planner::PlannerConfig;
+use crate::rng::Lcg;
 use crate::scene::{PlannerKeys, Scene, SceneError, Space};
-use crate::workspace::shape::pose_of;
-use crate::workspace::MIN_RESOLUTION;
-use crate::workspace::{
+use crate::space::rigid::{base_dir, build_pieces, PoseKeys};
+use crate::space::workspace::shape::pose_of;
+use crate::space::workspace::MIN_RESOLUTION;
+use crate::space::workspace::{
     all_in_bisection_order, steps_for, Axes, CheckCounter, Obstacles, Piece, ShapeKeys, Workspace,
 };
+use crate::space::ValidityChecker;
 
 use super::Chain;
 
@@ -190,17 +191,11 @@ impl RobotSpace {
         let n = self.chain.dof();
         let (lo, hi) = (&self.axes.lo, &self.axes.hi);
         let mut seeds = vec![seed.to_vec()];
-        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut lcg = Lcg(0x9e3779b97f4a7c15);
         for _ in 0..24 {
             seeds.push(
                 (0..n)
-                    .map(|i| {
-                        state = state
-                            .wrapping_mul(6364136223846793005)
-                            .wrapping_add(1442695040888963407);
-                        let r = (state >> 11) as f64 / (1u64 << 53) as f64;
-                        lo[i] + r * (hi[i] - lo[i])
-                    })
+                    .map(|i| lo[i] + lcg.unit() * (hi[i] - lo[i]))
                     .collect(),
             );
         }

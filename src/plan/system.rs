@@ -14,7 +14,7 @@
 use hfguide_solvers::{MatrixError, SymCsr};
 use rayon::prelude::*;
 
-use crate::graph::CellGraph;
+use crate::plan::graph::CellGraph;
 
 /// The low value U_L of the goal cells.
 pub const LOW: f64 = -1.0;

@@ -1,19 +1,6 @@
-//! Configuration space: the unit cube [0,1]^d, and the validity checker that tells free
-//! configurations and free straight-line motions from colliding ones.
-//!
-//! Every scene kind maps its configurations to the unit cube and provides a
-//! [`ValidityChecker`] there; the planner sees nothing else of the scene.
+//! Obstacles given directly in C-space as closed axis-aligned boxes (scene kind `cspace`).
 
-/// Tells whether configurations and straight motions between them are collision-free.
-/// Coordinates are unit-cube C-space coordinates.
-pub trait ValidityChecker: Sync {
-    /// C-space dimension.
-    fn dimension(&self) -> usize;
-    /// Whether configuration `q` is free.
-    fn is_free(&self, q: &[f64]) -> bool;
-    /// Whether the straight segment from `a` to `b` is free (the local planner).
-    fn motion_free(&self, a: &[f64], b: &[f64]) -> bool;
-}
+use super::ValidityChecker;
 
 /// A closed axis-aligned box in unit-cube coordinates.
 #[derive(Clone, Debug, PartialEq)]
@@ -120,13 +107,8 @@ mod tests {
             min: vec![0.3, 0.3],
             max: vec![0.6, 0.5],
         };
-        let mut state = 12345u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut lcg = crate::rng::Lcg(12345);
+        let mut next = || lcg.unit();
         for _ in 0..2000 {
             let a = [next(), next()];
             let b = [next(), next()];

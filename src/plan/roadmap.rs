@@ -10,9 +10,10 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use crate::cspace::ValidityChecker;
-use crate::sampling::Sequence;
-use crate::tree::{Tree, MAX_DIM};
+use crate::plan::sampling::Sequence;
+use crate::plan::tree::Tree;
+use crate::space::ValidityChecker;
+use crate::space::MAX_DIM;
 
 /// Each vertex keeps at most this many candidate edges of its own.
 const NEAREST: usize = 16;

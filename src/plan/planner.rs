@@ -16,14 +16,15 @@ use rayon::prelude::*;
 
 use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
 
-use crate::cspace::ValidityChecker;
-use crate::graph::CellGraph;
-use crate::harmonic::{self, Field, FieldKind, Green, HarmonicError};
-use crate::roadmap::{self, ChannelPath};
-use crate::sampling::Sequence;
+use crate::plan::graph::CellGraph;
+use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError};
+use crate::plan::roadmap::{self, ChannelPath};
+use crate::plan::sampling::Sequence;
+use crate::plan::system::Boundary;
+use crate::plan::tree::Tree;
 use crate::scene::{PlannerKeys, Scene, Space};
-use crate::system::Boundary;
-use crate::tree::{Tree, MAX_DIM};
+use crate::space::ValidityChecker;
+use crate::space::MAX_DIM;
 
 /// Largest tree (leaves) in d > 3 for which an invalid iterative field is re-solved with
 /// the direct solver; beyond it the fill-in costs minutes and gigabytes, and the error is
@@ -188,7 +189,7 @@ impl PlannerConfig {
 
     /// Approximate bytes one leaf costs (tree node, samples, graph, matrix, factor).
     pub fn bytes_per_cell(&self, d: usize) -> u64 {
-        let node = std::mem::size_of::<crate::tree::Node>() as u64 + 8;
+        let node = std::mem::size_of::<crate::plan::tree::Node>() as u64 + 8;
         let samples = self.samples_per_cell.div_ceil(64) * 8;
         let graph_and_matrix = 2 * d as u64 * 3 * 16 + 64;
         node + samples + graph_and_matrix
@@ -874,7 +875,7 @@ impl<'s> Planner<'s> {
     }
 
     /// Splits every leaf (below the finest level) for which `pred` holds; returns how many.
-    fn split_where(&mut self, pred: impl Fn(u32, &crate::tree::Node) -> bool) -> usize {
+    fn split_where(&mut self, pred: impl Fn(u32, &crate::plan::tree::Node) -> bool) -> usize {
         let t = Instant::now();
         let max_level = self.config.max_level;
         let chosen: Vec<u32> = self

@@ -4,15 +4,18 @@
 
 use rayon::prelude::*;
 
-use super::field::{
+use crate::rng::SplitMix;
+
+use super::{
     finest_of_point, search_sorted, section, FieldError, FieldHeader, FieldView, Section, CHANNEL,
     FIELD_LEVEL_LIMIT, FIELD_MAGIC, FIELD_VERSION, GOAL, HEADER_BYTES, LOOKUP_BITS, NONE, OPAQUE,
     SECTION_COUNT, START,
 };
-use crate::graph::CellGraph;
-use crate::output::PlanRecord;
-use crate::planner::Plan;
-use crate::tree::{Tree, MAX_DIM};
+use crate::plan::graph::CellGraph;
+use crate::plan::planner::Plan;
+use crate::plan::tree::Tree;
+use crate::report::plan_json::PlanRecord;
+use crate::space::MAX_DIM;
 
 /// The parts of a field, owned, before they are laid out as a block.
 #[derive(Clone, Debug, Default)]
@@ -134,7 +137,7 @@ fn check_parts(parts: &FieldParts) -> Result<(), FieldError> {
             &parts.corners[(i - 1) * d..i * d],
             &parts.corners[i * d..(i + 1) * d],
         );
-        a == b || !super::field::morton_le(a, b)
+        a == b || !crate::field::morton_le(a, b)
     }) {
         return Err(content(
             i,
@@ -480,7 +483,7 @@ impl FieldBuf {
     }
 
     /// [`FieldBuf::from_plan`] with the face neighbours taken from the planner's cell graph
-    /// of the same tree ([`crate::planner::Planner::graph`]) instead of searched for from
+    /// of the same tree ([`crate::plan::planner::Planner::graph`]) instead of searched for from
     /// the corners: the same block (tested), without the search that dominates building a
     /// large field (on a 6-d tree of 1.3·10^5 leaves, 140 ms of the 150).
     pub fn from_plan_with_graph(
@@ -567,26 +570,6 @@ pub struct Synthetic {
     pub goal: Vec<f64>,
 }
 
-/// A small deterministic generator (splitmix64) for synthetic fields and tests.
-#[derive(Clone, Debug)]
-pub struct SplitMix(pub u64);
-
-impl SplitMix {
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// Distance from `x` to the segment a–b.
 pub fn segment_distance(x: &[f64], a: &[f64], b: &[f64]) -> f64 {
     let (mut ab2, mut t) = (0.0, 0.0);
@@ -629,7 +612,7 @@ impl Synthetic {
         let mut stack: Vec<(u8, [u32; MAX_DIM])> = vec![(0, [0; MAX_DIM])];
         let mut centre = vec![0.0; d];
         while let Some((level, coords)) = stack.pop() {
-            let s = crate::tree::side(level);
+            let s = crate::space::side(level);
             for k in 0..d {
                 centre[k] = (coords[k] as f64 + 0.5) * s;
             }

@@ -32,9 +32,13 @@
 //! no pointers, nothing but the arrays above. The `lookup` table (at most 2^20 + 1
 //! entries) first narrows the search to the cells inside one level-L cell.
 
+pub mod build;
+
+pub use build::{FieldBuf, FieldParts, Synthetic};
+
 use std::fmt;
 
-use crate::tree::MAX_DIM;
+use crate::space::MAX_DIM;
 
 /// Magic bytes at the start of a field block.
 pub const FIELD_MAGIC: [u8; 8] = *b"HFGFIELD";
@@ -436,7 +440,7 @@ impl<'a> FieldView<'a> {
     /// Side length of cell `i` (2^-m).
     #[inline]
     pub fn side(&self, i: usize) -> f64 {
-        crate::tree::side(self.level(i).min(FIELD_LEVEL_LIMIT as u8))
+        crate::space::side(self.level(i).min(FIELD_LEVEL_LIMIT as u8))
     }
 
     /// Flags of cell `i`.

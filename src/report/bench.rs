@@ -11,11 +11,11 @@ use std::time::Instant;
 use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
 use serde::Serialize;
 
-use crate::graph::CellGraph;
-use crate::harmonic::{self, FieldKind, EQUATION_TOLERANCE};
-use crate::planner::{PlanError, Planner, PlannerConfig};
+use crate::plan::graph::CellGraph;
+use crate::plan::harmonic::{self, FieldKind, EQUATION_TOLERANCE};
+use crate::plan::planner::{PlanError, Planner, PlannerConfig};
+use crate::plan::system::{equation_residual, roles, Boundary, Role, System};
 use crate::scene::Scene;
-use crate::system::{equation_residual, roles, Boundary, Role, System};
 
 /// One linear system to benchmark.
 pub struct Problem {

@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::planner::{Plan, StageSeconds};
-use crate::roadmap::path_length;
-use crate::tree::Tree;
+use crate::plan::planner::{Plan, StageSeconds};
+use crate::plan::roadmap::path_length;
+use crate::plan::tree::Tree;
 
 /// One leaf cell.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -108,7 +108,7 @@ pub struct PlanRecord {
     pub stats: StatsRecord,
 }
 
-fn report(field: &crate::harmonic::Field) -> FieldReport {
+fn report(field: &crate::plan::harmonic::Field) -> FieldReport {
     FieldReport {
         unknowns: field.unknowns,
         nnz: field.nnz,

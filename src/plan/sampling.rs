@@ -11,7 +11,8 @@
 //! sampled on its own and, once split, each child already holds a prefix of its own
 //! subsequence.
 
-use crate::tree::MAX_DIM;
+use crate::rng::splitmix64;
+use crate::space::MAX_DIM;
 
 /// The sampling sequence for one dimension and maximum level.
 #[derive(Clone, Debug)]
@@ -60,15 +61,6 @@ pub fn transform_matrix(d: usize) -> Vec<Vec<u8>> {
         7 => top_left(&kron(&kron(&t2, &t2), &t2), 7),
         _ => kron(&kron(&t2, &t2), &t2),
     }
-}
-
-/// splitmix64: a small, well-mixed hash used to derive per-sample jitter from the sample's
-/// finest cell, so that the jitter does not depend on the order samples are drawn in.
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 impl Sequence {

@@ -9,9 +9,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::cspace::{AaBox, BoxObstacles, ValidityChecker};
-use crate::planner::PlannerConfig;
-use crate::tree::MAX_DIM;
+use crate::plan::planner::PlannerConfig;
+use crate::space::boxes::{AaBox, BoxObstacles};
+use crate::space::ValidityChecker;
+use crate::space::MAX_DIM;
 
 /// Scene kinds this version understands.
 pub const KINDS: &[&str] = &["cspace", "rigid", "robot"];
@@ -40,10 +41,10 @@ pub struct Scene {
 pub enum Space {
     /// `kind = "cspace"`: obstacles as boxes in the unit cube.
     CSpace(BoxObstacles),
-    /// `kind = "rigid"`: a part in SE(3) among obstacles ([`crate::rigid`]).
-    Rigid(Box<crate::rigid::RigidSpace>),
-    /// `kind = "robot"`: a serial robot's joint space ([`crate::robot::space`]).
-    Robot(Box<crate::robot::space::RobotSpace>),
+    /// `kind = "rigid"`: a part in SE(3) among obstacles ([`crate::space::rigid`]).
+    Rigid(Box<crate::space::rigid::RigidSpace>),
+    /// `kind = "robot"`: a serial robot's joint space ([`crate::space::robot::space`]).
+    Robot(Box<crate::space::robot::space::RobotSpace>),
 }
 
 impl Scene {
@@ -57,7 +58,7 @@ impl Scene {
     }
 
     /// The 3-d workspace of the `rigid` and `robot` kinds (physical units, geometry).
-    pub fn workspace(&self) -> Option<&dyn crate::workspace::Workspace> {
+    pub fn workspace(&self) -> Option<&dyn crate::space::workspace::Workspace> {
         match &self.space {
             Space::CSpace(_) => None,
             Space::Rigid(s) => Some(s.as_ref()),
@@ -225,8 +226,8 @@ impl Scene {
                 let file: CSpaceFile = toml::from_str(text).map_err(toml_err)?;
                 Scene::from_cspace(file, path)
             }
-            "rigid" => crate::rigid::parse(text, path),
-            "robot" => crate::robot::space::parse(text, path),
+            "rigid" => crate::space::rigid::parse(text, path),
+            "robot" => crate::space::robot::space::parse(text, path),
             other => Err(invalid(
                 "kind",
                 format!(

@@ -6,10 +6,9 @@
 //! Every node keeps the samples that fell inside it and its free/obstacle counts, from
 //! which its transparency (eq. 1-2) follows.
 
-use crate::sampling::Sequence;
+use crate::plan::sampling::Sequence;
+use crate::space::{side, MAX_DIM};
 
-/// Largest supported C-space dimension.
-pub const MAX_DIM: usize = 8;
 /// Marks a node without children.
 pub const NO_CHILD: u32 = u32::MAX;
 
@@ -292,11 +291,6 @@ impl Tree {
             + (self.leaves.capacity() + self.leaf_of_node.capacity()) * 4
             + samples
     }
-}
-
-/// Side length of an m-cell.
-pub fn side(level: u8) -> f64 {
-    1.0 / (1u64 << level) as f64
 }
 
 #[cfg(test)]

@@ -38,15 +38,15 @@ use std::path::Path;
 use parry3d_f64::math::{Pose, Vector};
 use serde::Deserialize;
 
-use crate::cspace::ValidityChecker;
-use crate::planner::PlannerConfig;
+use crate::plan::planner::PlannerConfig;
 use crate::scene::{PlannerKeys, Scene, SceneError, Space};
-use crate::workspace::shape::vec3;
-use crate::workspace::MIN_RESOLUTION;
-use crate::workspace::{
+use crate::space::workspace::shape::vec3;
+use crate::space::workspace::MIN_RESOLUTION;
+use crate::space::workspace::{
     all_in_bisection_order, rotation_rpy, steps_for, Axes, Body, CheckCounter, Obstacles, Piece,
     ShapeKeys, Workspace,
 };
+use crate::space::ValidityChecker;
 
 /// Default ε: 1 mm.
 pub const DEFAULT_RESOLUTION: f64 = 0.001;

@@ -4,7 +4,7 @@
 
 use std::fmt::Write as _;
 
-use crate::bench::BenchRow;
+use crate::report::bench::BenchRow;
 
 /// The status enum OMPL writes (index 7 = exact solution, 0 = unknown).
 const STATUS: &str = "status|Unknown status|Invalid start|Invalid goal|Unrecognized goal type|Timeout|Approximate solution|Exact solution|Crash";

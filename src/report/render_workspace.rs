@@ -1,7 +1,7 @@
 //! Pictures of the 3-d workspace of the `rigid` and `robot` kinds: the obstacles and the
 //! moving part (or robot) at several configurations along the path, ray-cast with parry
 //! in two orthographic views (oblique and front). [`compose`] stacks them under the HF
-//! slice picture of [`crate::render`], so one `plan.png` shows both.
+//! slice picture of [`crate::report::render`], so one `plan.png` shows both.
 
 use image::{Rgb, RgbImage};
 use parry3d_f64::bounding_volume::{Aabb, BoundingVolume};
@@ -10,7 +10,7 @@ use parry3d_f64::query::Ray;
 use parry3d_f64::shape::SharedShape;
 use rayon::prelude::*;
 
-use crate::workspace::Workspace;
+use crate::space::workspace::Workspace;
 
 /// Width and height of one view.
 pub const VIEW: (u32, u32) = (640, 480);

@@ -690,7 +690,7 @@ fn draw(picture: &PlanPicture) -> Result<RgbImage, RenderError> {
 }
 
 /// The three-panel picture as an image, for callers that add panels of their own (the
-/// workspace views of [`crate::render_workspace`]).
+/// workspace views of [`crate::report::render_workspace`]).
 pub fn plan_image(picture: &PlanPicture) -> Result<RgbImage, RenderError> {
     draw(picture)
 }

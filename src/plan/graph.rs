@@ -8,7 +8,8 @@
 
 use rayon::prelude::*;
 
-use crate::tree::{Tree, MAX_DIM};
+use crate::plan::tree::Tree;
+use crate::space::MAX_DIM;
 
 /// Symmetric adjacency of the leaves, stored row by row (CSR), neighbours sorted by id.
 #[derive(Clone, Debug, Default)]
@@ -183,7 +184,7 @@ pub fn border_weight(dimension: usize, max_level: u8, finer: u8) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sampling::Sequence;
+    use crate::plan::sampling::Sequence;
 
     /// Brute force: two boxes are face neighbours when they touch along one axis and
     /// overlap with positive length along every other.

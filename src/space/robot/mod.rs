@@ -14,7 +14,7 @@ use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 use parry3d_f64::math::{Pose, Rotation, Vector};
 use parry3d_f64::shape::SharedShape;
 
-use crate::workspace::{mesh, rotation_rpy, Piece};
+use crate::space::workspace::{mesh, rotation_rpy, Piece};
 
 /// A revolute joint of the chain.
 #[derive(Clone, Debug)]

@@ -1,0 +1,10 @@
+//! What the tool writes for its users: [`plan_json`] (`plan.json`), [`render`] and
+//! [`render_workspace`] (`plan.png`), the solver [`bench`] with its [`ompl`] benchmark
+//! logs, and the [`matrix_market`] export of the systems.
+
+pub mod bench;
+pub mod matrix_market;
+pub mod ompl;
+pub mod plan_json;
+pub mod render;
+pub mod render_workspace;
