@@ -138,7 +138,7 @@ fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError
 /// Plans the scene and builds its field.
 fn plan_field(
     scene: &Scene,
-    config: crate::plan::planner::PlannerConfig,
+    config: crate::plan::config::PlannerConfig,
     quiet: bool,
 ) -> Result<FieldBuf, CliError> {
     let mut planner = Planner::new(scene, config);

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
 
-use crate::plan::planner::{check_solver, PlannerConfig, LEVEL_LIMIT};
+use crate::plan::config::{check_solver, PlannerConfig, LEVEL_LIMIT};
 use crate::scene::Scene;
 
 mod bench;
@@ -125,7 +125,7 @@ pub fn load_scene(
         config.max_level = m as u8;
     }
     config
-        .check_resources(&scene)
+        .check_resources(scene.dimension, scene.obstacle_boundary_measure())
         .map_err(|m| CliError::input(format!("{}: {m}", path.display())))?;
     Ok((scene, config))
 }

@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 
 use crate::field::FieldBuf;
 use crate::ipc::{self, FieldPublisher, GoalReply, Names, Status};
-use crate::plan::planner::{Outcome, Planner, PlannerConfig};
+use crate::plan::config::PlannerConfig;
+use crate::plan::planner::{Outcome, Planner};
 use crate::scene::Scene;
 
 use super::{load_scene, CliError, PlannerOverrides};

@@ -3,6 +3,7 @@
 //! solved for the [`harmonic`] functions HF1 and HF2; the [`roadmap`] finds the path in the
 //! channel; the [`planner`] loop alternates them until the path is found.
 
+pub mod config;
 pub mod graph;
 pub mod harmonic;
 pub mod planner;
@@ -11,4 +12,5 @@ pub mod sampling;
 pub mod system;
 pub mod tree;
 
-pub use planner::{Outcome, Plan, Planner, PlannerConfig};
+pub use config::PlannerConfig;
+pub use planner::{Outcome, Plan, Planner};

@@ -11,9 +11,10 @@ use std::time::Instant;
 use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
 use serde::Serialize;
 
+use crate::plan::config::PlannerConfig;
 use crate::plan::graph::CellGraph;
 use crate::plan::harmonic::{self, FieldKind, EQUATION_TOLERANCE};
-use crate::plan::planner::{PlanError, Planner, PlannerConfig};
+use crate::plan::planner::{PlanError, Planner};
 use crate::plan::system::{equation_residual, roles, Boundary, Role, System};
 use crate::scene::Scene;
 

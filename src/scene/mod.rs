@@ -9,10 +9,13 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::plan::planner::PlannerConfig;
-use crate::space::boxes::{AaBox, BoxObstacles};
+pub mod cspace;
+pub mod rigid;
+pub mod robot;
+
+use crate::plan::config::PlannerConfig;
+use crate::space::boxes::BoxObstacles;
 use crate::space::ValidityChecker;
-use crate::space::MAX_DIM;
 
 /// Scene kinds this version understands.
 pub const KINDS: &[&str] = &["cspace", "rigid", "robot"];
@@ -86,6 +89,17 @@ impl Scene {
         Ok(())
     }
 
+    /// The (d-1)-measure of the C-obstacle boundary inside the cube, for the memory
+    /// estimate of [`PlannerConfig::check_resources`]. Exact for `cspace` boxes; the
+    /// boundary of a workspace scene is not known in advance, so half a unit is assumed,
+    /// as for one wall across the cube.
+    pub fn obstacle_boundary_measure(&self) -> f64 {
+        match &self.space {
+            Space::CSpace(boxes) => boxes.boxes().iter().map(|b| b.boundary_measure()).sum(),
+            Space::Rigid(_) | Space::Robot(_) => 0.5,
+        }
+    }
+
     /// The scene kind as written in the file.
     pub fn kind(&self) -> &'static str {
         match self.space {
@@ -132,61 +146,20 @@ struct KindOnly {
     kind: Option<toml::Value>,
 }
 
-/// The `[planner]` table: every key optional.
-#[derive(Deserialize, Default, Debug, Clone)]
-#[serde(deny_unknown_fields)]
-pub struct PlannerKeys {
-    /// M: finest cells have side 2^-M.
-    pub max_level: Option<i64>,
-    /// Cells with |T| below this are split.
-    pub split_transparency: Option<f64>,
-    /// Samples drawn in each leaf before its transparency is trusted.
-    pub samples_per_cell: Option<i64>,
-    /// Seed of the jitter inside finest cells.
-    pub seed: Option<u64>,
-    /// Jitter samples inside their finest cell (true) or use cell centres (false).
-    pub jitter: Option<bool>,
-    /// Linear solver for HF1/HF2.
-    pub solver: Option<String>,
-    /// Solver tolerance on the eq. 6 residual.
-    pub tolerance: Option<f64>,
-    /// Iteration limit of iterative solvers.
-    pub max_iterations: Option<i64>,
-    /// Budget: largest number of leaves.
-    pub max_cells: Option<i64>,
-    /// Budget: largest number of refinement rounds.
-    pub max_rounds: Option<i64>,
-    /// Leaves coarser than this are always split.
-    pub min_level: Option<i64>,
-    /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
-    pub boundary: Option<String>,
+/// A TOML syntax or type error in `path`, with toml's multi-line message trimmed to a
+/// compact one that still carries line and column.
+fn toml_error(err: &toml::de::Error, path: &Path) -> SceneError {
+    SceneError::Toml {
+        path: path.to_path_buf(),
+        message: err.to_string().trim_end().to_string(),
+    }
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CSpaceFile {
-    #[allow(dead_code)]
-    kind: String,
-    name: Option<String>,
-    dimension: i64,
-    start: Vec<f64>,
-    goal: Vec<f64>,
-    #[serde(default)]
-    planner: PlannerKeys,
-    #[serde(default)]
-    obstacle: Vec<BoxFile>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BoxFile {
-    min: Vec<f64>,
-    max: Vec<f64>,
-}
-
-/// Trims toml's multi-line message to a compact one that still carries line and column.
-fn toml_message(err: &toml::de::Error) -> String {
-    err.to_string().trim_end().to_string()
+/// The scene name when the file gives none: the file stem.
+fn default_name(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scene".into())
 }
 
 impl Scene {
@@ -201,16 +174,12 @@ impl Scene {
 
     /// Parses and validates scene text; `path` is used for messages and the default name.
     pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
-        let toml_err = |e: toml::de::Error| SceneError::Toml {
-            path: path.to_path_buf(),
-            message: toml_message(&e),
-        };
         let invalid = |field: &str, message: String| SceneError::Invalid {
             path: path.to_path_buf(),
             field: field.to_string(),
             message,
         };
-        let head: KindOnly = toml::from_str(text).map_err(toml_err)?;
+        let head: KindOnly = toml::from_str(text).map_err(|e| toml_error(&e, path))?;
         let kind = match head.kind {
             None => {
                 return Err(invalid(
@@ -222,12 +191,9 @@ impl Scene {
             Some(other) => return Err(invalid("kind", format!("must be a string, got {other}"))),
         };
         match kind.as_str() {
-            "cspace" => {
-                let file: CSpaceFile = toml::from_str(text).map_err(toml_err)?;
-                Scene::from_cspace(file, path)
-            }
-            "rigid" => crate::space::rigid::parse(text, path),
-            "robot" => crate::space::robot::space::parse(text, path),
+            "cspace" => cspace::parse(text, path),
+            "rigid" => rigid::parse(text, path),
+            "robot" => robot::parse(text, path),
             other => Err(invalid(
                 "kind",
                 format!(
@@ -236,85 +202,5 @@ impl Scene {
                 ),
             )),
         }
-    }
-
-    fn from_cspace(file: CSpaceFile, path: &Path) -> Result<Scene, SceneError> {
-        let invalid = |field: String, message: String| SceneError::Invalid {
-            path: path.to_path_buf(),
-            field,
-            message,
-        };
-        if !(1..=MAX_DIM as i64).contains(&file.dimension) {
-            return Err(invalid(
-                "dimension".into(),
-                format!("= {} is outside 1..={MAX_DIM}", file.dimension),
-            ));
-        }
-        let d = file.dimension as usize;
-        let check_len = |field: String, v: &[f64]| -> Result<(), SceneError> {
-            if v.len() != d {
-                return Err(invalid(
-                    field,
-                    format!("has {} values but dimension = {d}", v.len()),
-                ));
-            }
-            if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-                return Err(invalid(field, format!("holds a non-finite value {x}")));
-            }
-            Ok(())
-        };
-        check_len("start".into(), &file.start)?;
-        check_len("goal".into(), &file.goal)?;
-        let mut boxes = Vec::with_capacity(file.obstacle.len());
-        for (k, b) in file.obstacle.iter().enumerate() {
-            check_len(format!("obstacle[{k}].min"), &b.min)?;
-            check_len(format!("obstacle[{k}].max"), &b.max)?;
-            if let Some(i) = (0..d).find(|&i| b.min[i] > b.max[i]) {
-                return Err(invalid(
-                    format!("obstacle[{k}]"),
-                    format!(
-                        "has min[{i}] = {} greater than max[{i}] = {}",
-                        b.min[i], b.max[i]
-                    ),
-                ));
-            }
-            boxes.push(AaBox {
-                min: b.min.clone(),
-                max: b.max.clone(),
-            });
-        }
-        for (field, q) in [("start", &file.start), ("goal", &file.goal)] {
-            if let Some(i) = (0..d).find(|&i| !(0.0..=1.0).contains(&q[i])) {
-                return Err(invalid(
-                    field.into(),
-                    format!(
-                        "= {q:?} lies outside the unit cube (coordinate {i} = {})",
-                        q[i]
-                    ),
-                ));
-            }
-            if let Some(k) = boxes.iter().position(|b| b.contains(q)) {
-                return Err(invalid(
-                    field.into(),
-                    format!("= {q:?} lies inside obstacle[{k}] (boxes are closed)"),
-                ));
-            }
-        }
-        let planner = PlannerConfig::from_keys(&file.planner, d)
-            .map_err(|(field, message)| invalid(format!("planner.{field}"), message))?;
-        let name = file.name.unwrap_or_else(|| {
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "scene".into())
-        });
-        Ok(Scene {
-            name,
-            source: path.to_path_buf(),
-            dimension: d,
-            start: file.start,
-            goal: file.goal,
-            planner,
-            space: Space::CSpace(BoxObstacles::new(d, boxes)),
-        })
     }
 }

@@ -33,7 +33,8 @@ use crate::field::{FieldBuf, FieldView};
 use crate::guidance::{
     active, BoxPenetration, Device as Preset, Forces, Guide, Hip, Levels, Mapping, PenetrationModel,
 };
-use crate::plan::planner::{Outcome, Planner, PlannerConfig};
+use crate::plan::config::PlannerConfig;
+use crate::plan::planner::{Outcome, Planner};
 use crate::scene::{Scene, Space};
 use crate::space::workspace::rpy_of;
 use crate::space::MAX_DIM;

@@ -1,0 +1,242 @@
+//! Planner settings: the `[planner]` table of a scene file ([`PlannerKeys`]) and the
+//! validated settings with their defaults ([`PlannerConfig`]).
+
+use serde::Deserialize;
+
+use hfguide_solvers::{SolveParams, SOLVER_NAMES};
+
+use crate::plan::system::Boundary;
+
+/// The `[planner]` table: every key optional.
+#[derive(Deserialize, Default, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerKeys {
+    /// M: finest cells have side 2^-M.
+    pub max_level: Option<i64>,
+    /// Cells with |T| below this are split.
+    pub split_transparency: Option<f64>,
+    /// Samples drawn in each leaf before its transparency is trusted.
+    pub samples_per_cell: Option<i64>,
+    /// Seed of the jitter inside finest cells.
+    pub seed: Option<u64>,
+    /// Jitter samples inside their finest cell (true) or use cell centres (false).
+    pub jitter: Option<bool>,
+    /// Linear solver for HF1/HF2.
+    pub solver: Option<String>,
+    /// Solver tolerance on the eq. 6 residual.
+    pub tolerance: Option<f64>,
+    /// Iteration limit of iterative solvers.
+    pub max_iterations: Option<i64>,
+    /// Budget: largest number of leaves.
+    pub max_cells: Option<i64>,
+    /// Budget: largest number of refinement rounds.
+    pub max_rounds: Option<i64>,
+    /// Leaves coarser than this are always split.
+    pub min_level: Option<i64>,
+    /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
+    pub boundary: Option<String>,
+}
+
+/// Finest supported level: cells of side 2^-20.
+pub const LEVEL_LIMIT: u8 = 20;
+
+/// Planner settings (the scene's `[planner]` table with defaults filled in).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerConfig {
+    /// M: finest cells have side 2^-M.
+    pub max_level: u8,
+    /// Leaves with |T| strictly below this are split (the "interval around 0" of the paper).
+    pub split_transparency: f64,
+    /// Samples drawn in each leaf (while its subsequence lasts).
+    pub samples_per_cell: u64,
+    /// Jitter seed; `None` puts samples at finest-cell centres.
+    pub jitter: Option<u64>,
+    /// Linear solver name (see [`SOLVER_NAMES`]).
+    pub solver: String,
+    /// Solver tolerance on the eq. 6 residual.
+    pub tolerance: f64,
+    /// Iteration limit of iterative solvers.
+    pub max_iterations: usize,
+    /// Budget: largest number of leaves.
+    pub max_cells: usize,
+    /// Budget: largest number of refinement rounds.
+    pub max_rounds: usize,
+    /// Leaves coarser than this are split whatever their transparency.
+    pub min_level: u8,
+    /// What lies beyond the cube's faces.
+    pub boundary: Boundary,
+}
+
+/// Default minimum level: a few dozen cells to start from in the plane, the 2^d children
+/// of the root in higher dimension.
+pub fn default_min_level(d: usize) -> u8 {
+    (6 / d.max(1)).clamp(1, 3) as u8
+}
+
+/// Default maximum level for dimension d: 7 in the plane, coarser in higher dimension.
+pub fn default_max_level(d: usize) -> u8 {
+    (24 / d.max(1)).clamp(2, 7) as u8
+}
+
+impl PlannerConfig {
+    /// Defaults for dimension `d`.
+    pub fn defaults(d: usize) -> Self {
+        PlannerConfig {
+            max_level: default_max_level(d),
+            split_transparency: 0.9,
+            samples_per_cell: (4u64 << d).min(64),
+            jitter: Some(1),
+            // Direct in the plane and in 3-d; in higher dimension the factor fills in badly
+            // (measured: `hfguide bench scenes/bench/*.toml`) and CG preconditioned by
+            // diagonal incomplete Cholesky wins: IC(0)'s iteration count at one matrix-vector
+            // product per step and a set-up 5-20x cheaper than IC(0)'s.
+            solver: if d <= 3 { "cholesky" } else { "cg-dic" }.into(),
+            tolerance: 1e-12,
+            max_iterations: 1_000_000,
+            max_cells: 2_000_000,
+            max_rounds: 200,
+            min_level: default_min_level(d),
+            boundary: Boundary::Obstacle,
+        }
+    }
+
+    /// Fills defaults and validates; an error names the key and says what is wrong.
+    pub fn from_keys(keys: &PlannerKeys, d: usize) -> Result<Self, (String, String)> {
+        let mut c = PlannerConfig::defaults(d);
+        let bad = |field: &str, message: String| Err((field.to_string(), message));
+        if let Some(m) = keys.max_level {
+            if !(1..=LEVEL_LIMIT as i64).contains(&m) {
+                return bad("max_level", format!("= {m} is outside 1..={LEVEL_LIMIT}"));
+            }
+            c.max_level = m as u8;
+        }
+        if let Some(t) = keys.split_transparency {
+            if !(0.0..=1.0).contains(&t) {
+                return bad("split_transparency", format!("= {t} is outside [0, 1]"));
+            }
+            c.split_transparency = t;
+        }
+        if let Some(k) = keys.samples_per_cell {
+            if !(1..=1 << 16).contains(&k) {
+                return bad("samples_per_cell", format!("= {k} is outside 1..=65536"));
+            }
+            c.samples_per_cell = k as u64;
+        }
+        match (keys.jitter, keys.seed) {
+            (Some(false), _) => c.jitter = None,
+            (_, Some(seed)) => c.jitter = Some(seed),
+            _ => {}
+        }
+        if let Some(s) = &keys.solver {
+            check_solver(s).map_err(|m| ("solver".to_string(), m))?;
+            c.solver = s.clone();
+        }
+        if let Some(t) = keys.tolerance {
+            if !(t > 0.0 && t <= 1e-9) {
+                return bad("tolerance", format!("= {t} must lie in (0, 1e-9]"));
+            }
+            c.tolerance = t;
+        }
+        if let Some(k) = keys.max_iterations {
+            if k < 1 {
+                return bad("max_iterations", format!("= {k} must be at least 1"));
+            }
+            c.max_iterations = k as usize;
+        }
+        if let Some(k) = keys.max_cells {
+            if k < 1 {
+                return bad("max_cells", format!("= {k} must be at least 1"));
+            }
+            c.max_cells = k as usize;
+        }
+        if let Some(k) = keys.max_rounds {
+            if k < 1 {
+                return bad("max_rounds", format!("= {k} must be at least 1"));
+            }
+            c.max_rounds = k as usize;
+        }
+        if let Some(m) = keys.min_level {
+            if !(0..=c.max_level as i64).contains(&m) {
+                return bad(
+                    "min_level",
+                    format!("= {m} is outside 0..=max_level ({})", c.max_level),
+                );
+            }
+            c.min_level = m as u8;
+        }
+        c.min_level = c.min_level.min(c.max_level);
+        if let Some(b) = &keys.boundary {
+            c.boundary = match b.as_str() {
+                "obstacle" => Boundary::Obstacle,
+                "free" => Boundary::Free,
+                other => {
+                    return bad(
+                        "boundary",
+                        format!("= {other:?} is neither \"obstacle\" nor \"free\""),
+                    )
+                }
+            };
+        }
+        Ok(c)
+    }
+
+    /// The solver parameters for this configuration.
+    pub fn solve_params(&self) -> SolveParams {
+        SolveParams {
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            ..SolveParams::default()
+        }
+    }
+
+    /// Approximate bytes one leaf costs (tree node, samples, graph, matrix, factor).
+    pub fn bytes_per_cell(&self, d: usize) -> u64 {
+        let node = std::mem::size_of::<crate::plan::tree::Node>() as u64 + 8;
+        let samples = self.samples_per_cell.div_ceil(64) * 8;
+        let graph_and_matrix = 2 * d as u64 * 3 * 16 + 64;
+        node + samples + graph_and_matrix
+    }
+
+    /// Refuses resolutions that cannot fit this machine: resolving an obstacle boundary of
+    /// (d-1)-measure `boundary` to M-cells in dimension `d` would need more memory than is
+    /// available. (The `max_cells` budget is enforced while planning, as an outcome.)
+    pub fn check_resources(&self, d: usize, boundary: f64) -> Result<(), String> {
+        let estimate = boundary * 2f64.powi((d as i32 - 1) * self.max_level as i32);
+        let per_cell = self.bytes_per_cell(d) as f64;
+        let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
+        if estimate * per_cell > available {
+            return Err(format!(
+                "max_level = {} is absurd for this scene in {d} dimensions: resolving the obstacle \
+                 boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB at {} bytes per cell) \
+                 but {:.1} GiB of memory is available; lower max_level",
+                self.max_level,
+                self.max_level,
+                estimate,
+                estimate * per_cell / 2f64.powi(30),
+                per_cell,
+                available / 2f64.powi(30)
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Checks a solver name against the solvers crate.
+pub fn check_solver(name: &str) -> Result<(), String> {
+    if SOLVER_NAMES.contains(&name) {
+        Ok(())
+    } else {
+        Err(format!(
+            "= {name:?} is not a known solver (known: {})",
+            SOLVER_NAMES.join(", ")
+        ))
+    }
+}
+
+/// MemAvailable from /proc/meminfo, if readable.
+fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
