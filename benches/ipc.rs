@@ -1,4 +1,4 @@
-//! Issue 7 benchmarks (`cargo bench --bench ipc`):
+//! Shared-memory benchmarks (`cargo bench --bench ipc`):
 //!
 //! 1. publishing a 2^20-cell field (2-d, level 10, [`Synthetic`]) over iceoryx2 — loan,
 //!    one copy of the block into shared memory, send — and the subscriber's side: receive and

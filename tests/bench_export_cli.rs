@@ -226,8 +226,8 @@ fn replan_writes_one_plan_per_goal_ending_at_that_goal() {
     assert!(!out2.exists());
 }
 
-/// Regression (review): an absurdly fine motion resolution used to overflow the step
-/// count, so motions were checked at their endpoints only and a colliding path passed.
+/// An absurdly fine motion resolution must not overflow the step count (motions would
+/// then be checked at their endpoints only and a colliding path would pass).
 #[test]
 fn an_absurd_motion_resolution_is_bad_input() {
     let dir = tempfile::tempdir().unwrap();

@@ -3,46 +3,11 @@
 //! counted (a thread-local switch), so that other threads — the test harness, rayon's
 //! workers winding down after the field was built — cannot disturb the count.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+mod alloc;
 
 use hfguide::field::Synthetic;
 use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
 use hfguide::rng::SplitMix;
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    /// Whether allocations on this thread are counted (const-initialised: reading it
-    /// never allocates).
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_guidance_query_allocates_nothing() {
@@ -89,27 +54,26 @@ fn a_guidance_query_allocates_nothing() {
                 h
             })
             .collect();
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
-        COUNTING.with(|c| c.set(true));
-        let mut sum = 0.0;
-        for hip in &hips {
-            guide.query(
-                &view,
-                &mut state,
-                hip,
-                Some(&pen as &dyn PenetrationModel),
-                &mut out,
-            );
-            sum += out.wrench[0];
-        }
-        COUNTING.with(|c| c.set(false));
-        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        let (sum, allocations, _) = alloc::counted(|| {
+            let mut sum = 0.0;
+            for hip in &hips {
+                guide.query(
+                    &view,
+                    &mut state,
+                    hip,
+                    Some(&pen as &dyn PenetrationModel),
+                    &mut out,
+                );
+                sum += out.wrench[0];
+            }
+            sum
+        });
         assert!(sum.is_finite());
         assert_eq!(
-            after - before,
+            allocations,
             0,
             "d = {d}: {} allocations in {} queries",
-            after - before,
+            allocations,
             hips.len()
         );
         println!("d = {d}: 0 allocations in {} queries", hips.len());

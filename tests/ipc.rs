@@ -1,4 +1,4 @@
-//! Issue 7: the real binaries over iceoryx2 — `serve`, `haptic`, `replan --name`,
+//! The real binaries over iceoryx2 — `serve`, `haptic`, `replan --name`,
 //! `monitor`. Every test uses its own `--name` (pid + test), and a guard kills every
 //! spawned process even when the test panics.
 

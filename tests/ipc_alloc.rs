@@ -8,45 +8,11 @@
 //! loan, on that thread, not counted here). The loop's work must allocate nothing, and the
 //! reader must still get every tick's sample up to the last.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
+mod alloc;
+
 use std::time::Duration;
 
 use hfguide::ipc::{self, Names, Status, Telemetry};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-static BYTES: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count(size: usize) {
-    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        BYTES.fetch_add(size, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count(layout.size());
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count(new_size);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_loops_ipc_per_tick_allocates_nothing() {
@@ -74,14 +40,14 @@ fn the_loops_ipc_per_tick_allocates_nothing() {
         tel.tick += 1;
         if tel.tick % 50 == 0 {
             // serve's heartbeat (another process in real life: not counted).
-            let counting = COUNTING.with(|c| c.replace(false));
+            let counting = alloc::set_counting(false);
             status_pub
                 .send_copy(Status {
                     heartbeat: tel.tick,
                     ..Default::default()
                 })
                 .unwrap();
-            COUNTING.with(|c| c.set(counting));
+            alloc::set_counting(counting);
         }
         assert!(ipc::newest_field(&field_sub).is_none());
         if let Some(s) = ipc::newest(&status_sub) {
@@ -99,17 +65,11 @@ fn the_loops_ipc_per_tick_allocates_nothing() {
         tick(&mut tel);
     }
     let ticks = 5_000u64;
-    let before = (
-        ALLOCATIONS.load(Ordering::SeqCst),
-        BYTES.load(Ordering::SeqCst),
-    );
-    COUNTING.with(|c| c.set(true));
-    for _ in 0..ticks {
-        tick(&mut tel);
-    }
-    COUNTING.with(|c| c.set(false));
-    let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before.0;
-    let bytes = BYTES.load(Ordering::SeqCst) - before.1;
+    let ((), allocations, bytes) = alloc::counted(|| {
+        for _ in 0..ticks {
+            tick(&mut tel);
+        }
+    });
     assert_eq!(telemetry.dropped(), 0);
     // Dropping the port publishes what is queued.
     drop(telemetry);

@@ -117,7 +117,7 @@ fn plans_around(text: &str, boxes: &[([f64; 2], [f64; 2])]) {
     }
 }
 
-/// Regression (review): when the short gap is blocked by a thin bar, closing cells must
+/// When the short gap is blocked by a thin bar, closing cells must
 /// not also close the narrow gap that is passable.
 #[test]
 fn closing_a_blocked_gap_keeps_the_other_gap_open() {
@@ -135,7 +135,7 @@ fn closing_a_blocked_gap_keeps_the_other_gap_open() {
     plans_around(&text, &boxes);
 }
 
-/// Regression (review): a bar thinner than the samples' spacing leaves cells that look
+/// A bar thinner than the samples' spacing leaves cells that look
 /// fully free; the roadmap's failure there must close them, not end in "unreachable".
 #[test]
 fn a_bar_thinner_than_the_sample_spacing_is_gone_around() {

@@ -1,4 +1,4 @@
-//! The simulated teleoperation loop (issue 6): determinism under a seed, passivity of the
+//! The simulated teleoperation loop: determinism under a seed, passivity of the
 //! wave-variable channel, IK round trips to 1e-9, and device forces within the maximum in
 //! every run; plus the command's outputs and bad input.
 
@@ -310,10 +310,10 @@ fn sim_command_writes_its_outputs_and_rejects_bad_input() {
     assert_eq!(out.status.code(), Some(2));
 }
 
-/// Issue 6 regression: at 50 ms the wave channel used to fall into a growing bounce
-/// (942 J in the channel and 489 N of commanded feedback for this seed) because the
-/// device's safety did not render the `F_m` the waves assumed and the speed-limited
-/// TX-90 did not move at the commanded `ẋ_s`. With the port budgets taken on what is
+/// At 50 ms the wave channel must not fall into a growing bounce (hundreds of joules in
+/// the channel for this seed), which it does when the port budgets assume the `F_m` the
+/// waves ask for rather than what the device's safety renders, or the commanded `ẋ_s`
+/// rather than what the speed-limited TX-90 moves. With the budgets taken on what is
 /// really rendered and moved, and the matched slave, it stays bounded and succeeds.
 #[test]
 fn wave_channel_stays_bounded_at_50_ms_delay() {
@@ -334,7 +334,7 @@ fn wave_channel_stays_bounded_at_50_ms_delay() {
     assert!(s.max_force_n <= max + 1e-12);
 }
 
-/// Issue 6: on a rigid scene the operator first brings the part to an approach pose with
+/// On a rigid scene the operator first brings the part to an approach pose with
 /// the goal's orientation (a tilted peg pushed diagonally jams on the hole's edge once the
 /// device renders the contact torque), and the approach pose stays off the plate.
 #[test]

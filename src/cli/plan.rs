@@ -51,7 +51,7 @@ pub fn run(args: PlanArgs) -> Result<(), CliError> {
         .into_plan()
         .map_err(|why| CliError::failed(format!("{}: {why}", scene.name)))?;
     // Workspace kinds: the path is re-checked at a finer physical resolution before
-    // anything is written (issue 4).
+    // anything is written.
     scene
         .recheck_path(&plan.route.path)
         .map_err(|why| CliError::failed(format!("{}: {why}", scene.name)))?;

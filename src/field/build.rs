@@ -11,7 +11,8 @@ use super::{
     FIELD_LEVEL_LIMIT, FIELD_MAGIC, FIELD_VERSION, GOAL, HEADER_BYTES, LOOKUP_BITS, NONE, OPAQUE,
     SECTION_COUNT, START,
 };
-use crate::plan::graph::CellGraph;
+use crate::plan::graph::{face_neighbours, CellGraph};
+use crate::plan::harmonic::lowest_of;
 use crate::plan::planner::Plan;
 use crate::plan::tree::Tree;
 use crate::report::plan_json::PlanRecord;
@@ -67,22 +68,57 @@ fn content(cell: usize, message: impl Into<String>) -> FieldError {
     }
 }
 
-/// Lowest strictly lower neighbour (ties to the lowest id, as `harmonic::lowest_neighbour`).
+/// The successor of steepest descent: the lowest neighbour if strictly lower, else [`NONE`].
 fn lowest(h: &[f64], nb: &[u32], i: usize) -> u32 {
-    let mut best = NONE;
-    let mut bv = f64::INFINITY;
-    for &j in nb {
-        let v = h[j as usize];
-        if v < bv || (v == bv && j < best) {
-            best = j;
-            bv = v;
+    match lowest_of(h, nb) {
+        Some((j, v)) if v < h[i] => j as u32,
+        _ => NONE,
+    }
+}
+
+/// The cell flags: opaque cells, the channel, the start's and the goal's cell.
+fn flags_of(parts: &FieldParts, start_cell: u32, goal_cell: u32) -> Result<Vec<u8>, FieldError> {
+    let n = parts.levels.len();
+    let mut flags = vec![0u8; n];
+    for (i, f) in flags.iter_mut().enumerate() {
+        if parts.transparency[i] <= -1.0 {
+            *f |= OPAQUE;
         }
     }
-    if best != NONE && bv < h[i] {
-        best
-    } else {
-        NONE
+    for &c in &parts.channel {
+        let c = c as usize;
+        if c >= n {
+            return Err(content(c, "channel cell id out of range"));
+        }
+        flags[c] |= CHANNEL;
     }
+    flags[start_cell as usize] |= START;
+    flags[goal_cell as usize] |= GOAL;
+    Ok(flags)
+}
+
+/// The coarse lookup table: its level L, and the cell containing the min corner of every
+/// level-L cell in Morton order of the level-L cells, then n - 1.
+fn lookup_table(corners: &[u32], d: usize, m: u32) -> (u32, Vec<u32>) {
+    let n = corners.len() / d;
+    let bits_for_n = usize::BITS - n.leading_zeros();
+    let lookup_level = (bits_for_n.min(LOOKUP_BITS) / d as u32).min(m);
+    let lookup = (0..1usize << (d as u32 * lookup_level))
+        .into_par_iter()
+        .map(|key| {
+            let mut q = [0u32; MAX_DIM];
+            let shift = m - lookup_level;
+            for bit in 0..lookup_level {
+                for (k, qk) in q.iter_mut().enumerate().take(d) {
+                    let b = (key >> (bit as usize * d + k)) & 1;
+                    *qk |= (b as u32) << (shift + bit);
+                }
+            }
+            search_sorted(corners, d, &q[..d])
+        })
+        .chain(rayon::iter::once(n as u32 - 1))
+        .collect();
+    (lookup_level, lookup)
 }
 
 /// Checks what [`FieldBuf::from_parts`] needs of `parts`: dimension and levels in range,
@@ -147,81 +183,34 @@ fn check_parts(parts: &FieldParts) -> Result<(), FieldError> {
     Ok(())
 }
 
-/// Face neighbours of every cell (CSR, rows sorted), found from the corners exactly as
-/// `graph.rs` finds them, each pair once from the smaller (or, at equal size, the lower)
-/// cell. Needs [`check_parts`] to have passed.
-fn face_neighbours(parts: &FieldParts) -> Result<(Vec<u32>, Vec<u32>), FieldError> {
+/// Face neighbours of every cell (CSR with u32 offsets, rows sorted), found from the
+/// corners by the planner's own search ([`face_neighbours`]), so that the field's
+/// adjacency is the cell graph's. Needs [`check_parts`] to have passed.
+fn neighbours_of(parts: &FieldParts) -> Result<(Vec<u32>, Vec<u32>), FieldError> {
     let d = parts.dimension;
-    let m = parts.max_level as u32;
-    let n = parts.levels.len();
-    let corners = &parts.corners;
-    let levels = &parts.levels;
-    // Face neighbours, each pair found once from the smaller (or, at equal size, the
-    // lower) cell, as graph.rs does.
-    let found: Vec<Vec<u32>> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let level = levels[i] as u32;
-            let span = 1u64 << (m - level);
-            let base = &corners[i * d..(i + 1) * d];
-            let mut out = Vec::new();
-            for axis in 0..d {
-                for upward in [true, false] {
-                    let mut q = [0u32; MAX_DIM];
-                    q[..d].copy_from_slice(base);
-                    if upward {
-                        let beyond = base[axis] as u64 + span;
-                        if beyond >= 1u64 << m {
-                            continue;
-                        }
-                        q[axis] = beyond as u32;
-                    } else {
-                        if base[axis] == 0 {
-                            continue;
-                        }
-                        q[axis] = base[axis] - 1;
-                    }
-                    let j = search_sorted(corners, d, &q[..d]) as usize;
-                    let other = levels[j] as u32;
-                    if other < level || (other == level && upward) {
-                        out.push(j as u32);
-                    }
-                }
-            }
-            out
-        })
-        .collect();
-    let mut degree = vec![0u32; n];
-    for (i, list) in found.iter().enumerate() {
-        degree[i] += list.len() as u32;
-        for &j in list {
-            degree[j as usize] += 1;
-        }
+    let (corners, levels) = (&parts.corners, &parts.levels);
+    let faces = face_neighbours(
+        levels.len(),
+        d,
+        parts.max_level,
+        |i| {
+            let mut base = [0u32; MAX_DIM];
+            base[..d].copy_from_slice(&corners[i * d..(i + 1) * d]);
+            (base, levels[i])
+        },
+        |q| {
+            let j = search_sorted(corners, d, &q[..d]);
+            (j, levels[j as usize])
+        },
+    );
+    if let Some(k) = faces.offsets.iter().position(|&o| o > u32::MAX as usize) {
+        return Err(content(
+            k.saturating_sub(1),
+            "too many neighbours for u32 offsets",
+        ));
     }
-    let mut offsets = Vec::with_capacity(n + 1);
-    offsets.push(0u32);
-    for k in 0..n {
-        let next = offsets[k] as u64 + degree[k] as u64;
-        if next > u32::MAX as u64 {
-            return Err(content(k, "too many neighbours for u32 offsets"));
-        }
-        offsets.push(next as u32);
-    }
-    let mut fill: Vec<u32> = offsets[..n].to_vec();
-    let mut neighbours = vec![0u32; offsets[n] as usize];
-    for (i, list) in found.iter().enumerate() {
-        for &j in list {
-            neighbours[fill[i] as usize] = j;
-            fill[i] += 1;
-            neighbours[fill[j as usize] as usize] = i as u32;
-            fill[j as usize] += 1;
-        }
-    }
-    drop(found);
-    for i in 0..n {
-        neighbours[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable();
-    }
-    Ok((offsets, neighbours))
+    let offsets = faces.offsets.iter().map(|&o| o as u32).collect();
+    Ok((offsets, faces.neighbours))
 }
 
 impl FieldBuf {
@@ -258,7 +247,7 @@ impl FieldBuf {
     /// neighbours of HF1 and HF2, then validates the result.
     pub fn from_parts(parts: &FieldParts) -> Result<FieldBuf, FieldError> {
         check_parts(parts)?;
-        let (offsets, neighbours) = face_neighbours(parts)?;
+        let (offsets, neighbours) = neighbours_of(parts)?;
         FieldBuf::lay_out(parts, offsets, neighbours)
     }
 
@@ -282,21 +271,7 @@ impl FieldBuf {
         finest_of_point(&parts.goal, m, &mut q);
         let goal_cell = search_sorted(corners, d, &q[..d]);
 
-        let mut flags = vec![0u8; n];
-        for (i, f) in flags.iter_mut().enumerate() {
-            if parts.transparency[i] <= -1.0 {
-                *f |= OPAQUE;
-            }
-        }
-        for &c in &parts.channel {
-            let c = c as usize;
-            if c >= n {
-                return Err(content(c, "channel cell id out of range"));
-            }
-            flags[c] |= CHANNEL;
-        }
-        flags[start_cell as usize] |= START;
-        flags[goal_cell as usize] |= GOAL;
+        let flags = flags_of(parts, start_cell, goal_cell)?;
 
         let next_hf1: Vec<u32> = (0..n)
             .into_par_iter()
@@ -319,25 +294,7 @@ impl FieldBuf {
             })
             .collect();
 
-        // Coarse lookup: the cell containing the min corner of every level-L cell, in
-        // Morton order of the level-L cells.
-        let bits_for_n = usize::BITS - n.leading_zeros();
-        let lookup_level = (bits_for_n.min(LOOKUP_BITS) / d as u32).min(m);
-        let lookup: Vec<u32> = (0..1usize << (d as u32 * lookup_level))
-            .into_par_iter()
-            .map(|key| {
-                let mut q = [0u32; MAX_DIM];
-                let shift = m - lookup_level;
-                for bit in 0..lookup_level {
-                    for (k, qk) in q.iter_mut().enumerate().take(d) {
-                        let b = (key >> (bit as usize * d + k)) & 1;
-                        *qk |= (b as u32) << (shift + bit);
-                    }
-                }
-                search_sorted(corners, d, &q[..d])
-            })
-            .chain(rayon::iter::once(n as u32 - 1))
-            .collect();
+        let (lookup_level, lookup) = lookup_table(corners, d, m);
 
         let mut endpoints = parts.start.clone();
         endpoints.extend_from_slice(&parts.goal);

@@ -38,7 +38,7 @@ pub use build::{FieldBuf, FieldParts, Synthetic};
 
 use std::fmt;
 
-use crate::space::MAX_DIM;
+use crate::space::{finest_of_point, MAX_DIM};
 
 /// Magic bytes at the start of a field block.
 pub const FIELD_MAGIC: [u8; 8] = *b"HFGFIELD";
@@ -182,18 +182,6 @@ pub fn morton_le(a: &[u32], b: &[u32]) -> bool {
         }
     }
     a.get(j) <= b.get(j)
-}
-
-/// Finest-cell coordinates of a point (clamped into the cube; NaN goes to 0).
-#[inline(always)]
-pub fn finest_of_point(x: &[f64], max_level: u32, q: &mut [u32; MAX_DIM]) {
-    let cells = (1u64 << max_level) as f64;
-    let last = ((1u64 << max_level) - 1) as f64;
-    for (k, qk) in q.iter_mut().enumerate().take(x.len().min(MAX_DIM)) {
-        let c = (x[k] * cells).floor();
-        // `max`/`min` map NaN to the other operand.
-        *qk = c.max(0.0).min(last) as u32;
-    }
 }
 
 /// The cell whose Morton range contains finest cell `q`: the last cell whose corner is

@@ -1,4 +1,4 @@
-//! Zero-copy field sharing over iceoryx2 (issue 7): the planner process (`hfguide serve`)
+//! Zero-copy field sharing over iceoryx2: the planner process (`hfguide serve`)
 //! publishes the flat field block of [`crate::field`] as one dynamically sized
 //! shared-memory sample; the haptic process (`hfguide haptic`) holds the newest sample and
 //! reads it in place with [`FieldView::from_bytes`] on the sample's payload.

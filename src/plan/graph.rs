@@ -4,10 +4,12 @@
 //!
 //! Each leaf looks across each of its 2d faces for a neighbour of equal or larger size
 //! (the leaf containing the first finest cell beyond the face); smaller neighbours find it
-//! from their side. Every pair is thus found exactly once, without a hash map.
+//! from their side. Every pair is thus found exactly once, without a hash map
+//! ([`face_neighbours`], which the field layout uses too).
 
 use rayon::prelude::*;
 
+use crate::plan::rows::{row_chunks, split_entries};
 use crate::plan::tree::Tree;
 use crate::space::MAX_DIM;
 
@@ -27,120 +29,54 @@ impl CellGraph {
         let d = tree.dimension();
         let m_max = tree.max_level();
         let n = tree.leaf_count();
-        // Pairs (i, j) with j equal or larger than i, each found once, and the weight of
-        // the faces on the cube's boundary.
-        let found: Vec<(Vec<(u32, f64)>, f64)> = (0..n)
-            .into_par_iter()
-            .map(|i| {
+        let FaceAdjacency {
+            offsets,
+            neighbours,
+            boundary_faces,
+        } = face_neighbours(
+            n,
+            d,
+            m_max,
+            |i| {
                 let leaf = tree.leaf(i);
-                let m = leaf.level;
-                let shift = m_max - m;
                 let mut base = [0u32; MAX_DIM];
                 for a in 0..d {
-                    base[a] = leaf.coords[a] << shift;
+                    base[a] = leaf.coords[a] << (m_max - leaf.level);
                 }
-                let mut out = Vec::new();
-                let mut boundary = 0.0;
-                let own = border_weight(d, m_max, m);
-                for axis in 0..d {
-                    for upward in [true, false] {
-                        let c = leaf.coords[axis];
-                        let mut q = base;
-                        if upward {
-                            if (c as u64) + 1 >= 1u64 << m {
-                                boundary += own;
-                                continue;
-                            }
-                            q[axis] = (c + 1) << shift;
-                        } else {
-                            if c == 0 {
-                                boundary += own;
-                                continue;
-                            }
-                            q[axis] = (c << shift) - 1;
-                        }
-                        let node = tree.locate_finest(&q);
-                        let other = &tree.nodes()[node as usize];
-                        let keep = other.level < m || (other.level == m && upward);
-                        if keep {
-                            let j = tree.leaf_id_of_node(node);
-                            out.push((j, border_weight(d, m_max, m.max(other.level))));
-                        }
-                    }
+                (base, leaf.level)
+            },
+            |q| {
+                let node = tree.locate_finest(q);
+                (
+                    tree.leaf_id_of_node(node),
+                    tree.nodes()[node as usize].level,
+                )
+            },
+        );
+        let level = |i: usize| tree.leaf(i).level;
+        let mut weights = vec![0.0; neighbours.len()];
+        let chunks = row_chunks(n, ROWS_PER_JOB);
+        let parts = split_entries(&mut weights, &offsets, &chunks);
+        chunks.par_iter().zip(parts).for_each(|(rows, w)| {
+            let mut at = 0;
+            for i in rows.clone() {
+                for &j in &neighbours[offsets[i]..offsets[i + 1]] {
+                    w[at] = border_weight(d, m_max, level(i).max(level(j as usize)));
+                    at += 1;
                 }
-                (out, boundary)
-            })
+            }
+        });
+        let boundary = boundary_faces
+            .par_iter()
+            .enumerate()
+            .map(|(i, &count)| count as f64 * border_weight(d, m_max, level(i)))
             .collect();
-        let mut degree = vec![0usize; n];
-        for (i, (list, _)) in found.iter().enumerate() {
-            degree[i] += list.len();
-            for &(j, _) in list {
-                degree[j as usize] += 1;
-            }
-        }
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0);
-        for k in 0..n {
-            offsets.push(offsets[k] + degree[k]);
-        }
-        let total = offsets[n];
-        let mut fill = offsets[..n].to_vec();
-        let mut neighbours = vec![0u32; total];
-        let mut weights = vec![0.0; total];
-        for (i, (list, _)) in found.iter().enumerate() {
-            for &(j, w) in list {
-                let j = j as usize;
-                neighbours[fill[i]] = j as u32;
-                weights[fill[i]] = w;
-                fill[i] += 1;
-                neighbours[fill[j]] = i as u32;
-                weights[fill[j]] = w;
-                fill[j] += 1;
-            }
-        }
-        let boundary = found.iter().map(|(_, b)| *b).collect();
-        let mut graph = CellGraph {
+        CellGraph {
             offsets,
             neighbours,
             weights,
             boundary,
-        };
-        graph.sort_rows();
-        graph
-    }
-
-    /// Sorts every row by neighbour id, rows in parallel chunks.
-    fn sort_rows(&mut self) {
-        const ROWS: usize = 4096;
-        let n = self.len();
-        let offsets = &self.offsets;
-        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
-        let (mut rest_n, mut rest_w) = (&mut self.neighbours[..], &mut self.weights[..]);
-        for first in (0..n).step_by(ROWS) {
-            let last = (first + ROWS).min(n);
-            let len = offsets[last] - offsets[first];
-            let (nb, tail_n) = rest_n.split_at_mut(len);
-            let (w, tail_w) = rest_w.split_at_mut(len);
-            jobs.push((first, last, nb, w));
-            (rest_n, rest_w) = (tail_n, tail_w);
         }
-        jobs.into_par_iter().for_each(|(first, last, nb, w)| {
-            let base = offsets[first];
-            let mut row: Vec<(u32, f64)> = Vec::new();
-            for i in first..last {
-                let (a, b) = (offsets[i] - base, offsets[i + 1] - base);
-                if nb[a..b].windows(2).all(|p| p[0] < p[1]) {
-                    continue;
-                }
-                row.clear();
-                row.extend(nb[a..b].iter().copied().zip(w[a..b].iter().copied()));
-                row.sort_by_key(|&(j, _)| j);
-                for (k, (j, wj)) in row.iter().enumerate() {
-                    nb[a + k] = *j;
-                    w[a + k] = *wj;
-                }
-            }
-        });
     }
 
     /// Number of cells.
@@ -172,6 +108,106 @@ impl CellGraph {
     /// Row offsets (CSR), neighbour ids and weights as flat arrays.
     pub fn raw_parts(&self) -> (&[usize], &[u32], &[f64]) {
         (&self.offsets, &self.neighbours, &self.weights)
+    }
+}
+
+/// Rows per parallel job when the graph's arrays are written.
+const ROWS_PER_JOB: usize = 4096;
+
+/// Face adjacency of the cells of a 2^d-tree (CSR, rows sorted by id).
+#[derive(Clone, Debug, Default)]
+pub struct FaceAdjacency {
+    /// Row offsets: the neighbours of cell i are `neighbours[offsets[i]..offsets[i + 1]]`.
+    pub offsets: Vec<usize>,
+    /// Neighbour ids, each row sorted.
+    pub neighbours: Vec<u32>,
+    /// Per cell: how many of its 2d faces lie on the boundary of the unit cube.
+    pub boundary_faces: Vec<u8>,
+}
+
+/// Face neighbours of the `n` cells of a 2^d-tree of finest level `max_level`, where
+/// `cell(i)` gives cell i's min corner in finest-cell units and its level, and `locate(q)`
+/// the id and level of the cell containing the finest cell at `q`. Each cell looks across
+/// each face for the cell containing the first finest cell beyond it and keeps it when it
+/// is larger, or of equal size across an upper face; smaller neighbours find it from their
+/// side, so every pair is found exactly once, without a hash map.
+pub fn face_neighbours(
+    n: usize,
+    d: usize,
+    max_level: u8,
+    cell: impl Fn(usize) -> ([u32; MAX_DIM], u8) + Sync,
+    locate: impl Fn(&[u32; MAX_DIM]) -> (u32, u8) + Sync,
+) -> FaceAdjacency {
+    let m = max_level as u32;
+    let found: Vec<(Vec<u32>, u8)> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let (base, level) = cell(i);
+            let span = 1u64 << (m - level as u32);
+            let mut out = Vec::new();
+            let mut boundary = 0u8;
+            for axis in 0..d {
+                for upward in [true, false] {
+                    let mut q = base;
+                    if upward {
+                        let beyond = base[axis] as u64 + span;
+                        if beyond >= 1u64 << m {
+                            boundary += 1;
+                            continue;
+                        }
+                        q[axis] = beyond as u32;
+                    } else {
+                        if base[axis] == 0 {
+                            boundary += 1;
+                            continue;
+                        }
+                        q[axis] = base[axis] - 1;
+                    }
+                    let (j, other) = locate(&q);
+                    if other < level || (other == level && upward) {
+                        out.push(j);
+                    }
+                }
+            }
+            (out, boundary)
+        })
+        .collect();
+    let mut degree = vec![0usize; n];
+    for (i, (list, _)) in found.iter().enumerate() {
+        degree[i] += list.len();
+        for &j in list {
+            degree[j as usize] += 1;
+        }
+    }
+    let mut offsets = Vec::with_capacity(n + 1);
+    offsets.push(0);
+    for k in 0..n {
+        offsets.push(offsets[k] + degree[k]);
+    }
+    let mut fill = offsets[..n].to_vec();
+    let mut neighbours = vec![0u32; offsets[n]];
+    for (i, (list, _)) in found.iter().enumerate() {
+        for &j in list {
+            neighbours[fill[i]] = j;
+            fill[i] += 1;
+            neighbours[fill[j as usize]] = i as u32;
+            fill[j as usize] += 1;
+        }
+    }
+    let boundary_faces = found.iter().map(|&(_, b)| b).collect();
+    drop(found);
+    let chunks = row_chunks(n, ROWS_PER_JOB);
+    let parts = split_entries(&mut neighbours, &offsets, &chunks);
+    chunks.par_iter().zip(parts).for_each(|(rows, nb)| {
+        let base = offsets[rows.start];
+        for i in rows.clone() {
+            nb[offsets[i] - base..offsets[i + 1] - base].sort_unstable();
+        }
+    });
+    FaceAdjacency {
+        offsets,
+        neighbours,
+        boundary_faces,
     }
 }
 

@@ -352,11 +352,18 @@ pub struct Stall {
 
 /// The neighbour of `cell` with the lowest value (ties to the lowest id).
 pub fn lowest_neighbour(graph: &CellGraph, h: &[f64], cell: usize) -> Option<(usize, f64)> {
-    let (nb, _) = graph.neighbours(cell);
-    nb.iter()
+    lowest_of(h, graph.neighbours(cell).0)
+}
+
+/// The cell of `cells` (sorted by id) with the lowest value of `h`, ties to the first; a
+/// NaN value is never the lowest.
+pub fn lowest_of(h: &[f64], cells: &[u32]) -> Option<(usize, f64)> {
+    cells
+        .iter()
         .map(|&i| (i as usize, h[i as usize]))
         .fold(None, |best, (i, v)| match best {
-            Some((_, bv)) if bv <= v => best,
+            Some((_, bv)) if bv <= v || v.is_nan() => best,
+            None if v.is_nan() => None,
             _ => Some((i, v)),
         })
 }

@@ -8,6 +8,7 @@ pub mod graph;
 pub mod harmonic;
 pub mod planner;
 pub mod roadmap;
+pub mod rows;
 pub mod sampling;
 pub mod system;
 pub mod tree;

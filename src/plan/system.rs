@@ -15,6 +15,10 @@ use hfguide_solvers::{MatrixError, SymCsr};
 use rayon::prelude::*;
 
 use crate::plan::graph::CellGraph;
+use crate::plan::rows::{row_chunks, split_entries, split_rows};
+
+/// Rows per parallel job when the matrix's arrays are written.
+const ROWS_PER_JOB: usize = 8192;
 
 /// The low value U_L of the goal cells.
 pub const LOW: f64 = -1.0;
@@ -145,37 +149,37 @@ impl System {
         let mut values = base.to_vec();
         let mut rhs = vec![0.0; n];
         // Rows in chunks, each chunk's values and right-hand side a disjoint slice.
-        const ROWS: usize = 8192;
-        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
-        let (mut rest_v, mut rest_b) = (&mut values[..], &mut rhs[..]);
-        for first in (0..n).step_by(ROWS) {
-            let last = (first + ROWS).min(n);
-            let (v, tail_v) = rest_v.split_at_mut(rp[last] - rp[first]);
-            let (b, tail_b) = rest_b.split_at_mut(last - first);
-            jobs.push((first, v, b));
-            (rest_v, rest_b) = (tail_v, tail_b);
-        }
-        jobs.into_par_iter().for_each(|(first, v, b)| {
-            let offset = rp[first];
-            for (k, bi) in b.iter_mut().enumerate() {
-                let row = first + k;
-                let entries = rp[row] - offset..rp[row + 1] - offset;
-                if low[row] {
-                    for (q, value) in entries.clone().zip(&mut v[entries]) {
-                        *value = if ci[q + offset] == row { 1.0 } else { 0.0 };
+        let chunks = row_chunks(n, ROWS_PER_JOB);
+        let (vs, bs) = (
+            split_entries(&mut values, rp, &chunks),
+            split_rows(&mut rhs, &chunks),
+        );
+        chunks
+            .par_iter()
+            .zip(vs)
+            .zip(bs)
+            .for_each(|((rows, v), b)| {
+                let first = rows.start;
+                let offset = rp[first];
+                for (k, bi) in b.iter_mut().enumerate() {
+                    let row = first + k;
+                    let entries = rp[row] - offset..rp[row + 1] - offset;
+                    if low[row] {
+                        for (q, value) in entries.clone().zip(&mut v[entries]) {
+                            *value = if ci[q + offset] == row { 1.0 } else { 0.0 };
+                        }
+                        *bi = LOW;
+                        continue;
                     }
-                    *bi = LOW;
-                    continue;
-                }
-                for q in entries {
-                    if low[ci[q + offset]] {
-                        // The coupling -w_ij to a low cell: w_ij U_L on the right.
-                        *bi += -v[q] * LOW;
-                        v[q] = 0.0;
+                    for q in entries {
+                        if low[ci[q + offset]] {
+                            // The coupling -w_ij to a low cell: w_ij U_L on the right.
+                            *bi += -v[q] * LOW;
+                            v[q] = 0.0;
+                        }
                     }
                 }
-            }
-        });
+            });
         Some(a.with_values(values).map(|matrix| System {
             matrix,
             rhs,
@@ -222,19 +226,15 @@ impl System {
         let mut col_idx = vec![0usize; nnz];
         let mut values = vec![0.0; nnz];
         let mut rhs = vec![0.0; n];
-        const ROWS: usize = 8192;
-        let mut jobs = Vec::with_capacity(n.div_ceil(ROWS));
-        let (mut rest_c, mut rest_v, mut rest_b) =
-            (&mut col_idx[..], &mut values[..], &mut rhs[..]);
-        for first in (0..n).step_by(ROWS) {
-            let last = (first + ROWS).min(n);
-            let (c, tail_c) = rest_c.split_at_mut(row_ptr[last] - row_ptr[first]);
-            let (v, tail_v) = rest_v.split_at_mut(row_ptr[last] - row_ptr[first]);
-            let (b, tail_b) = rest_b.split_at_mut(last - first);
-            jobs.push((first, c, v, b));
-            (rest_c, rest_v, rest_b) = (tail_c, tail_v, tail_b);
-        }
-        jobs.into_par_iter().for_each(|(first, c, v, b)| {
+        let chunks = row_chunks(n, ROWS_PER_JOB);
+        let (cs, vs, bs) = (
+            split_entries(&mut col_idx, &row_ptr, &chunks),
+            split_entries(&mut values, &row_ptr, &chunks),
+            split_rows(&mut rhs, &chunks),
+        );
+        let jobs = chunks.par_iter().zip(cs).zip(vs).zip(bs);
+        jobs.for_each(|(((rows, c), v), b)| {
+            let first = rows.start;
             let mut at = 0;
             for (k, bi) in b.iter_mut().enumerate() {
                 let row = first + k;

@@ -177,16 +177,7 @@ impl Tree {
     /// The finest-cell coordinates (level M) of a point of the unit cube; points on the
     /// upper face belong to the last cell.
     pub fn finest_of_point(&self, x: &[f64], q: &mut [u32; MAX_DIM]) {
-        let cells = (1u64 << self.max_level) as f64;
-        let last = (1u64 << self.max_level) - 1;
-        for i in 0..self.dimension {
-            let c = (x[i] * cells).floor();
-            q[i] = if c <= 0.0 {
-                0
-            } else {
-                (c as u64).min(last) as u32
-            };
-        }
+        crate::space::finest_of_point(&x[..self.dimension], self.max_level as u32, q);
     }
 
     /// The leaf node containing the finest cell `q`.

@@ -4,8 +4,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::{default_name, toml_error, Scene, SceneError, Space};
-use crate::plan::config::PlannerConfig;
+use super::{default_name, planner_config, toml_error, Scene, SceneError, Space};
 use crate::plan::config::PlannerKeys;
 use crate::space::boxes::{AaBox, BoxObstacles};
 use crate::space::MAX_DIM;
@@ -96,8 +95,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
             ));
         }
     }
-    let planner = PlannerConfig::from_keys(&file.planner, d)
-        .map_err(|(field, message)| invalid(format!("planner.{field}"), message))?;
+    let planner = planner_config(&file.planner, d, path)?;
     let name = file.name.unwrap_or_else(|| default_name(path));
     Ok(Scene {
         name,

@@ -13,8 +13,9 @@ pub mod cspace;
 pub mod rigid;
 pub mod robot;
 
-use crate::plan::config::PlannerConfig;
+use crate::plan::config::{PlannerConfig, PlannerKeys};
 use crate::space::boxes::BoxObstacles;
+use crate::space::workspace::MIN_RESOLUTION;
 use crate::space::ValidityChecker;
 
 /// Scene kinds this version understands.
@@ -153,6 +154,43 @@ fn toml_error(err: &toml::de::Error, path: &Path) -> SceneError {
         path: path.to_path_buf(),
         message: err.to_string().trim_end().to_string(),
     }
+}
+
+/// An invalid value at `field` of the scene file `path`.
+fn invalid(path: &Path, field: &str, message: String) -> SceneError {
+    SceneError::Invalid {
+        path: path.to_path_buf(),
+        field: field.to_string(),
+        message,
+    }
+}
+
+/// Turns a shape error (field, message) into the scene's, its field under `prefix`.
+fn shape_error<'a>(path: &'a Path, prefix: &str) -> impl Fn((String, String)) -> SceneError + 'a {
+    let prefix = prefix.to_string();
+    move |(field, message)| invalid(path, &format!("{prefix}{field}"), message)
+}
+
+/// The motion resolution ε (m) of a workspace scene: `given`, or `default`; checked.
+fn motion_resolution(path: &Path, given: Option<f64>, default: f64) -> Result<f64, SceneError> {
+    let epsilon = given.unwrap_or(default);
+    if !(epsilon.is_finite() && (MIN_RESOLUTION..=1.0).contains(&epsilon)) {
+        return Err(invalid(
+            path,
+            "motion_resolution",
+            format!(
+                "= {epsilon} must be a length between {MIN_RESOLUTION:e} m and 1 m (finer \
+                 checks would take billions of collision queries per motion)"
+            ),
+        ));
+    }
+    Ok(epsilon)
+}
+
+/// The validated `[planner]` settings for dimension `d`.
+fn planner_config(keys: &PlannerKeys, d: usize, path: &Path) -> Result<PlannerConfig, SceneError> {
+    PlannerConfig::from_keys(keys, d)
+        .map_err(|(field, message)| invalid(path, &format!("planner.{field}"), message))
 }
 
 /// The scene name when the file gives none: the file stem.

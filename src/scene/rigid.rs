@@ -5,12 +5,14 @@ use std::path::Path;
 use parry3d_f64::math::Vector;
 use serde::Deserialize;
 
-use super::{default_name, toml_error, Scene, SceneError, Space};
-use crate::plan::config::PlannerConfig;
+use super::{
+    default_name, invalid, motion_resolution, planner_config, shape_error, toml_error, Scene,
+    SceneError, Space,
+};
 use crate::plan::config::PlannerKeys;
 use crate::space::rigid::{RigidSpace, AXES, DEFAULT_RESOLUTION};
 use crate::space::workspace::shape::vec3;
-use crate::space::workspace::{Axes, Body, Obstacles, Piece, ShapeKeys, MIN_RESOLUTION};
+use crate::space::workspace::{Axes, Body, Obstacles, Piece, ShapeKeys};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -73,18 +75,9 @@ pub fn base_dir(path: &Path) -> &Path {
 /// Parses a `kind = "rigid"` scene.
 pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     let file: RigidFile = toml::from_str(text).map_err(|e| toml_error(&e, path))?;
-    let invalid = |field: &str, message: String| SceneError::Invalid {
-        path: path.to_path_buf(),
-        field: field.to_string(),
-        message,
-    };
-    let shape_err = |(field, message): (String, String), prefix: &str| SceneError::Invalid {
-        path: path.to_path_buf(),
-        field: format!("{prefix}{field}"),
-        message,
-    };
-    let pmin = vec3("position_min", &file.position_min).map_err(|e| shape_err(e, ""))?;
-    let pmax = vec3("position_max", &file.position_max).map_err(|e| shape_err(e, ""))?;
+    let invalid = |field: &str, message: String| invalid(path, field, message);
+    let pmin = vec3("position_min", &file.position_min).map_err(shape_error(path, ""))?;
+    let pmax = vec3("position_max", &file.position_max).map_err(shape_error(path, ""))?;
     for i in 0..3 {
         if pmin[i] > pmax[i] {
             return Err(invalid(
@@ -125,16 +118,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
             "and every angle range fix all six axes: nothing to plan".into(),
         ));
     }
-    let epsilon = file.motion_resolution.unwrap_or(DEFAULT_RESOLUTION);
-    if !(epsilon.is_finite() && (MIN_RESOLUTION..=1.0).contains(&epsilon)) {
-        return Err(invalid(
-            "motion_resolution",
-            format!(
-                "= {epsilon} must be a length between {MIN_RESOLUTION:e} m and 1 m (finer \
-                 checks would take billions of collision queries per motion)"
-            ),
-        ));
-    }
+    let epsilon = motion_resolution(path, file.motion_resolution, DEFAULT_RESOLUTION)?;
     if file.part.is_empty() {
         return Err(invalid(
             "part",
@@ -148,9 +132,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
 
     let mut ends = Vec::new();
     for (key, pk) in [("start", &file.start), ("goal", &file.goal)] {
-        let pos = vec3("position", &pk.position).map_err(|e| shape_err(e, &format!("{key}.")))?;
+        let in_key = shape_error(path, &format!("{key}."));
+        let pos = vec3("position", &pk.position).map_err(&in_key)?;
         let rpy = match &pk.rpy_deg {
-            Some(r) => vec3("rpy_deg", r).map_err(|e| shape_err(e, &format!("{key}.")))?,
+            Some(r) => vec3("rpy_deg", r).map_err(&in_key)?,
             None => Vector::ZERO,
         };
         let p = [
@@ -204,8 +189,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
         ends.push(space.axes.unit(&p));
     }
     let d = space.axes.dimension();
-    let planner = PlannerConfig::from_keys(&file.planner, d)
-        .map_err(|(field, message)| invalid(&format!("planner.{field}"), message))?;
+    let planner = planner_config(&file.planner, d, path)?;
     let goal = ends.pop().unwrap_or_default();
     let start = ends.pop().unwrap_or_default();
     Ok(Scene {

@@ -7,13 +7,15 @@ use parry3d_f64::math::Pose;
 use serde::Deserialize;
 
 use super::rigid::{base_dir, build_pieces, PoseKeys};
-use super::{default_name, toml_error, Scene, SceneError, Space};
-use crate::plan::config::PlannerConfig;
+use super::{
+    default_name, invalid, motion_resolution, planner_config, shape_error, toml_error, Scene,
+    SceneError, Space,
+};
 use crate::plan::config::PlannerKeys;
 use crate::space::robot::space::{RobotSpace, DEFAULT_RESOLUTION};
 use crate::space::robot::Chain;
 use crate::space::workspace::shape::pose_of;
-use crate::space::workspace::{Axes, Obstacles, ShapeKeys, MIN_RESOLUTION};
+use crate::space::workspace::{Axes, Obstacles, ShapeKeys};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -49,65 +51,15 @@ struct GoalTool {
 /// Parses a `kind = "robot"` scene.
 pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     let file: RobotFile = toml::from_str(text).map_err(|e| toml_error(&e, path))?;
-    let invalid = |field: &str, message: String| SceneError::Invalid {
-        path: path.to_path_buf(),
-        field: field.to_string(),
-        message,
-    };
-    let shape_err = |prefix: &'static str| {
-        move |(field, message): (String, String)| SceneError::Invalid {
-            path: path.to_path_buf(),
-            field: format!("{prefix}{field}"),
-            message,
-        }
-    };
+    let invalid = |field: &str, message: String| invalid(path, field, message);
+    let shape_err = |prefix: &'static str| shape_error(path, prefix);
     let base = base_dir(path);
     let mut chain = Chain::load(&base.join(&file.urdf)).map_err(|m| invalid("urdf", m))?;
-    let n = chain.dof();
+    let _n = chain.dof();
     let base_pose = pose_of(file.base_position.as_deref(), file.base_rpy_deg.as_deref())
         .map_err(shape_err("base_"))?;
-    let mut lo: Vec<f64> = chain.joints.iter().map(|j| j.lower).collect();
-    let mut hi: Vec<f64> = chain.joints.iter().map(|j| j.upper).collect();
-    if let Some(ranges) = &file.joint_range_deg {
-        if ranges.len() != n {
-            return Err(invalid(
-                "joint_range_deg",
-                format!("has {} ranges but the robot has {n} joints", ranges.len()),
-            ));
-        }
-        for (i, r) in ranges.iter().enumerate() {
-            let j = &chain.joints[i];
-            let (l, u) = (j.lower.to_degrees(), j.upper.to_degrees());
-            if r.len() != 2 || !(r[0] <= r[1]) || r[0] < l - 1e-9 || r[1] > u + 1e-9 {
-                return Err(invalid(
-                    &format!("joint_range_deg[{i}]"),
-                    format!(
-                        "= {r:?} must be an increasing range within the limits of {:?}, [{l:.1}, {u:.1}]°",
-                        j.name
-                    ),
-                ));
-            }
-            lo[i] = r[0].to_radians().max(j.lower);
-            hi[i] = r[1].to_radians().min(j.upper);
-        }
-    }
-    let axes = Axes::new(lo, hi);
-    if axes.dimension() == 0 {
-        return Err(invalid(
-            "joint_range_deg",
-            "fixes every joint: nothing to plan".into(),
-        ));
-    }
-    let epsilon = file.motion_resolution.unwrap_or(DEFAULT_RESOLUTION);
-    if !(epsilon.is_finite() && (MIN_RESOLUTION..=1.0).contains(&epsilon)) {
-        return Err(invalid(
-            "motion_resolution",
-            format!(
-                "= {epsilon} must be a length between {MIN_RESOLUTION:e} m and 1 m (finer \
-                 checks would take billions of collision queries per motion)"
-            ),
-        ));
-    }
+    let axes = joint_axes(file.joint_range_deg.as_deref(), &chain, path)?;
+    let epsilon = motion_resolution(path, file.motion_resolution, DEFAULT_RESOLUTION)?;
     let tcp = match &file.tcp {
         Some(t) => pose_of(Some(&t.position), t.rpy_deg.as_deref()).map_err(shape_err("tcp."))?,
         None => Pose::IDENTITY,
@@ -123,43 +75,122 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     let obstacles = Obstacles::new(build_pieces(&file.obstacle, "obstacle", base, path)?);
     let space = RobotSpace::new(chain, base_pose, axes, tcp, obstacles, epsilon);
 
-    let joints_of = |key: &str, v: &[f64]| -> Result<Vec<f64>, SceneError> {
-        if v.len() != n {
+    let ranged = file.joint_range_deg.is_some();
+    let start = joints_of(&space, ranged, path, "start_deg", &file.start_deg)?;
+    let goal = goal_joints(&file, &space, &start, path)?;
+    let d = space.axes.dimension();
+    let planner = planner_config(&file.planner, d, path)?;
+    let (start, goal) = (space.axes.unit(&start), space.axes.unit(&goal));
+    let name = file.name.unwrap_or_else(|| default_name(path));
+    Ok(Scene {
+        name,
+        source: path.to_path_buf(),
+        dimension: d,
+        start,
+        goal,
+        planner,
+        space: Space::Robot(Box::new(space)),
+    })
+}
+
+/// The C-space axes: the URDF limits, narrowed by `joint_range_deg` where given.
+fn joint_axes(ranges: Option<&[Vec<f64>]>, chain: &Chain, path: &Path) -> Result<Axes, SceneError> {
+    let n = chain.dof();
+    let mut lo: Vec<f64> = chain.joints.iter().map(|j| j.lower).collect();
+    let mut hi: Vec<f64> = chain.joints.iter().map(|j| j.upper).collect();
+    if let Some(ranges) = ranges {
+        if ranges.len() != n {
             return Err(invalid(
-                key,
-                format!("has {} values but the robot has {n} joints", v.len()),
+                path,
+                "joint_range_deg",
+                format!("has {} ranges but the robot has {n} joints", ranges.len()),
             ));
         }
-        let q: Vec<f64> = v.iter().map(|x| x.to_radians()).collect();
-        if let Some(i) = space.axes.outside(&q) {
-            let j = &space.chain.joints[i];
-            let from = if file.joint_range_deg.is_some() {
-                "joint_range_deg"
-            } else {
-                "its URDF limits"
-            };
-            return Err(invalid(
-                &format!("{key}[{i}]"),
-                format!(
-                    "= {}° is outside the range of joint {:?} ({from}: [{:.1}, {:.1}]°)",
-                    v[i],
-                    j.name,
-                    space.axes.lo[i].to_degrees(),
-                    space.axes.hi[i].to_degrees()
-                ),
-            ));
+        for (i, r) in ranges.iter().enumerate() {
+            let j = &chain.joints[i];
+            let (l, u) = (j.lower.to_degrees(), j.upper.to_degrees());
+            if r.len() != 2 || !(r[0] <= r[1]) || r[0] < l - 1e-9 || r[1] > u + 1e-9 {
+                return Err(invalid(
+                    path,
+                    &format!("joint_range_deg[{i}]"),
+                    format!(
+                        "= {r:?} must be an increasing range within the limits of {:?}, [{l:.1}, {u:.1}]°",
+                        j.name
+                    ),
+                ));
+            }
+            lo[i] = r[0].to_radians().max(j.lower);
+            hi[i] = r[1].to_radians().min(j.upper);
         }
-        if let Some(why) = space.collision(&q) {
-            return Err(invalid(key, format!("= {v:?}: {why}")));
-        }
-        Ok(q)
-    };
-    let start = joints_of("start_deg", &file.start_deg)?;
+    }
+    let axes = Axes::new(lo, hi);
+    if axes.dimension() == 0 {
+        return Err(invalid(
+            path,
+            "joint_range_deg",
+            "fixes every joint: nothing to plan".into(),
+        ));
+    }
+    Ok(axes)
+}
+
+/// Joint angles given in degrees at `key`, in radians, checked against the ranges and
+/// for collisions; `ranged` says whether the ranges come from `joint_range_deg`.
+fn joints_of(
+    space: &RobotSpace,
+    ranged: bool,
+    path: &Path,
+    key: &str,
+    v: &[f64],
+) -> Result<Vec<f64>, SceneError> {
+    let invalid = |field: &str, message: String| invalid(path, field, message);
+    let n = space.chain.dof();
+    if v.len() != n {
+        return Err(invalid(
+            key,
+            format!("has {} values but the robot has {n} joints", v.len()),
+        ));
+    }
+    let q: Vec<f64> = v.iter().map(|x| x.to_radians()).collect();
+    if let Some(i) = space.axes.outside(&q) {
+        let j = &space.chain.joints[i];
+        let from = if ranged {
+            "joint_range_deg"
+        } else {
+            "its URDF limits"
+        };
+        return Err(invalid(
+            &format!("{key}[{i}]"),
+            format!(
+                "= {}° is outside the range of joint {:?} ({from}: [{:.1}, {:.1}]°)",
+                v[i],
+                j.name,
+                space.axes.lo[i].to_degrees(),
+                space.axes.hi[i].to_degrees()
+            ),
+        ));
+    }
+    if let Some(why) = space.collision(&q) {
+        return Err(invalid(key, format!("= {v:?}: {why}")));
+    }
+    Ok(q)
+}
+
+/// The goal's joint angles: `goal_deg`, or `goal_tool` solved by inverse kinematics.
+fn goal_joints(
+    file: &RobotFile,
+    space: &RobotSpace,
+    start: &[f64],
+    path: &Path,
+) -> Result<Vec<f64>, SceneError> {
+    let invalid = |field: &str, message: String| invalid(path, field, message);
+    let ranged = file.joint_range_deg.is_some();
+    let n = space.chain.dof();
     let goal = match (&file.goal_deg, &file.goal_tool) {
-        (Some(g), None) => joints_of("goal_deg", g)?,
+        (Some(g), None) => joints_of(space, ranged, path, "goal_deg", g)?,
         (None, Some(gt)) => {
             let target = pose_of(Some(&gt.position), gt.rpy_deg.as_deref())
-                .map_err(shape_err("goal_tool."))?;
+                .map_err(shape_error(path, "goal_tool."))?;
             let seed = match &gt.seed_deg {
                 Some(s) if s.len() == n => s.iter().map(|x| x.to_radians()).collect(),
                 Some(s) => {
@@ -168,13 +199,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
                         format!("has {} values but the robot has {n} joints", s.len()),
                     ))
                 }
-                None => start.clone(),
+                None => start.to_vec(),
             };
             let q = space
                 .solve_ik(&target, &seed)
                 .map_err(|m| invalid("goal_tool", m))?;
             let deg: Vec<f64> = q.iter().map(|x| x.to_degrees()).collect();
-            joints_of("goal_tool", &deg)?
+            joints_of(space, ranged, path, "goal_tool", &deg)?
         }
         (Some(_), Some(_)) => {
             return Err(invalid(
@@ -189,18 +220,5 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
             ))
         }
     };
-    let d = space.axes.dimension();
-    let planner = PlannerConfig::from_keys(&file.planner, d)
-        .map_err(|(field, message)| invalid(&format!("planner.{field}"), message))?;
-    let (start, goal) = (space.axes.unit(&start), space.axes.unit(&goal));
-    let name = file.name.unwrap_or_else(|| default_name(path));
-    Ok(Scene {
-        name,
-        source: path.to_path_buf(),
-        dimension: d,
-        start,
-        goal,
-        planner,
-        space: Space::Robot(Box::new(space)),
-    })
+    Ok(goal)
 }

@@ -1,4 +1,4 @@
-//! The whole teleoperation loop, simulated (issue 6): a Phantom device, a simulated
+//! The whole teleoperation loop, simulated: a Phantom device, a simulated
 //! operator, the Stäubli TX-90 following the commanded tool pose, a delayed channel
 //! (optionally passivated with wave variables) and a wrist force sensor fed back to the
 //! device — run headless at the 1 kHz servo tick, faster than real time, to measure what

@@ -20,6 +20,18 @@ pub fn side(level: u8) -> f64 {
     1.0 / (1u64 << level) as f64
 }
 
+/// Finest-cell coordinates of a point (clamped into the cube; NaN goes to 0).
+#[inline(always)]
+pub fn finest_of_point(x: &[f64], max_level: u32, q: &mut [u32; MAX_DIM]) {
+    let cells = (1u64 << max_level) as f64;
+    let last = ((1u64 << max_level) - 1) as f64;
+    for (k, qk) in q.iter_mut().enumerate().take(x.len().min(MAX_DIM)) {
+        let c = (x[k] * cells).floor();
+        // `max`/`min` map NaN to the other operand.
+        *qk = c.max(0.0).min(last) as u32;
+    }
+}
+
 /// Tells whether configurations and straight motions between them are collision-free.
 /// Coordinates are unit-cube C-space coordinates.
 pub trait ValidityChecker: Sync {

@@ -14,7 +14,7 @@ use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
 use parry3d_f64::math::{Pose, Rotation, Vector};
 use parry3d_f64::shape::SharedShape;
 
-use crate::space::workspace::{mesh, rotation_rpy, Piece};
+use crate::space::workspace::{mesh, rotation_rpy, shape, Piece};
 
 /// A revolute joint of the chain.
 #[derive(Clone, Debug)]
@@ -47,7 +47,8 @@ pub struct Chain {
     pub flange: Pose,
 }
 
-fn pose_of(p: &urdf_rs::Pose) -> Pose {
+/// A URDF origin (metres, roll-pitch-yaw in radians) as a pose.
+fn urdf_pose(p: &urdf_rs::Pose) -> Pose {
     Pose::from_parts(
         Vector::new(p.xyz[0], p.xyz[1], p.xyz[2]),
         rotation_rpy(p.rpy[0], p.rpy[1], p.rpy[2]),
@@ -55,8 +56,8 @@ fn pose_of(p: &urdf_rs::Pose) -> Pose {
 }
 
 fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
-    let origin = pose_of(&c.origin);
-    let y_to_z = Pose::from_rotation(Rotation::from_rotation_x(std::f64::consts::FRAC_PI_2));
+    let origin = urdf_pose(&c.origin);
+    let y_to_z = shape::y_to_z();
     let ok = |shape: SharedShape, local: Pose| Piece {
         pose: origin * local,
         shape,
@@ -184,7 +185,7 @@ impl Chain {
             let child = link(&j.child.link).ok_or_else(|| {
                 format!("joint {:?} names a missing link {:?}", j.name, j.child.link)
             })?;
-            let origin = acc * pose_of(&j.origin);
+            let origin = acc * urdf_pose(&j.origin);
             match j.joint_type {
                 urdf_rs::JointType::Fixed => {
                     acc = origin;

@@ -89,7 +89,7 @@ pub fn pose_of(position: Option<&[f64]>, rpy_deg: Option<&[f64]>) -> Result<Pose
 }
 
 /// Parry's cylinders and capsules stand on local y; ours on z.
-fn y_to_z() -> Pose {
+pub fn y_to_z() -> Pose {
     Pose::from_rotation(parry3d_f64::math::Rotation::from_rotation_x(
         std::f64::consts::FRAC_PI_2,
     ))
