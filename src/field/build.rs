@@ -1,6 +1,6 @@
 //! Building field blocks: from `plan.json` ([`PlanRecord`]), from an in-process plan, or
 //! synthetically (tests and benches). Neighbours are recomputed from the cells' corners
-//! exactly as `graph.rs` finds them (face neighbours across levels).
+//! with the planner's own search ([`crate::plan::graph::face_neighbours`]).
 
 use rayon::prelude::*;
 

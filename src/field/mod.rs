@@ -17,7 +17,7 @@
 //! | 3 | `hf1` | f64 | n | HF1 value |
 //! | 4 | `hf2` | f64 | n | HF2 value |
 //! | 5 | `neighbour_offsets` | u32 | n+1 | CSR row offsets into `neighbours` |
-//! | 6 | `neighbours` | u32 | a | face neighbours of each cell (as `graph.rs`), sorted by id |
+//! | 6 | `neighbours` | u32 | a | face neighbours of each cell (as the cell graph), sorted by id |
 //! | 7 | `next_hf1` | u32 | n | neighbour with the lowest HF1 value if strictly lower, else [`NONE`]; [`NONE`] for the goal cell |
 //! | 8 | `next_hf2` | u32 | n | the same for HF2; [`NONE`] for channel cells |
 //! | 9 | `path` | f64 | p·d | solution path vertices, start to goal |

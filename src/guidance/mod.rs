@@ -1,8 +1,7 @@
-//! Haptic guidance (paper section 4): the library the 1 kHz haptic loop calls.
+//! Haptic guidance (paper section 4): the library the 1 kHz haptic loop calls, over the
+//! flat field block that shared memory publishes ([`crate::field::FieldView`]: cells, HF1,
+//! HF2, channel flags, neighbours, path, with O(log n) point location).
 //!
-//! - [`field`]: the flat field block ([`FieldView`]) that shared memory publishes — cells,
-//!   HF1, HF2, channel flags, neighbours, path — with O(log n) point location;
-//!   [`FieldBuf`] builds it from `plan.json` or an in-process plan.
 //! - [`primitives`]: point and segment attraction (spring, viscous, magnet fade,
 //!   saturation).
 //! - [`cell`]: cell guidance of section 4.1 (B_home, B_next), C-space guidance on HF2

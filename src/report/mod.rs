@@ -1,5 +1,5 @@
 //! What the tool writes for its users: [`plan_json`] (`plan.json`), [`render`] and
-//! [`render_workspace`] (`plan.png`), the solver [`bench`] with its [`ompl`] benchmark
+//! [`render_workspace`] (`plan.png`), the solver [`bench`](mod@bench) with its [`ompl`] benchmark
 //! logs, and the [`matrix_market`] export of the systems.
 
 pub mod bench;
