@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use crate::guidance::primitives::segment_distance;
 use crate::rng::SplitMix;
 
 use super::{
@@ -525,27 +526,6 @@ pub struct Synthetic {
     pub start: Vec<f64>,
     /// Goal.
     pub goal: Vec<f64>,
-}
-
-/// Distance from `x` to the segment a–b.
-pub fn segment_distance(x: &[f64], a: &[f64], b: &[f64]) -> f64 {
-    let (mut ab2, mut t) = (0.0, 0.0);
-    for k in 0..x.len() {
-        let e = b[k] - a[k];
-        ab2 += e * e;
-        t += (x[k] - a[k]) * e;
-    }
-    let t = if ab2 > 0.0 {
-        (t / ab2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let mut s = 0.0;
-    for k in 0..x.len() {
-        let p = a[k] + t * (b[k] - a[k]);
-        s += (x[k] - p) * (x[k] - p);
-    }
-    s.sqrt()
 }
 
 impl Synthetic {

@@ -116,6 +116,12 @@ fn attract(delta: &[f64], dist: f64, reach: f64, v: &[f64], e: &Effect, out: &mu
     saturate(out, e.saturation);
 }
 
+/// Distance from `x` (at most [`MAX_DIM`] coordinates) to the segment a–b.
+pub fn segment_distance(x: &[f64], a: &[f64], b: &[f64]) -> f64 {
+    let mut nearest = [0.0; MAX_DIM];
+    nearest_on_segment(x, a, b, &mut nearest[..x.len()])
+}
+
 /// The point of segment a–b nearest to `x` (written to `out[..d]`); returns its distance.
 #[inline]
 pub fn nearest_on_segment(x: &[f64], a: &[f64], b: &[f64], out: &mut [f64]) -> f64 {

@@ -28,8 +28,8 @@ use super::operator::{Operator, OperatorParams, Style};
 use super::robot::{Robot, Teleop, ToolMap};
 use super::sensor::{Contact, ContactModel, RigidPenetration, WristSensor};
 use super::{norm3, DT};
-use crate::field::build::segment_distance;
 use crate::field::{FieldBuf, FieldView};
+use crate::guidance::primitives::segment_distance;
 use crate::guidance::{
     active, BoxPenetration, Device as Preset, Forces, Guide, Hip, Levels, Mapping, PenetrationModel,
 };
