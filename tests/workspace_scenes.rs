@@ -2,8 +2,9 @@
 //! that an independent check in this file finds collision-free at a finer resolution than
 //! the planner's, and `path_physical` agrees with the path.
 //!
-//! The independent check interpolates `path_physical` itself (nalgebra: lerp + slerp for
-//! the part, joints linearly for the robot), bounds the displacement with its own numbers
+//! The independent check interpolates `path_physical` itself along the straight C-space
+//! segment (nalgebra: position and roll, pitch, yaw linearly for the part, joints linearly
+//! for the robot), bounds the displacement with its own numbers
 //! (r_max from the shapes' bounding spheres, the robot's lever arms from the REFERENCE.md
 //! offsets), steps at ε/8 and tests every moving piece against every obstacle with parry,
 //! with no broad phase.
@@ -78,17 +79,19 @@ fn check_rigid(scene: &Scene, record: &PlanRecord) {
     let eps = space.epsilon / 8.0;
     let mut checks = 0usize;
     for w in phys.windows(2) {
-        let (a, b) = (rigid_pose(&w[0]), rigid_pose(&w[1]));
-        let bound = (a.translation.vector - b.translation.vector).norm()
-            + r_max * a.rotation.angle_to(&b.rotation);
+        // |Δp| + r_max Σ|Δangle|: the geodesic angle between Rz Ry Rx products is at most
+        // the sum of the angle differences.
+        let dp = (0..3)
+            .map(|i| (w[1][i] - w[0][i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let da: f64 = (3..6).map(|i| (w[1][i] - w[0][i]).to_radians().abs()).sum();
+        let bound = dp + r_max * da;
         let n = ((bound / eps).ceil() as usize).max(1);
         for k in 0..=n {
             let t = k as f64 / n as f64;
-            let iso = Isometry3::from_parts(
-                Translation3::from(a.translation.vector.lerp(&b.translation.vector, t)),
-                a.rotation.slerp(&b.rotation, t),
-            );
-            let pose = to_pose(&iso);
+            let p: Vec<f64> = (0..6).map(|i| w[0][i] + t * (w[1][i] - w[0][i])).collect();
+            let pose = to_pose(&rigid_pose(&p));
             let pieces: Vec<_> = space
                 .body
                 .pieces

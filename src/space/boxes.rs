@@ -1,6 +1,10 @@
 //! Obstacles given directly in C-space as closed axis-aligned boxes (scene kind `cspace`).
 
-use super::ValidityChecker;
+use super::{CellClass, ValidityChecker, MAX_DIM};
+
+/// Most sub-boxes the union test of [`BoxObstacles`]' cell classification examines before
+/// it leaves a cell unclassified; a few overlapping obstacle boxes need a handful.
+pub const MAX_COVER_PIECES: usize = 4096;
 
 /// A closed axis-aligned box in unit-cube coordinates.
 #[derive(Clone, Debug, PartialEq)]
@@ -12,6 +16,16 @@ pub struct AaBox {
 }
 
 impl AaBox {
+    /// Whether the closed box meets the interior of the box `[lo, hi]`.
+    pub fn meets_interior(&self, lo: &[f64], hi: &[f64]) -> bool {
+        (0..lo.len()).all(|i| self.min[i] < hi[i] && self.max[i] > lo[i])
+    }
+
+    /// Whether the closed box holds the whole closed box `[lo, hi]`.
+    pub fn holds(&self, lo: &[f64], hi: &[f64]) -> bool {
+        (0..lo.len()).all(|i| self.min[i] <= lo[i] && hi[i] <= self.max[i])
+    }
+
     /// Whether the closed box contains `q`.
     pub fn contains(&self, q: &[f64]) -> bool {
         q.iter()
@@ -95,11 +109,132 @@ impl ValidityChecker for BoxObstacles {
     fn motion_free(&self, a: &[f64], b: &[f64]) -> bool {
         !self.boxes.iter().any(|bx| bx.meets_segment(a, b))
     }
+
+    /// Exact: `Free` when no obstacle box meets the cell's interior (its boundary may touch
+    /// one, a set of measure zero), `Obstacle` when the union of the obstacle boxes holds
+    /// the whole closed cell. One query tests the cell against every box; a cell that
+    /// meets some box takes a second, the union test.
+    fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
+        let meeting: Vec<&AaBox> = self
+            .boxes
+            .iter()
+            .filter(|b| b.meets_interior(lo, hi))
+            .collect();
+        if meeting.is_empty() {
+            return (CellClass::Free, 1);
+        }
+        let mut budget = MAX_COVER_PIECES;
+        match covered(lo, hi, &meeting, &mut budget) {
+            Some(true) => (CellClass::Obstacle, 2),
+            _ => (CellClass::Unknown, 2),
+        }
+    }
+}
+
+/// Whether the closed box `[lo, hi]` lies in the union of the closed `boxes`, exactly:
+/// take the first box that meets its interior; what of `[lo, hi]` lies outside that box is
+/// at most 2d closed boxes (below and above it on each axis in turn, the axes before
+/// already clipped to it), and the boxes after it must hold each of those (a box before
+/// it meets no interior of `[lo, hi]`, and a closed union that holds a box's interior
+/// holds the box). `budget` counts the boxes examined; `None` when it runs out.
+fn covered(lo: &[f64], hi: &[f64], boxes: &[&AaBox], budget: &mut usize) -> Option<bool> {
+    if *budget == 0 {
+        return None;
+    }
+    *budget -= 1;
+    let Some(k) = boxes.iter().position(|b| b.meets_interior(lo, hi)) else {
+        return Some(false);
+    };
+    let b = boxes[k];
+    if b.holds(lo, hi) {
+        return Some(true);
+    }
+    let rest = &boxes[k + 1..];
+    let d = lo.len();
+    let (mut l, mut h) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+    l[..d].copy_from_slice(lo);
+    h[..d].copy_from_slice(hi);
+    for i in 0..d {
+        if b.min[i] > l[i] {
+            let mut below = h;
+            below[i] = b.min[i];
+            match covered(&l[..d], &below[..d], rest, budget) {
+                Some(true) => {}
+                other => return other,
+            }
+        }
+        if b.max[i] < h[i] {
+            let mut above = l;
+            above[i] = b.max[i];
+            match covered(&above[..d], &h[..d], rest, budget) {
+                Some(true) => {}
+                other => return other,
+            }
+        }
+        l[i] = l[i].max(b.min[i]);
+        h[i] = h[i].min(b.max[i]);
+    }
+    Some(true)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn bx(min: &[f64], max: &[f64]) -> AaBox {
+        AaBox {
+            min: min.to_vec(),
+            max: max.to_vec(),
+        }
+    }
+
+    #[test]
+    fn cells_are_classified_exactly_against_boxes() {
+        let space = BoxObstacles::new(
+            2,
+            vec![
+                bx(&[0.0, 0.0], &[0.5, 1.0]),
+                bx(&[0.4, 0.0], &[1.0, 0.5]),
+                bx(&[0.7, 0.7], &[0.8, 0.8]),
+            ],
+        );
+        let class = |lo: [f64; 2], hi: [f64; 2]| space.classify_cell(&lo, &hi).0;
+        // Inside one box; inside the union of two overlapping ones only.
+        assert_eq!(class([0.0, 0.5], [0.25, 0.75]), CellClass::Obstacle);
+        assert_eq!(class([0.25, 0.0], [0.75, 0.5]), CellClass::Obstacle);
+        // Partly covered: the corner (0.75, 0.75) of [0.5, 1]^2 is in the small box, the
+        // rest of that quadrant is free.
+        assert_eq!(class([0.5, 0.5], [1.0, 1.0]), CellClass::Unknown);
+        assert_eq!(class([0.25, 0.25], [0.75, 0.75]), CellClass::Unknown);
+        // Touching a box along a face only: the open cell is free.
+        assert_eq!(class([0.5, 0.5], [0.7, 0.7]), CellClass::Free);
+        assert_eq!(class([0.8, 0.8], [1.0, 1.0]), CellClass::Free);
+        // Three boxes that tile a cell only together, each needed.
+        let tiles = BoxObstacles::new(
+            2,
+            vec![
+                bx(&[0.0, 0.0], &[0.3, 1.0]),
+                bx(&[0.3, 0.0], &[1.0, 0.6]),
+                bx(&[0.2, 0.6], &[1.0, 1.0]),
+            ],
+        );
+        assert_eq!(
+            tiles.classify_cell(&[0.0, 0.0], &[1.0, 1.0]).0,
+            CellClass::Obstacle
+        );
+        let gap = BoxObstacles::new(
+            2,
+            vec![
+                bx(&[0.0, 0.0], &[0.3, 1.0]),
+                bx(&[0.3, 0.0], &[1.0, 0.6]),
+                bx(&[0.2, 0.6], &[0.99, 1.0]),
+            ],
+        );
+        assert_eq!(
+            gap.classify_cell(&[0.0, 0.0], &[1.0, 1.0]).0,
+            CellClass::Unknown
+        );
+    }
 
     #[test]
     fn segment_test_agrees_with_dense_sampling() {

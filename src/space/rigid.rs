@@ -13,11 +13,22 @@
 //!
 //! ## Local planner
 //!
-//! Between two configurations the part moves with its position interpolated linearly and
-//! its orientation by slerp (the geodesic of SO(3)), both at constant rate. A point at
-//! distance ≤ r_max from the part's origin then moves at most |Δp| + r_max·|Δθ| (θ the
-//! geodesic angle), so the motion is checked at n = ⌈(|Δp| + r_max·|Δθ|)/ε⌉ + 1 equally
-//! spaced configurations: no point of the part moves more than ε between two checks.
+//! A motion between two configurations is the straight segment of C-space: position and
+//! roll, pitch, yaw all interpolated linearly, at constant rate — the segment of the unit
+//! cube that the path, path guidance and the simulated operator follow. The geodesic
+//! angle between two Rz·Ry·Rx products is at most the sum of the three angle differences,
+//! so a point at distance ≤ r_max from the part's origin moves at most
+//! |Δp| + r_max (|Δroll| + |Δpitch| + |Δyaw|) along it; the motion is checked at
+//! n = ⌈that / ε⌉ + 1 equally spaced configurations, and no point of the part moves more
+//! than ε between two checks.
+//!
+//! ## Cells without samples
+//!
+//! Every configuration of a cell is within the same bound of its centre configuration c,
+//! with |Δp| the cell's position half-diagonal and the Δ angles its half-ranges. So the
+//! whole cell is free when the part at c is farther than the bound from every obstacle,
+//! and obstacle when a convex piece at c penetrates a convex obstacle deeper than it
+//! ([`crate::space::ValidityChecker::classify_cell`]).
 //!
 //! ```toml
 //! kind = "rigid"
@@ -36,10 +47,10 @@
 use parry3d_f64::math::{Pose, Vector};
 
 use crate::space::workspace::{
-    all_in_bisection_order, rotation_rpy, steps_for, Axes, Body, CheckCounter, Obstacles, Piece,
-    Workspace,
+    all_in_bisection_order, rotation_rpy, steps_for, Axes, Body, CheckCounter, Clearance,
+    Obstacles, Piece, Workspace,
 };
-use crate::space::ValidityChecker;
+use crate::space::{CellClass, ValidityChecker};
 
 /// Default ε: 1 mm.
 pub const DEFAULT_RESOLUTION: f64 = 0.001;
@@ -100,18 +111,23 @@ impl RigidSpace {
         self.hit(pose).is_none()
     }
 
-    /// Upper bound on how far any part point moves from `a` to `b` (m).
-    pub fn displacement_bound(&self, a: &Pose, b: &Pose) -> f64 {
-        (a.translation - b.translation).length()
-            + self.body.reach * a.rotation.angle_between(b.rotation)
+    /// Upper bound on how far any part point moves between physical configurations `a`
+    /// and `b` (x, y, z, roll, pitch, yaw in radians), and all along the straight segment
+    /// between them: |Δp| + r_max (|Δroll| + |Δpitch| + |Δyaw|) metres.
+    pub fn displacement_bound(&self, a: &[f64], b: &[f64]) -> f64 {
+        let dp = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        let da = (a[3] - b[3]).abs() + (a[4] - b[4]).abs() + (a[5] - b[5]).abs();
+        dp + self.body.reach * da
     }
 
-    /// The pose a fraction `t` of the way from `a` to `b`: lerp and slerp.
-    pub fn interpolate(a: &Pose, b: &Pose, t: f64) -> Pose {
-        Pose::from_parts(
-            a.translation.lerp(b.translation, t),
-            a.rotation.slerp(b.rotation, t).normalize(),
-        )
+    /// The pose a fraction `t` of the way from physical configuration `a` to `b` along
+    /// the straight C-space segment: every coordinate, the angles included, linearly.
+    pub fn interpolate(a: &[f64], b: &[f64], t: f64) -> Pose {
+        let mut p = [0.0; 6];
+        for (i, x) in p.iter_mut().enumerate() {
+            *x = a[i] + t * (b[i] - a[i]);
+        }
+        RigidSpace::pose(&p)
     }
 }
 
@@ -126,6 +142,47 @@ impl ValidityChecker for RigidSpace {
 
     fn motion_free(&self, a: &[f64], b: &[f64]) -> bool {
         self.motion_free_within(a, b, self.epsilon)
+    }
+
+    /// `Free` when every piece at the centre configuration is farther from every obstacle
+    /// than [`RigidSpace::displacement_bound`] from the centre to a corner (one distance
+    /// query of the part against the obstacles); otherwise, when the part at the centre
+    /// overlaps an obstacle, `Obstacle` when a convex piece penetrates a convex obstacle
+    /// deeper than that bound (one contact query more).
+    fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
+        let (plo, phi) = (self.axes.physical(lo), self.axes.physical(hi));
+        let centre: Vec<f64> = plo.iter().zip(&phi).map(|(a, b)| 0.5 * (a + b)).collect();
+        let bound = self.displacement_bound(&centre, &phi);
+        if !bound.is_finite() {
+            return (CellClass::Unknown, 0);
+        }
+        let pose = RigidSpace::pose(&centre);
+        let placed: Vec<(Pose, &Piece)> = self
+            .body
+            .pieces
+            .iter()
+            .map(|pc| (pose * pc.pose, pc))
+            .collect();
+        let worst = placed
+            .iter()
+            .map(|(at, pc)| self.obstacles.clearance(pc, at, bound))
+            .max()
+            .unwrap_or(Clearance::Beyond);
+        match worst {
+            Clearance::Beyond => return (CellClass::Free, 1),
+            // Near an obstacle but clear of it: nothing to certify either way.
+            Clearance::Near => return (CellClass::Unknown, 1),
+            Clearance::Overlap => {}
+        }
+        let deep = placed
+            .iter()
+            .any(|(at, pc)| self.obstacles.penetrated_deeper(pc, at, bound));
+        let class = if deep {
+            CellClass::Obstacle
+        } else {
+            CellClass::Unknown
+        };
+        (class, 2)
     }
 }
 
@@ -160,7 +217,7 @@ impl Workspace for RigidSpace {
     }
 
     fn motion_free_within(&self, a: &[f64], b: &[f64], epsilon: f64) -> bool {
-        let (pa, pb) = (self.pose_at(a), self.pose_at(b));
+        let (pa, pb) = (self.axes.physical(a), self.axes.physical(b));
         let Some(n) = steps_for(self.displacement_bound(&pa, &pb), epsilon) else {
             return false; // more checks than any motion may take: not shown free
         };

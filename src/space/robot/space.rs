@@ -8,6 +8,14 @@
 //! through the chain: the sum of the joint offsets out to link k plus link k's extent). So
 //! the motion is checked at n = ⌈Σ_j |Δq_j| R_j / ε⌉ + 1 configurations.
 //!
+//! A cell of C-space is classified without samples from its centre configuration c:
+//! link k moves at most Σ_{j<k} |Δq_j| R_j from its place at c (Δq_j the cell's half-range
+//! of joint j), and link b relative to link a at most Σ_{a≤j<b} |Δq_j| R_j (only the
+//! joints between them change their relative pose). The cell is free when every link at c
+//! is farther than its bound from every obstacle and every checked pair of links farther
+//! apart than theirs; obstacle when a convex piece at c penetrates a convex obstacle, or a
+//! checked link, deeper than that.
+//!
 //! The base is fixed, so whatever it rests on is not a collision: links 1..n (and the
 //! tool) are checked against the obstacles, and against each other for pairs that are not
 //! adjacent and do not already touch at the zero configuration (their geometry overlaps by
@@ -30,9 +38,9 @@ use parry3d_f64::math::Pose;
 
 use crate::rng::Lcg;
 use crate::space::workspace::{
-    all_in_bisection_order, steps_for, Axes, CheckCounter, Obstacles, Piece, Workspace,
+    all_in_bisection_order, steps_for, Axes, CheckCounter, Clearance, Obstacles, Piece, Workspace,
 };
-use crate::space::ValidityChecker;
+use crate::space::{CellClass, ValidityChecker};
 
 use super::Chain;
 
@@ -232,6 +240,82 @@ impl ValidityChecker for RobotSpace {
 
     fn motion_free(&self, a: &[f64], b: &[f64]) -> bool {
         self.motion_free_within(a, b, self.epsilon)
+    }
+
+    /// One distance query of the robot at the cell's centre (every link against the
+    /// obstacles and every checked link pair); when it overlaps there, one contact query
+    /// more. See the module documentation for the bounds.
+    fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
+        let (qlo, qhi) = (self.joints(lo), self.joints(hi));
+        let centre: Vec<f64> = qlo.iter().zip(&qhi).map(|(a, b)| 0.5 * (a + b)).collect();
+        // arm[j]: how far joint j's half-range moves any point of the links after it.
+        let arm: Vec<f64> = (0..centre.len())
+            .map(|j| (qhi[j] - centre[j]).abs() * self.lever[j])
+            .collect();
+        let moved = |from: usize, to: usize| -> f64 { arm[from..to].iter().sum() };
+        if !arm.iter().all(|x| x.is_finite()) {
+            return (CellClass::Unknown, 0);
+        }
+        let poses = self.chain.link_poses(&self.base, &centre);
+        let links = &self.chain.links;
+        let mut worst = Clearance::Beyond;
+        'obstacles: for (k, pieces) in links.iter().enumerate().skip(1) {
+            let bound = moved(0, k);
+            for pc in pieces {
+                worst = worst.max(self.obstacles.clearance(pc, &(poses[k] * pc.pose), bound));
+                if worst == Clearance::Overlap {
+                    break 'obstacles;
+                }
+            }
+        }
+        if worst != Clearance::Overlap {
+            'pairs: for &(a, b) in &self.self_pairs {
+                let bound = moved(a, b);
+                for pa in &links[a] {
+                    for pb in &links[b] {
+                        let c =
+                            pa.clearance(&(poses[a] * pa.pose), pb, &(poses[b] * pb.pose), bound);
+                        worst = worst.max(c);
+                        if worst == Clearance::Overlap {
+                            break 'pairs;
+                        }
+                    }
+                }
+            }
+        }
+        match worst {
+            Clearance::Beyond => return (CellClass::Free, 1),
+            Clearance::Near => return (CellClass::Unknown, 1),
+            Clearance::Overlap => {}
+        }
+        let into_obstacle = links.iter().enumerate().skip(1).any(|(k, pieces)| {
+            let bound = moved(0, k);
+            pieces.iter().any(|pc| {
+                self.obstacles
+                    .penetrated_deeper(pc, &(poses[k] * pc.pose), bound)
+            })
+        });
+        let into_link = || {
+            self.self_pairs.iter().any(|&(a, b)| {
+                let bound = moved(a, b);
+                links[a].iter().any(|pa| {
+                    links[b].iter().any(|pb| {
+                        pa.penetrates_deeper(
+                            &(poses[a] * pa.pose),
+                            pb,
+                            &(poses[b] * pb.pose),
+                            bound,
+                        )
+                    })
+                })
+            })
+        };
+        let class = if into_obstacle || into_link() {
+            CellClass::Obstacle
+        } else {
+            CellClass::Unknown
+        };
+        (class, 2)
     }
 }
 

@@ -44,7 +44,71 @@ impl std::fmt::Debug for Piece {
     }
 }
 
+/// Relative slack of certified bounds: GJK distances converge from above and EPA depths
+/// from below only to about 1e-13 relatively, so a distance or a depth certifies a bound
+/// only when it exceeds it by this fraction more, plus [`CERTIFY_SLACK_M`].
+pub const CERTIFY_SLACK_REL: f64 = 1e-9;
+
+/// Absolute slack of certified bounds (m).
+pub const CERTIFY_SLACK_M: f64 = 1e-9;
+
+/// How two solids stand to each other for a margin: from farthest to nearest.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Clearance {
+    /// Certainly farther apart than the margin.
+    Beyond,
+    /// Apart, but not shown farther than the margin.
+    Near,
+    /// Overlapping, touching, or not shown apart.
+    Overlap,
+}
+
+/// Whether `x` certainly exceeds `bound` (with the slack above).
+fn beyond(x: f64, bound: f64) -> bool {
+    x > bound * (1.0 + CERTIFY_SLACK_REL) + CERTIFY_SLACK_M
+}
+
 impl Piece {
+    /// How this piece at `pose_a` and `other` at `pose_b` stand to each other for a
+    /// margin `gap` ([`Clearance`]). Beyond `gap` they stay apart under motions that move no
+    /// point of one relative to the other by more than `gap`, since a surface would first
+    /// have to cross the gap (this holds for a closed mesh too, whose inside is tested
+    /// here). A pair parry has no distance query for counts as overlapping.
+    pub fn clearance(&self, pose_a: &Pose, other: &Piece, pose_b: &Pose, gap: f64) -> Clearance {
+        // A closed mesh may hold the other piece whole, far from its surface.
+        if (self.closed_mesh || other.closed_mesh) && self.overlaps(pose_a, other, pose_b) {
+            return Clearance::Overlap;
+        }
+        match query::distance(pose_a, &*self.shape, pose_b, &*other.shape) {
+            Ok(d) if beyond(d.distance, gap) => Clearance::Beyond,
+            Ok(d) if d.distance > 0.0 => Clearance::Near,
+            _ => Clearance::Overlap,
+        }
+    }
+
+    /// Whether this piece at `pose_a` certainly penetrates `other` at `pose_b` deeper than
+    /// `depth`: both are convex, and the penetration depth (the shortest translation that
+    /// separates them) exceeds it. Then they still overlap after motions that move no point
+    /// of one relative to the other by more than `depth`: each support function of the
+    /// Minkowski difference moves by at most that much, and all of them stay positive.
+    pub fn penetrates_deeper(
+        &self,
+        pose_a: &Pose,
+        other: &Piece,
+        pose_b: &Pose,
+        depth: f64,
+    ) -> bool {
+        if !(self.shape.is_convex() && other.shape.is_convex()) {
+            return false;
+        }
+        match query::contact(pose_a, &*self.shape, pose_b, &*other.shape, 0.0) {
+            // EPA reports the nearest face of a polytope inside the Minkowski difference,
+            // never deeper than the true depth.
+            Ok(Some(c)) => beyond(-c.dist, depth),
+            _ => false,
+        }
+    }
+
     /// Farthest distance of a point of the piece from the owner frame's origin.
     pub fn reach(&self) -> f64 {
         let bs = self.shape.compute_local_bounding_sphere();
@@ -117,6 +181,41 @@ impl Obstacles {
             }
         }
         None
+    }
+
+    /// How `piece` at world pose `pose` stands to the obstacles for a margin `gap`: the
+    /// nearest case over all of them ([`Piece::clearance`]). Obstacles whose bounding boxes
+    /// are farther than `gap` are passed over unqueried.
+    pub fn clearance(&self, piece: &Piece, pose: &Pose, gap: f64) -> Clearance {
+        let Some(bvh) = self.bvh.as_ref() else {
+            return Clearance::Beyond;
+        };
+        // Boxes apart by more than the grown margin on some axis are farther than `gap`.
+        let margin = 2.0 * (gap * (1.0 + CERTIFY_SLACK_REL) + CERTIFY_SLACK_M);
+        let aabb = piece.shape.compute_aabb(pose).loosened(margin);
+        let mut worst = Clearance::Beyond;
+        for leaf in bvh.intersect_aabb(&aabb) {
+            let ob = &self.pieces[leaf as usize];
+            worst = worst.max(piece.clearance(pose, ob, &ob.pose, gap));
+            if worst == Clearance::Overlap {
+                break;
+            }
+        }
+        worst
+    }
+
+    /// Whether `piece` at world pose `pose` certainly penetrates some obstacle deeper than
+    /// `depth` ([`Piece::penetrates_deeper`]).
+    pub fn penetrated_deeper(&self, piece: &Piece, pose: &Pose, depth: f64) -> bool {
+        let Some(bvh) = self.bvh.as_ref() else {
+            return false;
+        };
+        let aabb = piece.shape.compute_aabb(pose);
+        let deep = bvh.intersect_aabb(&aabb).any(|leaf| {
+            let ob = &self.pieces[leaf as usize];
+            piece.penetrates_deeper(pose, ob, &ob.pose, depth)
+        });
+        deep
     }
 }
 

@@ -1,0 +1,287 @@
+//! Cells classified without samples ([`ValidityChecker::classify_cell`]): on the shipped
+//! scenes of every kind, a cell certified free is free at each of 1000 random
+//! configurations inside it, and a cell certified obstacle collides at each of them. The
+//! cells tried are random cells of several levels, half of them around a colliding
+//! configuration so that obstacle cells come up in 6-d too. Also: the shipped SE(3) peg
+//! scenes hold the geometry of the OMPL peer benchmark (its `--dump-scene` output, kept
+//! beside them), and the rigid motion bound holds for the part's corners.
+
+use std::path::{Path, PathBuf};
+
+use parry3d_f64::math::Vector;
+
+use hfguide::rng::SplitMix;
+use hfguide::scene::{Scene, Space};
+use hfguide::space::rigid::RigidSpace;
+use hfguide::space::{CellClass, ValidityChecker};
+
+fn scene_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
+
+/// A random point of the unit cube.
+fn point(rng: &mut SplitMix, d: usize) -> Vec<f64> {
+    (0..d).map(|_| rng.unit()).collect()
+}
+
+/// The level-`level` cell holding `q`.
+fn cell_of(q: &[f64], level: u32) -> (Vec<f64>, Vec<f64>) {
+    let n = (1u64 << level) as f64;
+    let lo: Vec<f64> = q.iter().map(|x| (x * n).floor().min(n - 1.0) / n).collect();
+    let hi: Vec<f64> = lo.iter().map(|l| l + 1.0 / n).collect();
+    (lo, hi)
+}
+
+struct Tally {
+    free: usize,
+    obstacle: usize,
+    tried: usize,
+    queries: u64,
+}
+
+/// Tries up to `budget` cells of `levels`, verifying each certified one at 1000 random
+/// configurations, until `cap` of each class are verified.
+fn verify(file: &str, levels: &[u32], budget: usize, cap: usize, seed: u64) -> Tally {
+    let scene = Scene::load(&scene_path(file)).unwrap();
+    let checker: &dyn ValidityChecker = scene.checker();
+    let d = scene.dimension;
+    let mut rng = SplitMix::new(seed);
+    let mut t = Tally {
+        free: 0,
+        obstacle: 0,
+        tried: 0,
+        queries: 0,
+    };
+    while t.tried < budget && (t.free < cap || t.obstacle < cap) {
+        t.tried += 1;
+        let level = levels[t.tried % levels.len()];
+        let mut q = point(&mut rng, d);
+        if t.tried % 2 == 0 {
+            // Around a colliding configuration, when one turns up.
+            for _ in 0..2000 {
+                if !checker.is_free(&q) {
+                    break;
+                }
+                q = point(&mut rng, d);
+            }
+        }
+        let (lo, hi) = cell_of(&q, level);
+        let (class, queries) = checker.classify_cell(&lo, &hi);
+        t.queries += queries;
+        let free = match class {
+            CellClass::Unknown => continue,
+            CellClass::Free if t.free < cap => true,
+            CellClass::Obstacle if t.obstacle < cap => false,
+            _ => continue,
+        };
+        assert!(queries >= 1, "{file}: a certificate without a query");
+        for _ in 0..1000 {
+            let x: Vec<f64> = (0..d).map(|k| rng.range(lo[k], hi[k])).collect();
+            assert_eq!(
+                checker.is_free(&x),
+                free,
+                "{file}: cell {lo:?}..{hi:?} (level {level}) certified {class:?}, but {x:?} is \
+                 not"
+            );
+        }
+        if free {
+            t.free += 1;
+        } else {
+            t.obstacle += 1;
+        }
+    }
+    eprintln!(
+        "{file}: {} free and {} obstacle cells verified, {} cells tried, {} queries",
+        t.free, t.obstacle, t.tried, t.queries
+    );
+    t
+}
+
+#[test]
+fn certified_cspace_cells_hold() {
+    for (k, file) in [
+        "maze_2d.toml",
+        "zigzag_2d.toml",
+        "bend_corridor.toml",
+        "zigzag_3d.toml",
+        "two_windows_3d.toml",
+        "window_4d.toml",
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let t = verify(file, &[2, 3, 4, 5, 6], 4000, 20, 11 + k as u64);
+        assert!(
+            t.free >= 20 && t.obstacle >= 20,
+            "{file}: too few certified"
+        );
+    }
+}
+
+#[test]
+fn certified_rigid_cells_hold() {
+    for (k, (file, levels)) in [
+        ("peg_se3.toml", &[3u32, 4, 5, 6][..]),
+        ("bench/peg_se3_tight.toml", &[4, 5, 6][..]),
+        ("peg_in_hole.toml", &[3, 4, 5, 6][..]),
+        ("bend_corridor_3d.toml", &[3, 4, 5, 6][..]),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let t = verify(file, levels, 4000, 20, 21 + k as u64);
+        assert!(
+            t.free >= 20 && t.obstacle >= 20,
+            "{file}: too few certified"
+        );
+    }
+}
+
+#[test]
+fn certified_robot_cells_hold() {
+    let t = verify("tx90_fixture.toml", &[4, 5, 6, 7], 4000, 20, 31);
+    assert!(t.free >= 20 && t.obstacle >= 20, "too few certified");
+}
+
+/// Random cells of the rigid scenes: every corner of every box piece, at random
+/// configurations of the cell, stays within the cell's bound of where it is at the centre.
+#[test]
+fn rigid_cell_bound_holds_for_the_part_corners() {
+    for file in ["peg_se3.toml", "peg_in_hole.toml"] {
+        let scene = Scene::load(&scene_path(file)).unwrap();
+        let Space::Rigid(space) = &scene.space else {
+            panic!("{file} is not rigid");
+        };
+        let corners: Vec<Vector> = space
+            .body
+            .pieces
+            .iter()
+            .flat_map(|pc| {
+                let h = pc.shape.as_cuboid().unwrap().half_extents;
+                (0..8).map(move |s| {
+                    let sign = |b: usize| if s & b == 0 { -1.0 } else { 1.0 };
+                    pc.pose.transform_point(Vector::new(
+                        sign(1) * h.x,
+                        sign(2) * h.y,
+                        sign(4) * h.z,
+                    ))
+                })
+            })
+            .collect();
+        let mut rng = SplitMix::new(5);
+        for level in 1..=6 {
+            for _ in 0..50 {
+                let (lo, hi) = cell_of(&point(&mut rng, 6), level);
+                let (plo, phi) = (space.axes.physical(&lo), space.axes.physical(&hi));
+                let c: Vec<f64> = plo.iter().zip(&phi).map(|(a, b)| 0.5 * (a + b)).collect();
+                let bound = space.displacement_bound(&c, &phi);
+                let at_c = RigidSpace::pose(&c);
+                for _ in 0..20 {
+                    let x: Vec<f64> = (0..6).map(|k| rng.range(plo[k], phi[k])).collect();
+                    let at_x = RigidSpace::pose(&x);
+                    for p in &corners {
+                        let moved = (at_x.transform_point(*p) - at_c.transform_point(*p)).length();
+                        assert!(moved <= bound * (1.0 + 1e-12), "{file}: {moved} > {bound}");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[derive(serde::Deserialize)]
+struct OmplBox {
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
+
+#[derive(serde::Deserialize)]
+struct OmplPeg {
+    half_extents: Vec<f64>,
+}
+
+#[derive(serde::Deserialize)]
+struct OmplPose {
+    xyz: Vec<f64>,
+    axis: Vec<f64>,
+    angle_deg: f64,
+}
+
+#[derive(serde::Deserialize)]
+struct OmplScene {
+    centre_bounds: Vec<f64>,
+    obstacles_aabb: Vec<OmplBox>,
+    peg: OmplPeg,
+    start: OmplPose,
+    goal: OmplPose,
+}
+
+/// scenes/peg_se3.toml and scenes/bench/peg_se3_tight.toml against the geometry that
+/// `ompl_se3.py --scene peg --hole-half H --dump-scene` writes (kept beside them).
+#[test]
+fn peg_scenes_match_the_ompl_benchmark() {
+    for (toml, json) in [
+        ("peg_se3.toml", "bench/peg_se3.ompl.json"),
+        ("bench/peg_se3_tight.toml", "bench/peg_se3_tight.ompl.json"),
+    ] {
+        let scene = Scene::load(&scene_path(toml)).unwrap();
+        let ompl: OmplScene =
+            serde_json::from_str(&std::fs::read_to_string(scene_path(json)).unwrap()).unwrap();
+        let Space::Rigid(space) = &scene.space else {
+            panic!("{toml} is not rigid");
+        };
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        // Centre bounds, and all of SO(3) in roll-pitch-yaw.
+        for i in 0..3 {
+            assert!(close(space.axes.lo[i], ompl.centre_bounds[2 * i]), "{toml}");
+            assert!(
+                close(space.axes.hi[i], ompl.centre_bounds[2 * i + 1]),
+                "{toml}"
+            );
+        }
+        let pi = std::f64::consts::PI;
+        for (i, half) in [(3, pi), (4, pi / 2.0), (5, pi)] {
+            assert!(close(space.axes.lo[i], -half) && close(space.axes.hi[i], half));
+        }
+        // The peg.
+        assert_eq!(space.body.pieces.len(), 1);
+        let peg = &space.body.pieces[0];
+        let h = peg.shape.as_cuboid().unwrap().half_extents;
+        for (i, x) in [h.x, h.y, h.z].into_iter().enumerate() {
+            assert!(close(x, ompl.peg.half_extents[i]), "{toml}: peg");
+        }
+        assert!(peg.pose.translation.length() < 1e-15);
+        // The plate: the same boxes, in the same order.
+        let obstacles = &space.obstacles.pieces();
+        assert_eq!(obstacles.len(), ompl.obstacles_aabb.len());
+        for (ob, b) in obstacles.iter().zip(&ompl.obstacles_aabb) {
+            assert!(ob.shape.as_cuboid().is_some());
+            let aabb = ob.shape.compute_aabb(&ob.pose);
+            for i in 0..3 {
+                assert!(
+                    close(aabb.mins[i], b.lo[i]),
+                    "{toml}: {aabb:?} vs {:?}",
+                    b.lo
+                );
+                assert!(
+                    close(aabb.maxs[i], b.hi[i]),
+                    "{toml}: {aabb:?} vs {:?}",
+                    b.hi
+                );
+            }
+        }
+        // Start and goal poses (OMPL: axis-angle).
+        for (u, pose) in [(&scene.start, &ompl.start), (&scene.goal, &ompl.goal)] {
+            let ours = space.pose_at(u);
+            let axis = Vector::new(pose.axis[0], pose.axis[1], pose.axis[2]).normalize();
+            let theirs =
+                parry3d_f64::math::Rotation::from_axis_angle(axis, pose.angle_deg.to_radians());
+            assert!(ours.rotation.angle_between(theirs) < 1e-9, "{toml}");
+            for i in 0..3 {
+                assert!(close(ours.translation[i], pose.xyz[i]), "{toml}");
+            }
+        }
+    }
+}
