@@ -285,3 +285,42 @@ fn peg_scenes_match_the_ompl_benchmark() {
         }
     }
 }
+
+/// How much of the SE(3) pegs certifies, level by level, over uniformly random cells:
+/// the share left unknown must fall as the cells shrink (the bounds shrink with them), and
+/// the counts are printed (`cargo test --test certify -- --nocapture peg_se3`).
+#[test]
+fn peg_se3_certifies_more_as_cells_shrink() {
+    for file in ["peg_se3.toml", "bench/peg_se3_tight.toml"] {
+        let scene = Scene::load(&scene_path(file)).unwrap();
+        let checker = scene.checker();
+        let mut rng = SplitMix::new(99);
+        let mut last_unknown = f64::INFINITY;
+        for level in 3..=7 {
+            let cells = 5000;
+            let (mut free, mut obstacle, mut queries) = (0, 0, 0);
+            for _ in 0..cells {
+                let (lo, hi) = cell_of(&point(&mut rng, 6), level);
+                let (class, q) = checker.classify_cell(&lo, &hi);
+                queries += q;
+                match class {
+                    CellClass::Free => free += 1,
+                    CellClass::Obstacle => obstacle += 1,
+                    CellClass::Unknown => {}
+                }
+            }
+            let share = |n: usize| 100.0 * n as f64 / cells as f64;
+            let unknown = share(cells - free - obstacle);
+            println!(
+                "{file} level {level}: free {:.1} %, obstacle {:.1} %, unknown {unknown:.1} %, \
+                 {:.2} queries per cell",
+                share(free),
+                share(obstacle),
+                queries as f64 / cells as f64
+            );
+            assert!(unknown < last_unknown, "{file}: level {level}");
+            assert!(obstacle > 0 || level < 5, "{file}: level {level}");
+            last_unknown = unknown;
+        }
+    }
+}
