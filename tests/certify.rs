@@ -176,7 +176,7 @@ fn rigid_cell_bound_holds_for_the_part_corners() {
                 let (lo, hi) = cell_of(&point(&mut rng, 6), level);
                 let (plo, phi) = (space.axes.physical(&lo), space.axes.physical(&hi));
                 let c: Vec<f64> = plo.iter().zip(&phi).map(|(a, b)| 0.5 * (a + b)).collect();
-                let bound = space.displacement_bound(&c, &phi);
+                let bound = space.cell_bound(&plo, &phi);
                 let at_c = RigidSpace::pose(&c);
                 for _ in 0..20 {
                     let x: Vec<f64> = (0..6).map(|k| rng.range(plo[k], phi[k])).collect();
@@ -186,6 +186,59 @@ fn rigid_cell_bound_holds_for_the_part_corners() {
                         assert!(moved <= bound * (1.0 + 1e-12), "{file}: {moved} > {bound}");
                     }
                 }
+            }
+        }
+    }
+}
+
+/// Random straight segments of the rigid scenes: the path length of every corner of the
+/// part along the segment (summed over fine steps) stays within the motion bound that
+/// spaces the local planner's checks.
+#[test]
+fn rigid_motion_bound_holds_along_segments() {
+    for file in ["peg_se3.toml", "bend_corridor_3d.toml"] {
+        let scene = Scene::load(&scene_path(file)).unwrap();
+        let Space::Rigid(space) = &scene.space else {
+            panic!("{file} is not rigid");
+        };
+        // The bounding sphere of each piece's corners: the farthest points from the frame.
+        let far: Vec<Vector> = space
+            .body
+            .pieces
+            .iter()
+            .flat_map(|pc| {
+                let r = pc.shape.compute_local_bounding_sphere().radius;
+                [
+                    Vector::X,
+                    Vector::Y,
+                    Vector::Z,
+                    -Vector::X,
+                    -Vector::Y,
+                    -Vector::Z,
+                ]
+                .map(|v| pc.pose.transform_point(v * r))
+            })
+            .collect();
+        let mut rng = SplitMix::new(8);
+        for _ in 0..300 {
+            let a = space.axes.physical(&point(&mut rng, scene.dimension));
+            let b = space.axes.physical(&point(&mut rng, scene.dimension));
+            let bound = space.displacement_bound(&a, &b);
+            let steps = 2000;
+            let mut travelled = vec![0.0; far.len()];
+            let mut prev = RigidSpace::interpolate(&a, &b, 0.0);
+            for k in 1..=steps {
+                let now = RigidSpace::interpolate(&a, &b, k as f64 / steps as f64);
+                for (t, p) in travelled.iter_mut().zip(&far) {
+                    *t += (now.transform_point(*p) - prev.transform_point(*p)).length();
+                }
+                prev = now;
+            }
+            for t in travelled {
+                assert!(
+                    t <= bound * (1.0 + 1e-9),
+                    "{file}: {t} > {bound} from {a:?} to {b:?}"
+                );
             }
         }
     }

@@ -15,17 +15,18 @@
 //!
 //! A motion between two configurations is the straight segment of C-space: position and
 //! roll, pitch, yaw all interpolated linearly, at constant rate — the segment of the unit
-//! cube that the path, path guidance and the simulated operator follow. The geodesic
-//! angle between two Rz·Ry·Rx products is at most the sum of the three angle differences,
-//! so a point at distance ≤ r_max from the part's origin moves at most
-//! |Δp| + r_max (|Δroll| + |Δpitch| + |Δyaw|) along it; the motion is checked at
-//! n = ⌈that / ε⌉ + 1 equally spaced configurations, and no point of the part moves more
-//! than ε between two checks.
+//! cube that the path, path guidance and the simulated operator follow. Along it the part
+//! turns by at most ω = √(Δroll² + Δpitch² + Δyaw² + 2 |Δroll Δyaw| max|sin pitch|) ≤
+//! |Δroll| + |Δpitch| + |Δyaw| ([`turn_bound`]), so a point at distance ≤ r_max from the
+//! part's origin moves at most |Δp| + r_max ω; the motion is checked at n = ⌈that / ε⌉ + 1
+//! equally spaced configurations, and no point of the part moves more than ε between two
+//! checks.
 //!
 //! ## Cells without samples
 //!
 //! Every configuration of a cell is within the same bound of its centre configuration c,
-//! with |Δp| the cell's position half-diagonal and the Δ angles its half-ranges. So the
+//! with |Δp| the cell's position half-diagonal, the Δ angles its half-ranges and the
+//! pitch over the cell's range ([`RigidSpace::cell_bound`]). So the
 //! whole cell is free when the part at c is farther than the bound from every obstacle,
 //! and obstacle when a convex piece at c penetrates a convex obstacle deeper than it
 //! ([`crate::space::ValidityChecker::classify_cell`]).
@@ -113,11 +114,21 @@ impl RigidSpace {
 
     /// Upper bound on how far any part point moves between physical configurations `a`
     /// and `b` (x, y, z, roll, pitch, yaw in radians), and all along the straight segment
-    /// between them: |Δp| + r_max (|Δroll| + |Δpitch| + |Δyaw|) metres.
+    /// between them: |Δp| + r_max ω, with ω from [`turn_bound`] (at most r_max (|Δroll| +
+    /// |Δpitch| + |Δyaw|)).
     pub fn displacement_bound(&self, a: &[f64], b: &[f64]) -> f64 {
-        let dp = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-        let da = (a[3] - b[3]).abs() + (a[4] - b[4]).abs() + (a[5] - b[5]).abs();
-        dp + self.body.reach * da
+        let d: Vec<f64> = (0..6).map(|i| (a[i] - b[i]).abs()).collect();
+        let dp = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        dp + self.body.reach * turn_bound(d[3], d[4], d[5], a[4].abs().max(b[4].abs()))
+    }
+
+    /// Upper bound on how far any part point moves between the centre configuration of the
+    /// physical box `[lo, hi]` and any configuration in it (m): [`Self::displacement_bound`]
+    /// with the box's half-ranges, over the box's whole pitch range.
+    pub fn cell_bound(&self, lo: &[f64], hi: &[f64]) -> f64 {
+        let h: Vec<f64> = (0..6).map(|i| 0.5 * (hi[i] - lo[i]).abs()).collect();
+        let dp = (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt();
+        dp + self.body.reach * turn_bound(h[3], h[4], h[5], lo[4].abs().max(hi[4].abs()))
     }
 
     /// The pose a fraction `t` of the way from physical configuration `a` to `b` along
@@ -129,6 +140,19 @@ impl RigidSpace {
         }
         RigidSpace::pose(&p)
     }
+}
+
+/// Upper bound on the rotation angle (radians) of the orientation along a straight
+/// segment of roll, pitch, yaw that changes them by `roll`, `pitch`, `yaw` (absolute
+/// values), with |pitch| at most `max_pitch` along it. For R = Rz(yaw) Ry(pitch) Rx(roll)
+/// the angular velocity is ẏ e_z + ṗ Rz e_y + ṙ Rz Ry e_x, whose three terms are
+/// orthogonal except e_z · Rz Ry e_x = −sin(pitch), so |ω|² = ẏ² + ṗ² + ṙ² − 2 ẏ ṙ
+/// sin(pitch); on a straight segment the rates are constant, and a point at distance r
+/// from the part frame moves at most r times this angle. It never exceeds the sum of the
+/// three, and near pitch 0 it is up to √3 times smaller than that sum.
+pub fn turn_bound(roll: f64, pitch: f64, yaw: f64, max_pitch: f64) -> f64 {
+    let s = max_pitch.min(std::f64::consts::FRAC_PI_2).sin();
+    (roll * roll + pitch * pitch + yaw * yaw + 2.0 * roll * yaw * s).sqrt()
 }
 
 impl ValidityChecker for RigidSpace {
@@ -145,14 +169,14 @@ impl ValidityChecker for RigidSpace {
     }
 
     /// `Free` when every piece at the centre configuration is farther from every obstacle
-    /// than [`RigidSpace::displacement_bound`] from the centre to a corner (one distance
+    /// than [`RigidSpace::cell_bound`], how far a part point can move in the cell (one distance
     /// query of the part against the obstacles); otherwise, when the part at the centre
     /// overlaps an obstacle, `Obstacle` when a convex piece penetrates a convex obstacle
     /// deeper than that bound (one contact query more).
     fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
         let (plo, phi) = (self.axes.physical(lo), self.axes.physical(hi));
         let centre: Vec<f64> = plo.iter().zip(&phi).map(|(a, b)| 0.5 * (a + b)).collect();
-        let bound = self.displacement_bound(&centre, &phi);
+        let bound = self.cell_bound(&plo, &phi);
         if !bound.is_finite() {
             return (CellClass::Unknown, 0);
         }
