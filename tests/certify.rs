@@ -244,6 +244,71 @@ fn rigid_motion_bound_holds_along_segments() {
     }
 }
 
+/// Random cells of the TX-90 scene: points of every link (the extreme points of its
+/// pieces' bounding spheres) move from the centre configuration to any configuration of
+/// the cell by at most Σ_{j<k} |Δq_j| R_j, and relative to any earlier link a by at most
+/// Σ_{a≤j<k} |Δq_j| R_j: the bounds behind the robot's cell classes and motion steps.
+#[test]
+fn robot_lever_bounds_hold() {
+    let scene = Scene::load(&scene_path("tx90_fixture.toml")).unwrap();
+    let Space::Robot(space) = &scene.space else {
+        panic!("not a robot scene");
+    };
+    let n = space.chain.dof();
+    let points: Vec<Vec<Vector>> = space
+        .chain
+        .links
+        .iter()
+        .map(|pieces| {
+            pieces
+                .iter()
+                .flat_map(|pc| {
+                    let bs = pc.shape.compute_local_bounding_sphere();
+                    [
+                        Vector::X,
+                        Vector::Y,
+                        Vector::Z,
+                        -Vector::X,
+                        -Vector::Y,
+                        -Vector::Z,
+                    ]
+                    .map(|v| pc.pose.transform_point(bs.center + v * bs.radius))
+                })
+                .collect()
+        })
+        .collect();
+    let mut rng = SplitMix::new(12);
+    for level in 0..=6 {
+        for _ in 0..40 {
+            let (lo, hi) = cell_of(&point(&mut rng, n), level);
+            let (qlo, qhi) = (space.joints(&lo), space.joints(&hi));
+            let c: Vec<f64> = qlo.iter().zip(&qhi).map(|(a, b)| 0.5 * (a + b)).collect();
+            let arm: Vec<f64> = (0..n)
+                .map(|j| 0.5 * (qhi[j] - qlo[j]) * space.lever[j])
+                .collect();
+            let at_c = space.chain.link_poses(&space.base, &c);
+            for _ in 0..20 {
+                let q: Vec<f64> = (0..n).map(|j| rng.range(qlo[j], qhi[j])).collect();
+                let at_q = space.chain.link_poses(&space.base, &q);
+                for k in 1..=n {
+                    for a in 0..k {
+                        let bound: f64 = arm[a..k].iter().sum();
+                        // Link k's points in link a's frame.
+                        let (rc, rq) = (at_c[a].inverse() * at_c[k], at_q[a].inverse() * at_q[k]);
+                        for p in &points[k] {
+                            let moved = (rq.transform_point(*p) - rc.transform_point(*p)).length();
+                            assert!(
+                                moved <= bound * (1.0 + 1e-9) + 1e-12,
+                                "link {k} relative to {a}: {moved} > {bound}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[derive(serde::Deserialize)]
 struct OmplBox {
     lo: Vec<f64>,

@@ -4,9 +4,10 @@
 //! the scene) mapped affinely onto [0, 1]; a range of a single value fixes that joint.
 //! The local planner interpolates the joints linearly and checks at a physical resolution:
 //! when joint j turns by δ_j, no point of the links beyond it moves more than δ_j · R_j,
-//! R_j being the largest distance from joint j's origin to a point of those links (bounded
-//! through the chain: the sum of the joint offsets out to link k plus link k's extent). So
-//! the motion is checked at n = ⌈Σ_j |Δq_j| R_j / ε⌉ + 1 configurations.
+//! R_j bounding the distance from joint j's axis to a point of those links (through the
+//! chain: the next joint's distance from the axis, plus the joint offsets out to link k,
+//! plus link k's extent). So the motion is checked at n = ⌈Σ_j |Δq_j| R_j / ε⌉ + 1
+//! configurations.
 //!
 //! A cell of C-space is classified without samples from its centre configuration c:
 //! link k moves at most Σ_{j<k} |Δq_j| R_j from its place at c (Δq_j the cell's half-range
@@ -34,7 +35,7 @@
 //! [[obstacle]]                               # shapes in the world frame
 //! ```
 
-use parry3d_f64::math::Pose;
+use parry3d_f64::math::{Pose, Vector};
 
 use crate::rng::Lcg;
 use crate::space::workspace::{
@@ -90,17 +91,30 @@ impl RobotSpace {
             .iter()
             .map(|l| l.iter().map(Piece::reach).fold(0.0, f64::max))
             .collect();
-        // Joint j (0-based) turns links j+1..=n; link k sits Σ_{i=j+1}^{k-1} offsets[i]
-        // from joint j's origin.
+        // Joint j (0-based) turns links j+1..=n about its axis, which is fixed in link
+        // j+1's frame and passes through that frame's origin. Link j+1's pieces lie within
+        // their bounding spheres of the axis; link k > j+1 sits at joint j+1's origin (fixed
+        // in link j+1's frame, at `perp` from the axis) plus Σ_{i=j+2}^{k-1} offsets[i] in
+        // directions the later joints turn, and its pieces within reach[k] of its origin.
         let lever: Vec<f64> = (0..n)
             .map(|j| {
-                let mut along = 0.0;
-                let mut best: f64 = 0.0;
-                for k in j + 1..=n {
-                    if k > j + 1 {
-                        along += offsets[k - 1];
+                let axis = chain.joints[j].axis;
+                let off_axis = |v: Vector| (v - axis * v.dot(axis)).length();
+                let mut best: f64 = chain.links[j + 1]
+                    .iter()
+                    .map(|pc| {
+                        let bs = pc.shape.compute_local_bounding_sphere();
+                        off_axis(pc.pose.transform_point(bs.center)) + bs.radius
+                    })
+                    .fold(0.0, f64::max);
+                if j + 1 < n {
+                    let mut along = off_axis(chain.joints[j + 1].origin.translation);
+                    for k in j + 2..=n {
+                        if k > j + 2 {
+                            along += offsets[k - 1];
+                        }
+                        best = best.max(along + reach[k]);
                     }
-                    best = best.max(along + reach[k]);
                 }
                 best
             })
