@@ -94,8 +94,8 @@ impl RobotSpace {
         // Joint j (0-based) turns links j+1..=n about its axis, which is fixed in link
         // j+1's frame and passes through that frame's origin. Link j+1's pieces lie within
         // their bounding spheres of the axis; link k > j+1 sits at joint j+1's origin (fixed
-        // in link j+1's frame, at `perp` from the axis) plus Σ_{i=j+2}^{k-1} offsets[i] in
-        // directions the later joints turn, and its pieces within reach[k] of its origin.
+        // in link j+1's frame, at its `off_axis` distance) plus Σ_{i=j+2}^{k-1} offsets[i]
+        // in directions the later joints turn, and its pieces within reach[k] of its origin.
         let lever: Vec<f64> = (0..n)
             .map(|j| {
                 let axis = chain.joints[j].axis;
