@@ -2,12 +2,11 @@
 //! multigrid (one V-cycle per application).
 
 use std::fmt::Write as _;
-use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::pcg::{Pcg, Preconditioner};
-use crate::solver::{check_solve_inputs, check_tolerance, SetupKey};
+use crate::pcg::{dot, Form, Pcg, Preconditioner, Run, SetUp};
+use crate::solver::SetupKey;
 use crate::{Cholesky, SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
 const NAME: &str = "cg-amg";
@@ -118,11 +117,10 @@ pub struct LevelStats {
 pub struct CgAmg {
     params: SolveParams,
     options: AmgOptions,
-    setup: Option<SetupKey>,
+    set_up: SetUp,
     hierarchy: Option<Hierarchy>,
     pcg: Pcg,
     full_builds: usize,
-    setup_s: f64,
 }
 
 impl CgAmg {
@@ -136,11 +134,10 @@ impl CgAmg {
         Self {
             params,
             options,
-            setup: None,
+            set_up: SetUp::default(),
             hierarchy: None,
             pcg: Pcg::default(),
             full_builds: 0,
-            setup_s: 0.0,
         }
     }
 
@@ -175,32 +172,32 @@ impl CgAmg {
     pub fn full_builds(&self) -> usize {
         self.full_builds
     }
+}
 
-    fn check_options(&self) -> Result<(), SolveError> {
-        let o = &self.options;
-        let bad = |detail: String| {
-            Err(SolveError::InvalidParameter {
-                solver: NAME.to_owned(),
-                detail,
-            })
-        };
-        if !(o.strength >= 0.0 && o.strength < 1.0) {
-            return bad(format!("strength must lie in [0, 1), got {}", o.strength));
-        }
-        if !(o.prolongator_damping >= 0.0 && o.prolongator_damping < 2.0) {
-            return bad(format!(
-                "prolongator_damping must lie in [0, 2), got {}",
-                o.prolongator_damping
-            ));
-        }
-        if o.max_levels == 0 {
-            return bad("max_levels must be >= 1".into());
-        }
-        if o.sweeps == 0 {
-            return bad("sweeps must be >= 1".into());
-        }
-        Ok(())
+/// Rejects options out of range.
+fn check_options(o: &AmgOptions) -> Result<(), SolveError> {
+    let bad = |detail: String| {
+        Err(SolveError::InvalidParameter {
+            solver: NAME.to_owned(),
+            detail,
+        })
+    };
+    if !(o.strength >= 0.0 && o.strength < 1.0) {
+        return bad(format!("strength must lie in [0, 1), got {}", o.strength));
     }
+    if !(o.prolongator_damping >= 0.0 && o.prolongator_damping < 2.0) {
+        return bad(format!(
+            "prolongator_damping must lie in [0, 2), got {}",
+            o.prolongator_damping
+        ));
+    }
+    if o.max_levels == 0 {
+        return bad("max_levels must be >= 1".into());
+    }
+    if o.sweeps == 0 {
+        return bad("sweeps must be >= 1".into());
+    }
+    Ok(())
 }
 
 impl Solver for CgAmg {
@@ -209,35 +206,42 @@ impl Solver for CgAmg {
     }
 
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
-        let start = Instant::now();
-        let key = SetupKey::of(a);
-        let previous = self.setup.take();
-        check_tolerance(NAME, &self.params)?;
-        self.check_options()?;
+        let previous = self.set_up.key;
         let old = self.hierarchy.take();
-        let reuse = old.filter(|_| previous == Some(key));
-        if reuse.is_none() {
-            self.full_builds += 1;
-        }
-        self.hierarchy = Some(Hierarchy::build(a, &self.options, reuse)?);
-        self.pcg.prepare(a);
-        self.setup = Some(key);
-        self.setup_s = start.elapsed().as_secs_f64();
-        Ok(self.setup_s)
+        let Self {
+            params,
+            options,
+            set_up,
+            hierarchy,
+            pcg,
+            full_builds,
+        } = self;
+        set_up.run(NAME, params, a, || {
+            check_options(options)?;
+            let reuse = old.filter(|_| previous == Some(SetupKey::of(a)));
+            if reuse.is_none() {
+                *full_builds += 1;
+            }
+            *hierarchy = Some(Hierarchy::build(a, options, reuse)?);
+            pcg.prepare(a, false);
+            Ok(())
+        })
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let start = Instant::now();
-        check_solve_inputs(NAME, self.setup, a, b, x)?;
+        let run = Run::new(NAME, &self.params, self.set_up);
         let Some(hierarchy) = self.hierarchy.as_mut() else {
             return Err(crate::solver::not_set_up(NAME));
         };
-        self.pcg
-            .solve(NAME, &self.params, self.setup_s, start, a, b, x, hierarchy)
+        self.pcg.solve(&run, a, b, x, Form::Explicit(hierarchy))
     }
 
     fn describe(&self) -> String {
-        let Some(h) = self.hierarchy.as_ref().filter(|_| self.setup.is_some()) else {
+        let Some(h) = self
+            .hierarchy
+            .as_ref()
+            .filter(|_| self.set_up.key.is_some())
+        else {
             return String::new();
         };
         let mut s = format!("sa-amg: {} levels, rows", h.stats.len());
@@ -892,8 +896,9 @@ impl Hierarchy {
 }
 
 impl Preconditioner for Hierarchy {
-    fn apply(&mut self, a: &SymCsr, r: &[f64], z: &mut [f64]) {
+    fn apply(&mut self, a: &SymCsr, r: &[f64], z: &mut [f64]) -> f64 {
         self.vcycle(a, r, z);
+        dot(r, z)
     }
 
     fn cost(&self) -> f64 {

@@ -1,10 +1,8 @@
 //! Conjugate gradients preconditioned by the diagonal incomplete Cholesky
 //! factorisation DIC (D-ILU), applied with Eisenstat's trick.
 
-use std::time::Instant;
-
-use crate::eisenstat::{Diagonal, Eisenstat};
-use crate::solver::{check_solve_inputs, check_tolerance, SetupKey};
+use crate::eisenstat::{Diagonal, SplitCg};
+use crate::pcg::breakdown;
 use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
 const NAME: &str = "cg-dic";
@@ -24,20 +22,14 @@ const NAME: &str = "cg-dic";
 /// non-positive pivot (never on the planner's M-matrices).
 #[derive(Clone, Debug)]
 pub struct CgDic {
-    params: SolveParams,
-    setup: Option<SetupKey>,
-    cg: Eisenstat,
-    setup_s: f64,
+    cg: SplitCg,
 }
 
 impl CgDic {
     /// DIC-preconditioned CG with `params`.
     pub fn new(params: SolveParams) -> Self {
         Self {
-            params,
-            setup: None,
-            cg: Eisenstat::default(),
-            setup_s: 0.0,
+            cg: SplitCg::new(params),
         }
     }
 }
@@ -48,33 +40,17 @@ impl Solver for CgDic {
     }
 
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
-        let start = Instant::now();
-        self.setup = None;
-        check_tolerance(NAME, &self.params)?;
-        Eisenstat::fits(NAME, a)?;
-        self.cg.prepare(a, Diagonal::Dic).map_err(|(row, pivot)| {
-            SolveError::NotPositiveDefinite {
-                solver: NAME.to_owned(),
-                detail: format!(
-                    "diagonal incomplete Cholesky broke down at row {row} (pivot {pivot:e}); \
-                     the matrix is not an M-matrix: use cholesky or cg-amg"
-                ),
-            }
-        })?;
-        self.setup = Some(SetupKey::of(a));
-        self.setup_s = start.elapsed().as_secs_f64();
-        Ok(self.setup_s)
+        self.cg.setup(NAME, a, Diagonal::Dic, Ok(()), |e| {
+            breakdown(NAME, "diagonal incomplete Cholesky", e)
+        })
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let start = Instant::now();
-        check_solve_inputs(NAME, self.setup, a, b, x)?;
-        self.cg
-            .solve(NAME, &self.params, self.setup_s, start, a, b, x)
+        self.cg.solve(NAME, a, b, x)
     }
 
     fn describe(&self) -> String {
-        match self.setup {
+        match self.cg.key() {
             Some(key) => format!("dic, n {}", key.n),
             None => String::new(),
         }

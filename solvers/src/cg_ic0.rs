@@ -1,10 +1,7 @@
 //! Conjugate gradients preconditioned by a zero-fill incomplete Cholesky
 //! factorization, IC(0).
 
-use std::time::Instant;
-
-use crate::pcg::{Pcg, Preconditioner};
-use crate::solver::{check_solve_inputs, check_tolerance, SetupKey};
+use crate::pcg::{breakdown, dot, Form, Pcg, Preconditioner, Run, SetUp};
 use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
 const NAME: &str = "cg-ic0";
@@ -26,10 +23,9 @@ const NAME: &str = "cg-ic0";
 #[derive(Clone, Debug)]
 pub struct CgIc0 {
     params: SolveParams,
-    setup: Option<SetupKey>,
+    set_up: SetUp,
     pre: Ic0,
     pcg: Pcg,
-    setup_s: f64,
 }
 
 /// `L` in CSR, row `i` holding columns `<= i`, the diagonal last.
@@ -47,17 +43,16 @@ impl CgIc0 {
     pub fn new(params: SolveParams) -> Self {
         Self {
             params,
-            setup: None,
+            set_up: SetUp::default(),
             pre: Ic0::default(),
             pcg: Pcg::default(),
-            setup_s: 0.0,
         }
     }
 
     /// Stored entries of the incomplete factor `L` (diagonal included), or
     /// `None` before a successful setup.
     pub fn factor_nnz(&self) -> Option<usize> {
-        self.setup.map(|_| self.pre.values.len())
+        self.set_up.key.map(|_| self.pre.values.len())
     }
 }
 
@@ -119,7 +114,7 @@ impl Ic0 {
 }
 
 impl Preconditioner for Ic0 {
-    fn apply(&mut self, _a: &SymCsr, r: &[f64], z: &mut [f64]) {
+    fn apply(&mut self, _a: &SymCsr, r: &[f64], z: &mut [f64]) -> f64 {
         let (lp, lc, lv) = (&self.row_ptr, &self.col_idx, &self.values);
         // L y = r.
         for i in 0..z.len() {
@@ -137,6 +132,7 @@ impl Preconditioner for Ic0 {
                 z[lc[p]] -= lv[p] * zi;
             }
         }
+        dot(r, z)
     }
 
     fn cost(&self) -> f64 {
@@ -150,41 +146,22 @@ impl Solver for CgIc0 {
     }
 
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
-        let start = Instant::now();
-        self.setup = None;
-        check_tolerance(NAME, &self.params)?;
-        self.pre
-            .factor(a)
-            .map_err(|(row, pivot)| SolveError::NotPositiveDefinite {
-                solver: NAME.to_owned(),
-                detail: format!(
-                    "incomplete Cholesky IC(0) broke down at row {row} (pivot {pivot:e}); \
-                     the matrix is not an M-matrix: use cholesky or cg-amg"
-                ),
-            })?;
-        self.pcg.prepare(a);
-        self.setup = Some(SetupKey::of(a));
-        self.setup_s = start.elapsed().as_secs_f64();
-        Ok(self.setup_s)
+        let (pre, pcg) = (&mut self.pre, &mut self.pcg);
+        self.set_up.run(NAME, &self.params, a, || {
+            pre.factor(a)
+                .map_err(|e| breakdown(NAME, "incomplete Cholesky IC(0)", e))?;
+            pcg.prepare(a, false);
+            Ok(())
+        })
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let start = Instant::now();
-        check_solve_inputs(NAME, self.setup, a, b, x)?;
-        self.pcg.solve(
-            NAME,
-            &self.params,
-            self.setup_s,
-            start,
-            a,
-            b,
-            x,
-            &mut self.pre,
-        )
+        let run = Run::new(NAME, &self.params, self.set_up);
+        self.pcg.solve(&run, a, b, x, Form::Explicit(&mut self.pre))
     }
 
     fn describe(&self) -> String {
-        match self.setup {
+        match self.set_up.key {
             Some(key) => format!(
                 "ic0: nnz(L) {} (A: n {}, nnz {})",
                 self.pre.values.len(),

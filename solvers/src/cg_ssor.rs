@@ -1,10 +1,7 @@
 //! Conjugate gradients preconditioned by symmetric successive
 //! over-relaxation (SSOR; symmetric Gauss-Seidel at `omega = 1`).
 
-use std::time::Instant;
-
-use crate::eisenstat::{Diagonal, Eisenstat};
-use crate::solver::{check_solve_inputs, check_tolerance, SetupKey};
+use crate::eisenstat::{Diagonal, SplitCg};
 use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
 
 const NAME: &str = "cg-ssor";
@@ -26,34 +23,26 @@ const NAME: &str = "cg-ssor";
 /// diagonal.
 #[derive(Clone, Debug)]
 pub struct CgSsor {
-    params: SolveParams,
     omega: f64,
-    setup: Option<SetupKey>,
-    cg: Eisenstat,
-    setup_s: f64,
+    cg: SplitCg,
 }
 
 impl CgSsor {
     /// SSOR-PCG with `ω = 1` (symmetric Gauss-Seidel); `params.omega` is
     /// ignored.
     pub fn new(params: SolveParams) -> Self {
-        Self::build(params, 1.0)
+        Self {
+            omega: 1.0,
+            cg: SplitCg::new(params),
+        }
     }
 
     /// SSOR-PCG with `ω = params.omega`, checked to lie in `(0, 2)` by
     /// [`Solver::setup`].
     pub fn with_omega(params: SolveParams) -> Self {
-        let omega = params.omega;
-        Self::build(params, omega)
-    }
-
-    fn build(params: SolveParams, omega: f64) -> Self {
         Self {
-            params,
-            omega,
-            setup: None,
-            cg: Eisenstat::default(),
-            setup_s: 0.0,
+            omega: params.omega,
+            cg: SplitCg::new(params),
         }
     }
 
@@ -69,36 +58,30 @@ impl Solver for CgSsor {
     }
 
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
-        let start = Instant::now();
-        self.setup = None;
-        check_tolerance(NAME, &self.params)?;
-        Eisenstat::fits(NAME, a)?;
-        if !(self.omega > 0.0 && self.omega < 2.0) {
-            return Err(SolveError::InvalidParameter {
+        let omega = self.omega;
+        let parameters = if omega > 0.0 && omega < 2.0 {
+            Ok(())
+        } else {
+            Err(SolveError::InvalidParameter {
                 solver: NAME.to_owned(),
-                detail: format!("omega must lie in (0, 2), got {}", self.omega),
-            });
-        }
+                detail: format!("omega must lie in (0, 2), got {omega}"),
+            })
+        };
         self.cg
-            .prepare(a, Diagonal::Ssor(self.omega))
-            .map_err(|(row, d)| SolveError::NotPositiveDefinite {
-                solver: NAME.to_owned(),
-                detail: format!("diagonal entry {d:e} at row {row}"),
-            })?;
-        self.setup = Some(SetupKey::of(a));
-        self.setup_s = start.elapsed().as_secs_f64();
-        Ok(self.setup_s)
+            .setup(NAME, a, Diagonal::Ssor(omega), parameters, |(row, d)| {
+                SolveError::NotPositiveDefinite {
+                    solver: NAME.to_owned(),
+                    detail: format!("diagonal entry {d:e} at row {row}"),
+                }
+            })
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let start = Instant::now();
-        check_solve_inputs(NAME, self.setup, a, b, x)?;
-        self.cg
-            .solve(NAME, &self.params, self.setup_s, start, a, b, x)
+        self.cg.solve(NAME, a, b, x)
     }
 
     fn describe(&self) -> String {
-        match self.setup {
+        match self.cg.key() {
             Some(key) => format!("ssor omega {}, n {}", self.omega, key.n),
             None => String::new(),
         }

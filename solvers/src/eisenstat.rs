@@ -1,6 +1,7 @@
-//! Conjugate gradients with a preconditioner of the form
+//! The split system of a preconditioner of the form
 //! `M = (D̃ + L) D̃^{-1} (D̃ + L)^T`, where `L` is the strictly lower part of
-//! `A` and `D̃` a positive diagonal, applied with Eisenstat's trick.
+//! `A` and `D̃` a positive diagonal, for CG with Eisenstat's trick (the split
+//! form of the `pcg` core).
 //!
 //! SSOR (`D̃ = D / ω`) and the diagonal incomplete Cholesky factorisation DIC
 //! (`D̃` chosen so that `diag(M) = diag(A)`) both have this form. Writing
@@ -25,17 +26,74 @@
 //! column indices (12 bytes per entry read instead of 16): ~20 % faster steps
 //! on the 6-d benchmark systems, for ~80 bytes more per leaf.
 //!
-//! Stopping: the split residual `r̂ = S T^{-1} r` gives the cheap estimate
-//! `max_j |S_j r̂_j| / a_jj` of the scaled residual (its diagonal part). When
-//! the estimate reaches the tolerance the iterate is converted back and the
-//! true residual `b - A x` computed; if that misses the tolerance, CG
-//! restarts from the new `x` (residual replacement) and the estimate must
-//! reach a ten times smaller value before the next check.
+//! Stopping (the `pcg` core's split form): the split residual `r̂ = S T^{-1} r`
+//! gives the cheap estimate `max_j |S_j r̂_j| / a_jj` of the scaled residual
+//! (its diagonal part), so [`Split::scales`] is `S`.
 
-use crate::csr::nan_max;
-use crate::pcg::dot;
-use crate::solver::non_finite;
+use crate::pcg::{Form, Pcg, Run, SetUp, Split};
+use crate::solver::SetupKey;
 use crate::{SolveError, SolveInfo, SolveParams, SymCsr};
+
+/// What `cg-ssor` and `cg-dic` share: CG in the `pcg` core's split form on
+/// the [`Eisenstat`] split of their preconditioner, which differs only in
+/// [`Diagonal`].
+#[derive(Clone, Debug)]
+pub(crate) struct SplitCg {
+    params: SolveParams,
+    set_up: SetUp,
+    split: Eisenstat,
+    pcg: Pcg,
+}
+
+impl SplitCg {
+    /// Not set up yet.
+    pub fn new(params: SolveParams) -> Self {
+        Self {
+            params,
+            set_up: SetUp::default(),
+            split: Eisenstat::default(),
+            pcg: Pcg::default(),
+        }
+    }
+
+    /// The setup of solver `name` for `a` with `diagonal`, after the check
+    /// `parameters` of its own parameters; `bad_entry` names a non-positive
+    /// `D̃` entry `(row, value)`.
+    pub fn setup(
+        &mut self,
+        name: &str,
+        a: &SymCsr,
+        diagonal: Diagonal,
+        parameters: Result<(), SolveError>,
+        bad_entry: impl FnOnce((usize, f64)) -> SolveError,
+    ) -> Result<f64, SolveError> {
+        let (split, pcg) = (&mut self.split, &mut self.pcg);
+        self.set_up.run(name, &self.params, a, || {
+            Eisenstat::fits(name, a)?;
+            parameters?;
+            split.prepare(a, diagonal).map_err(bad_entry)?;
+            pcg.prepare(a, true);
+            Ok(())
+        })
+    }
+
+    /// Solves `a x = b` from the guess in `x`.
+    pub fn solve(
+        &mut self,
+        name: &str,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+    ) -> Result<SolveInfo, SolveError> {
+        let run = Run::new(name, &self.params, self.set_up);
+        self.pcg.solve(&run, a, b, x, Form::Split(&mut self.split))
+    }
+
+    /// The set-up matrix, if any.
+    pub fn key(&self) -> Option<SetupKey> {
+        self.set_up.key
+    }
+}
 
 /// How `D̃` is chosen.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -59,13 +117,8 @@ pub(crate) struct Eisenstat {
     /// `a_ii - 2 D̃_i`.
     d_minus_2dt: Vec<f64>,
     s: Vec<f64>,
-    inv_diag: Vec<f64>,
-    r: Vec<f64>,
+    /// Scratch of [`Split::add_correction`] and [`Split::product`].
     e: Vec<f64>,
-    rh: Vec<f64>,
-    ph: Vec<f64>,
-    qh: Vec<f64>,
-    xh: Vec<f64>,
     t: Vec<f64>,
 }
 
@@ -101,7 +154,6 @@ impl Eisenstat {
         self.inv_dt.clear();
         self.d_minus_2dt.clear();
         self.s.clear();
-        self.inv_diag.clear();
         for i in 0..n {
             let aii = v[dp[i]];
             let dt = match diagonal {
@@ -119,17 +171,8 @@ impl Eisenstat {
             self.inv_dt.push(1.0 / dt);
             self.d_minus_2dt.push(aii - 2.0 * dt);
             self.s.push(dt.sqrt());
-            self.inv_diag.push(1.0 / aii);
         }
-        for w in [
-            &mut self.r,
-            &mut self.e,
-            &mut self.rh,
-            &mut self.ph,
-            &mut self.qh,
-            &mut self.xh,
-            &mut self.t,
-        ] {
+        for w in [&mut self.e, &mut self.t] {
             w.clear();
             w.resize(n, 0.0);
         }
@@ -163,146 +206,45 @@ impl Eisenstat {
             }
         }
     }
+}
 
+impl Split for Eisenstat {
     /// `rh = S T^{-1} r`.
-    fn split_residual(&mut self) {
-        let mut rh = std::mem::take(&mut self.rh);
-        let r = &self.r;
-        self.forward(&mut rh, |i| r[i]);
+    fn split_residual(&mut self, r: &[f64], rh: &mut [f64]) {
+        self.forward(rh, |i| r[i]);
         for (o, &si) in rh.iter_mut().zip(&self.s) {
             *o *= si;
         }
-        self.rh = rh;
     }
 
     /// `x += T^{-T} S xh`.
-    fn add_correction(&mut self, x: &mut [f64]) {
+    fn add_correction(&mut self, xh: &[f64], x: &mut [f64]) {
         let mut e = std::mem::take(&mut self.e);
-        self.backward(&self.xh, &mut e);
+        self.backward(xh, &mut e);
         for (xi, ei) in x.iter_mut().zip(&e) {
             *xi += ei;
         }
         self.e = e;
     }
 
-    /// `qh = Â ph`; returns `ph · qh`.
-    fn apply(&mut self) -> f64 {
-        // t = T^{-T} S ph.
+    /// `q = Â p`; returns `p · q`.
+    fn product(&mut self, p: &[f64], q: &mut [f64]) -> f64 {
+        // t = T^{-T} S p.
         let mut t = std::mem::take(&mut self.t);
-        self.backward(&self.ph, &mut t);
-        // u = T^{-1} (S ph + (D - 2 D̃) t), in qh.
-        let mut qh = std::mem::take(&mut self.qh);
-        {
-            let (me, t) = (&*self, &t);
-            me.forward(&mut qh, |i| me.s[i] * me.ph[i] + me.d_minus_2dt[i] * t[i]);
-        }
-        // qh = S (t + u).
+        self.backward(p, &mut t);
+        // u = T^{-1} (S p + (D - 2 D̃) t), in q.
+        self.forward(q, |i| self.s[i] * p[i] + self.d_minus_2dt[i] * t[i]);
+        // q = S (t + u).
         let mut pq = 0.0;
-        for ((q, &ti), (&si, &pi)) in qh.iter_mut().zip(&t).zip(self.s.iter().zip(&self.ph)) {
-            *q = si * (ti + *q);
-            pq += pi * *q;
+        for ((qi, &ti), (&si, &pi)) in q.iter_mut().zip(&t).zip(self.s.iter().zip(p)) {
+            *qi = si * (ti + *qi);
+            pq += pi * *qi;
         }
         self.t = t;
-        self.qh = qh;
         pq
     }
 
-    /// CG on the split system from the initial guess in `x`; same contract as
-    /// the shared PCG loop (`Ok` only after a fresh true residual meets the
-    /// tolerance).
-    #[allow(clippy::too_many_arguments)]
-    pub fn solve(
-        &mut self,
-        name: &str,
-        params: &SolveParams,
-        setup_s: f64,
-        start: std::time::Instant,
-        a: &SymCsr,
-        b: &[f64],
-        x: &mut [f64],
-    ) -> Result<SolveInfo, SolveError> {
-        let tolerance = params.tolerance;
-        let finish = |iterations: usize, residual: f64, matvecs: f64| SolveInfo {
-            iterations,
-            residual,
-            setup_s,
-            solve_s: start.elapsed().as_secs_f64(),
-            matvecs,
-        };
-        let mut residual = a.residual_into(b, x, &mut self.r);
-        let mut matvecs = 1.0;
-        if !residual.is_finite() {
-            return Err(non_finite(name));
-        }
-        if residual <= tolerance {
-            return Ok(finish(0, residual, matvecs));
-        }
-        let mut guard = 1.0;
-        let mut iterations = 0;
-        // Each pass solves A e = r for the correction e, x̂ = 0 at its start.
-        'restart: loop {
-            self.split_residual();
-            matvecs += 0.5;
-            self.xh.fill(0.0);
-            self.ph.copy_from_slice(&self.rh);
-            let mut rr = dot(&self.rh, &self.rh);
-            while iterations < params.max_iterations {
-                let pq = self.apply();
-                matvecs += 1.0;
-                if pq.is_nan() || rr.is_nan() {
-                    return Err(non_finite(name));
-                }
-                if pq <= 0.0 {
-                    return Err(SolveError::NotPositiveDefinite {
-                        solver: name.to_owned(),
-                        detail: format!("p^T A p = {pq:e} at iteration {iterations}"),
-                    });
-                }
-                let alpha = rr / pq;
-                let mut estimate = 0.0_f64;
-                let mut rr_new = 0.0;
-                for i in 0..self.rh.len() {
-                    self.xh[i] += alpha * self.ph[i];
-                    let ri = self.rh[i] - alpha * self.qh[i];
-                    self.rh[i] = ri;
-                    rr_new += ri * ri;
-                    estimate = nan_max(estimate, (self.s[i] * ri).abs() * self.inv_diag[i]);
-                }
-                iterations += 1;
-                if !estimate.is_finite() {
-                    return Err(non_finite(name));
-                }
-                if estimate <= tolerance * guard {
-                    self.add_correction(x);
-                    residual = a.residual_into(b, x, &mut self.r);
-                    matvecs += 1.5;
-                    if !residual.is_finite() {
-                        return Err(non_finite(name));
-                    }
-                    if residual <= tolerance {
-                        return Ok(finish(iterations, residual, matvecs));
-                    }
-                    guard *= 0.1;
-                    continue 'restart;
-                }
-                let beta = rr_new / rr;
-                rr = rr_new;
-                for (p, &r) in self.ph.iter_mut().zip(&self.rh) {
-                    *p = r + beta * *p;
-                }
-            }
-            break;
-        }
-        // Out of iterations: hand back the best x.
-        self.add_correction(x);
-        residual = a.residual_into(b, x, &mut self.r);
-        if !residual.is_finite() {
-            return Err(non_finite(name));
-        }
-        Err(SolveError::NoConvergence {
-            solver: name.to_owned(),
-            iterations,
-            residual,
-        })
+    fn scales(&self) -> &[f64] {
+        &self.s
     }
 }

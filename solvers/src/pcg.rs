@@ -1,160 +1,209 @@
-//! The preconditioned conjugate-gradient loop shared by `cg-ssor`, `cg-ic0`
-//! and `cg-amg`.
+//! The preconditioned conjugate-gradient core of every CG solver: `cg-jacobi`,
+//! `cg-ic0` and `cg-amg` run it in the explicit form, `cg-ssor` and `cg-dic` in
+//! the split form (Eisenstat's trick, see the `eisenstat` module).
+//!
+//! **One loop, two forms.** [`Form::Explicit`] iterates on `A x = b` itself: the
+//! iterate is `x`, CG's residual is `r = b - A x` (updated recursively), and
+//! each step applies `z = M^{-1} r`. [`Form::Split`] iterates on a split system
+//! `Â x̂ = b̂` whose spectrum is that of `M^{-1} A`: CG is unpreconditioned there
+//! (`z = r̂`), the iterate is the correction `x̂` of one pass (zero at its
+//! start), a pass starts by converting the true residual (`r̂ = F r`) and each
+//! check converts the correction back (`x += E x̂`). Nothing else differs.
+//!
+//! **Stopping.** Each step gives a cheap estimate of the scaled residual
+//! `max_j |b_j - (A x)_j| / a_jj`: `max_j |r_j| / a_jj` of the recursive
+//! residual (explicit), or `max_j |σ_j r̂_j| / a_jj` with the split's row scales
+//! `σ` (only the diagonal part of `F^{-1}`). When the estimate reaches the
+//! tolerance the true residual `b - A x` is computed; if it meets the tolerance
+//! too the solve returns (`Ok` only then), otherwise it replaces the recursive
+//! one and CG restarts from the current `x` (residual replacement). The split
+//! form's estimate is only an estimate, so after each failed check it must
+//! reach a ten times smaller value before the next one.
+//!
+//! **Costs.** `iterations` counts CG steps; `matvecs` counts the initial
+//! residual, one product per step (with `A`, or with `Â`, which reads every
+//! off-diagonal entry of `A` once), each true-residual check, plus
+//! [`Preconditioner::cost`] per application of `M^{-1}` (explicit) or 1/2 per
+//! conversion between the split and the original variables (split).
+
+use std::time::Instant;
 
 use crate::csr::nan_max;
-use crate::solver::non_finite;
+use crate::solver::{check_solve_inputs, check_tolerance, non_finite, SetupKey};
 use crate::{SolveError, SolveInfo, SolveParams, SymCsr};
 
-/// A symmetric positive definite preconditioner `M`, applied as
-/// `z = M^{-1} r`.
+/// A symmetric positive definite preconditioner `M` of the explicit form.
 pub(crate) trait Preconditioner {
-    /// Overwrites `z` with `M^{-1} r` (`r` and `z` have the matrix dimension).
-    fn apply(&mut self, a: &SymCsr, r: &[f64], z: &mut [f64]);
+    /// Overwrites `z` with `M^{-1} r` (`r` and `z` have the matrix dimension)
+    /// and returns `r · z`.
+    fn apply(&mut self, a: &SymCsr, r: &[f64], z: &mut [f64]) -> f64;
 
     /// Cost of one [`Self::apply`] in products with the matrix (`nnz`-weighted
     /// work relative to one `A x`).
     fn cost(&self) -> f64;
 }
 
-/// Work vectors of the PCG loop, allocated once per matrix size in `setup`.
+/// A split system `Â x̂ = b̂`, `Â = F A E`, `r̂ = F r`, `x = x_0 + E x̂`, whose
+/// spectrum is that of a preconditioned `M^{-1} A`.
+pub(crate) trait Split {
+    /// `rh = F r`.
+    fn split_residual(&mut self, r: &[f64], rh: &mut [f64]);
+    /// `x += E xh`.
+    fn add_correction(&mut self, xh: &[f64], x: &mut [f64]);
+    /// `q = Â p`; returns `p · q`.
+    fn product(&mut self, p: &[f64], q: &mut [f64]) -> f64;
+    /// The row scales `σ`: `|σ_j r̂_j|` estimates `|r_j|`.
+    fn scales(&self) -> &[f64];
+}
+
+/// The form CG runs in: the one difference between the CG solvers' loops.
+pub(crate) enum Form<'p> {
+    /// CG on `A x = b` preconditioned by `M`.
+    Explicit(&'p mut dyn Preconditioner),
+    /// Unpreconditioned CG on a split system.
+    Split(&'p mut dyn Split),
+}
+
+/// Cost of one conversion between the split and the original variables (one
+/// triangular sweep over the strictly lower triangle: half a product).
+const CONVERSION_COST: f64 = 0.5;
+
+/// How much smaller the split form's estimate must get after each failed check.
+const SPLIT_GUARD: f64 = 0.1;
+
+/// The solve's context: the solver, what it was set up for, and what
+/// [`SolveInfo`] reports besides the loop's numbers.
+pub(crate) struct Run<'a> {
+    name: &'a str,
+    params: &'a SolveParams,
+    setup: Option<SetupKey>,
+    setup_s: f64,
+    start: Instant,
+}
+
+impl<'a> Run<'a> {
+    /// A solve by `name` starting now, after the setup `set_up`.
+    pub fn new(name: &'a str, params: &'a SolveParams, set_up: SetUp) -> Self {
+        Self {
+            name,
+            params,
+            setup: set_up.key,
+            setup_s: set_up.seconds,
+            start: Instant::now(),
+        }
+    }
+
+    fn info(&self, iterations: usize, residual: f64, matvecs: f64) -> SolveInfo {
+        SolveInfo {
+            iterations,
+            residual,
+            setup_s: self.setup_s,
+            solve_s: self.start.elapsed().as_secs_f64(),
+            matvecs,
+        }
+    }
+}
+
+/// Work vectors of the CG loop, allocated once per matrix size in `setup`.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Pcg {
+    /// The true residual `b - A x`; CG's residual in the explicit form.
     r: Vec<f64>,
+    /// Explicit form: `M^{-1} r`.
     z: Vec<f64>,
+    /// Split form: CG's residual `r̂`.
+    rh: Vec<f64>,
+    /// Split form: the pass's iterate `x̂`.
+    xh: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
     inv_diag: Vec<f64>,
 }
 
 impl Pcg {
-    /// Sizes the work vectors for `a` and stores `1 / a_jj` for the stopping
-    /// rule.
-    pub fn prepare(&mut self, a: &SymCsr) {
+    /// Sizes the work vectors for `a` in the explicit (`split == false`) or
+    /// the split form and stores `1 / a_jj` for the stopping rule.
+    pub fn prepare(&mut self, a: &SymCsr, split: bool) {
         let n = a.n();
-        for v in [&mut self.r, &mut self.z, &mut self.p, &mut self.q] {
+        let size = |v: &mut Vec<f64>, len: usize| {
             v.clear();
-            v.resize(n, 0.0);
-        }
+            v.resize(len, 0.0);
+        };
+        let (explicit_n, split_n) = if split { (0, n) } else { (n, 0) };
+        size(&mut self.r, n);
+        size(&mut self.p, n);
+        size(&mut self.q, n);
+        size(&mut self.z, explicit_n);
+        size(&mut self.rh, split_n);
+        size(&mut self.xh, split_n);
         self.inv_diag.clear();
         let values = a.values();
         self.inv_diag
             .extend(a.diag_positions().iter().map(|&p| 1.0 / values[p]));
     }
 
-    /// Preconditioned CG from the initial guess in `x`.
-    ///
-    /// The loop tracks the recursive residual; when its scaled norm
-    /// `max_j |r_j| / a_jj` reaches the tolerance the true residual `b - A x`
-    /// is computed. If that meets the tolerance too the solve returns,
-    /// otherwise the true residual replaces the recursive one and CG restarts
-    /// from it. `iterations` counts CG steps; `matvecs` counts every product
-    /// with `A` (initial residual, one per step, each true-residual check)
-    /// plus `pre.cost()` per preconditioner application.
-    ///
-    /// The caller has checked dimensions and finiteness of `b` and `x`.
-    #[allow(clippy::too_many_arguments)]
+    /// CG in `form` from the initial guess in `x`, after checking that `a` is
+    /// the matrix of the setup (for which `self` and the form were prepared)
+    /// and that `b` and `x` fit it and are finite.
     pub fn solve(
         &mut self,
-        name: &str,
-        params: &SolveParams,
-        setup_s: f64,
-        start: std::time::Instant,
+        run: &Run,
         a: &SymCsr,
         b: &[f64],
         x: &mut [f64],
-        pre: &mut dyn Preconditioner,
+        mut form: Form,
     ) -> Result<SolveInfo, SolveError> {
-        let tolerance = params.tolerance;
-        let pre_cost = pre.cost();
-        let Self {
-            r,
-            z,
-            p,
-            q,
-            inv_diag,
-        } = self;
-        let finish = |iterations: usize, residual: f64, matvecs: f64| SolveInfo {
-            iterations,
-            residual,
-            setup_s,
-            solve_s: start.elapsed().as_secs_f64(),
-            matvecs,
-        };
-
-        let mut residual = a.residual_into(b, x, r);
+        let (name, tolerance) = (run.name, run.params.tolerance);
+        check_solve_inputs(name, run.setup, a, b, x)?;
+        let mut residual = a.residual_into(b, x, &mut self.r);
         let mut matvecs = 1.0;
         if !residual.is_finite() {
             return Err(non_finite(name));
         }
         if residual <= tolerance {
-            return Ok(finish(0, residual, matvecs));
+            return Ok(run.info(0, residual, matvecs));
         }
-
-        pre.apply(a, r, z);
-        matvecs += pre_cost;
-        let mut rz = dot(r, z);
-        p.copy_from_slice(z);
+        let guard_factor = match form {
+            Form::Explicit(_) => 1.0,
+            Form::Split(_) => SPLIT_GUARD,
+        };
+        let mut guard = 1.0;
         let mut iterations = 0;
-        while iterations < params.max_iterations {
-            a.matvec(p, q);
-            matvecs += 1.0;
-            let pq = dot(p, q);
-            if pq.is_nan() || rz.is_nan() {
-                return Err(non_finite(name));
-            }
-            if pq <= 0.0 || rz <= 0.0 {
-                return Err(SolveError::NotPositiveDefinite {
-                    solver: name.to_owned(),
-                    detail: if pq <= 0.0 {
-                        format!("p^T A p = {pq:e} at iteration {iterations}")
-                    } else {
-                        format!("r^T M^-1 r = {rz:e} at iteration {iterations} (preconditioner)")
-                    },
-                });
-            }
-            let alpha = rz / pq;
-            let mut recursive = 0.0_f64;
-            for (((xi, ri), (&pi, &qi)), &inv_d) in x
-                .iter_mut()
-                .zip(r.iter_mut())
-                .zip(p.iter().zip(q.iter()))
-                .zip(inv_diag.iter())
-            {
-                *xi += alpha * pi;
-                *ri -= alpha * qi;
-                recursive = nan_max(recursive, ri.abs() * inv_d);
-            }
-            iterations += 1;
-            if !recursive.is_finite() {
-                return Err(non_finite(name));
-            }
-            if recursive <= tolerance {
-                residual = a.residual_into(b, x, r);
+        'pass: loop {
+            let (mut rz, cost) = self.begin_pass(a, &mut form);
+            matvecs += cost;
+            while iterations < run.params.max_iterations {
+                let pq = self.product(a, &mut form);
                 matvecs += 1.0;
-                if !residual.is_finite() {
+                check_curvature(name, pq, rz, iterations)?;
+                let (estimate, rr) = self.step(x, rz / pq, &form);
+                iterations += 1;
+                if !estimate.is_finite() {
                     return Err(non_finite(name));
                 }
-                if residual <= tolerance {
-                    return Ok(finish(iterations, residual, matvecs));
+                if estimate <= tolerance * guard {
+                    matvecs += self.commit(x, &mut form);
+                    residual = a.residual_into(b, x, &mut self.r);
+                    matvecs += 1.0;
+                    if !residual.is_finite() {
+                        return Err(non_finite(name));
+                    }
+                    if residual <= tolerance {
+                        return Ok(run.info(iterations, residual, matvecs));
+                    }
+                    guard *= guard_factor;
+                    continue 'pass;
                 }
-                // Residual replacement and restart.
-                pre.apply(a, r, z);
-                matvecs += pre_cost;
-                rz = dot(r, z);
-                p.copy_from_slice(z);
-                continue;
+                let (rz_new, cost) = self.precondition(a, &mut form, rr);
+                matvecs += cost;
+                self.next_direction(rz_new / rz, &form);
+                rz = rz_new;
             }
-            pre.apply(a, r, z);
-            matvecs += pre_cost;
-            let rz_new = dot(r, z);
-            let beta = rz_new / rz;
-            rz = rz_new;
-            for (pi, &zi) in p.iter_mut().zip(z.iter()) {
-                *pi = zi + beta * *pi;
-            }
+            break;
         }
-
-        residual = a.residual_into(b, x, r);
+        // Out of iterations: hand back the last iterate.
+        self.commit(x, &mut form);
+        residual = a.residual_into(b, x, &mut self.r);
         if !residual.is_finite() {
             return Err(non_finite(name));
         }
@@ -164,6 +213,181 @@ impl Pcg {
             residual,
         })
     }
+
+    /// Starts a pass from the true residual in `r`: `p = z`; returns `r · z`
+    /// (`r̂ · r̂` in the split form, where `x̂` restarts from zero) and the cost.
+    fn begin_pass(&mut self, a: &SymCsr, form: &mut Form) -> (f64, f64) {
+        match form {
+            Form::Explicit(pre) => {
+                let rz = pre.apply(a, &self.r, &mut self.z);
+                self.p.copy_from_slice(&self.z);
+                (rz, pre.cost())
+            }
+            Form::Split(split) => {
+                split.split_residual(&self.r, &mut self.rh);
+                self.xh.fill(0.0);
+                self.p.copy_from_slice(&self.rh);
+                (dot(&self.rh, &self.rh), CONVERSION_COST)
+            }
+        }
+    }
+
+    /// `q = A p` (or `Â p`); returns `p · q`.
+    fn product(&mut self, a: &SymCsr, form: &mut Form) -> f64 {
+        match form {
+            Form::Explicit(_) => {
+                a.matvec(&self.p, &mut self.q);
+                dot(&self.p, &self.q)
+            }
+            Form::Split(split) => split.product(&self.p, &mut self.q),
+        }
+    }
+
+    /// The step of length `alpha` along `p`: the iterate and CG's residual
+    /// updated; returns the estimate of the scaled residual and CG's `r · r`.
+    fn step(&mut self, x: &mut [f64], alpha: f64, form: &Form) -> (f64, f64) {
+        let (p, q, inv_diag) = (&self.p, &self.q, &self.inv_diag);
+        match form {
+            Form::Explicit(_) => update(
+                x,
+                &mut self.r,
+                p,
+                q,
+                alpha,
+                inv_diag,
+                std::iter::repeat(&1.0),
+            ),
+            Form::Split(split) => update(
+                &mut self.xh,
+                &mut self.rh,
+                p,
+                q,
+                alpha,
+                inv_diag,
+                split.scales().iter(),
+            ),
+        }
+    }
+
+    /// `z = M^{-1} r` and `r · z` with its cost (explicit), or `r̂ · r̂` as the
+    /// step left it (split: `z = r̂`, nothing to apply).
+    fn precondition(&mut self, a: &SymCsr, form: &mut Form, rr: f64) -> (f64, f64) {
+        match form {
+            Form::Explicit(pre) => (pre.apply(a, &self.r, &mut self.z), pre.cost()),
+            Form::Split(_) => (rr, 0.0),
+        }
+    }
+
+    /// `p = z + beta p`.
+    fn next_direction(&mut self, beta: f64, form: &Form) {
+        let z = match form {
+            Form::Explicit(_) => &self.z,
+            Form::Split(_) => &self.rh,
+        };
+        for (pi, &zi) in self.p.iter_mut().zip(z) {
+            *pi = zi + beta * *pi;
+        }
+    }
+
+    /// Brings the iterate to `x` (split: `x += E x̂`); returns the cost.
+    fn commit(&mut self, x: &mut [f64], form: &mut Form) -> f64 {
+        match form {
+            Form::Explicit(_) => 0.0,
+            Form::Split(split) => {
+                split.add_correction(&self.xh, x);
+                CONVERSION_COST
+            }
+        }
+    }
+}
+
+/// The matrix a CG solver was last set up for (`None` before a successful
+/// setup) and the seconds that setup took.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct SetUp {
+    /// The set-up matrix.
+    pub key: Option<SetupKey>,
+    /// Seconds of the last setup.
+    pub seconds: f64,
+}
+
+impl SetUp {
+    /// Times `build` as the setup of solver `name` for `a`: the key is
+    /// cleared first and set only when the tolerance is valid and `build`
+    /// succeeds; returns the seconds.
+    pub fn run(
+        &mut self,
+        name: &str,
+        params: &SolveParams,
+        a: &SymCsr,
+        build: impl FnOnce() -> Result<(), SolveError>,
+    ) -> Result<f64, SolveError> {
+        let start = Instant::now();
+        self.key = None;
+        check_tolerance(name, params)?;
+        build()?;
+        self.key = Some(SetupKey::of(a));
+        self.seconds = start.elapsed().as_secs_f64();
+        Ok(self.seconds)
+    }
+}
+
+/// The error of an incomplete factorisation (`what`) that met the
+/// non-positive pivot `pivot` at `row`.
+pub(crate) fn breakdown(name: &str, what: &str, (row, pivot): (usize, f64)) -> SolveError {
+    SolveError::NotPositiveDefinite {
+        solver: name.to_owned(),
+        detail: format!(
+            "{what} broke down at row {row} (pivot {pivot:e}); \
+             the matrix is not an M-matrix: use cholesky or cg-amg"
+        ),
+    }
+}
+
+/// `x += alpha p`, `r -= alpha q`; returns `max_j |σ_j r_j| / a_jj` (the
+/// row scales `σ` from `scales`, `inv_diag` holding `1 / a_jj`) and `r · r`.
+fn update<'s>(
+    x: &mut [f64],
+    r: &mut [f64],
+    p: &[f64],
+    q: &[f64],
+    alpha: f64,
+    inv_diag: &[f64],
+    scales: impl Iterator<Item = &'s f64>,
+) -> (f64, f64) {
+    let mut estimate = 0.0_f64;
+    let mut rr = 0.0;
+    for (((xi, ri), (&pi, &qi)), (&inv_d, &si)) in x
+        .iter_mut()
+        .zip(r.iter_mut())
+        .zip(p.iter().zip(q))
+        .zip(inv_diag.iter().zip(scales))
+    {
+        *xi += alpha * pi;
+        *ri -= alpha * qi;
+        rr += *ri * *ri;
+        estimate = nan_max(estimate, (si * *ri).abs() * inv_d);
+    }
+    (estimate, rr)
+}
+
+/// NaN, or a direction of non-positive curvature (`p^T A p <= 0`) or a
+/// preconditioner that is not positive definite (`r^T M^{-1} r <= 0`).
+fn check_curvature(name: &str, pq: f64, rz: f64, iterations: usize) -> Result<(), SolveError> {
+    if pq.is_nan() || rz.is_nan() {
+        return Err(non_finite(name));
+    }
+    if pq <= 0.0 || rz <= 0.0 {
+        return Err(SolveError::NotPositiveDefinite {
+            solver: name.to_owned(),
+            detail: if pq <= 0.0 {
+                format!("p^T A p = {pq:e} at iteration {iterations}")
+            } else {
+                format!("r^T M^-1 r = {rz:e} at iteration {iterations} (preconditioner)")
+            },
+        });
+    }
+    Ok(())
 }
 
 pub(crate) fn dot(u: &[f64], v: &[f64]) -> f64 {
