@@ -10,7 +10,7 @@ use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
-use hfguide::report::bench::{run, BenchScene};
+use hfguide::report::bench::{run_with, BenchScene};
 use hfguide::scene::Scene;
 use hfguide::solvers::{by_name, SOLVER_NAMES};
 
@@ -37,11 +37,12 @@ fn solvers(c: &mut Criterion) {
         let mut group = c.benchmark_group(format!("{}", scene.name));
         group.sample_size(10);
         for problem in &prepared.problems {
+            let reference = prepared.reference(problem, &params);
             for &name in SOLVER_NAMES {
                 if !affordable(name, scene.dimension, prepared.cells) {
                     continue;
                 }
-                let row = run(&prepared, problem, name, &params);
+                let row = run_with(&prepared, problem, name, &params, &reference);
                 assert!(
                     row.valid,
                     "{} {} with {name}: invalid field ({:?})",

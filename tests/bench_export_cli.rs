@@ -1,6 +1,7 @@
 //! `hfguide bench` and `hfguide export` write what other tools read: bench.json with
 //! exactly the documented keys, an OMPL benchmark log in the layout the statistics
-//! script reads, and Matrix Market systems whose x solves A x = b.
+//! script reads, and Matrix Market systems whose x solves A x = b, row by row relative
+//! to the row's own terms.
 
 use std::path::Path;
 use std::process::Command;
@@ -47,10 +48,12 @@ fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
         "residual",
         "matvecs",
         "valid",
+        "same_channel",
     ];
     expected.sort();
     assert_eq!(keys, expected);
     assert!(rows.iter().all(|r| r["valid"] == true));
+    assert!(rows.iter().all(|r| r["same_channel"] == true), "{rows:?}");
 
     // The OMPL log, read the way ompl_benchmark_statistics.py reads it.
     let log = std::fs::read_to_string(out.join("bench.log")).unwrap();
@@ -93,6 +96,8 @@ fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
             "solved BOOLEAN",
             "iterations INTEGER",
             "residual REAL",
+            "valid BOOLEAN",
+            "same_channel BOOLEAN",
         ] {
             assert!(names.iter().any(|n| n == p), "missing run property {p}");
         }
@@ -125,52 +130,178 @@ fn read_vector(path: &Path) -> Vec<f64> {
     v
 }
 
-#[test]
-fn exported_systems_are_symmetric_matrix_market_and_x_solves_them() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("e");
-    let o = hfguide(&["export", SCENE, "--out", out.to_str().unwrap()]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for field in ["hf1", "hf2"] {
-        let text = std::fs::read_to_string(out.join(format!("{field}_A.mtx"))).unwrap();
-        assert!(text.starts_with("%%MatrixMarket matrix coordinate real symmetric\n"));
-        let mut lines = text.lines().filter(|l| !l.starts_with('%'));
-        let head: Vec<usize> = lines
-            .next()
-            .unwrap()
-            .split_whitespace()
-            .map(|w| w.parse().unwrap())
-            .collect();
-        let n = head[0];
-        let mut entries = Vec::new();
-        for l in lines {
-            let w: Vec<&str> = l.split_whitespace().collect();
-            let (i, j): (usize, usize) = (w[0].parse().unwrap(), w[1].parse().unwrap());
-            assert!(j <= i && i <= n, "lower triangle, 1-based");
-            entries.push((i - 1, j - 1, w[2].parse::<f64>().unwrap()));
-        }
-        assert_eq!(entries.len(), head[2]);
-        let b = read_vector(&out.join(format!("{field}_b.mtx")));
-        let x = read_vector(&out.join(format!("{field}_x.mtx")));
-        let cells = read_vector(&out.join(format!("{field}_cells.mtx")));
-        assert_eq!((b.len(), x.len(), cells.len()), (n, n, n));
-        let mut ax = vec![0.0; n];
-        let mut diag = vec![0.0; n];
-        for &(i, j, a) in &entries {
-            ax[i] += a * x[j];
+/// An exported system: `A` (lower-triangle entries), `b`, `x`, and the comment lines of
+/// the x file.
+struct Exported {
+    n: usize,
+    lower: Vec<(usize, usize, f64)>,
+    b: Vec<f64>,
+    x: Vec<f64>,
+    x_comment: String,
+}
+
+fn read_exported(out: &Path, field: &str) -> Exported {
+    let text = std::fs::read_to_string(out.join(format!("{field}_A.mtx"))).unwrap();
+    assert!(text.starts_with("%%MatrixMarket matrix coordinate real symmetric\n"));
+    let mut lines = text.lines().filter(|l| !l.starts_with('%'));
+    let head: Vec<usize> = lines
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .map(|w| w.parse().unwrap())
+        .collect();
+    let n = head[0];
+    let mut lower = Vec::new();
+    for l in lines {
+        let w: Vec<&str> = l.split_whitespace().collect();
+        let (i, j): (usize, usize) = (w[0].parse().unwrap(), w[1].parse().unwrap());
+        assert!(j <= i && i <= n, "lower triangle, 1-based");
+        lower.push((i - 1, j - 1, w[2].parse::<f64>().unwrap()));
+    }
+    assert_eq!(lower.len(), head[2]);
+    let b = read_vector(&out.join(format!("{field}_b.mtx")));
+    let x = read_vector(&out.join(format!("{field}_x.mtx")));
+    let cells = read_vector(&out.join(format!("{field}_cells.mtx")));
+    assert_eq!((b.len(), x.len(), cells.len()), (n, n, n));
+    let x_text = std::fs::read_to_string(out.join(format!("{field}_x.mtx"))).unwrap();
+    let x_comment = x_text
+        .lines()
+        .filter(|l| l.starts_with('%'))
+        .collect::<Vec<_>>()
+        .join("\n");
+    Exported {
+        n,
+        lower,
+        b,
+        x,
+        x_comment,
+    }
+}
+
+impl Exported {
+    /// Per row: `|b - A x|_k / a_kk` (the solvers' scaled residual) and the componentwise
+    /// relative residual `|b - A x|_k / (|b_k| + Σ_j |a_kj x_j|)`, which stays meaningful
+    /// where the row's values are tiny.
+    fn residuals(&self) -> Vec<(f64, f64)> {
+        let n = self.n;
+        let (mut ax, mut scale, mut diag) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for &(i, j, a) in &self.lower {
+            ax[i] += a * self.x[j];
+            scale[i] += (a * self.x[j]).abs();
             if i != j {
-                ax[j] += a * x[i];
+                ax[j] += a * self.x[i];
+                scale[j] += (a * self.x[i]).abs();
             } else {
                 diag[i] = a;
             }
         }
-        for k in 0..n {
+        (0..n)
+            .map(|k| {
+                let r = (self.b[k] - ax[k]).abs();
+                let terms = self.b[k].abs() + scale[k];
+                (r / diag[k], if terms > 0.0 { r / terms } else { r })
+            })
+            .collect()
+    }
+}
+
+#[test]
+fn exported_systems_are_symmetric_matrix_market_and_x_solves_them_row_by_row() {
+    // zigzag_2d's HF1 spans ~70 orders of magnitude: an absolute residual says nothing
+    // about its tiny entries, the componentwise relative one does.
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_2d.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("e");
+    let o = hfguide(&["export", scene, "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for field in ["hf1", "hf2"] {
+        let e = read_exported(&out, field);
+        assert!(
+            e.x_comment.contains("x: cholesky solution"),
+            "{}",
+            e.x_comment
+        );
+        let tiny = e.x.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
+        if field == "hf1" {
             assert!(
-                ((b[k] - ax[k]) / diag[k]).abs() < 1e-12,
-                "{field}: row {k} not solved"
+                tiny < 1e-30,
+                "{field}: no tiny entry to check (smallest {tiny:e})"
+            );
+        }
+        for (k, (scaled, relative)) in e.residuals().into_iter().enumerate() {
+            assert!(scaled <= 1e-12, "{field}: row {k} residual {scaled:e}");
+            assert!(
+                relative <= 1e-12,
+                "{field}: row {k} (x = {:e}) relative residual {relative:e}",
+                e.x[k]
             );
         }
     }
+}
+
+#[test]
+fn export_writes_the_named_solvers_validated_solution_or_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    // A 6-d scene with an iterative solver: x solves A x = b to its tolerance.
+    let scene = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenes/bench/window_6d_6k.toml"
+    );
+    let out = dir.path().join("six");
+    let o = hfguide(&[
+        "export",
+        scene,
+        "--solver",
+        "cg-jacobi",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for field in ["hf1", "hf2"] {
+        let e = read_exported(&out, field);
+        assert!(
+            e.x_comment.contains("x: cg-jacobi solution"),
+            "{}",
+            e.x_comment
+        );
+        let worst = e.residuals().iter().map(|r| r.0).fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-12,
+            "{field}: scaled residual {worst:e} above the tolerance"
+        );
+    }
+    // CG stopped at the ordinary tolerance leaves zigzag_2d's HF1 invalid: exit 1,
+    // nothing written.
+    let zigzag = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_2d.toml");
+    let out = dir.path().join("invalid");
+    let o = hfguide(&[
+        "export",
+        zigzag,
+        "--solver",
+        "cg-jacobi",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("HF1 from solver cg-jacobi is not a valid field"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // An unknown solver is bad input.
+    let o = hfguide(&[
+        "export",
+        scene,
+        "--solver",
+        "banana",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--solver") && err.contains("banana"), "{err}");
+    assert!(!out.exists());
 }
 
 #[test]

@@ -234,22 +234,49 @@ fn check_plan(path: &Path, solver: &str) {
         );
     }
 
-    // HF2: from every cell it reaches, descent falls strictly.
+    // HF2: from every cell connected to the channel through cells that are not opaque
+    // (by the neighbours found here), descent falls strictly. Only opaque cells and cells
+    // cut off from the channel are skipped, whatever their value.
+    let connected = connected_to(&record, &nb, &channel_low);
+    let mut checked = 0;
     for c in &record.cells {
-        if channel_low[c.id] || hf2[c.id] == 0.0 {
+        if channel_low[c.id] || !connected[c.id] {
             continue;
         }
+        checked += 1;
         let lowest = nb.lists[c.id]
             .iter()
             .map(|&(j, _)| hf2[j])
             .fold(f64::INFINITY, f64::min);
         assert!(
             lowest < hf2[c.id],
-            "{}: HF2 is flat at cell {}",
+            "{}: HF2 is flat at cell {} (value {:e}, lowest neighbour {lowest:e})",
             record.scene,
-            c.id
+            c.id,
+            hf2[c.id]
         );
     }
+    assert!(
+        checked > 0,
+        "{}: no HF2 cell outside the channel",
+        record.scene
+    );
+}
+
+/// The cells joined to a `low` cell through cells that are not opaque (transparency
+/// above -1), the `low` cells included, over the neighbour lists `nb`.
+fn connected_to(record: &PlanRecord, nb: &Neighbours, low: &[bool]) -> Vec<bool> {
+    let mut seen = low.to_vec();
+    let mut stack: Vec<usize> = (0..seen.len()).filter(|&j| seen[j]).collect();
+    while let Some(j) = stack.pop() {
+        for &(i, _) in &nb.lists[j] {
+            if !seen[i] && record.cells[i].transparency > -1.0 {
+                seen[i] = true;
+                stack.push(i);
+            }
+        }
+    }
+    seen
 }
 
 fn scenes() -> Vec<PathBuf> {

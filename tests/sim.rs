@@ -60,9 +60,44 @@ fn runs_are_deterministic_under_a_seed() {
     assert_ne!(serde_json::to_string(&other.summary).unwrap(), texts[0].0);
 }
 
+/// Drives a channel over 3 axes for `ticks` ticks in the stiff contact set-up: the master
+/// moves at random velocities, the slave pushes on a stiff wall at 0 (400 N/m) plus random
+/// forces. Returns the lowest energy that has gone into the channel, and its tick,
+/// integrated here from what the two ports exchange with the test: at the master
+/// `F_m · ẋ_m` (the force the master port returns, at the test's own velocity), at the
+/// slave `F_s · ẋ_s` (the test's force, at the velocity of the positions the slave port
+/// commands); the channel's own energy counter is not used.
+fn lowest_port_energy(params: ChannelParams, ticks: u64) -> (f64, u64) {
+    let dt = params.dt;
+    let mut ch = Channel::new(params, 3, &[0.0; 3], 11);
+    let mut rng = SplitMix::new(3);
+    let (mut x_m, mut v_m) = ([0.0f64; 3], [0.0f64; 3]);
+    let (mut f_s, mut x_s_before) = ([0.0f64; 3], [0.0f64; 3]);
+    let (mut energy, mut lowest) = (0.0f64, (0.0f64, 0u64));
+    for tick in 0..ticks {
+        for k in 0..3 {
+            v_m[k] = 0.9 * v_m[k] + 0.05 * rng.normal();
+            x_m[k] += dt * v_m[k];
+        }
+        let f_m = ch.master(tick, &x_m, &v_m);
+        let x_s = ch.slave(tick, &f_s);
+        for k in 0..3 {
+            let v_s = (x_s[k] - x_s_before[k]) / dt;
+            energy += (f_m[k] * v_m[k] - f_s[k] * v_s) * dt;
+        }
+        if energy < lowest.0 {
+            lowest = (energy, tick);
+        }
+        x_s_before = [x_s[0], x_s[1], x_s[2]];
+        for k in 0..3 {
+            f_s[k] = 400.0 * x_s[k].max(0.0) + 0.1 * rng.normal();
+        }
+    }
+    lowest
+}
+
 #[test]
 fn wave_channel_is_passive_under_delay_jitter_and_loss() {
-    // Master driven by random velocities; slave against a stiff wall and random forces.
     for (delay, jitter, loss) in [(0.05, 0.0, 0.0), (0.15, 0.02, 0.05), (0.2, 0.05, 0.2)] {
         let params = ChannelParams {
             delay_s: delay,
@@ -73,45 +108,25 @@ fn wave_channel_is_passive_under_delay_jitter_and_loss() {
             drift_gain: 0.0,
             ..ChannelParams::default()
         };
-        let mut ch = Channel::new(params, 3, &[0.0; 3], 11);
-        let mut rng = SplitMix::new(3);
-        let (mut x_m, mut v_m) = ([0.0f64; 3], [0.0f64; 3]);
-        let mut f_s = [0.0f64; 3];
-        for tick in 0..60_000u64 {
-            for k in 0..3 {
-                v_m[k] = 0.9 * v_m[k] + 0.05 * rng.normal();
-                x_m[k] += 1e-3 * v_m[k];
-            }
-            ch.master(tick, &x_m, &v_m);
-            let x_s = ch.slave(tick, &f_s);
-            for k in 0..3 {
-                // A wall at 0 (400 N/m) plus noise.
-                f_s[k] = 400.0 * x_s[k].max(0.0) + 0.1 * rng.normal();
-            }
-            assert!(
-                ch.energy >= -1e-9,
-                "delay {delay}: energy {} at tick {tick}",
-                ch.energy
-            );
-        }
+        let (lowest, tick) = lowest_port_energy(params, 60_000);
+        assert!(
+            lowest >= -1e-9,
+            "delay {delay}: the ports took {lowest:e} J out of the channel by tick {tick}"
+        );
     }
-    // The naive channel against the same wall is not passive: it generates energy.
-    let params = ChannelParams {
-        delay_s: 0.1,
-        wave: false,
-        ..ChannelParams::default()
-    };
-    let mut ch = Channel::new(params, 1, &[0.0], 1);
-    let mut x = 0.0f64;
-    let mut f = 0.0f64;
-    for tick in 0..5_000u64 {
-        let v = (tick as f64 * 1e-3 * 6.0).cos() * 0.1;
-        x += 1e-3 * v;
-        ch.master(tick, &[x], &[v]);
-        let xs = ch.slave(tick, &[f]);
-        f = 400.0 * xs[0].max(0.0);
+    // The same check catches the naive channel in the same set-up: it gives out energy.
+    for delay in [0.05, 0.15] {
+        let params = ChannelParams {
+            delay_s: delay,
+            wave: false,
+            ..ChannelParams::default()
+        };
+        let (lowest, _) = lowest_port_energy(params, 60_000);
+        assert!(
+            lowest < -1e-2,
+            "naive channel at delay {delay}: lowest energy {lowest:e} J"
+        );
     }
-    assert!(ch.min_energy < -1e-3, "naive min energy {}", ch.min_energy);
 }
 
 #[test]

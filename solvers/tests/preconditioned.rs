@@ -5,10 +5,10 @@
 
 mod common;
 
-use common::{cholesky_solution, grid_system, max_abs_diff, solve_with};
+use common::{check_solution, cholesky_solution, grid_system, max_abs_diff, solve_with};
 use hfguide_solvers::{
     by_name, AmgOptions, CgAmg, CgIc0, CgSsor, Cholesky, Factorization, Smoother, SolveError,
-    SolveParams, Solver, SymCsr,
+    SolveParams, Solver, SymCsr, SOLVER_NAMES,
 };
 
 const NEW_SOLVERS: &[&str] = &["ldlt", "cg-ssor", "cg-dic", "cg-ic0", "cg-amg"];
@@ -67,20 +67,15 @@ fn new_solvers_agree_with_cholesky() {
             let mut x = vec![0.0; a.n()];
             let info = solve_with(solver.as_mut(), &a, &b, &mut x);
             let name = solver.name().to_owned();
-            assert!(
-                info.residual <= params.tolerance,
-                "{name} on {label}: {info:?}"
-            );
-            assert_eq!(
-                info.residual,
-                a.scaled_residual(&b, &x),
-                "{name} on {label}"
-            );
-            let err = max_abs_diff(&x, &reference);
-            assert!(err <= 1e-9, "{name} on {label}: differs by {err:e}");
-            assert!(
-                info.iterations >= 1 && info.matvecs >= 1.0,
-                "{name}: {info:?}"
+            check_solution(
+                &name,
+                label,
+                &info,
+                &a,
+                &b,
+                &x,
+                &reference,
+                params.tolerance,
             );
             assert!(!solver.describe().is_empty(), "{name}");
         }
@@ -326,16 +321,11 @@ fn timing_table_at_one_million_unknowns() {
         solve_with(&mut Cholesky::new(SolveParams::default()), &a, &b, &mut x);
         x
     };
-    let names = [
-        "cholesky",
-        "ldlt",
-        "cg-jacobi",
-        "cg-ssor",
-        "cg-dic",
-        "cg-ic0",
-        "cg-amg",
-    ];
-    for name in names {
+    // Every solver but the relaxations (thousands of sweeps at this size).
+    let names = SOLVER_NAMES
+        .iter()
+        .filter(|&&n| n != "relaxation" && n != "sor");
+    for &name in names {
         let params = SolveParams {
             tolerance,
             max_iterations: 100_000,

@@ -8,7 +8,11 @@ use hfguide_solvers::{
 
 mod common;
 
-use common::{cholesky_solution, grid_system, max_abs_diff, solve_with, Lcg};
+use std::time::Instant;
+
+use common::{
+    check_solution, cholesky_solution, grid_system, max_abs_diff, solve_with, symmetric, Lcg,
+};
 
 fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
     let (a2, b2) = grid_system(&[20, 20], 1);
@@ -17,37 +21,37 @@ fn systems() -> Vec<(&'static str, SymCsr, Vec<f64>)> {
 }
 
 #[test]
-fn every_solver_agrees_with_cholesky() {
+fn every_solver_agrees_with_cholesky_and_reports_its_own_times() {
     let params = SolveParams::default();
     for (label, a, b) in systems() {
         let reference = cholesky_solution(&a, &b);
         for &name in SOLVER_NAMES {
             let mut solver = by_name(name, params.clone()).expect("known name");
             let mut x = vec![0.0; a.n()];
-            let info = solve_with(solver.as_mut(), &a, &b, &mut x);
+            let clock = Instant::now();
+            let setup_s = solver.setup(&a).expect("setup");
+            let setup_wall = clock.elapsed().as_secs_f64();
+            let clock = Instant::now();
+            let info = solver.solve(&a, &b, &mut x).expect("solve");
+            let solve_wall = clock.elapsed().as_secs_f64();
+            check_solution(name, label, &info, &a, &b, &x, &reference, params.tolerance);
+            // The times are this setup's and this solve's, measured inside the calls.
+            assert_eq!(info.setup_s, setup_s, "{name} on {label}");
             assert!(
-                info.residual <= params.tolerance,
-                "{name} on {label}: residual {:e}",
-                info.residual
+                setup_s > 0.0 && setup_s <= setup_wall,
+                "{name} on {label}: setup {setup_s} s, measured around it {setup_wall} s"
             );
-            assert_eq!(
-                info.residual,
-                a.scaled_residual(&b, &x),
-                "{name} on {label}"
-            );
-            let err = max_abs_diff(&x, &reference);
-            assert!(err <= 1e-9, "{name} on {label}: differs by {err:e}");
             assert!(
-                info.iterations >= 1 && info.matvecs >= 1.0,
-                "{name}: {info:?}"
+                info.solve_s > 0.0 && info.solve_s <= solve_wall,
+                "{name} on {label}: solve {} s, measured around it {solve_wall} s",
+                info.solve_s
             );
-            assert!(info.setup_s >= 0.0 && info.solve_s >= 0.0);
         }
     }
 }
 
 #[test]
-fn cholesky_solves_the_equations_and_counts_its_cost() {
+fn cholesky_solves_the_equations() {
     for (label, a, b) in systems() {
         let mut chol = Cholesky::new(SolveParams::default());
         let mut x = vec![f64::MAX; a.n()]; // ignored initial guess
@@ -56,15 +60,78 @@ fn cholesky_solves_the_equations_and_counts_its_cost() {
         assert!(residual < 1e-12, "{label}: {residual:e}");
         assert_eq!(info.residual, residual);
         assert!((1..=4).contains(&info.iterations), "{info:?}");
+        // The grid's factor fills in: more than A's lower triangle, less than dense.
         let nnz_l = chol.factor_nnz().expect("set up");
-        // L holds at least the lower triangle of A.
-        assert!(nnz_l >= (a.nnz() + a.n()) / 2, "{label}: nnz(L) = {nnz_l}");
-        let per_solve = 2.0 * nnz_l as f64 / a.nnz() as f64;
-        let expected = info.iterations as f64 * (per_solve + 1.0);
+        let (lower, n) = ((a.nnz() + a.n()) / 2, a.n());
         assert!(
-            (info.matvecs - expected).abs() < 1e-9,
-            "{info:?}, {expected}"
+            nnz_l > lower && nnz_l < n * (n + 1) / 2,
+            "{label}: nnz(L) = {nnz_l}"
         );
+    }
+}
+
+/// A tridiagonal system (a path: no ordering that eliminates end cells first
+/// fills in, so `nnz(L) = 2n - 1`) and a dense one (`nnz(L) = n(n+1)/2` under
+/// any ordering), with the factor size each must have.
+fn systems_of_known_fill() -> Vec<(&'static str, SymCsr, Vec<f64>, usize)> {
+    let n = 300;
+    let mut path = Vec::new();
+    for i in 0..n {
+        path.push((i, i, 2.0 + 0.01 * (i % 7) as f64));
+        if i > 0 {
+            path.push((i, i - 1, -1.0));
+        }
+    }
+    let m = 40;
+    let mut dense = Vec::new();
+    for i in 0..m {
+        dense.push((i, i, m as f64 + 1.0));
+        for j in 0..i {
+            dense.push((i, j, -1.0 + 0.001 * ((i * j) % 5) as f64));
+        }
+    }
+    let rhs = |k: usize| {
+        (0..k)
+            .map(|i| if i % 3 == 0 { -1.0 } else { 0.0 })
+            .collect()
+    };
+    vec![
+        ("tridiagonal", symmetric(n, &path), rhs(n), 2 * n - 1),
+        ("dense", symmetric(m, &dense), rhs(m), m * (m + 1) / 2),
+    ]
+}
+
+#[test]
+fn cholesky_counts_the_factor_and_the_cost_of_its_solves() {
+    for (label, a, b, nnz_l) in systems_of_known_fill() {
+        for tolerance in [1e-13, 0.0] {
+            let mut chol = Cholesky::new(SolveParams {
+                tolerance,
+                ..SolveParams::default()
+            });
+            let mut x = vec![0.0; a.n()];
+            let info = solve_with(&mut chol, &a, &b, &mut x);
+            assert_eq!(chol.factor_nnz(), Some(nnz_l), "{label}");
+            assert!(
+                chol.describe().contains(&format!("nnz(L) {nnz_l}")),
+                "{label}"
+            );
+            // Documented cost: per solve (the first and each refinement step) two
+            // triangular solves reading nnz(L) entries each, in units of nnz(A),
+            // plus one residual.
+            let per_solve = 2.0 * nnz_l as f64 / a.nnz() as f64 + 1.0;
+            let expected = info.iterations as f64 * per_solve;
+            assert!(
+                (info.matvecs - expected).abs() <= 1e-9 * expected,
+                "{label}, tolerance {tolerance}: {info:?}, expected {expected} matvecs"
+            );
+            if tolerance == 0.0 {
+                assert!(
+                    info.iterations >= 2,
+                    "{label}: refinement was tried: {info:?}"
+                );
+            }
+        }
     }
 }
 

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use hfguide_solvers::SOLVER_NAMES;
 
-use crate::report::bench::{bench_solver_names, run as run_solver, BenchRow, BenchScene};
+use crate::report::bench::{bench_solver_names, run_with, BenchRow, BenchScene};
 use crate::report::ompl::{log, Experiment};
 use crate::report::plan_json::write_atomically;
 
@@ -73,6 +73,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
     let mut rows: Vec<BenchRow> = Vec::new();
     let mut per_problem: Vec<(String, Vec<BenchRow>)> = Vec::new();
     let mut setup = String::new();
+    let mut references_failed = Vec::new();
     for (scene, config) in &loaded {
         bar.set_message(format!("planning {}", scene.name));
         let prepared = BenchScene::prepare(scene, config).map_err(CliError::failed)?;
@@ -87,6 +88,24 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         ));
         let params = config.solve_params();
         for problem in &prepared.problems {
+            bar.set_message(format!("{} {} reference", scene.name, problem.field));
+            let reference = prepared.reference(problem, &params);
+            setup.push_str(&format!(
+                "{} {}: reference channel from {}{}\n",
+                scene.name,
+                problem.field,
+                reference.source,
+                match &reference.field {
+                    Ok(_) => String::new(),
+                    Err(why) => format!(" failed ({why}): no row has the same channel"),
+                }
+            ));
+            if let Err(why) = &reference.field {
+                references_failed.push(format!(
+                    "  {} {}: no reference channel: {why}",
+                    scene.name, problem.field
+                ));
+            }
             let mut mine = Vec::new();
             for solver in &solvers {
                 for k in 0..args.runs {
@@ -97,7 +116,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
                         k + 1,
                         args.runs
                     ));
-                    mine.push(run_solver(&prepared, problem, solver, &params));
+                    mine.push(run_with(&prepared, problem, solver, &params, &reference));
                 }
             }
             per_problem.push((format!("{}-{}", scene.name, problem.field), mine.clone()));
@@ -106,6 +125,9 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
     }
     bar.finish_and_clear();
     print_table(&rows);
+    for line in &references_failed {
+        eprintln!("{line}");
+    }
     for r in rows.iter().filter(|r| r.error.is_some()) {
         eprintln!(
             "  {} {} {}: {}",
@@ -157,7 +179,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
 
 fn print_table(rows: &[BenchRow]) {
     println!(
-        "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9} {:>9} {:>7} {:>9} {:>9} {:<5}",
+        "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9} {:>9} {:>7} {:>9} {:>9} {:<5} {:<12}",
         "scene",
         "field",
         "cells",
@@ -168,11 +190,12 @@ fn print_table(rows: &[BenchRow]) {
         "iters",
         "residual",
         "matvecs",
-        "valid"
+        "valid",
+        "same_channel"
     );
     for r in rows {
         println!(
-            "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9.4} {:>9.4} {:>7} {:>9.1e} {:>9.1} {:<5}",
+            "{:<18} {:<5} {:>9} {:>10} {:<16} {:>9.4} {:>9.4} {:>7} {:>9.1e} {:>9.1} {:<5} {:<12}",
             r.scene,
             r.field,
             r.cells,
@@ -183,7 +206,8 @@ fn print_table(rows: &[BenchRow]) {
             r.iterations,
             r.residual,
             r.matvecs,
-            if r.valid { "yes" } else { "NO" }
+            if r.valid { "yes" } else { "NO" },
+            if r.same_channel { "yes" } else { "NO" }
         );
     }
 }

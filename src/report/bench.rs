@@ -5,15 +5,24 @@
 //! handed to each solver in turn. Every solve is validated as the planner would: eq. 4-6
 //! at every cell, and steepest descent (from the start cell for HF1, from every cell for
 //! HF2).
+//!
+//! A valid field is then compared with a reference solution of the same system
+//! ([`BenchScene::reference`]: a direct factor where one is affordable, else a re-solve
+//! at a much tighter tolerance): its [`Channel`] (HF1: the descent from the start cell;
+//! HF2: every cell's descent successor) must be a steepest-descent channel of the
+//! reference field, each step to the neighbour the reference finds lowest or to one
+//! whose reference value ties with it ([`Reference::agrees`]). Two solvers with the same
+//! channel give the user the same guidance.
 
 use std::time::Instant;
 
 use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::plan::config::PlannerConfig;
 use crate::plan::graph::CellGraph;
-use crate::plan::harmonic::{self, FieldKind, EQUATION_TOLERANCE};
+use crate::plan::harmonic::{self, FieldKind, Stall, EQUATION_TOLERANCE};
 use crate::plan::planner::{PlanError, Planner};
 use crate::plan::system::{equation_residual, roles, Boundary, Role, System};
 use crate::scene::Scene;
@@ -34,6 +43,8 @@ pub struct BenchScene {
     pub name: String,
     /// Leaves of the tree.
     pub cells: usize,
+    /// Dimension of the C-space.
+    pub dimension: usize,
     /// The cell graph.
     pub graph: CellGraph,
     /// Transparency per cell.
@@ -113,6 +124,7 @@ impl BenchScene {
         Ok(BenchScene {
             name: scene.name.clone(),
             cells: n,
+            dimension: scene.dimension,
             graph,
             transparency: plan.transparency.clone(),
             start_cell,
@@ -124,8 +136,25 @@ impl BenchScene {
 
     /// Whether `solution` of `problem` is a valid field (eq. 4-6 and descent).
     pub fn validate(&self, problem: &Problem, solution: &[f64]) -> bool {
+        self.check(problem, solution).is_ok()
+    }
+
+    /// The channel of `solution` of `problem` if it is a valid field (eq. 4-6 at every
+    /// cell, then steepest descent: from the start cell for HF1, from every free cell
+    /// joined to the low cells for HF2), else why it is not.
+    pub fn check(&self, problem: &Problem, solution: &[f64]) -> Result<Channel, Invalid> {
+        self.field_and_channel(problem, solution)
+            .map(|(_, channel)| channel)
+    }
+
+    /// [`Self::check`], with the field over all cells.
+    fn field_and_channel(
+        &self,
+        problem: &Problem,
+        solution: &[f64],
+    ) -> Result<(Vec<f64>, Channel), Invalid> {
         let h = problem.system.field(&problem.roles, solution);
-        let (violation, _) = equation_residual(
+        let (violation, cell) = equation_residual(
             &self.graph,
             &self.transparency,
             &problem.roles,
@@ -133,17 +162,183 @@ impl BenchScene {
             &h,
         );
         if !(violation <= EQUATION_TOLERANCE) {
-            return false;
+            return Err(Invalid::Equations {
+                cell: cell.unwrap_or(0),
+                violation,
+            });
         }
-        match problem.field {
-            FieldKind::Hf1 => {
-                harmonic::descend(&self.graph, &h, &problem.roles, self.start_cell).is_ok()
-            }
+        let roles = &problem.roles;
+        let channel = match problem.field {
+            FieldKind::Hf1 => harmonic::descend(&self.graph, &h, roles, self.start_cell)
+                .map(Channel::Path)
+                .map_err(Invalid::Descent)?,
             FieldKind::Hf2 => {
-                harmonic::check_descent_everywhere(&self.graph, &h, &problem.roles).is_ok()
+                harmonic::check_descent_everywhere(&self.graph, &h, roles)
+                    .map_err(Invalid::Descent)?;
+                Channel::Successors(successors(&self.graph, &h, roles))
             }
+        };
+        Ok((h, channel))
+    }
+
+    /// The reference channel of `problem` for solves with `params`: from the direct
+    /// factor (`cholesky`) up to [`DIRECT_REFERENCE_MAX_DIMENSION`], else (or when the
+    /// factor fails) from [`ITERATIVE_REFERENCE`] at the tolerance
+    /// `params.tolerance ·` [`REFERENCE_TIGHTENING`]. The reference must be valid itself.
+    pub fn reference(&self, problem: &Problem, params: &SolveParams) -> Reference {
+        let mut failures = Vec::new();
+        if self.dimension <= DIRECT_REFERENCE_MAX_DIMENSION {
+            match self.solve_and_check(problem, "cholesky", params) {
+                Ok(field) => {
+                    return Reference {
+                        source: "cholesky".into(),
+                        field: Ok(field),
+                        tie_absolute: 0.0,
+                    }
+                }
+                Err(why) => failures.push(format!("cholesky: {why}")),
+            }
+        }
+        let tight = SolveParams {
+            tolerance: params.tolerance * REFERENCE_TIGHTENING,
+            ..params.clone()
+        };
+        let source = format!("{ITERATIVE_REFERENCE} at tolerance {:e}", tight.tolerance);
+        let field = self
+            .solve_and_check(problem, ITERATIVE_REFERENCE, &tight)
+            .map_err(|why| {
+                failures.push(format!("{source}: {why}"));
+                failures.join("; ")
+            });
+        Reference {
+            source,
+            field,
+            tie_absolute: TIE_TOLERANCES * tight.tolerance,
         }
     }
+
+    /// Solves `problem` with solver `name` from zero and checks the field; returns it
+    /// over all cells.
+    fn solve_and_check(
+        &self,
+        problem: &Problem,
+        name: &str,
+        params: &SolveParams,
+    ) -> Result<Vec<f64>, String> {
+        let mut solver = hfguide_solvers::by_name(name, params.clone())
+            .ok_or_else(|| format!("no solver {name:?}"))?;
+        let a = &problem.system.matrix;
+        let mut x = vec![0.0; a.n()];
+        solver
+            .setup(a)
+            .and_then(|_| solver.solve(a, &problem.system.rhs, &mut x))
+            .map_err(|e| e.to_string())?;
+        self.field_and_channel(problem, &x)
+            .map(|(h, _)| h)
+            .map_err(|why| format!("not a valid field: {why}"))
+    }
+}
+
+/// The dimensions up to which [`BenchScene::reference`] takes the direct factor: the
+/// sparse Cholesky factor fills in little there, and far more above (seconds of set-up at
+/// 10^5 leaves in 6-d, more memory than the machine has at 10^6).
+pub const DIRECT_REFERENCE_MAX_DIMENSION: usize = 3;
+
+/// The iterative solver of the reference above [`DIRECT_REFERENCE_MAX_DIMENSION`].
+pub const ITERATIVE_REFERENCE: &str = "cg-dic";
+
+/// How much tighter than the benchmark's tolerance the iterative reference is solved.
+pub const REFERENCE_TIGHTENING: f64 = 1e-3;
+
+/// Two reference values tie when they differ by at most this fraction of the larger
+/// (plus, for an iterative reference, [`TIE_TOLERANCES`] times its tolerance): what
+/// rounding leaves between cells that are symmetric in the scene, far below the accuracy
+/// of a benchmarked solve.
+pub const TIE_RELATIVE: f64 = 1e-12;
+
+/// An iterative reference's values are known to about its tolerance (in the units of
+/// the scaled residual), not relatively: ties within this many tolerances.
+pub const TIE_TOLERANCES: f64 = 10.0;
+
+/// A valid field's channel: the discrete result that guidance follows on it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Channel {
+    /// HF1: the cells of steepest descent from the start cell to the goal cell (the
+    /// planner's channel, which channel guidance follows).
+    Path(Vec<u32>),
+    /// HF2: the steepest-descent successor of each free cell joined to the low cells
+    /// (where C-space guidance leads from it); [`NO_SUCCESSOR`] for the other cells.
+    Successors(Vec<u32>),
+}
+
+/// [`Channel::Successors`] of a cell without one (low, opaque, or cut off).
+pub const NO_SUCCESSOR: u32 = u32::MAX;
+
+/// Why a solution is not a valid field.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Invalid {
+    /// Eq. 4-6 fails at a cell.
+    #[error("eq. 4-6 violated at cell {cell} by {violation:e} (allowed {EQUATION_TOLERANCE:e})")]
+    Equations {
+        /// The cell with the largest violation.
+        cell: usize,
+        /// The violation.
+        violation: f64,
+    },
+    /// Steepest descent stalls.
+    #[error("steepest descent stalls at cell {} (value {:e}, lowest neighbour {:e})", .0.cell, .0.value, .0.lowest)]
+    Descent(Stall),
+}
+
+/// The reference a benchmark compares channels with.
+#[derive(Clone, Debug)]
+pub struct Reference {
+    /// Where it came from: `cholesky`, or the iterative solver and its tolerance.
+    pub source: String,
+    /// The reference field over all cells (valid), or why none could be computed.
+    pub field: Result<Vec<f64>, String>,
+    /// The absolute part of the tie margin (0 for the direct factor).
+    tie_absolute: f64,
+}
+
+impl Reference {
+    /// Whether `channel` is a steepest-descent channel of the reference field on `graph`:
+    /// each of its steps `c -> n` goes to a neighbour whose reference value is the lowest
+    /// around `c`, or ties with it (within [`TIE_RELATIVE`] of it, plus the absolute
+    /// margin of an iterative reference). Without a reference: `false`.
+    pub fn agrees(&self, graph: &CellGraph, channel: &Channel) -> bool {
+        let Ok(h) = &self.field else {
+            return false;
+        };
+        let steepest = |c: usize, n: usize| {
+            let lowest = harmonic::lowest_neighbour(graph, h, c).map_or(f64::INFINITY, |(_, v)| v);
+            let (a, b) = (h[n], lowest);
+            a - b <= TIE_RELATIVE * a.abs().max(b.abs()) + self.tie_absolute
+        };
+        match channel {
+            Channel::Path(path) => path
+                .windows(2)
+                .all(|w| steepest(w[0] as usize, w[1] as usize)),
+            Channel::Successors(next) => next
+                .par_iter()
+                .enumerate()
+                .all(|(c, &n)| n == NO_SUCCESSOR || steepest(c, n as usize)),
+        }
+    }
+}
+
+/// The steepest-descent successor of each free cell joined to the low cells of `roles`.
+fn successors(graph: &CellGraph, h: &[f64], roles: &[Role]) -> Vec<u32> {
+    let connected = harmonic::connected_to_low(graph, roles);
+    (0..roles.len())
+        .into_par_iter()
+        .map(|j| {
+            if roles[j] != Role::Free || !connected[j] {
+                return NO_SUCCESSOR;
+            }
+            harmonic::lowest_neighbour(graph, h, j).map_or(NO_SUCCESSOR, |(i, _)| i as u32)
+        })
+        .collect()
 }
 
 /// One benchmark measurement (the keys of `bench.json`).
@@ -171,6 +366,9 @@ pub struct BenchRow {
     pub matvecs: f64,
     /// Whether the field passed the validity check.
     pub valid: bool,
+    /// Whether the field is valid and its channel a channel of the reference field
+    /// ([`Reference::agrees`]).
+    pub same_channel: bool,
     /// Why the solve failed, if it did.
     #[serde(skip)]
     pub error: Option<String>,
@@ -194,6 +392,7 @@ impl BenchRow {
             residual: f64::NAN,
             matvecs: 0.0,
             valid: false,
+            same_channel: false,
             error: None,
             memory_bytes: 0,
         }
@@ -215,10 +414,29 @@ pub fn bench_solver_names() -> Vec<&'static str> {
     names
 }
 
-/// Solves `problem` with the solver `name` (set-up from scratch) and validates the result.
+/// Solves `problem` with the solver `name` (set-up from scratch), validates the result
+/// and compares its channel with the reference's ([`BenchScene::reference`], computed
+/// here: to bench several solvers on one problem, compute it once and use [`run_with`]).
 pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolveParams) -> BenchRow {
+    run_with(
+        scene,
+        problem,
+        name,
+        params,
+        &scene.reference(problem, params),
+    )
+}
+
+/// [`run`] against a given `reference` (of `problem`, for `params`).
+pub fn run_with(
+    scene: &BenchScene,
+    problem: &Problem,
+    name: &str,
+    params: &SolveParams,
+    reference: &Reference,
+) -> BenchRow {
     if name == RELAXATION_TO_VALID {
-        return relax_to_valid(scene, problem, params);
+        return relax_to_valid(scene, problem, params, reference);
     }
     let mut row = BenchRow::unsolved(scene, problem, name);
     let Some(mut solver) = hfguide_solvers::by_name(name, params.clone()) else {
@@ -240,7 +458,7 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
             row.iterations = info.iterations;
             row.residual = info.residual;
             row.matvecs = info.matvecs;
-            row.valid = scene.validate(problem, &x);
+            judge(&mut row, scene, problem, &x, reference);
         }
         Err(e) => {
             if let hfguide_solvers::SolveError::NoConvergence {
@@ -263,7 +481,12 @@ pub fn run(scene: &BenchScene, problem: &Problem, name: &str, params: &SolvePara
 /// warm-started, validated every `max(10, sweeps / 8)` sweeps (so at most ~12 % more
 /// sweeps than the first valid one), until the field is valid or `params.max_iterations`
 /// sweeps are spent. Only the sweeps are timed, not the validity checks between them.
-fn relax_to_valid(scene: &BenchScene, problem: &Problem, params: &SolveParams) -> BenchRow {
+fn relax_to_valid(
+    scene: &BenchScene,
+    problem: &Problem,
+    params: &SolveParams,
+    reference: &Reference,
+) -> BenchRow {
     let a = &problem.system.matrix;
     let mut row = BenchRow::unsolved(scene, problem, RELAXATION_TO_VALID);
     let mut x = vec![0.0; a.n()];
@@ -318,12 +541,28 @@ fn relax_to_valid(scene: &BenchScene, problem: &Problem, params: &SolveParams) -
         }
         row.valid = scene.validate(problem, &x);
     }
+    if row.valid {
+        judge(&mut row, scene, problem, &x, reference);
+    }
     row.iterations = sweeps;
     row.matvecs = matvecs;
     row.solve_s = solve_s;
     row.residual = residual;
     row.memory_bytes = peak_rss_bytes().unwrap_or(0);
     row
+}
+
+/// Sets `row.valid` and `row.same_channel` for the solution `x`.
+fn judge(
+    row: &mut BenchRow,
+    scene: &BenchScene,
+    problem: &Problem,
+    x: &[f64],
+    reference: &Reference,
+) {
+    let channel = scene.check(problem, x);
+    row.valid = channel.is_ok();
+    row.same_channel = channel.is_ok_and(|c| reference.agrees(&scene.graph, &c));
 }
 
 /// Peak resident set size of this process (VmHWM), if the OS tells.

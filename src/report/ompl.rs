@@ -117,6 +117,7 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
             "solve time REAL",
             "matvecs REAL",
             "valid BOOLEAN",
+            "same_channel BOOLEAN",
             "cells INTEGER",
             "nnz INTEGER",
         ];
@@ -143,7 +144,7 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
             };
             let _ = writeln!(
                 out,
-                "{}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; ",
+                "{}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; ",
                 real(r.setup_s + r.solve_s),
                 real(r.memory_bytes as f64 / 1048576.0),
                 u8::from(solved),
@@ -154,6 +155,7 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
                 real(r.solve_s),
                 real(r.matvecs),
                 u8::from(r.valid),
+                u8::from(r.same_channel),
                 r.cells,
                 r.nnz
             );

@@ -90,3 +90,47 @@ pub fn max_abs_diff(u: &[f64], v: &[f64]) -> f64 {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max)
 }
+
+/// Checks a solve of `a x = b` by solver `name` on system `label`: the
+/// residual it reports is the fresh scaled residual of `x` and meets
+/// `tolerance`, `x` is within 1e-9 of `reference`, and it did some work.
+#[allow(clippy::too_many_arguments)]
+pub fn check_solution(
+    name: &str,
+    label: &str,
+    info: &SolveInfo,
+    a: &SymCsr,
+    b: &[f64],
+    x: &[f64],
+    reference: &[f64],
+    tolerance: f64,
+) {
+    assert!(info.residual <= tolerance, "{name} on {label}: {info:?}");
+    assert_eq!(info.residual, a.scaled_residual(b, x), "{name} on {label}");
+    let err = max_abs_diff(x, reference);
+    assert!(err <= 1e-9, "{name} on {label}: differs by {err:e}");
+    assert!(
+        info.iterations >= 1 && info.matvecs >= 1.0,
+        "{name}: {info:?}"
+    );
+}
+
+/// The symmetric matrix with the lower-triangle entries `lower` (`(i, j, v)`
+/// with `j <= i`), both triangles stored.
+pub fn symmetric(n: usize, lower: &[(usize, usize, f64)]) -> SymCsr {
+    let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for &(i, j, v) in lower {
+        rows[i].push((j, v));
+        if i != j {
+            rows[j].push((i, v));
+        }
+    }
+    let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+    for row in &mut rows {
+        row.sort_by_key(|&(j, _)| j);
+        col_idx.extend(row.iter().map(|&(j, _)| j));
+        values.extend(row.iter().map(|&(_, v)| v));
+        row_ptr.push(col_idx.len());
+    }
+    SymCsr::try_new(n, row_ptr, col_idx, values).expect("valid symmetric matrix")
+}
