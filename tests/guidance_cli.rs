@@ -159,3 +159,60 @@ fn json_probe_and_plan_round_trip() {
         "not of",
     );
 }
+
+#[test]
+fn a_plan_of_an_edited_scene_of_the_same_name_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let original = std::fs::read_to_string(scene("bend_corridor.toml")).unwrap();
+    let copy = dir.path().join("bend.toml");
+    std::fs::write(&copy, &original).unwrap();
+    let out = dir.path().join("out");
+    let status = hfguide()
+        .args(["plan", copy.to_str().unwrap(), "-q", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let plan = out.join("plan.json");
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    let hash = record["scene_hash"]
+        .as_str()
+        .expect("plan.json records scene_hash");
+    assert_eq!(hash.len(), 16);
+    let plan = plan.to_str().unwrap();
+    // Same scene (reformatted, comments added): still accepted.
+    std::fs::write(&copy, format!("# a comment\n\n{original}")).unwrap();
+    json(&guide(&[
+        copy.to_str().unwrap(),
+        "--plan",
+        plan,
+        "--at",
+        "0.9,0.15",
+        "--json",
+    ]));
+    // Edited: the ceiling lowered a little, the name unchanged.
+    let edited = original.replace("min = [0.0, 0.75]", "min = [0.0, 0.74]");
+    assert_ne!(edited, original);
+    std::fs::write(&copy, edited).unwrap();
+    fails(
+        &guide(&[copy.to_str().unwrap(), "--plan", plan, "--at", "0.9,0.15"]),
+        "scene_hash",
+    );
+    // A plan without a scene hash cannot be matched.
+    std::fs::write(&copy, &original).unwrap();
+    let mut bare = record.clone();
+    bare.as_object_mut().unwrap().remove("scene_hash");
+    let bare_path = dir.path().join("bare.json");
+    std::fs::write(&bare_path, bare.to_string()).unwrap();
+    fails(
+        &guide(&[
+            copy.to_str().unwrap(),
+            "--plan",
+            bare_path.to_str().unwrap(),
+            "--at",
+            "0.9,0.15",
+        ]),
+        "no scene_hash",
+    );
+}

@@ -1,11 +1,15 @@
 //! `hfguide guide SCENE [--plan plan.json] [--device omni|desktop|premium] --at x,y,... [--json]`:
 //! the haptic guidance (paper section 4) at one C-space point — the total, each level's
-//! contribution, and which guidance is active.
+//! contribution, and which guidance is active — through the scene's one device mapping
+//! (`crate::sim::mapping::for_scene`, the mapping `sim` and `haptic` use): by axis for
+//! point and rigid scenes, at the tool through the arm's Jacobian for joint-space scenes.
 
 use std::path::PathBuf;
 
 use crate::field::{FieldBuf, FieldView, NONE};
-use crate::guidance::{BoxPenetration, Device, Forces, Guide, Mapping, DEVICE_NAMES};
+use crate::guidance::{
+    BoxPenetration, Device, Forces, Guide, Mapping, PenetrationModel, DEVICE_NAMES,
+};
 use crate::plan::planner::{Outcome, Planner};
 use crate::report::plan_json::PlanRecord;
 use crate::scene::{Scene, Space};
@@ -82,7 +86,7 @@ pub fn run(args: GuideArgs) -> Result<(), CliError> {
     let view = field
         .view()
         .map_err(|e| CliError::failed(format!("field: {e}")))?;
-    let mapping = Mapping::point(&device, scene.dimension);
+    let mapping = crate::sim::mapping::for_scene(&scene, &device).map_err(CliError::input)?;
     let guide = Guide::new(device, mapping);
     let contacts = penetration(&scene);
     let contacts = contacts.as_deref();
@@ -97,8 +101,9 @@ pub fn run(args: GuideArgs) -> Result<(), CliError> {
 
 /// The reaction model of a scene's obstacles: boxes in C-space for point scenes (the
 /// cube's outside is a wall), parry contact depth and normal of the part for rigid scenes
-/// (`sim::sensor::RigidPenetration`). Robot scenes get none here yet.
-pub fn penetration(scene: &Scene) -> Option<Box<dyn crate::guidance::PenetrationModel>> {
+/// (`sim::sensor::RigidPenetration`), joint torques of the links' contacts for robot scenes
+/// (`sim::sensor::RobotPenetration`).
+pub fn penetration(scene: &Scene) -> Option<Box<dyn PenetrationModel>> {
     match &scene.space {
         Space::CSpace(boxes) => Some(Box::new(BoxPenetration::new(
             scene.dimension,
@@ -108,13 +113,16 @@ pub fn penetration(scene: &Scene) -> Option<Box<dyn crate::guidance::Penetration
         Space::Rigid(space) => Some(Box::new(crate::sim::sensor::RigidPenetration::new(
             space.as_ref().clone(),
         ))),
-        #[allow(unreachable_patterns)]
-        _ => None,
+        Space::Robot(space) => Some(Box::new(crate::sim::sensor::RobotPenetration::new(
+            space.as_ref().clone(),
+        ))),
     }
 }
 
-/// Reads a plan.json and checks that it belongs to `scene`.
-fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError> {
+/// Reads a plan.json and checks that it belongs to `scene`: the same name and dimension,
+/// and the same scene hash (the hash IPC uses, of the scene file's canonical TOML), so
+/// that an edited scene of the same name is refused.
+pub fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError> {
     let shown = path.display();
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("--plan {shown}: cannot read: {e}")))?;
@@ -130,6 +138,25 @@ fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError
             scene.dimension,
             scene.source.display()
         )));
+    }
+    let hash = crate::ipc::scene_hash(&scene.source).map_err(CliError::input)?;
+    let hash = format!("{hash:016x}");
+    match &record.scene_hash {
+        Some(h) if *h == hash => {}
+        Some(h) => {
+            return Err(CliError::input(format!(
+                "--plan {shown}: scene_hash {h} is not the hash of {} ({hash}): the scene was \
+                 edited since it was planned; plan it again",
+                scene.source.display()
+            )))
+        }
+        None => {
+            return Err(CliError::input(format!(
+                "--plan {shown} records no scene_hash, so it cannot be matched to {}; plan it \
+                 again",
+                scene.source.display()
+            )))
+        }
     }
     FieldBuf::from_record(&record)
         .map_err(|e| CliError::input(format!("--plan {shown}: unusable field: {e}")))
@@ -187,7 +214,7 @@ fn id(c: u32) -> serde_json::Value {
 fn json(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &Forces) -> String {
     let d = scene.dimension;
     let cell = f.cell as usize;
-    let unrendered: Vec<usize> = guide.mapping.unrendered().collect();
+    let r = &f.rendering;
     let value = serde_json::json!({
         "scene": scene.name,
         "at": vector(x),
@@ -209,9 +236,29 @@ fn json(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &Forces) -
         "device": guide.device.name,
         "max_force": guide.limits.max_force,
         "translation_only": guide.mapping.translation_only(),
-        "unrendered_axes": unrendered,
+        "unrendered_axes": unrendered_axes(guide),
+        "lost": vector(&r.lost[..d]),
+        "tool_wrench": vector(&r.tool),
+        "damping_active": r.damping > 0.0,
+        "damping": r.damping,
+        "sigma_min": if r.sigma_min.is_finite() { serde_json::json!(r.sigma_min) } else { serde_json::Value::Null },
     });
     value.to_string()
+}
+
+/// What the device does not render: the C-space axes it drops (point and rigid scenes),
+/// or on a joint-space scene the tool wrench's components (a 3-DOF device: the torque).
+fn unrendered_axes(guide: &Guide) -> serde_json::Value {
+    if guide.mapping.arm().is_some() {
+        let lost: &[&str] = if guide.mapping.translation_only() {
+            &["torque_x", "torque_y", "torque_z"]
+        } else {
+            &[]
+        };
+        serde_json::json!(lost)
+    } else {
+        serde_json::json!(guide.mapping.unrendered().collect::<Vec<_>>())
+    }
 }
 
 fn fmt(v: &[f64]) -> String {
@@ -240,6 +287,26 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
         println!(
             "  axes {} are not rendered by this device",
             unrendered.join(", ")
+        );
+    }
+    if guide.mapping.arm().is_some() {
+        let r = &f.rendering;
+        println!(
+            "  rendered at the tool: wrench {} (N, N·m){}{}",
+            fmt(&r.tool),
+            if guide.mapping.translation_only() {
+                "; the torque is not rendered by this device"
+            } else {
+                ""
+            },
+            if r.damping > 0.0 {
+                format!(
+                    "; near a singularity (σ_min {:.4} m): damped least squares, λ = {:.4} m",
+                    r.sigma_min, r.damping
+                )
+            } else {
+                String::new()
+            }
         );
     }
     let in_channel = view.flags(cell) & crate::field::CHANNEL != 0;

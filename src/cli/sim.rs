@@ -1,23 +1,23 @@
 //! `hfguide sim SCENE [--operator careful|hurried|drifting] [--guidance none|cspace|channel|path|all]
 //! [--device omni|desktop|premium] [--delay MS] [--wave] [--seed N] [--duration S] [--out DIR] [--json]`:
-//! the whole teleoperation loop simulated at 1 kHz (module [`crate::sim`]); writes
-//! `trace.csv`, `summary.json` and the plots.
+//! the whole teleoperation loop simulated at 1 kHz (module [`crate::sim`]) on a cspace,
+//! rigid or robot scene; writes `trace.csv`, `summary.json` and the plots.
 
 use std::path::PathBuf;
 
 use crate::field::FieldBuf;
 use crate::guidance::{Device, DEVICE_NAMES};
-use crate::report::plan_json::PlanRecord;
 use crate::scene::Scene;
 use crate::sim::run::{run as simulate, write_trace, GUIDANCE_NAMES};
 use crate::sim::{plan_field, plots, ChannelParams, GuidanceChoice, SimConfig, Style, STYLE_NAMES};
+use crate::sim::{SimResult, Summary};
 
 use super::{default_out_dir, load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
 
 /// Arguments of `hfguide sim`.
 #[derive(clap::Args, Debug)]
 pub struct SimArgs {
-    /// Scene file (TOML): a cspace scene of dimension ≤ 3 or a rigid scene.
+    /// Scene file (TOML): a cspace scene of dimension ≤ 3, a rigid scene or a robot scene.
     pub scene: PathBuf,
     /// Operator style (careful, hurried, drifting).
     #[arg(long, default_value = "careful")]
@@ -85,24 +85,8 @@ fn range(what: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), CliErro
     Ok(())
 }
 
-fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliError> {
-    let shown = path.display();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| CliError::input(format!("--plan {shown}: cannot read: {e}")))?;
-    let record: PlanRecord = serde_json::from_str(&text)
-        .map_err(|e| CliError::input(format!("--plan {shown}: not a plan.json: {e}")))?;
-    if record.scene != scene.name || record.dimension != scene.dimension {
-        return Err(CliError::input(format!(
-            "--plan {shown} is a plan of scene {:?} (dimension {}), not of {:?} (dimension {})",
-            record.scene, record.dimension, scene.name, scene.dimension
-        )));
-    }
-    FieldBuf::from_record(&record)
-        .map_err(|e| CliError::input(format!("--plan {shown}: unusable field: {e}")))
-}
-
-/// Runs `hfguide sim`.
-pub fn run(args: SimArgs) -> Result<(), CliError> {
+/// The configuration of the run from the flags (everything but the scene).
+fn config(args: &SimArgs) -> Result<SimConfig, CliError> {
     let style = known(
         "operator",
         &args.operator,
@@ -132,41 +116,14 @@ pub fn run(args: SimArgs) -> Result<(), CliError> {
             args.jitter, args.delay
         )));
     }
-    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
-    if !matches!(scene.kind(), "cspace" | "rigid") {
-        return Err(CliError::input(format!(
-            "{}: sim drives cspace and rigid scenes; this one is of kind {:?}",
-            args.scene.display(),
-            scene.kind()
-        )));
-    }
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| default_out_dir(&args.scene).join("sim"));
-    prepare_out_dir(&out)?;
-    let field = match &args.plan {
-        Some(p) => load_plan(&scene, p)?,
-        None => {
-            let bar = spinner(args.json);
-            bar.set_message(format!("planning {}", scene.name));
-            let f = plan_field(&scene, config)
-                .map_err(|e| CliError::failed(format!("{}: {e}", scene.name)));
-            bar.finish_and_clear();
-            f?
-        }
-    };
-    let view = field
-        .view()
-        .map_err(|e| CliError::failed(format!("field: {e}")))?;
-    let mut cfg = SimConfig::new(style, guidance, device, args.seed);
-    cfg.duration_s = args.duration;
     if !(args.feedback_scale.is_finite() && args.feedback_scale >= 0.0) {
         return Err(CliError::input(format!(
             "--feedback-scale {} must be ≥ 0",
             args.feedback_scale
         )));
     }
+    let mut cfg = SimConfig::new(style, guidance, device, args.seed);
+    cfg.duration_s = args.duration;
     cfg.feedback_scale = args.feedback_scale;
     cfg.channel = ChannelParams {
         delay_s: args.delay * 1e-3,
@@ -176,14 +133,38 @@ pub fn run(args: SimArgs) -> Result<(), CliError> {
         impedance: args.impedance,
         ..ChannelParams::default()
     };
-    let started = std::time::Instant::now();
-    let result = simulate(&scene, &view, &cfg).map_err(|e| match e {
-        crate::sim::SimError::Robot(_) => CliError::failed(e),
-        _ => CliError::input(format!("{}: {e}", args.scene.display())),
-    })?;
-    let wall = started.elapsed().as_secs_f64();
+    Ok(cfg)
+}
+
+/// The field: from `--plan` (checked against the scene) or planned now.
+fn field(
+    args: &SimArgs,
+    scene: &Scene,
+    config: crate::plan::config::PlannerConfig,
+) -> Result<FieldBuf, CliError> {
+    match &args.plan {
+        Some(p) => super::guide::load_plan(scene, p),
+        None => {
+            let bar = spinner(args.json);
+            bar.set_message(format!("planning {}", scene.name));
+            let f = plan_field(scene, config)
+                .map_err(|e| CliError::failed(format!("{}: {e}", scene.name)));
+            bar.finish_and_clear();
+            f
+        }
+    }
+}
+
+/// Writes `trace.csv`, `summary.json` and the plots into `out`.
+fn write_outputs(
+    args: &SimArgs,
+    out: &std::path::Path,
+    scene: &Scene,
+    view: &crate::field::FieldView,
+    result: &SimResult,
+) -> Result<(), CliError> {
     let write_err = |e: String| CliError::failed(e);
-    write_trace(&out.join("trace.csv"), &result).map_err(|e| {
+    write_trace(&out.join("trace.csv"), result).map_err(|e| {
         write_err(format!(
             "cannot write {}: {e}",
             out.join("trace.csv").display()
@@ -197,8 +178,8 @@ pub fn run(args: SimArgs) -> Result<(), CliError> {
             out.join("summary.json").display()
         ))
     })?;
-    plots::trajectory(&out.join("trajectory.png"), &scene, &view, &result).map_err(write_err)?;
-    plots::forces(&out.join("forces.png"), &result).map_err(write_err)?;
+    plots::trajectory(&out.join("trajectory.png"), scene, view, result).map_err(write_err)?;
+    plots::forces(&out.join("forces.png"), result).map_err(write_err)?;
     if args.delay > 0.0 || args.wave {
         let label = format!(
             "{} ms, {}",
@@ -208,64 +189,99 @@ pub fn run(args: SimArgs) -> Result<(), CliError> {
         plots::energy(
             &out.join("energy.png"),
             &format!("{}: energy in the channel", scene.name),
-            &[(label, &result)],
+            &[(label, result)],
         )
         .map_err(write_err)?;
     }
-    let s = &result.summary;
+    Ok(())
+}
+
+/// Prints the summary (text or one JSON object).
+fn print_summary(
+    args: &SimArgs,
+    s: &Summary,
+    wall: f64,
+    out: &std::path::Path,
+) -> Result<(), CliError> {
     if args.json {
         println!(
             "{}",
-            serde_json::to_string(s).map_err(|e| write_err(e.to_string()))?
+            serde_json::to_string(s).map_err(|e| CliError::failed(e.to_string()))?
         );
-    } else {
-        println!(
-            "{}: {} operator, guidance {}, {}{}",
-            s.scene,
-            s.operator,
-            s.guidance,
-            s.device,
-            if s.delay_ms > 0.0 {
-                format!(
-                    ", {} ms delay ({})",
-                    s.delay_ms,
-                    if s.wave { "wave variables" } else { "naive" }
-                )
-            } else {
-                String::new()
-            }
-        );
-        match s.completion_s {
-            Some(c) => println!("  success at {c:.3} s"),
-            None => println!(
-                "  no success within {} s (goal distance {:.4})",
-                s.duration_s, s.final_goal_distance
-            ),
-        }
-        println!(
-            "  collisions: {} ticks ({:.3} s), max penetration {:.2} mm",
-            s.collisions,
-            s.collision_s,
-            s.max_penetration * 1e3
-        );
-        println!(
-            "  force: max {:.3} N (device max {} N), {:.3} s above continuous {:.3} N",
-            s.max_force_n,
-            s.device_max_force_n,
-            s.time_above_continuous_force_s,
-            s.continuous_force_n
-        );
-        println!("  mean path deviation {:.4}", s.mean_path_deviation);
-        println!(
-            "  channel energy: final {:.4} J, min {:.4} J",
-            s.channel_energy_final_j, s.channel_energy_min_j
-        );
-        println!(
-            "  {} ticks simulated in {wall:.2} s ({:.1}× real time); wrote {}",
-            s.ticks,
-            s.ticks as f64 * 1e-3 / wall.max(1e-9),
-            out.display()
-        );
+        return Ok(());
     }
+    println!(
+        "{}: {} operator, guidance {}, {}{}",
+        s.scene,
+        s.operator,
+        s.guidance,
+        s.device,
+        if s.delay_ms > 0.0 {
+            format!(
+                ", {} ms delay ({})",
+                s.delay_ms,
+                if s.wave { "wave variables" } else { "naive" }
+            )
+        } else {
+            String::new()
+        }
+    );
+    match (s.success, s.completion_s) {
+        (true, Some(c)) => println!("  success at {c:.3} s"),
+        (false, Some(c)) => {
+            println!("  goal reached at {c:.3} s, but not a success: the links collided on the way")
+        }
+        _ => println!(
+            "  no success within {} s (goal distance {:.4})",
+            s.duration_s, s.final_goal_distance
+        ),
+    }
+    println!(
+        "  collisions: {} ticks ({:.3} s), max penetration {:.2} mm",
+        s.collisions,
+        s.collision_s,
+        s.max_penetration * 1e3
+    );
+    println!(
+        "  force: max {:.3} N (device max {} N), {:.3} s above continuous {:.3} N",
+        s.max_force_n, s.device_max_force_n, s.time_above_continuous_force_s, s.continuous_force_n
+    );
+    println!("  mean path deviation {:.4}", s.mean_path_deviation);
+    if let Some(dev) = s.mean_joint_path_deviation_deg {
+        println!("  mean joint-space path deviation {dev:.2}°");
+    }
+    println!(
+        "  channel energy: final {:.4} J, min {:.4} J",
+        s.channel_energy_final_j, s.channel_energy_min_j
+    );
+    println!(
+        "  {} ticks simulated in {wall:.2} s ({:.1}× real time); wrote {}",
+        s.ticks,
+        s.ticks as f64 * 1e-3 / wall.max(1e-9),
+        out.display()
+    );
     Ok(())
+}
+
+/// Runs `hfguide sim`.
+pub fn run(args: SimArgs) -> Result<(), CliError> {
+    let cfg = config(&args)?;
+    let (scene, config) = load_scene(&args.scene, &args.overrides)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_out_dir(&args.scene).join("sim"));
+    prepare_out_dir(&out)?;
+    let field = field(&args, &scene, config)?;
+    let view = field
+        .view()
+        .map_err(|e| CliError::failed(format!("field: {e}")))?;
+    let started = std::time::Instant::now();
+    let result = simulate(&scene, &view, &cfg).map_err(|e| match e {
+        crate::sim::SimError::Robot(_) => CliError::failed(e),
+        _ => CliError::input(format!("{}: {e}", args.scene.display())),
+    })?;
+    let wall = started.elapsed().as_secs_f64();
+    write_outputs(&args, &out, &scene, &view, &result)?;
+    print_summary(&args, &result.summary, wall, &out)
 }

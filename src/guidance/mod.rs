@@ -8,13 +8,16 @@
 //!   outside the channel and channel guidance on HF1 inside it.
 //! - [`path`]: path guidance of section 4.2 (segment attraction).
 //! - [`reaction`]: the virtual reaction force on penetration, behind a trait.
-//! - [`device`]: device presets and the workspace ↔ C-space mapping.
+//! - [`device`]: device presets and the workspace ↔ C-space mapping, one per scene.
+//! - [`arm`]: joint-space scenes rendered at the tool (Jacobian, damped least squares,
+//!   the task frame the operator's device pose commands).
 //! - [`safety`]: clamping, ramp-up, slew limit, finite output.
 //!
 //! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
 //! fresh state and the clamp only (no ramp, no slew), as `hfguide guide` prints it.
 
+pub mod arm;
 pub mod cell;
 pub mod device;
 pub mod path;
@@ -22,6 +25,7 @@ pub mod primitives;
 pub mod reaction;
 pub mod safety;
 
+pub use arm::{Arm, Rendered, TaskFrame, ToolWrench};
 pub use cell::{CellTarget, CellTracker};
 pub use device::{AxisRole, Device, Mapping, Wrench, DEVICE_NAMES};
 pub use primitives::{Effect, Vector};
@@ -88,13 +92,21 @@ pub struct GuideParams {
     pub path_reach: f64,
     /// Reaction effect (spring on the penetration depth, damping of inward motion).
     pub reaction: Effect,
+    /// Contact stiffness (N/m at the contact) of a model that gives joint torques
+    /// ([`PenetrationModel::joint_torques`]).
+    pub reaction_stiffness: f64,
+    /// Its damping of the inward contact velocity (N·s/m).
+    pub reaction_damping: f64,
 }
 
 impl GuideParams {
     /// Defaults: cell and path guidance at half the device stiffness, saturated at its
     /// continuous force; the reaction at 90% stiffness up to the peak force; path guidance
-    /// within 0.04 units of the path, fading over its outer half.
+    /// within 0.04 units of the path, fading over its outer half. A joint-space model's
+    /// contact stiffness is that 90% seen from the device (divided by the square of the
+    /// tool's metres per device metre).
     pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
+        let ratio2 = mapping.tool_ratio().powi(2);
         let rot_k = device.max_torque / 0.2;
         let cell = Effect {
             gain: mapping.gains(0.5 * device.max_stiffness, 0.5 * rot_k),
@@ -113,6 +125,8 @@ impl GuideParams {
                 saturation: device.max_force,
                 fade: 0.0,
             },
+            reaction_stiffness: 0.9 * device.max_stiffness / ratio2,
+            reaction_damping: 0.5 * device.max_damping / ratio2,
         }
     }
 }
@@ -139,8 +153,31 @@ impl Hip {
         }
     }
 
+    /// From the device pose (six stylus axes, metres and radians, and their rates) through
+    /// the scene's mapping: per axis for point and rigid scenes; for a joint-space scene
+    /// the commanded tool pose through inverse kinematics seeded at `last` (the previous
+    /// HIP; this allocates) and the joint rates of the tool's twist. Returns the HIP and
+    /// the IK residual (m + rad; 0 for other scenes).
+    pub fn from_device(
+        mapping: &Mapping,
+        position: &[f64],
+        velocity: &[f64],
+        last: &Hip,
+    ) -> (Hip, f64) {
+        let Some(arm) = mapping.arm() else {
+            return (Hip::from_workspace(mapping, position, velocity), 0.0);
+        };
+        let d = arm.dimension();
+        let tool = arm.commanded_tool(position);
+        let mut hip = Hip::at(&[]);
+        let residual = arm.inverse_kinematics(&tool, &last.position[..d], &mut hip.position[..d]);
+        let twist = arm.tool_twist(velocity, &tool);
+        arm.joint_rates(&hip.position[..d], &twist, &mut hip.velocity[..d]);
+        (hip, residual)
+    }
+
     /// From the device: workspace position and velocity per C-space axis (metres or
-    /// radians, and per second).
+    /// radians, and per second), point and rigid scenes.
     pub fn from_workspace(mapping: &Mapping, position: &[f64], velocity: &[f64]) -> Hip {
         let mut hip = Hip::at(&[]);
         mapping.to_cspace(position, &mut hip.position);
@@ -178,6 +215,9 @@ pub struct Forces {
     pub sum: Vector,
     /// What the device is commanded: force then torque, after the limiter.
     pub wrench: Wrench,
+    /// The rendering of `sum` before the limiter: the device wrench, the tool wrench of a
+    /// joint-space scene, what is lost, the damping in use.
+    pub rendering: Rendered,
     /// The wrench as generalised forces per C-space axis (unrendered axes 0).
     pub rendered: Vector,
     /// Whether the HIP state was finite (non-finite input gives zero guidance).
@@ -197,6 +237,7 @@ impl Default for Forces {
             reaction: [0.0; MAX_DIM],
             sum: [0.0; MAX_DIM],
             wrench: [0.0; 6],
+            rendering: Rendered::default(),
             rendered: [0.0; MAX_DIM],
             input_ok: true,
         }
@@ -312,8 +353,10 @@ impl Guide {
             sum[k] = out.cspace[k] + out.channel[k] + out.path[k] + out.reaction[k];
         }
         out.sum = sum;
-        out.wrench = state.limiter.apply(&self.mapping.to_device(&sum[..d]));
-        self.mapping.from_device(&out.wrench, &mut out.rendered);
+        self.mapping.render(&sum[..d], &x[..d], &mut out.rendering);
+        out.wrench = state.limiter.apply(&out.rendering.wrench);
+        self.mapping
+            .from_device_at(&out.wrench, &x[..d], &mut out.rendered);
     }
 
     fn levels(
@@ -389,23 +432,53 @@ impl Guide {
             }
         }
         if p.levels.reaction {
-            if let Some(pen) = contacts.and_then(|c| c.penetration(x)) {
-                let depth = if pen.depth.is_finite() {
-                    pen.depth.clamp(0.0, HIP_LIMIT)
-                } else {
-                    0.0
-                };
-                let n = &pen.direction;
-                if n[..d].iter().all(|c| c.is_finite()) {
-                    let vn: f64 = (0..d).map(|k| v[k] * n[k]).sum::<f64>().min(0.0);
-                    for k in 0..d {
-                        out.reaction[k] =
-                            p.reaction.gain[k] * depth * n[k] - p.reaction.damping[k] * vn * n[k];
-                    }
-                    saturate(&mut out.reaction[..d], p.reaction.saturation);
+            if let Some(c) = contacts {
+                self.reaction(c, x, v, &mut out.reaction[..d]);
+                if out.reaction[..d].iter().any(|&f| f != 0.0) {
                     out.active |= active::REACTION;
                 }
             }
+        }
+    }
+
+    /// The reaction force of `contacts` at `x` moving at `v`: joint torques through the
+    /// levers where the model gives them and the scene is a joint-space one, else a spring
+    /// on the C-space depth along the C-space direction with damping of the inward motion.
+    fn reaction(&self, contacts: &dyn PenetrationModel, x: &[f64], v: &[f64], out: &mut [f64]) {
+        let d = x.len();
+        let p = &self.params;
+        if let Some(arm) = self.mapping.arm() {
+            let mut tau = [0.0; MAX_DIM];
+            let hit = contacts.joint_torques(
+                x,
+                v,
+                p.reaction_stiffness,
+                p.reaction_damping,
+                &mut tau[..d],
+            );
+            if hit.is_some() && tau[..d].iter().all(|t| t.is_finite()) {
+                for k in 0..d {
+                    out[k] = tau[k] / arm.lever[k];
+                }
+                saturate(out, p.reaction.saturation);
+                return;
+            }
+        }
+        let Some(pen) = contacts.penetration(x) else {
+            return;
+        };
+        let depth = if pen.depth.is_finite() {
+            pen.depth.clamp(0.0, HIP_LIMIT)
+        } else {
+            0.0
+        };
+        let n = &pen.direction;
+        if n[..d].iter().all(|c| c.is_finite()) {
+            let vn: f64 = (0..d).map(|k| v[k] * n[k]).sum::<f64>().min(0.0);
+            for k in 0..d {
+                out[k] = p.reaction.gain[k] * depth * n[k] - p.reaction.damping[k] * vn * n[k];
+            }
+            saturate(out, p.reaction.saturation);
         }
     }
 

@@ -7,7 +7,8 @@
 //! the scene's boxes; a 6-dof scene can implement the trait with parry contacts (depth and
 //! normal of the part in the world, turned into a generalised direction whose translation
 //! part is the normal and whose rotation part is the lever arm × normal): force and torque
-//! then come out of the same code.
+//! then come out of the same code. A joint-space scene's links give joint torques
+//! directly ([`PenetrationModel::joint_torques`]), rendered at the tool like the guidance.
 
 use crate::space::boxes::AaBox;
 use crate::space::MAX_DIM;
@@ -26,6 +27,24 @@ pub struct Penetration {
 pub trait PenetrationModel: Sync {
     /// The deepest penetration at `q` (unit-cube C-space coordinates), or `None` when free.
     fn penetration(&self, q: &[f64]) -> Option<Penetration>;
+
+    /// A joint-space model's reaction as joint torques: `τ = Σ_c J_cᵀ f_c` over the
+    /// contacts c, `f_c = stiffness · depth_c · n_c − damping · min(v_c · n_c, 0) n_c`
+    /// (N/m and N·s/m at the contact), at C-space point `q` moving at `qd` (C-space units
+    /// per second), written per C-space axis (N·m). Returns the deepest depth (m), or
+    /// `None` when free. The default gives none: the guidance then uses
+    /// [`PenetrationModel::penetration`].
+    fn joint_torques(
+        &self,
+        q: &[f64],
+        qd: &[f64],
+        stiffness: f64,
+        damping: f64,
+        out: &mut [f64],
+    ) -> Option<f64> {
+        let _ = (q, qd, stiffness, damping, out);
+        None
+    }
 }
 
 /// Point scenes: closed boxes in C-space, and optionally the outside of the unit cube as a

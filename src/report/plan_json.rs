@@ -104,6 +104,10 @@ pub struct PlanRecord {
     /// Names of the `path_physical` columns, with units.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub physical_axes: Option<Vec<String>>,
+    /// The scene file's hash (16 hex digits, the FNV-1a hash of its canonical TOML that
+    /// IPC publishes), so that a plan is matched to its scene and not only to its name.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_hash: Option<String>,
     /// Counters.
     pub stats: StatsRecord,
 }
@@ -155,6 +159,9 @@ impl PlanRecord {
                 .workspace()
                 .map(|ws| plan.route.path.iter().map(|q| ws.physical(q)).collect()),
             physical_axes: scene.workspace().map(|ws| ws.physical_axes()),
+            scene_hash: crate::ipc::scene_hash(&scene.source)
+                .ok()
+                .map(|h| format!("{h:016x}")),
             stats: StatsRecord {
                 samples: plan.stats.samples,
                 cells: plan.stats.cells,

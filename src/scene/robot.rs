@@ -74,6 +74,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     }
     let obstacles = Obstacles::new(build_pieces(&file.obstacle, "obstacle", base, path)?);
     let space = RobotSpace::new(chain, base_pose, axes, tcp, obstacles, epsilon);
+    base_clear(&space, path)?;
 
     let ranged = file.joint_range_deg.is_some();
     let start = joints_of(&space, ranged, path, "start_deg", &file.start_deg)?;
@@ -221,4 +222,50 @@ fn goal_joints(
         }
     };
     Ok(goal)
+}
+
+/// Resting contact allowed between the fixed base and an obstacle (m): the table the robot
+/// stands on touches its base.
+const BASE_CONTACT: f64 = 1e-4;
+
+/// Checks once that no obstacle passes through the fixed base (link 0, never checked when
+/// planning, so such an obstacle would go unnoticed); touching is allowed.
+fn base_clear(space: &RobotSpace, path: &Path) -> Result<(), SceneError> {
+    let Some(pieces) = space.chain.links.first() else {
+        return Ok(());
+    };
+    for pc in pieces {
+        let pose = space.base * pc.pose;
+        for (o, ob) in space.obstacles.pieces().iter().enumerate() {
+            let depth =
+                match parry3d_f64::query::contact(&pose, &*pc.shape, &ob.pose, &*ob.shape, 0.0) {
+                    Ok(Some(c)) => -c.dist,
+                    Ok(None) => continue,
+                    // A pair parry gives no contact for (meshes): overlap is what counts.
+                    Err(_) if pc.overlaps(&pose, ob, &ob.pose) => f64::INFINITY,
+                    Err(_) => continue,
+                };
+            if depth > BASE_CONTACT {
+                let how = if depth.is_finite() {
+                    format!(" ({:.1} mm deep)", depth * 1e3)
+                } else {
+                    String::new()
+                };
+                return Err(invalid(
+                    path,
+                    &format!("obstacle[{o}]"),
+                    format!(
+                        "intersects the base link {:?} of the robot{how}: the base is fixed \
+                         and not checked when planning; move the obstacle or base_position",
+                        space
+                            .chain
+                            .link_names
+                            .first()
+                            .map_or("base", |s| s.as_str())
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }

@@ -14,6 +14,8 @@
 //! - [`channel`]: delay, jitter and loss; naive position/force or wave variables.
 //! - [`sensor`]: contact of the robot's tool or part with the workspace, the wrist force
 //!   sensor, and the virtual-reaction model of 6-dof scenes.
+//! - [`mapping`]: the one device mapping of each scene (point, rigid, joint space at the
+//!   tool), shared with `guide`, `haptic` and the C API.
 //! - [`run`]: the 1 kHz loop, the trace and the summary; [`plots`]: the PNGs.
 //!
 //! [`Device`] and [`Operator`] are stepped one tick at a time, allocation-free, so a
@@ -21,6 +23,7 @@
 
 pub mod channel;
 pub mod device;
+pub mod mapping;
 pub mod operator;
 pub mod plots;
 pub mod robot;
@@ -32,7 +35,7 @@ pub use device::{Device, DeviceParams, DeviceTick, AXES};
 pub use operator::{HandForce, Operator, OperatorParams, Style, STYLE_NAMES};
 pub use robot::{Robot, Teleop, ToolMap};
 pub use run::{plan_field, GuidanceChoice, SimConfig, SimError, SimResult, Summary, TraceRow};
-pub use sensor::{Contact, ContactModel, RigidPenetration, WristSensor};
+pub use sensor::{Contact, ContactModel, RigidPenetration, RobotPenetration, WristSensor};
 
 /// The servo period (s): 1 kHz.
 pub const DT: f64 = 1e-3;

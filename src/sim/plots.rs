@@ -1,12 +1,12 @@
 //! PNG plots of a run: the trajectory over the harmonic field (point scenes) or in the
-//! workspace (rigid scenes), force against time by contribution, and the channel's energy
+//! workspace (rigid scenes: the part; robot scenes: the tool), force against time by contribution, and the channel's energy
 //! against time (also for several runs at once, to compare channels).
 
 use std::path::Path;
 
 use image::{Rgb, RgbImage};
 
-use super::robot::{physical, ToolMap};
+use super::robot::physical;
 use super::run::SimResult;
 use crate::field::FieldView;
 use crate::guidance::{BoxPenetration, PenetrationModel};
@@ -294,9 +294,9 @@ fn heat(t: f64) -> Colour {
 fn lighten(c: Colour, f: f64) -> Colour {
     c.map(|x| (x as f64 + f * (255.0 - x as f64)).round() as u8)
 }
-
 /// The trajectory: over the HF2 field (point scenes; a slice through the start for
-/// d = 3), or in two workspace views (rigid scenes).
+/// d = 3), or in two workspace views (rigid scenes: the part's origin; robot scenes: the
+/// tool point).
 pub fn trajectory(
     path: &Path,
     scene: &Scene,
@@ -304,108 +304,9 @@ pub fn trajectory(
     result: &SimResult,
 ) -> Result<(), String> {
     match &scene.space {
-        Space::CSpace(boxes) => {
-            let d = scene.dimension;
-            let n = 640i64;
-            let (ox, oy) = (20i64, 40i64);
-            let mut img = RgbImage::from_pixel((n + 40) as u32, (n + 90) as u32, Rgb(WHITE));
-            let pen = BoxPenetration::new(d, boxes.boxes(), false);
-            let hf2 = field.hf2();
-            let mut x = [0.0; MAX_DIM];
-            x[..d].copy_from_slice(&scene.start);
-            for j in 0..n {
-                for i in 0..n {
-                    x[0] = (i as f64 + 0.5) / n as f64;
-                    if d > 1 {
-                        x[1] = 1.0 - (j as f64 + 0.5) / n as f64;
-                    }
-                    let c = if pen.penetration(&x[..d]).is_some() {
-                        GREY
-                    } else {
-                        let cell = field.locate(&x[..d]) as usize;
-                        let h = hf2.get(cell).copied().unwrap_or(0.0);
-                        let v = if h < 0.0 {
-                            ((-h).log10() + 12.0) / 12.0
-                        } else {
-                            0.0
-                        };
-                        let c = heat(v);
-                        if field.flags(cell) & crate::field::CHANNEL != 0 {
-                            lighten(c, 0.55)
-                        } else {
-                            c
-                        }
-                    };
-                    put(&mut img, ox + i, oy + j, c);
-                }
-            }
-            let p = |q: &[f64]| {
-                (
-                    ox as f64 + q[0] * n as f64,
-                    oy as f64 + (1.0 - q.get(1).copied().unwrap_or(0.5)) * n as f64,
-                )
-            };
-            for w in result.path.windows(2) {
-                line(&mut img, p(&w[0]), p(&w[1]), [230, 0, 0], 2);
-            }
-            let mut prev = p(&scene.start);
-            for v in &result.operator_plan {
-                let q = p(v);
-                let mut k = 0.0;
-                while k < 1.0 {
-                    let a = (prev.0 + k * (q.0 - prev.0), prev.1 + k * (q.1 - prev.1));
-                    disc(&mut img, a.0, a.1, 1.0, [255, 255, 255]);
-                    k += 0.02;
-                }
-                disc(&mut img, q.0, q.1, 3.0, [255, 255, 255]);
-                prev = q;
-            }
-            for w in result.trace.windows(2).step_by(5) {
-                line(&mut img, p(&w[0].hip), p(&w[1].hip), [40, 120, 255], 2);
-            }
-            for w in result.trace.windows(2).step_by(5) {
-                line(&mut img, p(&w[0].slave), p(&w[1].slave), [255, 150, 0], 2);
-            }
-            let s = p(&scene.start);
-            disc(&mut img, s.0, s.1, 6.0, [0, 190, 0]);
-            let g = p(&scene.goal);
-            disc(&mut img, g.0, g.1, 6.0, [20, 60, 255]);
-            let sm = &result.summary;
-            text(
-                &mut img,
-                ox,
-                10,
-                &format!(
-                    "{}: {} operator, guidance {}, {} ms{}: {}",
-                    sm.scene,
-                    sm.operator,
-                    sm.guidance,
-                    sm.delay_ms,
-                    if sm.wave { " wave" } else { "" },
-                    if sm.success { "success" } else { "no success" }
-                ),
-                TEXT,
-            );
-            text(
-                &mut img,
-                ox,
-                oy + n + 12,
-                "HF2 (log), channel light; red: planned path; white: operator's plan;",
-                TEXT,
-            );
-            text(
-                &mut img,
-                ox,
-                oy + n + 28,
-                "blue: HIP (master); orange: robot tool (slave); grey: obstacles",
-                TEXT,
-            );
-            save(&img, path)
-        }
+        Space::CSpace(boxes) => trajectory_field(path, scene, boxes, field, result),
         Space::Rigid(space) => {
             let axes = &space.axes;
-            let (pw, ph) = (440i64, 440i64);
-            let mut img = RgbImage::from_pixel((2 * pw + 60) as u32, (ph + 90) as u32, Rgb(WHITE));
             let pad = 0.012;
             let lo = [axes.lo[0] - pad, axes.lo[1] - pad, axes.lo[2] - 0.02];
             let hi = [axes.hi[0] + pad, axes.hi[1] + pad, axes.hi[2] + pad];
@@ -414,105 +315,274 @@ pub fn trajectory(
                 physical(axes, u, &mut x);
                 [x[0], x[1], x[2]]
             };
-            for (panel, (a, b)) in [(0usize, (0usize, 1usize)), (1, (0, 2))] {
-                let ox = 20 + panel as i64 * (pw + 20);
-                let oy = 40i64;
-                let p = |x: [f64; 3]| {
-                    (
-                        ox as f64 + (x[a] - lo[a]) / (hi[a] - lo[a]) * pw as f64,
-                        oy as f64 + (1.0 - (x[b] - lo[b]) / (hi[b] - lo[b])) * ph as f64,
-                    )
+            let view = WorkspaceView {
+                lo,
+                hi,
+                obstacles: space.obstacles.pieces(),
+                what: "part origin",
+                slave_label: "part held by the robot",
+            };
+            let slave: Vec<[f64; 3]> = result.trace.iter().map(|r| pos(&r.slave)).collect();
+            view.draw(path, scene, result, &pos, &slave)
+        }
+        Space::Robot(space) => {
+            let pos = |u: &[f64]| {
+                let p = space.tool_pose(&space.joints(u)).translation;
+                [p.x, p.y, p.z]
+            };
+            let slave: Vec<[f64; 3]> = result
+                .trace
+                .iter()
+                .map(|r| [r.tool[0], r.tool[1], r.tool[2]])
+                .collect();
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            let path_points = result.path.iter().map(|u| pos(u));
+            for p in slave.iter().copied().chain(path_points) {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k] - 0.05);
+                    hi[k] = hi[k].max(p[k] + 0.05);
+                }
+            }
+            if !lo.iter().chain(&hi).all(|x| x.is_finite()) {
+                return Err(format!("{}: nothing to plot", scene.name));
+            }
+            let view = WorkspaceView {
+                lo,
+                hi,
+                obstacles: space.obstacles.pieces(),
+                what: "tool point",
+                slave_label: "robot tool",
+            };
+            view.draw(path, scene, result, &pos, &slave)
+        }
+    }
+}
+
+/// The trajectory of a point scene over its HF2 field.
+fn trajectory_field(
+    path: &Path,
+    scene: &Scene,
+    boxes: &crate::space::boxes::BoxObstacles,
+    field: &FieldView,
+    result: &SimResult,
+) -> Result<(), String> {
+    let d = scene.dimension;
+    let n = 640i64;
+    let (ox, oy) = (20i64, 40i64);
+    let mut img = RgbImage::from_pixel((n + 40) as u32, (n + 90) as u32, Rgb(WHITE));
+    let pen = BoxPenetration::new(d, boxes.boxes(), false);
+    let hf2 = field.hf2();
+    let mut x = [0.0; MAX_DIM];
+    x[..d].copy_from_slice(&scene.start);
+    for j in 0..n {
+        for i in 0..n {
+            x[0] = (i as f64 + 0.5) / n as f64;
+            if d > 1 {
+                x[1] = 1.0 - (j as f64 + 0.5) / n as f64;
+            }
+            let c = if pen.penetration(&x[..d]).is_some() {
+                GREY
+            } else {
+                let cell = field.locate(&x[..d]) as usize;
+                let h = hf2.get(cell).copied().unwrap_or(0.0);
+                let v = if h < 0.0 {
+                    ((-h).log10() + 12.0) / 12.0
+                } else {
+                    0.0
                 };
-                fill(&mut img, ox, oy, pw, ph, [245, 245, 250]);
-                for ob in space.obstacles.pieces() {
-                    let bb = ob.shape.compute_aabb(&ob.pose);
-                    let (m0, m1) = (bb.mins, bb.maxs);
-                    let c0 = p([m0.x, m0.y, m0.z]);
-                    let c1 = p([m1.x, m1.y, m1.z]);
-                    let (x0, x1) = (
-                        c0.0.min(c1.0).max(ox as f64),
-                        c0.0.max(c1.0).min((ox + pw) as f64),
-                    );
-                    let (y0, y1) = (
-                        c0.1.min(c1.1).max(oy as f64),
-                        c0.1.max(c1.1).min((oy + ph) as f64),
-                    );
-                    if x1 > x0 && y1 > y0 {
-                        fill(
-                            &mut img,
-                            x0 as i64,
-                            y0 as i64,
-                            (x1 - x0) as i64,
-                            (y1 - y0) as i64,
-                            GREY,
-                        );
-                    }
+                let c = heat(v);
+                if field.flags(cell) & crate::field::CHANNEL != 0 {
+                    lighten(c, 0.55)
+                } else {
+                    c
                 }
-                for w in result.path.windows(2) {
-                    line(&mut img, p(pos(&w[0])), p(pos(&w[1])), [230, 0, 0], 2);
-                }
-                for w in result.trace.windows(2).step_by(5) {
-                    line(
+            };
+            put(&mut img, ox + i, oy + j, c);
+        }
+    }
+    let p = |q: &[f64]| {
+        (
+            ox as f64 + q[0] * n as f64,
+            oy as f64 + (1.0 - q.get(1).copied().unwrap_or(0.5)) * n as f64,
+        )
+    };
+    for w in result.path.windows(2) {
+        line(&mut img, p(&w[0]), p(&w[1]), [230, 0, 0], 2);
+    }
+    let mut prev = p(&scene.start);
+    for v in &result.operator_plan {
+        let q = p(v);
+        let mut k = 0.0;
+        while k < 1.0 {
+            let a = (prev.0 + k * (q.0 - prev.0), prev.1 + k * (q.1 - prev.1));
+            disc(&mut img, a.0, a.1, 1.0, [255, 255, 255]);
+            k += 0.02;
+        }
+        disc(&mut img, q.0, q.1, 3.0, [255, 255, 255]);
+        prev = q;
+    }
+    for w in result.trace.windows(2).step_by(5) {
+        line(&mut img, p(&w[0].hip), p(&w[1].hip), [40, 120, 255], 2);
+    }
+    for w in result.trace.windows(2).step_by(5) {
+        line(&mut img, p(&w[0].slave), p(&w[1].slave), [255, 150, 0], 2);
+    }
+    let s = p(&scene.start);
+    disc(&mut img, s.0, s.1, 6.0, [0, 190, 0]);
+    let g = p(&scene.goal);
+    disc(&mut img, g.0, g.1, 6.0, [20, 60, 255]);
+    let sm = &result.summary;
+    text(
+        &mut img,
+        ox,
+        10,
+        &format!(
+            "{}: {} operator, guidance {}, {} ms{}: {}",
+            sm.scene,
+            sm.operator,
+            sm.guidance,
+            sm.delay_ms,
+            if sm.wave { " wave" } else { "" },
+            if sm.success { "success" } else { "no success" }
+        ),
+        TEXT,
+    );
+    text(
+        &mut img,
+        ox,
+        oy + n + 12,
+        "HF2 (log), channel light; red: planned path; white: operator's plan;",
+        TEXT,
+    );
+    text(
+        &mut img,
+        ox,
+        oy + n + 28,
+        "blue: HIP (master); orange: robot tool (slave); grey: obstacles",
+        TEXT,
+    );
+    save(&img, path)
+}
+
+/// Top and side views of a workspace box: obstacle outlines, the planned path, the HIP
+/// and the slave, as positions of the part origin or the tool point.
+struct WorkspaceView<'a> {
+    lo: [f64; 3],
+    hi: [f64; 3],
+    obstacles: &'a [crate::space::workspace::Piece],
+    what: &'a str,
+    slave_label: &'a str,
+}
+
+impl WorkspaceView<'_> {
+    /// Draws the views; `pos` is the position of a C-space point, `slave` the slave's
+    /// position per trace row.
+    fn draw(
+        &self,
+        path: &Path,
+        scene: &Scene,
+        result: &SimResult,
+        pos: &dyn Fn(&[f64]) -> [f64; 3],
+        slave: &[[f64; 3]],
+    ) -> Result<(), String> {
+        let (pw, ph) = (440i64, 440i64);
+        let mut img = RgbImage::from_pixel((2 * pw + 60) as u32, (ph + 90) as u32, Rgb(WHITE));
+        let (lo, hi) = (self.lo, self.hi);
+        for (panel, (a, b)) in [(0usize, (0usize, 1usize)), (1, (0, 2))] {
+            let ox = 20 + panel as i64 * (pw + 20);
+            let oy = 40i64;
+            let p = |x: [f64; 3]| {
+                (
+                    ox as f64 + (x[a] - lo[a]) / (hi[a] - lo[a]) * pw as f64,
+                    oy as f64 + (1.0 - (x[b] - lo[b]) / (hi[b] - lo[b])) * ph as f64,
+                )
+            };
+            fill(&mut img, ox, oy, pw, ph, [245, 245, 250]);
+            for ob in self.obstacles {
+                let bb = ob.shape.compute_aabb(&ob.pose);
+                let (m0, m1) = (bb.mins, bb.maxs);
+                let c0 = p([m0.x, m0.y, m0.z]);
+                let c1 = p([m1.x, m1.y, m1.z]);
+                let (x0, x1) = (
+                    c0.0.min(c1.0).max(ox as f64),
+                    c0.0.max(c1.0).min((ox + pw) as f64),
+                );
+                let (y0, y1) = (
+                    c0.1.min(c1.1).max(oy as f64),
+                    c0.1.max(c1.1).min((oy + ph) as f64),
+                );
+                if x1 > x0 && y1 > y0 {
+                    fill(
                         &mut img,
-                        p(pos(&w[0].hip)),
-                        p(pos(&w[1].hip)),
-                        [40, 120, 255],
-                        1,
+                        x0 as i64,
+                        y0 as i64,
+                        (x1 - x0) as i64,
+                        (y1 - y0) as i64,
+                        GREY,
                     );
                 }
-                for w in result.trace.windows(2).step_by(5) {
-                    line(
-                        &mut img,
-                        p(pos(&w[0].slave)),
-                        p(pos(&w[1].slave)),
-                        [255, 150, 0],
-                        2,
-                    );
-                }
-                let s = p(pos(&scene.start));
-                disc(&mut img, s.0, s.1, 5.0, [0, 190, 0]);
-                let g = p(pos(&scene.goal));
-                disc(&mut img, g.0, g.1, 5.0, [20, 60, 255]);
-                let names = ["x", "y", "z"];
-                text(
+            }
+            for w in result.path.windows(2) {
+                line(&mut img, p(pos(&w[0])), p(pos(&w[1])), [230, 0, 0], 2);
+            }
+            for w in result.trace.windows(2).step_by(5) {
+                line(
                     &mut img,
-                    ox,
-                    oy + ph + 8,
-                    &format!(
-                        "{} view: {} across, {} up ({:.0}x{:.0} mm)",
-                        if panel == 0 { "top" } else { "side" },
-                        names[a],
-                        names[b],
-                        (hi[a] - lo[a]) * 1e3,
-                        (hi[b] - lo[b]) * 1e3
-                    ),
-                    TEXT,
+                    p(pos(&w[0].hip)),
+                    p(pos(&w[1].hip)),
+                    [40, 120, 255],
+                    1,
                 );
             }
-            let sm = &result.summary;
+            for w in slave.windows(2).step_by(5) {
+                line(&mut img, p(w[0]), p(w[1]), [255, 150, 0], 2);
+            }
+            let s = p(pos(&scene.start));
+            disc(&mut img, s.0, s.1, 5.0, [0, 190, 0]);
+            let g = p(pos(&scene.goal));
+            disc(&mut img, g.0, g.1, 5.0, [20, 60, 255]);
+            let names = ["x", "y", "z"];
             text(
                 &mut img,
-                20,
-                10,
+                ox,
+                oy + ph + 8,
                 &format!(
-                    "{}: part origin; {} operator, guidance {}: {}",
-                    sm.scene,
-                    sm.operator,
-                    sm.guidance,
-                    if sm.success { "success" } else { "no success" }
+                    "{} view: {} across, {} up ({:.0}x{:.0} mm)",
+                    if panel == 0 { "top" } else { "side" },
+                    names[a],
+                    names[b],
+                    (hi[a] - lo[a]) * 1e3,
+                    (hi[b] - lo[b]) * 1e3
                 ),
                 TEXT,
             );
-            text(
-                &mut img,
-                20,
-                ph + 70,
-                "red: planned path; blue: HIP (master); orange: part held by the robot; grey: obstacles",
-                TEXT,
-            );
-            let _ = ToolMap::dimension(&result.tool_map);
-            save(&img, path)
         }
-        Space::Robot(_) => Ok(()),
+        let sm = &result.summary;
+        text(
+            &mut img,
+            20,
+            10,
+            &format!(
+                "{}: {}; {} operator, guidance {}: {}",
+                sm.scene,
+                self.what,
+                sm.operator,
+                sm.guidance,
+                if sm.success { "success" } else { "no success" }
+            ),
+            TEXT,
+        );
+        text(
+            &mut img,
+            20,
+            ph + 70,
+            &format!(
+                "red: planned path; blue: HIP (master); orange: {}; grey: obstacles",
+                self.slave_label
+            ),
+            TEXT,
+        );
+        save(&img, path)
     }
 }

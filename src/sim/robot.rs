@@ -6,10 +6,13 @@
 //!
 //! For `cspace` scenes the tool moves in a plane (d = 2) or a box (d = 3) in front of the
 //! robot, pointing down; for `rigid` scenes the robot holds the part, and the scene's
-//! frame sits in front of it.
+//! frame sits in front of it; for `robot` scenes the C-space is the scene's joint space and
+//! the operator's device pose commands the tool through a [`TaskFrame`].
 
 use parry3d_f64::math::{Pose, Rotation, Vector};
 
+use crate::guidance::arm::{right_jacobian, TaskFrame};
+use crate::space::robot::space::RobotSpace;
 use crate::space::robot::Chain;
 use crate::space::workspace::{rotation_rpy, rpy_of, Axes};
 use crate::space::MAX_DIM;
@@ -99,6 +102,12 @@ pub enum ToolMap {
         /// Tool frame in the part frame.
         grip: Pose,
     },
+    /// A joint-space scene: the six task coordinates of the tool (the master's
+    /// coordinates; the field lives in the joint ranges).
+    Robot {
+        /// Task coordinates ↔ tool pose in the robot frame.
+        task: TaskFrame,
+    },
 }
 
 /// Tool pointing down: the flange's z axis along −z.
@@ -131,6 +140,7 @@ impl ToolMap {
         match self {
             ToolMap::Plane { dimension, .. } => *dimension,
             ToolMap::Rigid { axes, .. } => axes.dimension(),
+            ToolMap::Robot { .. } => 6,
         }
     }
 
@@ -157,13 +167,14 @@ impl ToolMap {
                     rotation_rpy(x[3], x[4], x[5]),
                 )
             }
+            ToolMap::Robot { task } => task.pose(q),
         }
     }
 
     /// The tool pose in the robot frame for C-space point `q`.
     pub fn tool_pose(&self, q: &[f64]) -> Pose {
         match self {
-            ToolMap::Plane { .. } => self.part_pose(q),
+            ToolMap::Plane { .. } | ToolMap::Robot { .. } => self.part_pose(q),
             ToolMap::Rigid { world, grip, .. } => *world * self.part_pose(q) * *grip,
         }
     }
@@ -198,6 +209,12 @@ impl ToolMap {
                     out[i] = (x[a] - axes.lo[a]) / (axes.hi[a] - axes.lo[a]);
                 }
             }
+            ToolMap::Robot { task } => {
+                let mut t = [0.0; 6];
+                task.coords(tool, &mut t);
+                let n = out.len().min(6);
+                out[..n].copy_from_slice(&t[..n]);
+            }
         }
     }
 
@@ -209,30 +226,72 @@ impl ToolMap {
                 let a = axes.free.get(k).copied().unwrap_or(0);
                 (axes.hi[a] - axes.lo[a], a >= 3)
             }
+            ToolMap::Robot { task } => {
+                if k < 3 {
+                    (task.size, false)
+                } else {
+                    (task.span, true)
+                }
+            }
         }
     }
 
     /// Generalised forces per C-space axis (power-conjugate to q̇) of a force (N) and a
-    /// torque (N·m, about the part origin) in the scene/world frame:
-    /// `G_k = F · ∂p/∂q_k` on translations, `τ · e_a ∂θ/∂q_k` on rotations (rpy rates
-    /// taken as rotations about the fixed axes, exact at zero angles).
-    pub fn generalised(&self, force: &Vector, torque: &Vector, out: &mut [f64]) {
+    /// torque (N·m, about the part origin, or the tool point) in the scene/world frame, at
+    /// C-space point `q`: `G_k = F · ∂p/∂q_k` on translations and `G_k = τ · ∂ω/∂q̇_k` on
+    /// rotations — for roll, pitch, yaw the world axes they turn about at `q`
+    /// ([`rpy_axes`]), for a task frame the rotation vector's Jacobian.
+    pub fn generalised(&self, q: &[f64], force: &Vector, torque: &Vector, out: &mut [f64]) {
         let d = self.dimension().min(out.len());
-        for (k, o) in out.iter_mut().enumerate().take(d) {
-            *o = match self {
-                ToolMap::Plane { size, .. } => force[k] * size,
-                ToolMap::Rigid { axes, .. } => {
+        match self {
+            ToolMap::Plane { size, .. } => {
+                for (k, o) in out.iter_mut().enumerate().take(d) {
+                    *o = force[k] * size;
+                }
+            }
+            ToolMap::Rigid { axes, .. } => {
+                let mut x = [0.0; 6];
+                physical(axes, q, &mut x);
+                let e = rpy_axes(x[3], x[4], x[5]);
+                for (k, o) in out.iter_mut().enumerate().take(d) {
                     let a = axes.free[k];
                     let span = axes.hi[a] - axes.lo[a];
-                    if a < 3 {
+                    *o = if a < 3 {
                         force[a] * span
                     } else {
-                        torque[a - 3] * span
-                    }
+                        torque.dot(e[a - 3]) * span
+                    };
                 }
-            };
+            }
+            ToolMap::Robot { task } => {
+                let pose = task.pose(q);
+                let body = pose.rotation.inverse() * *torque;
+                let jr = right_jacobian(task.phi(pose.rotation));
+                for (k, o) in out.iter_mut().enumerate().take(d) {
+                    *o = if k < 3 {
+                        force[k] * task.size
+                    } else {
+                        let i = k - 3;
+                        (jr[0][i] * body.x + jr[1][i] * body.y + jr[2][i] * body.z) * task.span
+                    };
+                }
+            }
         }
     }
+}
+
+/// The world axes roll, pitch and yaw turn about at (roll, pitch, yaw) for
+/// `rotation_rpy` (R = R_z(yaw) R_y(pitch) R_x(roll)): ω = ṙ e_r + ṗ e_p + ẏ e_y with
+/// `e_r = R_z R_y x̂`, `e_p = R_z ŷ`, `e_y = ẑ`. The generalised torque on an rpy axis is
+/// `τ · e`, the columns of the parametrisation's Jacobian (Jᵀ τ).
+pub fn rpy_axes(_roll: f64, pitch: f64, yaw: f64) -> [Vector; 3] {
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    [
+        Vector::new(cy * cp, sy * cp, -sp),
+        Vector::new(-sy, cy, 0.0),
+        Vector::new(0.0, 0.0, 1.0),
+    ]
 }
 
 /// Physical coordinates (all six axes) of unit point `u`, without allocating.
@@ -296,6 +355,31 @@ impl Robot {
             speed_limited: 0,
             max_residual: 0.0,
         })
+    }
+
+    /// The chain of a joint-space scene (its tool merged in) at the start `start`
+    /// (C-space point), within the scene's joint ranges; TX-90 speed limits for a six-joint
+    /// chain, 3 rad/s for others.
+    pub fn of_space(space: &RobotSpace, start: &[f64]) -> Robot {
+        let n = space.chain.dof();
+        let speed = if n == 6 {
+            TX90_SPEED_DEG.iter().map(|x| x.to_radians()).collect()
+        } else {
+            vec![3.0; n]
+        };
+        Robot {
+            chain: space.chain.clone(),
+            base: space.base,
+            tcp: space.tcp,
+            q: space.joints(start),
+            lo: space.axes.lo.clone(),
+            hi: space.axes.hi.clone(),
+            speed,
+            residual: 0.0,
+            ik_failures: 0,
+            speed_limited: 0,
+            max_residual: 0.0,
+        }
     }
 
     /// The tool pose now.

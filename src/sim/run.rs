@@ -3,8 +3,9 @@
 //!
 //! One tick, in order:
 //! 1. master: the stylus position through the device mapping and the teleoperation
-//!    mapping gives the HIP; the guidance (if any) is queried at it locally, without
-//!    delay (the paper's set-up: the field lives at the master);
+//!    mapping gives the commanded point, and from it the HIP (a joint-space scene: the
+//!    commanded tool pose through IK); the guidance (if any) is queried at it locally,
+//!    without delay (the paper's set-up: the field lives at the master);
 //! 2. the master end of the channel returns the bilateral feedback force;
 //! 3. the device's safety turns guidance + feedback into the output force; the operator's
 //!    hand acts; the stylus moves;
@@ -13,7 +14,10 @@
 //!    (IK, joint speed and position limits); the new contact is evaluated.
 //!
 //! The run ends when the slave has stayed within the goal tolerance for the dwell time
-//! (success) or at the duration. Everything is seeded: the same configuration gives the
+//! (success; on a joint-space scene only without any link collision in the run) or at the
+//! duration. On joint-space scenes the master's coordinates, the operator's and the
+//! channel's, are the tool's task space ([`crate::guidance::TaskFrame`]), and the slave's
+//! C-space point is its joints'. Everything is seeded: the same configuration gives the
 //! same trace and summary, bit for bit.
 
 use std::io::Write;
@@ -23,19 +27,21 @@ use parry3d_f64::math::{Pose, Vector};
 use serde::Serialize;
 
 use super::channel::{Channel, ChannelParams};
-use super::device::{Device, DeviceParams, AXES};
-use super::operator::{Operator, OperatorParams, Style};
+use super::device::{Device, DeviceParams, DeviceTick, AXES};
+use super::operator::{HandForce, Operator, OperatorParams, Style};
 use super::robot::{Robot, Teleop, ToolMap};
-use super::sensor::{Contact, ContactModel, RigidPenetration, WristSensor};
+use super::sensor::{Contact, ContactModel, RigidPenetration, RobotPenetration, WristSensor};
 use super::{norm3, DT};
 use crate::field::build::segment_distance;
 use crate::field::{FieldBuf, FieldView};
 use crate::guidance::{
-    active, BoxPenetration, Device as Preset, Forces, Guide, Hip, Levels, Mapping, PenetrationModel,
+    active, BoxPenetration, Device as Preset, Forces, Guide, GuideState, Hip, Levels, Mapping,
+    PenetrationModel, Rendered, Wrench,
 };
 use crate::plan::config::PlannerConfig;
 use crate::plan::planner::{Outcome, Planner};
 use crate::scene::{Scene, Space};
+use crate::space::robot::space::RobotSpace;
 use crate::space::workspace::rpy_of;
 use crate::space::MAX_DIM;
 
@@ -122,7 +128,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Longest simulated time (s).
     pub duration_s: f64,
-    /// Goal tolerance (C-space distance; default 0.03 for point scenes, 0.06 for rigid).
+    /// Goal tolerance (C-space distance; default 0.03 for point scenes, 0.06 for rigid,
+    /// 0.05 for joint-space scenes).
     pub goal_tolerance: Option<f64>,
     /// Time the slave must stay within the tolerance (s).
     pub dwell_s: f64,
@@ -267,6 +274,11 @@ pub struct Summary {
     pub mean_path_deviation: f64,
     /// Largest C-space distance of the slave from the planned path.
     pub max_path_deviation: f64,
+    /// Joint-space scenes: mean distance of the slave's joints from the planned path in
+    /// joint space (degrees; null for other kinds).
+    pub mean_joint_path_deviation_deg: Option<f64>,
+    /// Joint-space scenes: the largest such distance (degrees).
+    pub max_joint_path_deviation_deg: Option<f64>,
     /// Distance of the slave to the goal at the end.
     pub final_goal_distance: f64,
     /// Goal tolerance used.
@@ -338,9 +350,10 @@ pub fn plan_field(scene: &Scene, config: PlannerConfig) -> Result<FieldBuf, Stri
     .map_err(|e| format!("field: {e}"))
 }
 
-/// Contact stiffness at the slave for point scenes (N/m) and rigid scenes.
+/// Contact stiffness at the slave for point scenes (N/m), rigid scenes and robot links.
 const POINT_STIFFNESS: f64 = 3000.0;
 const RIGID_STIFFNESS: f64 = 20000.0;
+const LINK_STIFFNESS: f64 = 20000.0;
 
 /// Path guidance reach on rigid scenes (C-space units). The guidance default (0.04) is
 /// 1.3 mm or 1.9° on peg-in-hole — less than the operator's own plan error over six axes
@@ -349,96 +362,198 @@ const RIGID_STIFFNESS: f64 = 20000.0;
 /// and the insertion (measured: 0.04, 0.08 and 0.12; 0.12 slows the Premium down).
 const RIGID_PATH_REACH: f64 = 0.08;
 
+/// Goal tolerance of joint-space scenes (C-space units: 0.05 of each joint range in all).
+const ROBOT_TOLERANCE: f64 = 0.05;
+
 /// Wave slave anti-windup: the command leads the robot by at most this (master units).
 const MAX_LEAD: f64 = 0.002;
 
+/// What a scene kind sets up. The master side works in `master` coordinates, one per
+/// stylus axis: the C-space itself for point and rigid scenes, the tool's task space
+/// ([`crate::guidance::TaskFrame`]) for joint-space scenes, whose field lives in the
+/// joint ranges instead.
 struct Setup {
+    /// Device ↔ master coordinates (the operator's and the channel's).
     mapping: Mapping,
+    /// The scene's guidance mapping ([`super::mapping::for_scene`]).
+    guidance: Mapping,
+    /// Master dimension.
+    md: usize,
     rotation: [bool; MAX_DIM],
     tool_map: ToolMap,
     contact: ContactModel,
     master_contacts: Box<dyn PenetrationModel>,
-    tcp: Pose,
+    robot: Robot,
     tolerance: f64,
     /// Path guidance reach (C-space units) where the guidance default does not fit.
     path_reach: Option<f64>,
+    /// The task in master coordinates.
+    start: [f64; MAX_DIM],
+    goal: [f64; MAX_DIM],
 }
 
 fn setup(scene: &Scene, device: &Preset) -> Result<Setup, SimError> {
-    let d = scene.dimension;
+    let guidance = super::mapping::for_scene(scene, device).map_err(SimError::Unsupported)?;
     match &scene.space {
-        Space::CSpace(boxes) => {
-            if !(1..=3).contains(&d) {
-                return Err(SimError::Unsupported(format!(
-                    "{}: sim drives cspace scenes of dimension 1 to 3 with a 3-d stylus; this \
-                     one has dimension {d}",
-                    scene.name
-                )));
-            }
-            let pen = BoxPenetration::new(d, boxes.boxes(), true);
-            let tool_map = ToolMap::plane(d);
-            let size = match tool_map {
-                ToolMap::Plane { size, .. } => size,
-                _ => 0.4,
-            };
-            Ok(Setup {
-                mapping: Mapping::point(device, d),
-                rotation: [false; MAX_DIM],
-                tool_map,
-                contact: ContactModel::Boxes {
-                    boxes: pen.clone(),
-                    size,
-                    stiffness: POINT_STIFFNESS,
-                    damping: 2.0,
-                },
-                master_contacts: Box::new(pen),
-                tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.1)),
-                tolerance: 0.03,
-                path_reach: None,
-            })
-        }
-        Space::Rigid(space) => {
-            if d != 6 || space.axes.free != [0, 1, 2, 3, 4, 5] {
-                return Err(SimError::Unsupported(format!(
-                    "{}: sim drives rigid scenes with all six axes free (a 6-DOF stylus); this \
-                     one has {d}",
-                    scene.name
-                )));
-            }
-            let mut mapping = Mapping::rigid(device);
-            let mut rotation = [false; MAX_DIM];
-            for k in 3..6 {
-                // Rotations 1:1 (the stylus turns as far as the part).
-                mapping.scale[k] = space.axes.hi[k] - space.axes.lo[k];
-                rotation[k] = true;
-            }
-            let top = space
-                .body
-                .pieces
-                .iter()
-                .map(|p| p.shape.compute_aabb(&p.pose).maxs.z)
-                .fold(0.0, f64::max);
-            Ok(Setup {
-                mapping,
-                rotation,
-                tool_map: ToolMap::rigid(space.axes.clone(), top),
-                contact: ContactModel::Rigid {
-                    space: space.clone(),
-                    stiffness: RIGID_STIFFNESS,
-                    damping: 10.0,
-                },
-                master_contacts: Box::new(RigidPenetration::new(space.as_ref().clone())),
-                tcp: Pose::from_translation(Vector::new(0.0, 0.0, 0.05)),
-                tolerance: 0.06,
-                path_reach: Some(RIGID_PATH_REACH),
-            })
-        }
-        Space::Robot(_) => Err(SimError::Unsupported(format!(
-            "{}: robot (joint-space) scenes are not simulated; sim drives cspace and rigid \
-             scenes (the TX-90 follows the tool pose)",
-            scene.name
-        ))),
+        Space::CSpace(boxes) => setup_point(scene, boxes, device, guidance),
+        Space::Rigid(space) => setup_rigid(scene, space, guidance),
+        Space::Robot(space) => setup_robot(scene, space, guidance),
     }
+}
+
+fn placed(tcp: Pose, tool_map: &ToolMap, scene: &Scene) -> Result<Robot, SimError> {
+    let mut robot = Robot::tx90(tcp).map_err(SimError::Robot)?;
+    let r0 = robot.place(&tool_map.tool_pose(&scene.start));
+    if r0 > 1e-6 {
+        return Err(SimError::Robot(format!(
+            "the TX-90 cannot reach the start tool pose of {} (IK residual {r0:.2e})",
+            scene.name
+        )));
+    }
+    Ok(robot)
+}
+
+fn task(scene: &Scene) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
+    let (mut start, mut goal) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+    start[..scene.dimension].copy_from_slice(&scene.start);
+    goal[..scene.dimension].copy_from_slice(&scene.goal);
+    (start, goal)
+}
+
+fn setup_point(
+    scene: &Scene,
+    boxes: &crate::space::boxes::BoxObstacles,
+    device: &Preset,
+    guidance: Mapping,
+) -> Result<Setup, SimError> {
+    let d = scene.dimension;
+    if !(1..=3).contains(&d) {
+        return Err(SimError::Unsupported(format!(
+            "{}: sim drives cspace scenes of dimension 1 to 3 with a 3-d stylus; this \
+             one has dimension {d}",
+            scene.name
+        )));
+    }
+    let pen = BoxPenetration::new(d, boxes.boxes(), true);
+    let tool_map = ToolMap::plane(d);
+    let size = match tool_map {
+        ToolMap::Plane { size, .. } => size,
+        _ => 0.4,
+    };
+    let tcp = Pose::from_translation(Vector::new(0.0, 0.0, 0.1));
+    let robot = placed(tcp, &tool_map, scene)?;
+    let (start, goal) = task(scene);
+    Ok(Setup {
+        mapping: Mapping::point(device, d),
+        guidance,
+        md: d,
+        rotation: [false; MAX_DIM],
+        tool_map,
+        contact: ContactModel::Boxes {
+            boxes: pen.clone(),
+            size,
+            stiffness: POINT_STIFFNESS,
+            damping: 2.0,
+        },
+        master_contacts: Box::new(pen),
+        robot,
+        tolerance: 0.03,
+        path_reach: None,
+        start,
+        goal,
+    })
+}
+
+fn setup_rigid(
+    scene: &Scene,
+    space: &crate::space::rigid::RigidSpace,
+    guidance: Mapping,
+) -> Result<Setup, SimError> {
+    let d = scene.dimension;
+    if d != 6 || space.axes.free != [0, 1, 2, 3, 4, 5] {
+        return Err(SimError::Unsupported(format!(
+            "{}: sim drives rigid scenes with all six axes free (a 6-DOF stylus); this \
+             one has {d}",
+            scene.name
+        )));
+    }
+    let mut rotation = [false; MAX_DIM];
+    for r in &mut rotation[3..6] {
+        *r = true;
+    }
+    let top = space
+        .body
+        .pieces
+        .iter()
+        .map(|p| p.shape.compute_aabb(&p.pose).maxs.z)
+        .fold(0.0, f64::max);
+    let tool_map = ToolMap::rigid(space.axes.clone(), top);
+    let robot = placed(
+        Pose::from_translation(Vector::new(0.0, 0.0, 0.05)),
+        &tool_map,
+        scene,
+    )?;
+    let (start, goal) = task(scene);
+    Ok(Setup {
+        mapping: guidance.clone(),
+        guidance,
+        md: d,
+        rotation,
+        tool_map,
+        contact: ContactModel::Rigid {
+            space: Box::new(space.clone()),
+            stiffness: RIGID_STIFFNESS,
+            damping: 10.0,
+        },
+        master_contacts: Box::new(RigidPenetration::new(space.clone())),
+        robot,
+        tolerance: 0.06,
+        path_reach: Some(RIGID_PATH_REACH),
+        start,
+        goal,
+    })
+}
+
+fn setup_robot(scene: &Scene, space: &RobotSpace, guidance: Mapping) -> Result<Setup, SimError> {
+    let Some(arm) = guidance.arm() else {
+        return Err(SimError::Unsupported(format!(
+            "{}: no joint-space mapping",
+            scene.name
+        )));
+    };
+    let mapping = Mapping::task(arm);
+    let mut rotation = [false; MAX_DIM];
+    for r in &mut rotation[3..6] {
+        *r = true;
+    }
+    let tool_map = ToolMap::Robot { task: arm.task };
+    let (mut start, mut goal) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+    let mut q = [0.0; MAX_DIM];
+    arm.joints(&scene.start, &mut q);
+    tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut start[..6]);
+    arm.joints(&scene.goal, &mut q);
+    tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut goal[..6]);
+    let robot = Robot::of_space(space, &scene.start);
+    let pen = RobotPenetration::new(space.clone());
+    Ok(Setup {
+        mapping,
+        md: 6,
+        rotation,
+        tool_map,
+        contact: ContactModel::Links {
+            links: pen.clone(),
+            arm: guidance.clone(),
+            stiffness: LINK_STIFFNESS,
+            damping: 10.0,
+        },
+        master_contacts: Box::new(pen),
+        robot,
+        tolerance: ROBOT_TOLERANCE,
+        path_reach: None,
+        guidance,
+        start,
+        goal,
+    })
 }
 
 fn to3(w: &[f64; 6]) -> [f64; 3] {
@@ -453,8 +568,7 @@ fn dist(a: &[f64], b: &[f64]) -> f64 {
         .sqrt()
 }
 
-/// Runs one simulation of `scene` over `field`.
-pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResult, SimError> {
+fn check(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<(), SimError> {
     let d = scene.dimension;
     if field.dimension() != d {
         return Err(SimError::FieldMismatch {
@@ -482,173 +596,250 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
             ch.loss
         )));
     }
-    let device = &cfg.device;
-    let s = setup(scene, device)?;
-    let mapping = &s.mapping;
-    let tol = cfg.goal_tolerance.unwrap_or(s.tolerance);
+    Ok(())
+}
 
-    let mut guide = Guide::new(device.clone(), mapping.clone());
-    guide.params.levels = cfg.guidance.levels();
-    if let Some(r) = s.path_reach {
-        guide.params.path_reach = r;
-    }
-    let guided = cfg.guidance != GuidanceChoice::None;
-    let mut gstate = guide.state();
-    let mut guide_no_cspace = guide.clone();
-    guide_no_cspace.params.levels.cspace = false;
+/// The master's state this tick: the commanded point in master coordinates and, from it,
+/// the HIP in C-space.
+struct Master {
+    /// Commanded master point.
+    cmd: [f64; MAX_DIM],
+    /// Its workspace coordinates and velocity (the channel's input).
+    x: [f64; MAX_DIM],
+    xd: [f64; MAX_DIM],
+    /// The HIP (C-space).
+    hip: Hip,
+}
 
-    // Feedback gain: the stiffest translation axis feels half the device's stiffness.
-    let mut felt = 0.0f64;
-    for k in 0..d {
-        let (sk, rot) = s.tool_map.axis_scale(k);
-        if !rot {
-            felt =
-                felt.max(s.contact.stiffness() * sk * sk / (mapping.scale[k] * mapping.scale[k]));
+/// One run in progress: every model and counter of the loop, stepped by named phases.
+struct Sim<'a> {
+    scene: &'a Scene,
+    field: &'a FieldView<'a>,
+    cfg: &'a SimConfig,
+    s: Setup,
+    d: usize,
+    tol: f64,
+    guided: bool,
+    guide: Guide,
+    guide_no_cspace: Guide,
+    gstate: GuideState,
+    forces: Forces,
+    alpha: f64,
+    dev: Device,
+    op: Operator,
+    channel: Channel,
+    sensor: WristSensor,
+    teleop: Teleop,
+    path: Vec<Vec<f64>>,
+    /// Joint-space scenes: the path in degrees.
+    path_deg: Vec<Vec<f64>>,
+    /// The HIP of the last tick (the seed of the master's IK on joint-space scenes).
+    last_hip: [f64; MAX_DIM],
+    /// The slave in master coordinates and in C-space, and its C-space velocity.
+    slave_m: [f64; MAX_DIM],
+    q_s: [f64; MAX_DIM],
+    qd_s: [f64; MAX_DIM],
+    contact: Contact,
+    trace: Vec<TraceRow>,
+    sum: Summary,
+    deviation_sum: f64,
+    joint_deviation_sum: f64,
+    force_sum: f64,
+    dwell: f64,
+    arrived: f64,
+}
+
+impl<'a> Sim<'a> {
+    fn new(
+        scene: &'a Scene,
+        field: &'a FieldView<'a>,
+        cfg: &'a SimConfig,
+    ) -> Result<Self, SimError> {
+        check(scene, field, cfg)?;
+        let d = scene.dimension;
+        let device = &cfg.device;
+        let s = setup(scene, device)?;
+        let md = s.md;
+        let tol = cfg.goal_tolerance.unwrap_or(s.tolerance);
+        let mut guide = Guide::new(device.clone(), s.guidance.clone());
+        guide.params.levels = cfg.guidance.levels();
+        if let Some(r) = s.path_reach {
+            guide.params.path_reach = r;
         }
+        let mut guide_no_cspace = guide.clone();
+        guide_no_cspace.params.levels.cspace = false;
+        let alpha = feedback_gain(&s, device, cfg.feedback_scale);
+        let mut home = [0.0; AXES];
+        let mut xw = [0.0; MAX_DIM];
+        s.mapping.to_workspace(&s.start[..md], &mut xw);
+        home[..md].copy_from_slice(&xw[..md]);
+        let dev = Device::new(device.clone(), DeviceParams::for_preset(device), &home);
+        let op_params = cfg
+            .operator
+            .unwrap_or_else(|| OperatorParams::for_style(cfg.style));
+        let op = Operator::new(
+            cfg.style,
+            op_params,
+            &s.mapping,
+            &s.rotation[..md],
+            &s.start[..md],
+            &s.goal[..md],
+            cfg.seed,
+        );
+        let channel = Channel::new(cfg.channel, md, &xw[..md], cfg.seed);
+        let path: Vec<Vec<f64>> = field.path().chunks(d).map(|c| c.to_vec()).collect();
+        let path_deg = match s.guidance.arm() {
+            Some(arm) => path.iter().map(|u| arm_degrees(arm, u)).collect(),
+            None => Vec::new(),
+        };
+        let mut slave_m = [0.0; MAX_DIM];
+        s.tool_map.config(&s.robot.tool(), &mut slave_m[..md]);
+        let mut q_s = [0.0; MAX_DIM];
+        match s.guidance.arm() {
+            Some(arm) => arm.unit(&s.robot.q, &mut q_s[..d]),
+            None => q_s[..d].copy_from_slice(&slave_m[..d]),
+        }
+        let contact = s
+            .contact
+            .contact(&s.tool_map, &q_s[..d], &[0.0; MAX_DIM][..d]);
+        let ticks_max = (cfg.duration_s / DT).ceil() as u64;
+        let trace = Vec::with_capacity(if cfg.record_trace {
+            ticks_max.min(200_000) as usize
+        } else {
+            0
+        });
+        let sum = Summary::start(scene, cfg, tol, alpha);
+        let mut last_hip = [0.0; MAX_DIM];
+        last_hip[..d].copy_from_slice(&scene.start);
+        Ok(Sim {
+            scene,
+            field,
+            cfg,
+            d,
+            tol,
+            guided: cfg.guidance != GuidanceChoice::None,
+            gstate: guide.state(),
+            guide,
+            guide_no_cspace,
+            forces: Forces::default(),
+            alpha,
+            dev,
+            op,
+            channel,
+            sensor: WristSensor::new(cfg.seed),
+            teleop: Teleop::default(),
+            path,
+            path_deg,
+            last_hip,
+            slave_m,
+            q_s,
+            qd_s: [0.0; MAX_DIM],
+            contact,
+            trace,
+            sum,
+            deviation_sum: 0.0,
+            joint_deviation_sum: 0.0,
+            force_sum: 0.0,
+            dwell: 0.0,
+            arrived: 0.0,
+            s,
+        })
     }
-    let alpha = if felt > 0.0 {
-        0.5 * cfg.feedback_scale.max(0.0) * device.max_stiffness / felt
-    } else {
-        0.0
-    };
 
-    let mut home = [0.0; AXES];
-    let mut xw = [0.0; MAX_DIM];
-    mapping.to_workspace(&scene.start, &mut xw);
-    home[..d].copy_from_slice(&xw[..d]);
-    let mut dev = Device::new(device.clone(), DeviceParams::for_preset(device), &home);
-    let op_params = cfg
-        .operator
-        .unwrap_or_else(|| OperatorParams::for_style(cfg.style));
-    let mut op = Operator::new(
-        cfg.style,
-        op_params,
-        mapping,
-        &s.rotation[..d],
-        &scene.start,
-        &scene.goal,
-        cfg.seed,
-    );
-    let mut robot = Robot::tx90(s.tcp).map_err(SimError::Robot)?;
-    let r0 = robot.place(&s.tool_map.tool_pose(&scene.start));
-    if r0 > 1e-6 {
-        return Err(SimError::Robot(format!(
-            "the TX-90 cannot reach the start tool pose of {} (IK residual {r0:.2e})",
-            scene.name
-        )));
-    }
-    let mut channel = Channel::new(ch, d, &xw[..d], cfg.seed);
-    let mut sensor = WristSensor::new(cfg.seed);
-    let mut teleop = Teleop::default();
-
-    let path: Vec<Vec<f64>> = field.path().chunks(d).map(|c| c.to_vec()).collect();
-    let goal = &scene.goal;
-
-    let mut q_s = [0.0; MAX_DIM];
-    s.tool_map.config(&robot.tool(), &mut q_s[..d]);
-    let mut qd_s = [0.0; MAX_DIM];
-    let mut contact = s.contact.contact(&s.tool_map, &q_s[..d], &qd_s[..d]);
-
-    let ticks_max = (cfg.duration_s / DT).ceil() as u64;
-    let mut trace = Vec::with_capacity(if cfg.record_trace {
-        ticks_max.min(200_000) as usize
-    } else {
-        0
-    });
-    let mut forces = Forces::default();
-    let mut sum = Summary {
-        scene: scene.name.clone(),
-        kind: scene.kind().to_string(),
-        dimension: d,
-        operator: cfg.style.name().to_string(),
-        guidance: cfg.guidance.name().to_string(),
-        device: device.name.to_string(),
-        delay_ms: ch.delay_s * 1e3,
-        jitter_ms: ch.jitter_s * 1e3,
-        loss: ch.loss,
-        wave: ch.wave,
-        seed: cfg.seed,
-        duration_s: cfg.duration_s,
-        ticks: 0,
-        success: false,
-        completion_s: None,
-        collisions: 0,
-        collision_s: 0.0,
-        max_penetration: 0.0,
-        max_force_n: 0.0,
-        device_max_force_n: device.max_force,
-        continuous_force_n: device.continuous_force,
-        time_above_continuous_force_s: 0.0,
-        mean_path_deviation: 0.0,
-        max_path_deviation: 0.0,
-        final_goal_distance: 0.0,
-        goal_tolerance: tol,
-        max_contact_force_n: 0.0,
-        max_feedback_force_n: 0.0,
-        mean_force_n: 0.0,
-        force_feedback_gain: alpha,
-        channel_energy_final_j: 0.0,
-        channel_energy_min_j: 0.0,
-        channel_energy_max_abs_j: 0.0,
-        max_master_slave_gap: 0.0,
-        lost_packets: 0,
-        ik_failures: 0,
-        max_ik_residual: 0.0,
-        speed_limited_ticks: 0,
-        velocity_cuts: 0,
-        clamped_ticks: 0,
-        hesitation_s: 0.0,
-    };
-    let (mut deviation_sum, mut force_sum) = (0.0, 0.0);
-    let mut dwell = 0.0;
-    let mut arrived = 0.0;
-    let mut tick = 0u64;
-    while tick < ticks_max {
-        let t = tick as f64 * DT;
-        // Master: HIP and guidance.
+    /// Master: the stylus through the device mapping and the teleoperation mapping; on
+    /// joint-space scenes the commanded tool pose through IK (seeded by the last HIP).
+    fn master(&mut self) -> Master {
+        let (md, d) = (self.s.md, self.d);
+        let mapping = &self.s.mapping;
         let mut q_dev = [0.0; MAX_DIM];
-        mapping.to_cspace(&dev.position[..d], &mut q_dev);
-        let mut q_cmd = [0.0; MAX_DIM];
-        teleop.command(&q_dev[..d], &mut q_cmd[..d]);
-        let mut hip = Hip::at(&q_cmd[..d]);
-        let mut xc = [0.0; MAX_DIM];
-        let mut xdc = [0.0; MAX_DIM];
-        for k in 0..d {
-            let v = if teleop.clutched() {
+        mapping.to_cspace(&self.dev.position[..md], &mut q_dev);
+        let mut m = Master {
+            cmd: [0.0; MAX_DIM],
+            x: [0.0; MAX_DIM],
+            xd: [0.0; MAX_DIM],
+            hip: Hip::at(&[]),
+        };
+        self.teleop.command(&q_dev[..md], &mut m.cmd[..md]);
+        for k in 0..md {
+            let v = if self.teleop.clutched() {
                 0.0
             } else {
-                teleop.scale * dev.velocity[k]
+                self.teleop.scale * self.dev.velocity[k]
             };
-            hip.velocity[k] = v / mapping.scale[k];
-            xc[k] = mapping.offset[k] + mapping.scale[k] * (q_cmd[k] - 0.5);
-            xdc[k] = v;
+            m.x[k] = mapping.offset[k] + mapping.scale[k] * (m.cmd[k] - 0.5);
+            m.xd[k] = v;
+            m.hip.velocity[k] = v / mapping.scale[k];
         }
-        if guided {
-            let saved = gstate.clone();
-            let contacts = Some(s.master_contacts.as_ref());
-            guide.query(field, &mut gstate, &hip, contacts, &mut forces);
-            let both = active::PATH | active::CSPACE;
-            if cfg.path_priority && forces.active & both == both {
-                gstate = saved;
-                guide_no_cspace.query(field, &mut gstate, &hip, contacts, &mut forces);
+        match self.s.guidance.arm() {
+            Some(arm) => {
+                let target = self.s.tool_map.tool_pose(&m.cmd[..md]);
+                let mut u = [0.0; MAX_DIM];
+                arm.inverse_kinematics(&target, &self.last_hip[..d], &mut u[..d]);
+                m.hip = Hip::at(&u[..d]);
+                for k in 0..d {
+                    m.hip.velocity[k] = (u[k] - self.last_hip[k]) / DT;
+                }
             }
+            None => m.hip.position[..d].copy_from_slice(&m.cmd[..d]),
         }
-        // Bilateral feedback.
-        let f_m = channel.master(tick, &xc[..d], &xdc[..d]);
+        self.last_hip = m.hip.position;
+        m
+    }
+
+    /// The guidance at the HIP (path priority: where path guidance pulls, C-space guidance
+    /// is left out).
+    fn guidance(&mut self, hip: &Hip) {
+        if !self.guided {
+            return;
+        }
+        let saved = self.gstate.clone();
+        let contacts = Some(self.s.master_contacts.as_ref());
+        self.guide.query(
+            self.field,
+            &mut self.gstate,
+            hip,
+            contacts,
+            &mut self.forces,
+        );
+        let both = active::PATH | active::CSPACE;
+        if self.cfg.path_priority && self.forces.active & both == both {
+            self.gstate = saved;
+            self.guide_no_cspace.query(
+                self.field,
+                &mut self.gstate,
+                hip,
+                contacts,
+                &mut self.forces,
+            );
+        }
+    }
+
+    /// The device: bilateral feedback plus guidance through its safety, the hand, the
+    /// stylus motion. Returns the device tick, the feedback wrench and the hand.
+    fn device(&mut self, tick: u64, m: &Master) -> (DeviceTick, Wrench, HandForce) {
+        let md = self.s.md;
+        let f_m = self.channel.master(tick, &m.x[..md], &m.xd[..md]);
         let mut fb = [0.0; MAX_DIM];
-        for k in 0..d {
+        for k in 0..md {
             fb[k] = -f_m[k];
         }
-        let fb_w = mapping.to_device(&fb[..d]);
+        let fb_w = self.s.mapping.to_device(&fb[..md]);
         let mut commanded = [0.0; 6];
         for k in 0..6 {
-            commanded[k] = fb_w[k] + if guided { forces.wrench[k] } else { 0.0 };
+            commanded[k] = fb_w[k]
+                + if self.guided {
+                    self.forces.wrench[k]
+                } else {
+                    0.0
+                };
         }
-        let hand = op.step(&dev.position, &dev.velocity, DT);
+        let hand = self.op.step(&self.dev.position, &self.dev.velocity, DT);
         if hand.hesitating {
-            sum.hesitation_s += DT;
+            self.sum.hesitation_s += DT;
         }
-        let out = dev.step(&commanded, &hand.wrench, hand.mass, hand.inertia, DT);
+        let out = self
+            .dev
+            .step(&commanded, &hand.wrench, hand.mass, hand.inertia, DT);
         // What of the feedback the device really rendered (its safety scales, clamps and
         // rate-limits the sum): the fraction of the command along the command.
         let c2: f64 = commanded.iter().map(|c| c * c).sum();
@@ -664,151 +855,337 @@ pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResul
             1.0
         };
         let mut f_real = [0.0; MAX_DIM];
-        for k in 0..d {
+        for k in 0..md {
             f_real[k] = kept * f_m[k];
         }
-        channel.master_rendered(&f_real[..d]);
+        self.channel.master_rendered(&f_real[..md]);
+        (out, fb_w, hand)
+    }
 
-        // Slave: sense, communicate, command, move.
-        let reading = sensor.read(&contact, DT);
+    /// Slave: the wrist sensor, the channel, the robot following the command, the new
+    /// contact. Returns the tool pose.
+    fn slave(&mut self, tick: u64) -> Pose {
+        let (md, d) = (self.s.md, self.d);
+        let reading = self.sensor.read(&self.contact, DT);
         let mut g = [0.0; MAX_DIM];
-        s.tool_map.generalised(
+        self.s.tool_map.generalised(
+            &self.slave_m[..md],
             &Vector::new(reading[0], reading[1], reading[2]),
             &Vector::new(reading[3], reading[4], reading[5]),
-            &mut g[..d],
+            &mut g[..md],
         );
         let mut f_s = [0.0; MAX_DIM];
-        for k in 0..d {
-            f_s[k] = -alpha * g[k] / mapping.scale[k];
+        for k in 0..md {
+            f_s[k] = -self.alpha * g[k] / self.s.mapping.scale[k];
         }
-        let x_s = channel.slave(tick, &f_s[..d]);
+        let x_s = self.channel.slave(tick, &f_s[..md]);
         let mut q_sc = [0.0; MAX_DIM];
-        mapping.to_cspace(&x_s[..d], &mut q_sc);
-        let target = s.tool_map.tool_pose(&q_sc[..d]);
-        let tool = robot.step(&target, DT);
-        let prev = q_s;
-        s.tool_map.config(&tool, &mut q_s[..d]);
+        self.s.mapping.to_cspace(&x_s[..md], &mut q_sc);
+        let target = self.s.tool_map.tool_pose(&q_sc[..md]);
+        let tool = self.s.robot.step(&target, DT);
+        self.s.tool_map.config(&tool, &mut self.slave_m[..md]);
+        let prev = self.q_s;
+        match self.s.guidance.arm() {
+            Some(arm) => arm.unit(&self.s.robot.q, &mut self.q_s[..d]),
+            None => self.q_s[..d].copy_from_slice(&self.slave_m[..d]),
+        }
         for k in 0..d {
-            qd_s[k] = (q_s[k] - prev[k]) / DT;
+            self.qd_s[k] = (self.q_s[k] - prev[k]) / DT;
         }
-        contact = s.contact.contact(&s.tool_map, &q_s[..d], &qd_s[..d]);
+        self.contact = self
+            .s
+            .contact
+            .contact(&self.s.tool_map, &self.q_s[..d], &self.qd_s[..d]);
         let mut x_act = [0.0; MAX_DIM];
-        mapping.to_workspace(&q_s[..d], &mut x_act);
-        channel.slave_moved(&x_act[..d]);
-        channel.anchor(&x_act[..d], MAX_LEAD);
+        self.s.mapping.to_workspace(&self.slave_m[..md], &mut x_act);
+        self.channel.slave_moved(&x_act[..md]);
+        self.channel.anchor(&x_act[..md], MAX_LEAD);
+        tool
+    }
 
-        // Metrics.
-        let fnorm = norm3(&out.output[..3]);
-        sum.max_force_n = sum.max_force_n.max(fnorm);
-        force_sum += fnorm;
-        if fnorm > device.continuous_force {
-            sum.time_above_continuous_force_s += DT;
+    /// Whether the slave is in collision this tick: penetration of the contact model, and
+    /// on joint-space scenes any link collision of the planner's checker.
+    fn colliding(&self) -> bool {
+        if self.contact.depth > 0.0 {
+            return true;
         }
-        sum.max_feedback_force_n = sum.max_feedback_force_n.max(norm3(&fb_w[..3]));
-        if contact.depth > 0.0 {
-            sum.collisions += 1;
-            sum.max_penetration = sum.max_penetration.max(contact.depth);
-        }
-        sum.max_contact_force_n = sum.max_contact_force_n.max(contact.force.length());
-        let dev_path = path
-            .windows(2)
-            .map(|w| segment_distance(&q_s[..d], &w[0], &w[1]))
-            .fold(f64::INFINITY, f64::min);
-        let dev_path = if dev_path.is_finite() {
-            dev_path
-        } else {
-            path.first().map_or(0.0, |p| dist(&q_s[..d], p))
-        };
-        deviation_sum += dev_path;
-        sum.max_path_deviation = sum.max_path_deviation.max(dev_path);
-        sum.max_master_slave_gap = sum.max_master_slave_gap.max(dist(&q_cmd[..d], &q_s[..d]));
-        sum.channel_energy_max_abs_j = sum.channel_energy_max_abs_j.max(channel.energy.abs());
-        if cfg.record_trace {
-            let to_dev = |f: &[f64; MAX_DIM]| to3(&mapping.to_device(&f[..d]));
-            let mut hand3 = [0.0; 3];
-            hand3.copy_from_slice(&hand.wrench[..3]);
-            let rpy = rpy_of(tool.rotation);
-            let mut joints = [0.0; 6];
-            joints.copy_from_slice(&robot.q[..6]);
-            let (fc, fch, fp, fr) = if guided {
-                (
-                    to_dev(&forces.cspace),
-                    to_dev(&forces.channel),
-                    to_dev(&forces.path),
-                    to_dev(&forces.reaction),
-                )
-            } else {
-                ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3])
-            };
-            trace.push(TraceRow {
-                t,
-                hip: q_cmd,
-                slave: q_s,
-                f_cspace: fc,
-                f_channel: fch,
-                f_path: fp,
-                f_reaction: fr,
-                f_feedback: to3(&fb_w),
-                f_hand: hand3,
-                total: out.output,
-                active: if guided { forces.active } else { 0 },
-                penetration: contact.depth,
-                joints,
-                tool: [
-                    tool.translation.x,
-                    tool.translation.y,
-                    tool.translation.z,
-                    rpy[0],
-                    rpy[1],
-                    rpy[2],
-                ],
-                energy: channel.energy,
-            });
-        }
-        tick += 1;
-        // Goal.
-        if dist(&q_s[..d], goal) < tol {
-            if dwell == 0.0 {
-                arrived = t;
-            }
-            dwell += DT;
-            if dwell >= cfg.dwell_s {
-                sum.success = true;
-                sum.completion_s = Some(arrived);
-                break;
-            }
-        } else {
-            dwell = 0.0;
+        match &self.scene.space {
+            Space::Robot(space) => space.collision(&self.s.robot.q).is_some(),
+            _ => false,
         }
     }
-    sum.ticks = tick;
-    sum.collision_s = sum.collisions as f64 * DT;
-    sum.mean_path_deviation = deviation_sum / tick.max(1) as f64;
-    sum.mean_force_n = force_sum / tick.max(1) as f64;
-    sum.final_goal_distance = dist(&q_s[..d], goal);
-    sum.channel_energy_final_j = channel.energy;
-    sum.channel_energy_min_j = channel.min_energy;
-    let (lf, lb) = channel.lost();
-    sum.lost_packets = lf + lb;
-    sum.ik_failures = robot.ik_failures;
-    sum.max_ik_residual = robot.max_residual;
-    sum.speed_limited_ticks = robot.speed_limited;
-    sum.velocity_cuts = dev.stats.velocity_cuts;
-    sum.clamped_ticks = dev.stats.clamped;
-    let operator_plan = op.plan().map(|v| v.to_vec()).collect();
-    Ok(SimResult {
-        summary: sum,
-        trace,
-        dimension: d,
-        path,
-        operator_plan,
-        tool_map: s.tool_map,
-    })
+
+    /// The run's metrics after a tick.
+    fn metrics(&mut self, m: &Master, out: &DeviceTick, fb_w: &Wrench) {
+        let d = self.d;
+        let device = &self.cfg.device;
+        let fnorm = norm3(&out.output[..3]);
+        self.sum.max_force_n = self.sum.max_force_n.max(fnorm);
+        self.force_sum += fnorm;
+        if fnorm > device.continuous_force {
+            self.sum.time_above_continuous_force_s += DT;
+        }
+        self.sum.max_feedback_force_n = self.sum.max_feedback_force_n.max(norm3(&fb_w[..3]));
+        if self.colliding() {
+            self.sum.collisions += 1;
+            self.sum.max_penetration = self.sum.max_penetration.max(self.contact.depth);
+        }
+        self.sum.max_contact_force_n = self
+            .sum
+            .max_contact_force_n
+            .max(self.contact.force.length());
+        let dev_path = polyline_distance(&self.q_s[..d], &self.path);
+        self.deviation_sum += dev_path;
+        self.sum.max_path_deviation = self.sum.max_path_deviation.max(dev_path);
+        if let Some(arm) = self.s.guidance.arm() {
+            let dev = polyline_distance(&arm_degrees(arm, &self.q_s[..d]), &self.path_deg);
+            self.joint_deviation_sum += dev;
+            let max = self.sum.max_joint_path_deviation_deg.get_or_insert(0.0);
+            *max = max.max(dev);
+        }
+        self.sum.max_master_slave_gap = self
+            .sum
+            .max_master_slave_gap
+            .max(dist(&m.hip.position[..d], &self.q_s[..d]));
+        self.sum.channel_energy_max_abs_j = self
+            .sum
+            .channel_energy_max_abs_j
+            .max(self.channel.energy.abs());
+    }
+
+    /// A guidance level as a device force (the level's own rendering at the HIP).
+    fn level_force(&self, f: &[f64; MAX_DIM], hip: &Hip) -> [f64; 3] {
+        let mut r = Rendered::default();
+        self.s
+            .guidance
+            .render(&f[..self.d], &hip.position[..self.d], &mut r);
+        to3(&r.wrench)
+    }
+
+    fn record(
+        &mut self,
+        t: f64,
+        m: &Master,
+        out: &DeviceTick,
+        fb_w: &Wrench,
+        hand: &HandForce,
+        tool: &Pose,
+    ) {
+        if !self.cfg.record_trace {
+            return;
+        }
+        let mut hand3 = [0.0; 3];
+        hand3.copy_from_slice(&hand.wrench[..3]);
+        let rpy = rpy_of(tool.rotation);
+        let mut joints = [0.0; 6];
+        for (j, q) in joints.iter_mut().zip(&self.s.robot.q) {
+            *j = *q;
+        }
+        let f = &self.forces;
+        let (fc, fch, fp, fr) = if self.guided {
+            (
+                self.level_force(&f.cspace, &m.hip),
+                self.level_force(&f.channel, &m.hip),
+                self.level_force(&f.path, &m.hip),
+                self.level_force(&f.reaction, &m.hip),
+            )
+        } else {
+            ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3])
+        };
+        self.trace.push(TraceRow {
+            t,
+            hip: m.hip.position,
+            slave: self.q_s,
+            f_cspace: fc,
+            f_channel: fch,
+            f_path: fp,
+            f_reaction: fr,
+            f_feedback: to3(fb_w),
+            f_hand: hand3,
+            total: out.output,
+            active: if self.guided { self.forces.active } else { 0 },
+            penetration: self.contact.depth,
+            joints,
+            tool: [
+                tool.translation.x,
+                tool.translation.y,
+                tool.translation.z,
+                rpy[0],
+                rpy[1],
+                rpy[2],
+            ],
+            energy: self.channel.energy,
+        });
+    }
+
+    /// Whether the run ends at time `t`: the slave has stayed within the goal tolerance for
+    /// the dwell time. On joint-space scenes success also needs a run without link
+    /// collisions.
+    fn at_goal(&mut self, t: f64) -> bool {
+        if dist(&self.q_s[..self.d], &self.scene.goal) >= self.tol {
+            self.dwell = 0.0;
+            return false;
+        }
+        if self.dwell == 0.0 {
+            self.arrived = t;
+        }
+        self.dwell += DT;
+        if self.dwell < self.cfg.dwell_s {
+            return false;
+        }
+        self.sum.completion_s = Some(self.arrived);
+        self.sum.success = !matches!(self.scene.space, Space::Robot(_)) || self.sum.collisions == 0;
+        true
+    }
+
+    fn finish(mut self, tick: u64) -> SimResult {
+        let d = self.d;
+        let sum = &mut self.sum;
+        sum.ticks = tick;
+        sum.collision_s = sum.collisions as f64 * DT;
+        sum.mean_path_deviation = self.deviation_sum / tick.max(1) as f64;
+        if self.s.guidance.arm().is_some() {
+            sum.mean_joint_path_deviation_deg = Some(self.joint_deviation_sum / tick.max(1) as f64);
+        }
+        sum.mean_force_n = self.force_sum / tick.max(1) as f64;
+        sum.final_goal_distance = dist(&self.q_s[..d], &self.scene.goal);
+        sum.channel_energy_final_j = self.channel.energy;
+        sum.channel_energy_min_j = self.channel.min_energy;
+        let (lf, lb) = self.channel.lost();
+        sum.lost_packets = lf + lb;
+        let robot = &self.s.robot;
+        sum.ik_failures = robot.ik_failures;
+        sum.max_ik_residual = robot.max_residual;
+        sum.speed_limited_ticks = robot.speed_limited;
+        sum.velocity_cuts = self.dev.stats.velocity_cuts;
+        sum.clamped_ticks = self.dev.stats.clamped;
+        let operator_plan = self.op.plan().map(|v| v.to_vec()).collect();
+        SimResult {
+            summary: self.sum,
+            trace: self.trace,
+            dimension: d,
+            path: self.path,
+            operator_plan,
+            tool_map: self.s.tool_map,
+        }
+    }
 }
 
-/// Writes the trace as CSV: time, HIP, slave point, each force contribution (device
-/// frame, N), the hand, the output force and torque, active guidance, penetration, robot
-/// joints (deg), tool pose (m, deg), channel energy.
+/// Feedback gain: the stiffest translation axis feels half the device's stiffness.
+fn feedback_gain(s: &Setup, device: &Preset, feedback_scale: f64) -> f64 {
+    let mut felt = 0.0f64;
+    for k in 0..s.md {
+        let (sk, rot) = s.tool_map.axis_scale(k);
+        if !rot {
+            let m = s.mapping.scale[k];
+            felt = felt.max(s.contact.stiffness() * sk * sk / (m * m));
+        }
+    }
+    if felt > 0.0 {
+        0.5 * feedback_scale.max(0.0) * device.max_stiffness / felt
+    } else {
+        0.0
+    }
+}
+
+/// Joint angles (degrees) of C-space point `u` of an arm.
+fn arm_degrees(arm: &crate::guidance::Arm, u: &[f64]) -> Vec<f64> {
+    let mut q = [0.0; MAX_DIM];
+    arm.joints(u, &mut q);
+    q[..arm.dof()].iter().map(|x| x.to_degrees()).collect()
+}
+
+/// Distance of `q` from a polyline (from its only vertex if it has one; 0 if empty).
+fn polyline_distance(q: &[f64], path: &[Vec<f64>]) -> f64 {
+    let d = path
+        .windows(2)
+        .map(|w| segment_distance(q, &w[0], &w[1]))
+        .fold(f64::INFINITY, f64::min);
+    if d.is_finite() {
+        d
+    } else {
+        path.first().map_or(0.0, |p| dist(q, p))
+    }
+}
+
+impl Summary {
+    /// The summary of a run about to start (counters at zero).
+    fn start(scene: &Scene, cfg: &SimConfig, tol: f64, alpha: f64) -> Summary {
+        let ch = cfg.channel;
+        let device = &cfg.device;
+        Summary {
+            scene: scene.name.clone(),
+            kind: scene.kind().to_string(),
+            dimension: scene.dimension,
+            operator: cfg.style.name().to_string(),
+            guidance: cfg.guidance.name().to_string(),
+            device: device.name.to_string(),
+            delay_ms: ch.delay_s * 1e3,
+            jitter_ms: ch.jitter_s * 1e3,
+            loss: ch.loss,
+            wave: ch.wave,
+            seed: cfg.seed,
+            duration_s: cfg.duration_s,
+            ticks: 0,
+            success: false,
+            completion_s: None,
+            collisions: 0,
+            collision_s: 0.0,
+            max_penetration: 0.0,
+            max_force_n: 0.0,
+            device_max_force_n: device.max_force,
+            continuous_force_n: device.continuous_force,
+            time_above_continuous_force_s: 0.0,
+            mean_path_deviation: 0.0,
+            max_path_deviation: 0.0,
+            mean_joint_path_deviation_deg: None,
+            max_joint_path_deviation_deg: None,
+            final_goal_distance: 0.0,
+            goal_tolerance: tol,
+            max_contact_force_n: 0.0,
+            max_feedback_force_n: 0.0,
+            mean_force_n: 0.0,
+            force_feedback_gain: alpha,
+            channel_energy_final_j: 0.0,
+            channel_energy_min_j: 0.0,
+            channel_energy_max_abs_j: 0.0,
+            max_master_slave_gap: 0.0,
+            lost_packets: 0,
+            ik_failures: 0,
+            max_ik_residual: 0.0,
+            speed_limited_ticks: 0,
+            velocity_cuts: 0,
+            clamped_ticks: 0,
+            hesitation_s: 0.0,
+        }
+    }
+}
+
+/// Runs one simulation of `scene` over `field`.
+pub fn run(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<SimResult, SimError> {
+    let mut sim = Sim::new(scene, field, cfg)?;
+    let ticks_max = (cfg.duration_s / DT).ceil() as u64;
+    let mut tick = 0u64;
+    while tick < ticks_max {
+        let t = tick as f64 * DT;
+        let m = sim.master();
+        sim.guidance(&m.hip);
+        let (out, fb_w, hand) = sim.device(tick, &m);
+        let tool = sim.slave(tick);
+        sim.metrics(&m, &out, &fb_w);
+        sim.record(t, &m, &out, &fb_w, &hand, &tool);
+        tick += 1;
+        if sim.at_goal(t) {
+            break;
+        }
+    }
+    Ok(sim.finish(tick))
+}
+
+/// Writes the trace as CSV: time, HIP, slave point (C-space: the joints' unit coordinates
+/// on a joint-space scene), each force contribution (device frame, N), the hand, the
+/// output force and torque, active guidance, penetration, robot joints (deg), tool pose
+/// (m, deg), channel energy.
 pub fn write_trace(path: &Path, result: &SimResult) -> std::io::Result<()> {
     let d = result.dimension;
     let file = std::fs::File::create(path)?;

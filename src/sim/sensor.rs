@@ -11,14 +11,20 @@
 //!   the cube's faces), depth and normal from [`BoxPenetration`] scaled to metres.
 //! - `rigid` scenes: every part piece against every obstacle piece, depth and normal from
 //!   parry's contact query (f64).
+//! - `robot` scenes: every link piece against every obstacle piece; the contact forces
+//!   give joint torques `τ = Σ J_cᵀ f_c`, and the sensor reads the tool wrench that does
+//!   the same work (`J⁻ᵀ τ`, [`crate::guidance::arm`]): what a joint-torque-sensing arm
+//!   would report at its tool.
 
 use parry3d_f64::math::{Pose, Vector};
 use parry3d_f64::query;
 
-use super::robot::{physical, ToolMap};
-use crate::guidance::{BoxPenetration, Penetration, PenetrationModel};
+use super::robot::{physical, rpy_axes, ToolMap};
+use crate::guidance::{BoxPenetration, Mapping, Penetration, PenetrationModel};
 use crate::rng::SplitMix;
 use crate::space::rigid::RigidSpace;
+use crate::space::robot::space::RobotSpace;
+use crate::space::workspace::Axes;
 use crate::space::MAX_DIM;
 
 /// The contact state of the part this tick.
@@ -55,15 +61,26 @@ pub enum ContactModel {
         /// Environment damping (N·s/m).
         damping: f64,
     },
+    /// A robot's links among obstacles (joint-space scenes).
+    Links {
+        /// Links and obstacles.
+        links: RobotPenetration,
+        /// The scene's joint-space mapping (its arm maps joint torques to the tool).
+        arm: Mapping,
+        /// Environment stiffness (N/m).
+        stiffness: f64,
+        /// Environment damping (N·s/m).
+        damping: f64,
+    },
 }
 
 impl ContactModel {
     /// The environment stiffness (N/m).
     pub fn stiffness(&self) -> f64 {
         match self {
-            ContactModel::Boxes { stiffness, .. } | ContactModel::Rigid { stiffness, .. } => {
-                *stiffness
-            }
+            ContactModel::Boxes { stiffness, .. }
+            | ContactModel::Rigid { stiffness, .. }
+            | ContactModel::Links { stiffness, .. } => *stiffness,
         }
     }
 
@@ -135,6 +152,29 @@ impl ContactModel {
                 }
                 c
             }
+            ContactModel::Links {
+                links,
+                arm,
+                stiffness,
+                damping,
+            } => {
+                let d = q.len().min(MAX_DIM);
+                let mut tau = [0.0; MAX_DIM];
+                let Some(depth) = links.joint_torques(q, qd, *stiffness, *damping, &mut tau[..d])
+                else {
+                    return Contact::default();
+                };
+                let Some(a) = arm.arm() else {
+                    return Contact::default();
+                };
+                let (w, _) = a.tool_wrench(q, &tau[..d]);
+                let w = w.wrench;
+                Contact {
+                    depth,
+                    force: Vector::new(w[0], w[1], w[2]),
+                    torque: Vector::new(w[3], w[4], w[5]),
+                }
+            }
         }
     }
 }
@@ -184,9 +224,11 @@ impl WristSensor {
 /// The virtual-reaction model of a rigid-part scene for [`crate::guidance`]: the deepest
 /// parry contact of the part at C-space point q, as a C-space depth and direction. The
 /// direction is the gradient of the separation along the contact normal with respect to
-/// q: `g_k = n · ∂x/∂q_k` at the contact point x (`span_k n_a` on a translation, `span_k
-/// (r × n)_a` on a rotation, r the lever arm), and the depth `depth / |g|` in C-space
-/// units. Allocation-free.
+/// q: `g_k = n · ∂x/∂q_k` at the contact point x — `span_k n_a` on a translation, and on
+/// a rotation `span_k (r × n) · e_a` with r the lever arm and e_a the world axis that
+/// roll, pitch or yaw turns about at q ([`rpy_axes`]: the generalised torque `Jᵀ τ` of the
+/// roll/pitch/yaw parametrisation) — and the depth `depth / |g|` in C-space units.
+/// Allocation-free.
 #[derive(Clone, Debug)]
 pub struct RigidPenetration {
     space: RigidSpace,
@@ -225,10 +267,15 @@ impl PenetrationModel for RigidPenetration {
         }
         let (depth, n, r) = best?;
         let rn = r.cross(n);
+        let e = rpy_axes(x[3], x[4], x[5]);
         let mut g = [0.0; MAX_DIM];
         for (k, &a) in axes.free.iter().enumerate() {
             let span = axes.hi[a] - axes.lo[a];
-            g[k] = if a < 3 { span * n[a] } else { span * rn[a - 3] };
+            g[k] = if a < 3 {
+                span * n[a]
+            } else {
+                span * rn.dot(e[a - 3])
+            };
         }
         let len = g[..d].iter().map(|v| v * v).sum::<f64>().sqrt();
         if !(len > 1e-12) || !depth.is_finite() {
@@ -242,4 +289,183 @@ impl PenetrationModel for RigidPenetration {
             direction: g,
         })
     }
+}
+
+/// The most joints the joint-space contact models handle (fixed-size frames).
+const MAX_JOINTS: usize = MAX_DIM;
+
+/// The links of a joint-space scene against its obstacles, for the virtual reaction of
+/// [`crate::guidance`] and the slave's contact: every contact c of a link piece with an
+/// obstacle (parry, f64) has a depth d_c, a normal n_c out of the obstacle and a point p_c;
+/// it pushes the link with `f_c = k d_c n_c − b min(v_c · n_c, 0) n_c`, and the joints
+/// before that link feel `τ_j = f_c · (z_j × (p_c − o_j))` (z_j, o_j joint j's world axis
+/// and origin): `τ = Σ_c J_cᵀ f_c`. Allocation-free; chains of at most [`MAX_DIM`] joints.
+#[derive(Clone, Debug)]
+pub struct RobotPenetration {
+    space: RobotSpace,
+}
+
+/// The contacts of one configuration, summed.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LinkContacts {
+    /// Deepest penetration (m); 0 when free.
+    pub depth: f64,
+    /// Number of contacts.
+    pub count: usize,
+    /// Joint torques τ (N·m), every joint of the chain.
+    pub torques: [f64; MAX_DIM],
+    /// The deepest contact's `n · (z_j × (p − o_j))` per joint (m/rad): how fast joint j
+    /// moves that contact out of the obstacle, −∂depth/∂q_j.
+    pub gradient: [f64; MAX_DIM],
+    /// The contacts' spring energy `Σ_c ½ k d_c²` (J): the torques are `τ = −∂E/∂q`.
+    pub energy: f64,
+}
+
+impl RobotPenetration {
+    /// Over the links and obstacles of `space`.
+    pub fn new(space: RobotSpace) -> RobotPenetration {
+        RobotPenetration { space }
+    }
+
+    /// The space.
+    pub fn space(&self) -> &RobotSpace {
+        &self.space
+    }
+
+    /// The contacts at joint angles `q` (rad, every joint) moving at `qd` (rad/s), with
+    /// stiffness `k` (N/m) and damping `b` (N·s/m). `None` for non-finite input or a chain
+    /// of more than [`MAX_DIM`] joints.
+    pub fn contacts(&self, q: &[f64], qd: &[f64], k: f64, b: f64) -> Option<LinkContacts> {
+        let chain = &self.space.chain;
+        let n = chain.dof();
+        if n > MAX_JOINTS
+            || q.len() < n
+            || q[..n]
+                .iter()
+                .chain(&qd[..n.min(qd.len())])
+                .any(|x| !x.is_finite())
+        {
+            return None;
+        }
+        let mut links = [Pose::IDENTITY; MAX_JOINTS + 1];
+        let mut joints = [[0.0; 6]; MAX_JOINTS];
+        chain.frames(&self.space.base, &q[..n], &mut links, &mut joints);
+        let mut out = LinkContacts::default();
+        for (l, pieces) in chain.links.iter().enumerate().skip(1) {
+            for pc in pieces {
+                let pose = links[l] * pc.pose;
+                for ob in self.space.obstacles.pieces() {
+                    let Ok(Some(hit)) =
+                        query::contact(&pose, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
+                    else {
+                        continue;
+                    };
+                    if hit.dist >= 0.0 {
+                        continue;
+                    }
+                    let depth = -hit.dist;
+                    let normal = -hit.normal1;
+                    let at = (hit.point1 + hit.point2) * 0.5;
+                    // Joints 0..l move link l.
+                    let mut vn = 0.0;
+                    let mut lever = [0.0; MAX_JOINTS];
+                    for j in 0..l.min(n) {
+                        let o = Vector::new(joints[j][0], joints[j][1], joints[j][2]);
+                        let z = Vector::new(joints[j][3], joints[j][4], joints[j][5]);
+                        lever[j] = normal.dot(z.cross(at - o));
+                        vn += lever[j] * qd.get(j).copied().unwrap_or(0.0);
+                    }
+                    let mag = (k * depth - b * vn.min(0.0)).max(0.0);
+                    for j in 0..l.min(n) {
+                        out.torques[j] += mag * lever[j];
+                    }
+                    out.count += 1;
+                    out.energy += 0.5 * k * depth * depth;
+                    if depth > out.depth {
+                        out.depth = depth;
+                        out.gradient = lever;
+                    }
+                }
+            }
+        }
+        Some(out)
+    }
+}
+
+impl PenetrationModel for RobotPenetration {
+    /// The deepest contact as a C-space depth and direction: `g_k = span_k n · (z × (p − o))`
+    /// for C-space axis k, the depth `depth / |g|`.
+    fn penetration(&self, u: &[f64]) -> Option<Penetration> {
+        let axes = &self.space.axes;
+        let d = axes.dimension();
+        if u.len() < d || u[..d].iter().any(|x| !x.is_finite()) {
+            return None;
+        }
+        let mut q = [0.0; MAX_JOINTS];
+        joints_of(axes, u, &mut q)?;
+        let c = self.contacts(&q[..self.space.chain.dof()], &[], 0.0, 0.0)?;
+        if !(c.depth > 0.0) {
+            return None;
+        }
+        let mut g = [0.0; MAX_DIM];
+        for (k, &j) in axes.free.iter().enumerate() {
+            g[k] = (axes.hi[j] - axes.lo[j]) * c.gradient[j];
+        }
+        let len = g[..d].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(len > 1e-12) {
+            return None;
+        }
+        for v in &mut g[..d] {
+            *v /= len;
+        }
+        Some(Penetration {
+            depth: c.depth / len,
+            direction: g,
+        })
+    }
+
+    fn joint_torques(
+        &self,
+        u: &[f64],
+        ud: &[f64],
+        stiffness: f64,
+        damping: f64,
+        out: &mut [f64],
+    ) -> Option<f64> {
+        let axes = &self.space.axes;
+        let d = axes.dimension();
+        if u.len() < d || ud.len() < d {
+            return None;
+        }
+        let n = self.space.chain.dof();
+        let mut q = [0.0; MAX_JOINTS];
+        joints_of(axes, u, &mut q)?;
+        let mut qd = [0.0; MAX_JOINTS];
+        for (k, &j) in axes.free.iter().enumerate() {
+            qd[j] = ud[k] * (axes.hi[j] - axes.lo[j]);
+        }
+        let c = self.contacts(&q[..n], &qd[..n], stiffness, damping)?;
+        if !(c.depth > 0.0) {
+            return None;
+        }
+        for (k, &j) in axes.free.iter().enumerate().take(out.len()) {
+            out[k] = c.torques[j];
+        }
+        Some(c.depth)
+    }
+}
+
+/// Joint angles of C-space point `u` without allocating (every joint, fixed ones at their
+/// value); `None` for more joints than [`MAX_DIM`].
+fn joints_of(axes: &Axes, u: &[f64], q: &mut [f64; MAX_JOINTS]) -> Option<()> {
+    if axes.lo.len() > MAX_JOINTS {
+        return None;
+    }
+    for (j, o) in q.iter_mut().enumerate().take(axes.lo.len()) {
+        *o = axes.lo[j];
+    }
+    for (k, &j) in axes.free.iter().enumerate() {
+        q[j] = axes.lo[j] + u[k] * (axes.hi[j] - axes.lo[j]);
+    }
+    Some(())
 }

@@ -251,6 +251,63 @@ impl Chain {
         poses
     }
 
+    /// The world pose of frame `tcp` (in the flange frame) at joint angles `q`, without
+    /// allocating.
+    pub fn tool_pose(&self, base: &Pose, tcp: &Pose, q: &[f64]) -> Pose {
+        let mut t = *base;
+        for (j, &qi) in self.joints.iter().zip(q) {
+            t = t * j.origin * Pose::from_rotation(Rotation::from_axis_angle(j.axis, qi));
+        }
+        t * self.flange * *tcp
+    }
+
+    /// World poses of the link frames (`links[0]` the base, `links[i + 1]` the frame joint
+    /// i turns) and each joint's world origin then axis (`joints[i]`), without allocating;
+    /// entries beyond the slices' lengths are left out.
+    pub fn frames(&self, base: &Pose, q: &[f64], links: &mut [Pose], joints: &mut [[f64; 6]]) {
+        let mut t = *base;
+        if let Some(l) = links.first_mut() {
+            *l = t;
+        }
+        for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
+            let frame = t * j.origin;
+            if let Some(out) = joints.get_mut(i) {
+                let (o, z) = (frame.translation, frame.rotation * j.axis);
+                *out = [o.x, o.y, o.z, z.x, z.y, z.z];
+            }
+            t = frame * Pose::from_rotation(Rotation::from_axis_angle(j.axis, qi));
+            if let Some(l) = links.get_mut(i + 1) {
+                *l = t;
+            }
+        }
+    }
+
+    /// The geometric Jacobian of the point of frame `tcp` (in the flange frame) at joint
+    /// angles `q`: column i (`out[i]`) is the point's linear velocity (m/s) then the
+    /// angular velocity (rad/s), world frame, per rad/s of joint i — `(z_i × (p − o_i),
+    /// z_i)` with z_i, o_i the joint's world axis and origin. Writes min(dof, `out.len()`)
+    /// columns without allocating; returns the tool pose.
+    pub fn jacobian(&self, base: &Pose, tcp: &Pose, q: &[f64], out: &mut [[f64; 6]]) -> Pose {
+        let n = self.dof().min(q.len()).min(out.len());
+        let mut t = *base;
+        for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
+            let frame = t * j.origin;
+            if i < n {
+                let (o, z) = (frame.translation, frame.rotation * j.axis);
+                out[i] = [o.x, o.y, o.z, z.x, z.y, z.z];
+            }
+            t = frame * Pose::from_rotation(Rotation::from_axis_angle(j.axis, qi));
+        }
+        let tool = t * self.flange * *tcp;
+        for col in out.iter_mut().take(n) {
+            let o = Vector::new(col[0], col[1], col[2]);
+            let z = Vector::new(col[3], col[4], col[5]);
+            let v = z.cross(tool.translation - o);
+            *col = [v.x, v.y, v.z, z.x, z.y, z.z];
+        }
+        tool
+    }
+
     /// The world pose of the flange.
     pub fn flange_pose(&self, base: &Pose, q: &[f64]) -> Pose {
         self.link_poses(base, q).last().copied().unwrap_or(*base) * self.flange

@@ -1,0 +1,169 @@
+//! The rigid reaction's rotation part is the generalised force of roll/pitch/yaw (Jᵀ τ of
+//! the parametrisation), checked against finite differences of the penetration depth at
+//! orientations far from the identity (60° on each angle), for the guidance's
+//! `RigidPenetration` and the sensor's `ToolMap::generalised` alike.
+
+use hfguide::guidance::PenetrationModel;
+use hfguide::scene::{Scene, Space};
+use hfguide::sim::robot::physical;
+use hfguide::sim::{RigidPenetration, ToolMap};
+use hfguide::space::rigid::RigidSpace;
+use hfguide::space::workspace::rotation_rpy;
+use parry3d_f64::math::{Pose, Vector};
+use parry3d_f64::query;
+
+/// A 40 × 20 × 60 mm box above a plate (top at z = 0), roll, pitch and yaw each in
+/// [30°, 90°] (60° at the centre), the box's centre height range placing its lowest corner
+/// about 5 mm into the plate at the cube's centre.
+fn scene(dir: &std::path::Path) -> Scene {
+    let half = [0.02, 0.01, 0.03];
+    let r = rotation_rpy(60f64.to_radians(), 60f64.to_radians(), 60f64.to_radians());
+    let mut low = f64::INFINITY;
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                let v = r * Vector::new(sx * half[0], sy * half[1], sz * half[2]);
+                low = low.min(v.z);
+            }
+        }
+    }
+    let z = -low - 0.005;
+    let text = format!(
+        r#"kind = "rigid"
+name = "tilted-box"
+position_min = [-0.02, -0.02, {}]
+position_max = [0.02, 0.02, {}]
+roll_deg = [30.0, 90.0]
+pitch_deg = [30.0, 90.0]
+yaw_deg = [30.0, 90.0]
+motion_resolution = 0.001
+start = {{ position = [0.0, 0.0, {}], rpy_deg = [60.0, 60.0, 60.0] }}
+goal = {{ position = [0.0, 0.0, {}], rpy_deg = [60.0, 60.0, 60.0] }}
+
+[[part]]
+shape = "box"
+half_extents = [{}, {}, {}]
+
+[[obstacle]]
+shape = "box"
+half_extents = [0.5, 0.5, 0.05]
+position = [0.0, 0.0, -0.05]
+"#,
+        z - 0.02,
+        z + 0.05,
+        z + 0.045,
+        z + 0.04,
+        half[0],
+        half[1],
+        half[2]
+    );
+    let path = dir.join("tilted.toml");
+    std::fs::write(&path, text).unwrap();
+    Scene::load(&path).unwrap()
+}
+
+/// The deepest penetration (m) of the part at unit point `u`, straight from parry.
+fn depth(space: &RigidSpace, u: &[f64]) -> f64 {
+    let mut x = [0.0; 6];
+    physical(&space.axes, u, &mut x);
+    let pose = RigidSpace::pose(&x);
+    let mut best: f64 = 0.0;
+    for pc in &space.body.pieces {
+        let pp: Pose = pose * pc.pose;
+        for ob in space.obstacles.pieces() {
+            if let Ok(Some(hit)) = query::contact(&pp, &*pc.shape, &ob.pose, &*ob.shape, 0.0) {
+                best = best.max(-hit.dist);
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn the_reaction_direction_is_minus_the_depth_gradient_at_60_degrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    let mut rng = 5u64;
+    let mut next = || {
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (rng >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for trial in 0..10 {
+        // Around 60° on each angle (±6°), the position near the centre.
+        let u: Vec<f64> = (0..6)
+            .map(|k| {
+                if k < 2 {
+                    0.4 + 0.2 * next()
+                } else if k == 2 {
+                    0.25
+                } else {
+                    0.45 + 0.1 * next()
+                }
+            })
+            .collect();
+        let d0 = depth(space, &u);
+        assert!(d0 > 1e-3, "trial {trial}: not in contact ({d0})");
+        let p = pen.penetration(&u).unwrap();
+        let h = 1e-6;
+        let mut grad = [0.0; 6];
+        for k in 0..6 {
+            let (mut a, mut b) = (u.clone(), u.clone());
+            a[k] += h;
+            b[k] -= h;
+            grad[k] = (depth(space, &a) - depth(space, &b)) / (2.0 * h);
+        }
+        let len = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
+        for k in 0..6 {
+            assert!(
+                (p.direction[k] + grad[k] / len).abs() < 1e-5,
+                "trial {trial}, axis {k}: direction {:?} vs −∇depth/|∇depth| {:?}",
+                &p.direction[..6],
+                grad.map(|g| -g / len)
+            );
+        }
+        assert!(
+            (p.depth - d0 / len).abs() < 1e-6 * (d0 / len),
+            "C-space depth {} vs {}",
+            p.depth,
+            d0 / len
+        );
+    }
+}
+
+#[test]
+fn the_sensor_torque_does_the_work_of_the_rotation_at_60_degrees() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = scene(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let map = ToolMap::rigid(space.axes.clone(), 0.03);
+    let u = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5];
+    let force = Vector::new(0.3, -0.7, 1.1);
+    let torque = Vector::new(0.05, 0.02, -0.04);
+    let mut g = [0.0; 6];
+    map.generalised(&u, &force, &torque, &mut g);
+    // Power: Σ G_k u̇_k = F · v + τ · ω for the part's motion, by central differences.
+    let du = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6];
+    let h = 1e-6;
+    let pose = |t: f64| {
+        let ut: Vec<f64> = (0..6).map(|k| u[k] + t * du[k]).collect();
+        map.part_pose(&ut)
+    };
+    let (a, b) = (pose(h), pose(-h));
+    let v = (a.translation - b.translation) / (2.0 * h);
+    let dr = a.rotation * b.rotation.inverse();
+    let w = hfguide::guidance::arm::log(dr) / (2.0 * h);
+    let work = force.dot(v) + torque.dot(w);
+    let generalised: f64 = (0..6).map(|k| g[k] * du[k]).sum();
+    assert!(
+        (work - generalised).abs() < 1e-8 * work.abs().max(1e-3),
+        "G·u̇ = {generalised}, F·v + τ·ω = {work}"
+    );
+}

@@ -1,0 +1,285 @@
+//! Joint-space guidance rendered at the TX-90's tool (`kind = "robot"`): the tool wrench
+//! does the joint force's work (power consistency), damped least squares keeps it finite
+//! at a singular wrist, following the rendered force descends the harmonic field, and the
+//! link contacts' joint torques match the depth they come from.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use hfguide::field::{FieldBuf, FieldView, CHANNEL};
+use hfguide::guidance::arm::{log, LAMBDA_MAX, SIGMA_DAMPED};
+use hfguide::guidance::{Device, Guide, Levels, Limiter, Mapping, PenetrationModel, SafetyLimits};
+use hfguide::scene::{Scene, Space};
+use hfguide::sim::RobotPenetration;
+use hfguide::space::MAX_DIM;
+use parry3d_f64::math::{Pose, Rotation, Vector};
+
+fn fixture() -> Scene {
+    Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/tx90_fixture.toml")).unwrap()
+}
+
+fn mapping(scene: &Scene, device: &Device) -> Mapping {
+    hfguide::sim::mapping::for_scene(scene, device).unwrap()
+}
+
+fn lcg(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*state >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The fixture's field, planned once for the whole file.
+fn field() -> &'static FieldBuf {
+    static FIELD: OnceLock<FieldBuf> = OnceLock::new();
+    FIELD.get_or_init(|| {
+        let scene = fixture();
+        hfguide::sim::plan_field(&scene, scene.planner.clone()).unwrap()
+    })
+}
+
+#[test]
+fn the_tool_wrench_does_the_joint_forces_work_at_200_configurations() {
+    let scene = fixture();
+    let m = mapping(&scene, &Device::premium());
+    let arm = m.arm().unwrap();
+    let d = arm.dimension();
+    assert_eq!(d, 6);
+    let mut rng = 7u64;
+    let (mut tested, mut tries) = (0, 0);
+    while tested < 200 {
+        tries += 1;
+        assert!(tries < 2000, "too few non-singular configurations");
+        let u: Vec<f64> = (0..d).map(|_| lcg(&mut rng)).collect();
+        let fq: Vec<f64> = (0..d).map(|_| 2.0 * lcg(&mut rng) - 1.0).collect();
+        let du: Vec<f64> = (0..d).map(|_| 2.0 * lcg(&mut rng) - 1.0).collect();
+        let (w, _) = arm.tool_wrench(&u, &fq);
+        if w.sigma_min < SIGMA_DAMPED {
+            continue;
+        }
+        assert_eq!(w.damping, 0.0, "no damping away from singularities");
+        // δx by central differences of the forward kinematics (independent of the
+        // Jacobian): tool displacement and world rotation vector per unit of t.
+        let h = 1e-5;
+        let at = |t: f64| -> Pose {
+            let ut: Vec<f64> = (0..d).map(|k| u[k] + t * du[k]).collect();
+            let mut q = [0.0; MAX_DIM];
+            arm.joints(&ut, &mut q);
+            arm.tool_pose(&q[..arm.dof()])
+        };
+        let (plus, minus) = (at(h), at(-h));
+        let dp = (plus.translation - minus.translation) / (2.0 * h);
+        let dr = log(plus.rotation * minus.rotation.inverse()) / (2.0 * h);
+        let dx = [dp.x, dp.y, dp.z, dr.x, dr.y, dr.z];
+        let dq: Vec<f64> = (0..d).map(|k| arm.span(k) * du[k]).collect();
+        let joint: f64 = (0..d).map(|k| fq[k] * dq[k]).sum();
+        let tool: f64 = (0..6).map(|i| w.wrench[i] * dx[i]).sum();
+        let scale = fq.iter().map(|x| x * x).sum::<f64>().sqrt()
+            * dq.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!(
+            (joint - tool).abs() <= 1e-9 * joint.abs().max(scale),
+            "u = {u:?}: F_q·δq = {joint}, w·δx = {tool}"
+        );
+        tested += 1;
+    }
+}
+
+#[test]
+fn at_a_singular_wrist_the_wrench_is_damped_finite_and_within_the_device_limit() {
+    let scene = fixture();
+    for device in [Device::omni(), Device::premium()] {
+        let m = mapping(&scene, &device);
+        let arm = m.arm().unwrap();
+        // Joint 5 at 0 (its range starts there): joints 4 and 6 aligned.
+        let u = [0.4, 0.5, 0.5, 0.5, 0.0, 0.5];
+        let mut r = hfguide::guidance::Rendered::default();
+        let f = [3.0, -2.0, 1.0, 4.0, -3.0, 5.0];
+        m.render(&f, &u, &mut r);
+        assert!(r.sigma_min < 1e-9, "wrist aligned: σ_min = {}", r.sigma_min);
+        assert!((r.damping - LAMBDA_MAX).abs() < 1e-12, "λ = {}", r.damping);
+        assert!(r.wrench.iter().chain(&r.tool).all(|x| x.is_finite()));
+        // |w_weighted| ≤ |F_q| / 2λ.
+        let fq: f64 = (0..6)
+            .map(|k| (arm.lever[k] * f[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let weighted = (0..6)
+            .map(|i| {
+                let x = if i < 3 { r.tool[i] } else { r.tool[i] / 0.1 };
+                x * x
+            })
+            .sum::<f64>()
+            .sqrt();
+        assert!(weighted <= fq / (2.0 * LAMBDA_MAX) * (1.0 + 1e-9));
+        let mut limiter = Limiter::new(SafetyLimits::for_device(&device).clamp_only());
+        let out = limiter.apply(&r.wrench);
+        let force = (out[0] * out[0] + out[1] * out[1] + out[2] * out[2]).sqrt();
+        assert!(force <= device.max_force + 1e-12, "{force}");
+        if !device.has_torque() {
+            assert!(out[3..].iter().all(|&t| t == 0.0));
+            assert!(r.tool_lost[3..].iter().any(|&t| t != 0.0));
+        }
+        // Just off the singularity the damping fades continuously.
+        let near = [0.4, 0.5, 0.5, 0.5, 1e-3, 0.5];
+        m.render(&f, &near, &mut r);
+        assert!(r.damping > 0.0 && r.damping < LAMBDA_MAX);
+    }
+}
+
+/// Walks the tool along the rendered force (through IK, as the operator's hand would
+/// follow it) and returns (in channel, HF value) at each step.
+fn walk(guide: &Guide, view: &FieldView, u0: &[f64], steps: usize) -> Vec<(bool, f64)> {
+    let arm = guide.mapping.arm().unwrap();
+    let d = arm.dimension();
+    let mut u = u0.to_vec();
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let f = guide.probe(view, &u, None);
+        let cell = f.cell as usize;
+        let inside = view.flags(cell) & CHANNEL != 0;
+        out.push((
+            inside,
+            if inside {
+                view.hf1()[cell]
+            } else {
+                view.hf2()[cell]
+            },
+        ));
+        if f.target == hfguide::field::NONE {
+            break;
+        }
+        let mut q = [0.0; MAX_DIM];
+        arm.joints(&u, &mut q);
+        let tool = arm.tool_pose(&q[..arm.dof()]);
+        let w = arm.tool_wrench_of_device(&f.wrench, &tool);
+        let (fv, tv) = (Vector::new(w[0], w[1], w[2]), Vector::new(w[3], w[4], w[5]));
+        // 2 mm per step along the force, the torque as a rotation of as much at 0.1 m.
+        let len = (fv.length_squared() + (tv * 0.1).length_squared()).sqrt();
+        if !(len > 1e-12) {
+            break;
+        }
+        let s = 0.002 / len;
+        let target = Pose::from_parts(
+            tool.translation + fv * s,
+            Rotation::from_scaled_axis(tv * (s * 0.01)) * tool.rotation,
+        );
+        let mut next = vec![0.0; d];
+        arm.inverse_kinematics(&target, &u, &mut next);
+        u = next;
+    }
+    out
+}
+
+#[test]
+fn following_the_rendered_tool_force_descends_the_field_from_20_starts() {
+    let scene = fixture();
+    let field = field();
+    let view = field.view().unwrap();
+    let Space::Robot(space) = &scene.space else {
+        panic!("a robot scene");
+    };
+    for device in [Device::premium(), Device::omni()] {
+        let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
+        guide.params.levels = Levels {
+            cspace: true,
+            channel: true,
+            path: false,
+            reaction: false,
+        };
+        let mut rng = 11u64;
+        let mut starts = 0;
+        let mut tries = 0;
+        while starts < 20 {
+            tries += 1;
+            assert!(tries < 5000);
+            let u: Vec<f64> = (0..6).map(|_| 0.1 + 0.8 * lcg(&mut rng)).collect();
+            if space.collision(&space.joints(&u)).is_some() {
+                continue;
+            }
+            let f = guide.probe(&view, &u, None);
+            if f.target == hfguide::field::NONE {
+                continue;
+            }
+            starts += 1;
+            let path = walk(&guide, &view, &u, 400);
+            let (first, last) = (path[0], *path.last().unwrap());
+            let descended = match (first.0, last.0) {
+                (false, true) => true,
+                (a, b) if a == b => last.1 < first.1,
+                _ => false,
+            };
+            assert!(
+                descended,
+                "{}: from {u:?}: (in channel, HF) {first:?} -> {last:?} in {} steps",
+                device.name,
+                path.len()
+            );
+        }
+    }
+}
+
+#[test]
+fn link_contact_torques_are_minus_the_gradient_of_the_contact_energy() {
+    let scene = fixture();
+    let Space::Robot(space) = &scene.space else {
+        panic!("a robot scene");
+    };
+    let pen = RobotPenetration::new(space.as_ref().clone());
+    // Configurations of the joint ranges with a clear contact (the tool or a link in the
+    // table or the fixture), 2 to 20 mm deep.
+    let mut rng = 3u64;
+    let mut found = Vec::new();
+    for _ in 0..20000 {
+        let u: Vec<f64> = (0..6).map(|_| lcg(&mut rng)).collect();
+        let q = space.joints(&u);
+        if pen
+            .contacts(&q, &[0.0; 6], 1.0, 0.0)
+            .is_some_and(|c| c.depth > 0.002 && c.depth < 0.02)
+        {
+            found.push(q);
+            if found.len() == 5 {
+                break;
+            }
+        }
+    }
+    assert_eq!(found.len(), 5, "too few configurations in contact");
+    for q in found {
+        energy_gradient(&pen, space, &q);
+    }
+}
+
+fn energy_gradient(
+    pen: &RobotPenetration,
+    space: &hfguide::space::robot::space::RobotSpace,
+    q: &[f64],
+) {
+    let q = q.to_vec();
+    let k = 1000.0;
+    let c = pen.contacts(&q, &[0.0; 6], k, 0.0).unwrap();
+    assert!(c.count >= 1 && c.energy > 0.0);
+    for j in 0..6 {
+        let h = 1e-7;
+        let (mut a, mut b) = (q.clone(), q.clone());
+        a[j] += h;
+        b[j] -= h;
+        let ea = pen.contacts(&a, &[0.0; 6], k, 0.0).unwrap().energy;
+        let eb = pen.contacts(&b, &[0.0; 6], k, 0.0).unwrap().energy;
+        let grad = (ea - eb) / (2.0 * h);
+        assert!(
+            (c.torques[j] + grad).abs()
+                <= 1e-4 * c.torques.iter().fold(1e-3f64, |m, t| m.max(t.abs())),
+            "joint {j}: τ = {}, −∂E/∂q = {} (depth {} m, {} contacts)",
+            c.torques[j],
+            -grad,
+            c.depth,
+            c.count
+        );
+    }
+    // Through the trait, per C-space axis: the same torques.
+    let mut tau = [0.0; 6];
+    let u = space.axes.unit(&q);
+    pen.joint_torques(&u, &[0.0; 6], k, 0.0, &mut tau).unwrap();
+    for j in 0..6 {
+        assert!((tau[j] - c.torques[j]).abs() <= 1e-9 * (1.0 + c.torques[j].abs()));
+    }
+}
