@@ -8,6 +8,10 @@
 //! a full binary search, the trackers re-locating). After criterion, a plain timing loop
 //! over 10^6 single queries reports median, p99, p99.9 and max, which criterion does not.
 //!
+//! The `render` group times the device mapping alone (`Mapping::render`) on the TX-90
+//! fixture's joint space (Jacobian, smallest singular value, damped least squares, task
+//! frame) against a 6-d point mapping, as a ratio in the same run.
+//!
 //! Run: `cargo bench --bench guidance` (add `-- --quick` for a short criterion run).
 
 use std::hint::black_box;
@@ -15,7 +19,9 @@ use std::time::Instant;
 
 use criterion::Criterion;
 use hfguide::field::{FieldBuf, FieldView, Synthetic};
-use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
+use hfguide::guidance::{
+    BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel, Rendered,
+};
 use hfguide::rng::SplitMix;
 use hfguide::space::boxes::AaBox;
 
@@ -164,9 +170,45 @@ fn percentiles(label: &str, c: &Case, hips: &[Hip]) {
     );
 }
 
+/// `Mapping::render` on the TX-90 fixture against a 6-d point mapping.
+fn render(criterion: &mut Criterion) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/tx90_fixture.toml");
+    let scene = hfguide::scene::Scene::load(std::path::Path::new(path)).expect("fixture");
+    let device = Device::premium();
+    let robot = hfguide::sim::mapping::for_scene(&scene, &device).expect("mapping");
+    let point = Mapping::point(&device, 6);
+    let mut rng = SplitMix::new(3);
+    let samples: Vec<([f64; 6], [f64; 6])> = (0..64)
+        .map(|_| {
+            let mut at = [0.0; 6];
+            let mut f = [0.0; 6];
+            for k in 0..6 {
+                at[k] = rng.unit();
+                f[k] = rng.range(-1.0, 1.0);
+            }
+            (at, f)
+        })
+        .collect();
+    let mut group = criterion.benchmark_group("render");
+    for (label, mapping) in [("point-6d", &point), ("robot-tx90", &robot)] {
+        let mut out = Rendered::default();
+        let mut k = 0usize;
+        group.bench_function(label, |b| {
+            b.iter(|| {
+                let (at, f) = &samples[k & 63];
+                k += 1;
+                mapping.render(black_box(f), black_box(at), &mut out);
+                black_box(out.wrench[0])
+            })
+        });
+    }
+    group.finish();
+}
+
 fn main() {
     let cases = [case(2), case(6)];
     let mut criterion = Criterion::default().configure_from_args();
+    render(&mut criterion);
     for c in &cases {
         let view = c.field.view().expect("view");
         let pen = &c.pen as &dyn PenetrationModel;

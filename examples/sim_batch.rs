@@ -1,9 +1,10 @@
-//! The issue-6 experiments: guided vs unguided teleoperation over many seeds, and the
+//! The simulation experiments: guided vs unguided teleoperation over many seeds, and the
 //! naive channel against wave variables under delay.
 //!
 //! ```text
 //! cargo run --release --example sim_batch -- [--seeds 20] [--scenes bend_corridor,peg_in_hole]
-//!     [--no-priority] [--delay-only] [--no-delay] [--out out/sim_batch]
+//!     [--styles careful,hurried,drifting] [--device omni] [--no-priority] [--delay-only]
+//!     [--no-delay] [--out out/sim_batch]
 //! ```
 //! Plans each scene once, then runs every operator style × guidance (none, all) × seed in
 //! parallel, and prints success rate, completion time (mean over successes), collision
@@ -41,7 +42,13 @@ fn main() -> Result<(), String> {
     };
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
-    let styles = [Style::Careful, Style::Hurried, Style::Drifting];
+    let styles: Vec<Style> = match arg(&args, "--styles") {
+        None => vec![Style::Careful, Style::Hurried, Style::Drifting],
+        Some(list) => list
+            .split(',')
+            .map(|n| Style::by_name(n).ok_or(format!("--styles: unknown style {n:?}")))
+            .collect::<Result<_, _>>()?,
+    };
     let guidance = [GuidanceChoice::None, GuidanceChoice::All];
     if !args.iter().any(|a| a == "--delay-only") {
         println!(
@@ -69,7 +76,11 @@ fn main() -> Result<(), String> {
                         .collect::<Result<_, _>>()
                         .map_err(|e| e.to_string())?;
                     let n = runs.len() as f64;
-                    let ok: Vec<f64> = runs.iter().filter_map(|s| s.completion_s).collect();
+                    let ok: Vec<f64> = runs
+                        .iter()
+                        .filter(|s| s.success)
+                        .filter_map(|s| s.completion_s)
+                        .collect();
                     let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
                     println!(
                         "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} |",

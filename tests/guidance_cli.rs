@@ -216,3 +216,44 @@ fn a_plan_of_an_edited_scene_of_the_same_name_is_refused() {
         "no scene_hash",
     );
 }
+
+#[test]
+fn robot_guidance_is_rendered_at_the_tool_and_damped_at_a_singular_wrist() {
+    // Joint 5 at the bottom of its range (0°): the wrist is aligned, J is singular.
+    let fixture = scene("tx90_fixture.toml");
+    let v = json(&guide(&[
+        fixture.to_str().unwrap(),
+        "--at",
+        "0.4,0.5,0.5,0.5,0,0.5",
+        "--json",
+    ]));
+    assert_eq!(v["damping_active"], serde_json::json!(true), "{v}");
+    assert!(v["damping"].as_f64().unwrap() > 0.0);
+    assert!(v["sigma_min"].as_f64().unwrap() < 1e-9);
+    let num = |key: &str| -> Vec<f64> {
+        v[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{key}: {v}"))
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (force, wrench, tool) = (num("force"), num("wrench"), num("tool_wrench"));
+    assert_eq!(force.len(), 6);
+    assert_eq!(tool.len(), 6);
+    assert!(force
+        .iter()
+        .chain(&wrench)
+        .chain(&tool)
+        .all(|x| x.is_finite()));
+    let norm = wrench[..3].iter().map(|f| f * f).sum::<f64>().sqrt();
+    assert!(norm <= v["max_force"].as_f64().unwrap() + 1e-12, "{norm}");
+    // The Omni renders the tool force only: the torque is what is lost.
+    assert!(wrench[3..].iter().all(|&t| t == 0.0));
+    assert_eq!(
+        v["unrendered_axes"],
+        serde_json::json!(["torque_x", "torque_y", "torque_z"])
+    );
+    assert_eq!(v["translation_only"], serde_json::json!(true));
+    assert_eq!(num("lost").len(), 6);
+}

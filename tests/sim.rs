@@ -369,3 +369,70 @@ fn rigid_operator_aligns_the_part_before_the_insertion() {
         }
     }
 }
+
+/// The TX-90 fixture (`kind = "robot"`), planned as shipped.
+fn fixture() -> (Scene, FieldBuf) {
+    let scene = Scene::load(&scene_path("tx90_fixture.toml")).unwrap();
+    let field = plan_field(&scene, scene.planner.clone()).unwrap();
+    (scene, field)
+}
+
+#[test]
+fn robot_scenes_run_in_joint_space_with_the_tool_commanded() {
+    let (scene, field) = fixture();
+    let view = field.view().unwrap();
+    let hfguide::scene::Space::Robot(space) = &scene.space else {
+        panic!("a robot scene");
+    };
+    let start_distance = scene
+        .start
+        .iter()
+        .zip(&scene.goal)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt();
+    let mut summaries = Vec::new();
+    for (guidance, seed) in [
+        (GuidanceChoice::All, 3),
+        (GuidanceChoice::None, 3),
+        (GuidanceChoice::All, 3),
+    ] {
+        let mut cfg = SimConfig::new(Style::Careful, guidance, Device::omni(), seed);
+        cfg.duration_s = 8.0;
+        let r = run(&scene, &view, &cfg).unwrap();
+        let s = &r.summary;
+        assert_eq!(s.kind, "robot");
+        assert!(s.max_force_n <= s.device_max_force_n + 1e-12);
+        assert_eq!(
+            s.ik_failures, 0,
+            "the TX-90 follows the commanded tool pose"
+        );
+        let dev = s.mean_joint_path_deviation_deg.unwrap();
+        assert!(dev.is_finite() && dev >= 0.0);
+        assert!(s.max_joint_path_deviation_deg.unwrap() >= dev);
+        // The slave's C-space point is its joints' unit coordinates (the field's space).
+        for row in r.trace.iter().step_by(500) {
+            for k in 0..6 {
+                let (lo, hi) = (space.axes.lo[k], space.axes.hi[k]);
+                let u = (row.joints[k] - lo) / (hi - lo);
+                assert!((u - row.slave[k]).abs() < 1e-12, "{u} vs {}", row.slave[k]);
+                assert!((-1e-12..=1.0 + 1e-12).contains(&row.slave[k]));
+            }
+        }
+        // The operator heads for the goal tool pose: the joints approach the goal's.
+        assert!(
+            s.final_goal_distance < start_distance,
+            "{guidance:?}: {} -> {}",
+            start_distance,
+            s.final_goal_distance
+        );
+        if guidance == GuidanceChoice::All {
+            assert!(r.trace.iter().any(|row| row.active != 0), "guidance acts");
+        } else {
+            assert!(r.trace.iter().all(|row| row.active == 0));
+        }
+        summaries.push(serde_json::to_string(&r.summary).unwrap());
+    }
+    assert_eq!(summaries[0], summaries[2], "deterministic under a seed");
+    assert_ne!(summaries[0], summaries[1]);
+}

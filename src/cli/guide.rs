@@ -7,12 +7,10 @@
 use std::path::PathBuf;
 
 use crate::field::{FieldBuf, FieldView, NONE};
-use crate::guidance::{
-    BoxPenetration, Device, Forces, Guide, Mapping, PenetrationModel, DEVICE_NAMES,
-};
+use crate::guidance::{Device, Forces, Guide, Mapping, PenetrationModel, DEVICE_NAMES};
 use crate::plan::planner::{Outcome, Planner};
 use crate::report::plan_json::PlanRecord;
-use crate::scene::{Scene, Space};
+use crate::scene::Scene;
 
 use super::{load_scene, spinner, CliError, PlannerOverrides};
 
@@ -99,24 +97,9 @@ pub fn run(args: GuideArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The reaction model of a scene's obstacles: boxes in C-space for point scenes (the
-/// cube's outside is a wall), parry contact depth and normal of the part for rigid scenes
-/// (`sim::sensor::RigidPenetration`), joint torques of the links' contacts for robot scenes
-/// (`sim::sensor::RobotPenetration`).
+/// The scene's reaction model ([`crate::sim::mapping::contacts`]).
 pub fn penetration(scene: &Scene) -> Option<Box<dyn PenetrationModel>> {
-    match &scene.space {
-        Space::CSpace(boxes) => Some(Box::new(BoxPenetration::new(
-            scene.dimension,
-            boxes.boxes(),
-            true,
-        ))),
-        Space::Rigid(space) => Some(Box::new(crate::sim::sensor::RigidPenetration::new(
-            space.as_ref().clone(),
-        ))),
-        Space::Robot(space) => Some(Box::new(crate::sim::sensor::RobotPenetration::new(
-            space.as_ref().clone(),
-        ))),
-    }
+    Some(crate::sim::mapping::contacts(scene))
 }
 
 /// Reads a plan.json and checks that it belongs to `scene`: the same name and dimension,

@@ -21,7 +21,9 @@
 //!    force times the tool's metres per device metre, the torque through the rotation's
 //!    Jacobian times the tool's radians per stylus radian. A 3-DOF device renders the
 //!    force; the torque is lost, and [`Rendered::lost`] says what that costs per C-space
-//!    axis.
+//!    axis. The device wrench is scaled down where its force would exceed the norm of the
+//!    generalised force (the mapping redistributes guidance, it does not amplify it);
+//!    [`Rendered::tool`] keeps the exact `J⁻ᵀ F_q`.
 //!
 //! Everything here is fixed-size and allocation-free except [`Arm::new`] and
 //! [`Arm::inverse_kinematics`] (the chain's damped least-squares IK allocates).
@@ -419,6 +421,16 @@ impl Arm {
             }
         }
         out.wrench = self.device_wrench(&kept, &tool);
+        // The Jacobian redistributes the guidance over the tool's axes but does not amplify
+        // it: the device force is at most the norm of the generalised force (J⁻ᵀ can
+        // multiply it several times near a singularity).
+        let given = f[..d].iter().map(|x| x * x).sum::<f64>().sqrt();
+        let felt = out.wrench[..3].iter().map(|x| x * x).sum::<f64>().sqrt();
+        if felt > given && felt > 0.0 {
+            let k = given / felt;
+            out.wrench.iter_mut().for_each(|x| *x *= k);
+            kept.iter_mut().for_each(|x| *x *= k);
+        }
         let mut worth = [0.0; MAX_DIM];
         self.axis_forces(u, &kept, &mut worth);
         for k in 0..d {

@@ -8,9 +8,11 @@
 //!   TX-90's (or the scene's chain's) Jacobian, [`crate::guidance::arm`].
 //!
 //! [`Mapping::render`] then turns a generalised force at a C-space point into the device
-//! wrench, allocation-free, whatever the kind.
+//! wrench, allocation-free, whatever the kind. [`contacts`] is the scene's reaction model
+//! that goes with it.
 
-use crate::guidance::{Arm, Device, Mapping};
+use super::sensor::{RigidPenetration, RobotPenetration};
+use crate::guidance::{Arm, BoxPenetration, Device, Mapping, PenetrationModel};
 use crate::scene::{Scene, Space};
 
 /// The mapping of `scene` on `device`. Errors (a chain the joint-space rendering does not
@@ -38,5 +40,17 @@ pub fn for_scene(scene: &Scene, device: &Device) -> Result<Mapping, String> {
             .map_err(|e| format!("{}: {e}", scene.name))?;
             Ok(Mapping::robot(arm))
         }
+    }
+}
+
+/// The reaction model of a scene's obstacles: boxes in C-space for point scenes (the
+/// cube's outside is a wall), parry contact depth and normal of the part for rigid scenes
+/// ([`RigidPenetration`]), joint torques of the links' contacts for robot scenes
+/// ([`RobotPenetration`]).
+pub fn contacts(scene: &Scene) -> Box<dyn PenetrationModel> {
+    match &scene.space {
+        Space::CSpace(boxes) => Box::new(BoxPenetration::new(scene.dimension, boxes.boxes(), true)),
+        Space::Rigid(space) => Box::new(RigidPenetration::new(space.as_ref().clone())),
+        Space::Robot(space) => Box::new(RobotPenetration::new(space.as_ref().clone())),
     }
 }
