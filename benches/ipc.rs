@@ -108,7 +108,7 @@ fn publish_rounds(field: &hfguide::field::FieldBuf, prepared: bool) {
             pub_ms.push(ms);
         }
         let t = Instant::now();
-        let sample = ipc::newest_field(&sub).expect("sample");
+        let sample = ipc::newest(&sub).expect("sample");
         let shared = ipc::view(&sample).unwrap();
         let n = shared.len();
         recv_us.push(t.elapsed().as_secs_f64() * 1e6);

@@ -184,7 +184,7 @@ fn shared_field_equals_in_process_and_is_read_in_place() {
             .create()
             .unwrap();
         let sample = until(Duration::from_secs(20), "the field sample", || {
-            ipc::newest_field(&sub)
+            ipc::newest(&sub)
         });
         let meta = *sample.user_header();
         assert_eq!(meta.generation, 1);

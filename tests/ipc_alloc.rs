@@ -49,7 +49,7 @@ fn the_loops_ipc_per_tick_allocates_nothing() {
                 .unwrap();
             alloc::set_counting(counting);
         }
-        assert!(ipc::newest_field(&field_sub).is_none());
+        assert!(ipc::newest(&field_sub).is_none());
         if let Some(s) = ipc::newest(&status_sub) {
             assert_eq!(s.payload().heartbeat, tel.tick);
         }

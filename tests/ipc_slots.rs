@@ -88,7 +88,7 @@ fn field_slots_suffice_with_every_subscriber_holding_its_most() {
             if held[k].len() == ipc::FIELD_MAX_BORROWED {
                 held[k].pop_front();
             }
-            let sample = ipc::newest_field(&subs[k]).expect("the newest sample");
+            let sample = ipc::newest(&subs[k]).expect("the newest sample");
             assert_eq!(generations(&sample), (g, g, g));
             // Every sample lies in the same shared-memory file (each subscriber maps it).
             let file = ipc::shared_mapping_of(sample.payload().as_ptr() as *const u8)

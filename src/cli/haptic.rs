@@ -1,11 +1,13 @@
 //! `hfguide haptic [--name NAME] [--device omni] [--operator STYLE] [--duration S]
-//! [--scene SCENE]`: the haptic process. Holds the newest complete field sample of the
-//! planner and reads it in place (`FieldView::from_bytes` on the sample's payload, no
-//! copy), runs the guidance loop at 1 kHz in real time (OS sleep until shortly before the
-//! deadline, then a spin), switches to a newer generation only between ticks, publishes the
-//! device state and forces every tick (queued without allocating into an
-//! [`ipc::TelemetryPort`], whose own thread publishes them), and prints tick-timing
-//! statistics at exit.
+//! [--scene SCENE]`: the haptic process. Follows the planner's field with an
+//! [`ipc::follow::Follower`]: its reader thread validates every new generation in full
+//! (checksum, layout, contents) off the tick path and offers it; the loop swaps it in between
+//! ticks and reads it in place (no copy). A refused generation leaves the previous field in
+//! use and is reported on stderr and in the telemetry. The loop runs the guidance of
+//! [`ipc::servo::Servo`] at 1 kHz in real time (OS sleep until shortly before the deadline,
+//! then a spin), publishes the device state and forces every tick (queued without
+//! allocating into an [`ipc::TelemetryPort`], whose own thread publishes them), and prints
+//! tick-timing statistics at exit.
 //!
 //! The planner gone past `--planner-timeout`: guidance fades smoothly to zero over `--fade`
 //! seconds (never a jump) while the loop keeps running; the planner back: the new field is
@@ -17,7 +19,10 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::guidance::{Device, Forces, Guide, Hip, Mapping, DEVICE_NAMES};
+use crate::guidance::{Device, Forces, Hip, Mapping, PenetrationModel, DEVICE_NAMES};
+use crate::ipc::follow::{Accept, Follower};
+use crate::ipc::rt::RealtimeReport;
+use crate::ipc::servo::{Servo, Slot};
 use crate::ipc::stats::TickStats;
 use crate::ipc::{self, Names, Telemetry};
 use crate::scene::Scene;
@@ -48,10 +53,10 @@ pub struct HapticArgs {
     #[arg(long)]
     pub scene: Option<PathBuf>,
     /// Seconds without a planner heartbeat after which guidance fades out.
-    #[arg(long = "planner-timeout", default_value_t = 1.0)]
+    #[arg(long = "planner-timeout", default_value_t = ipc::servo::DEFAULT_PLANNER_TIMEOUT_S)]
     pub planner_timeout: f64,
     /// Seconds of the fade to zero (and back in).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = ipc::servo::DEFAULT_FADE_S)]
     pub fade: f64,
     /// Loop rate (Hz).
     #[arg(long, default_value_t = 1000.0)]
@@ -145,13 +150,17 @@ impl Hand {
     }
 }
 
-fn smoothstep(x: f64) -> f64 {
-    let x = x.clamp(0.0, 1.0);
-    x * x * (3.0 - 2.0 * x)
+/// The checked arguments.
+struct Setup {
+    names: Names,
+    device: Device,
+    style: Style,
+    scene: Option<Scene>,
+    accept: Accept,
 }
 
-/// Runs `hfguide haptic`.
-pub fn run(args: HapticArgs) -> Result<(), CliError> {
+/// Checks the arguments and loads the scene.
+fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
     let device = Device::by_name(&args.device).ok_or_else(|| {
         CliError::input(format!(
@@ -185,92 +194,115 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             return Err(CliError::input(format!("--duration = {t} must be >= 0")));
         }
     }
-    let (scene, expected_hash): (Option<Scene>, Option<u64>) = match &args.scene {
+    let mut accept = Accept::default();
+    let scene = match &args.scene {
         Some(path) => {
             let scene = Scene::load(path).map_err(CliError::input)?;
-            let h = ipc::scene_hash(path).map_err(CliError::input)?;
-            (Some(scene), Some(h))
+            accept.scene_hash = Some(ipc::scene_hash(path).map_err(CliError::input)?);
+            accept.dimension = Some(scene.dimension);
+            accept.scene_label = format!("--scene {}", path.display());
+            Some(scene)
         }
-        None => (None, None),
+        None => None,
     };
-    let contacts = scene.as_ref().and_then(super::guide::penetration);
-    let contacts = contacts.as_deref();
+    Ok(Setup {
+        names,
+        device,
+        style,
+        scene,
+        accept,
+    })
+}
 
-    let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
-    let node = ipc::node(&names, "haptic").map_err(ipc_err)?;
-    let field_service = ipc::field_service(&node, &names).map_err(ipc_err)?;
-    let status_service = ipc::status_service(&node, &names).map_err(ipc_err)?;
-    let field_sub = field_service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to the field: {e:?}")))?;
-    let status_sub = status_service
-        .subscriber_builder()
-        .create()
-        .map_err(|e| CliError::failed(format!("cannot subscribe to the status: {e:?}")))?;
-    // The loop's CPU, if it will be pinned: the telemetry thread stays off it.
-    let loop_cpu_planned = (args.realtime && !args.no_pin)
-        .then(|| args.cpu.or_else(ipc::rt::default_loop_cpu))
-        .flatten();
-    let mut telemetry = ipc::TelemetryPort::start(&names, loop_cpu_planned).map_err(|e| {
-        CliError::failed(format!(
-            "cannot publish telemetry for {:?} (is another haptic process running with this \
-             --name?): {}",
-            names.name, e.0
-        ))
-    })?;
+/// Field switches kept for the exit statistics (the first `GENERATIONS_KEPT`; the loop never
+/// allocates for them).
+const GENERATIONS_KEPT: usize = 4096;
 
-    let say = |text: String| {
-        if !args.quiet {
+/// The loop's state.
+struct Loop {
+    names: Names,
+    style: Style,
+    quiet: bool,
+    period: Duration,
+    servo: Servo,
+    contacts: Option<Box<dyn PenetrationModel>>,
+    telemetry: ipc::TelemetryPort,
+    node: iceoryx2::node::Node<ipc::Svc>,
+    stats: TickStats,
+    hand: Option<Hand>,
+    forces: Forces,
+    tel: Telemetry,
+    switches: u64,
+    generations: Vec<(u64, u64)>,
+    rate_mark: (Instant, u64),
+    /// Only report a fade-out after guidance was on.
+    faded_out_reported: bool,
+}
+
+impl Loop {
+    /// Opens the ports: the node (for termination requests), the follower (its reader
+    /// thread kept off the loop's CPU) and the telemetry publisher.
+    fn start(args: &HapticArgs, s: Setup) -> Result<Loop, CliError> {
+        let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
+        let node = ipc::node(&s.names, "haptic").map_err(ipc_err)?;
+        // The loop's CPU, if it will be pinned: the helper threads stay off it.
+        let loop_cpu_planned = (args.realtime && !args.no_pin)
+            .then(|| args.cpu.or_else(ipc::rt::default_loop_cpu))
+            .flatten();
+        let follower = Follower::start(
+            &s.names,
+            "haptic-reader",
+            s.accept,
+            Some(format!("haptic {:?}", s.names.name)),
+            loop_cpu_planned,
+        )
+        .map_err(ipc_err)?;
+        let telemetry = ipc::TelemetryPort::start(&s.names, loop_cpu_planned).map_err(|e| {
+            CliError::failed(format!(
+                "cannot publish telemetry for {:?} (is another haptic process running with \
+                 this --name?): {}",
+                s.names.name, e.0
+            ))
+        })?;
+        let mut servo = Servo::new(follower, s.device);
+        servo.set_planner_timeout(args.planner_timeout);
+        servo.set_fade(args.fade);
+        let contacts = s.scene.as_ref().and_then(super::penetration);
+        Ok(Loop {
+            names: s.names,
+            style: s.style,
+            quiet: args.quiet,
+            period: Duration::from_secs_f64(1.0 / args.rate),
+            servo,
+            contacts,
+            telemetry,
+            node,
+            stats: TickStats::new((args.late_us * 1e3) as u64),
+            hand: None,
+            forces: Forces::default(),
+            tel: Telemetry {
+                magic: ipc::MAGIC,
+                pid: std::process::id(),
+                ..Default::default()
+            },
+            switches: 0,
+            generations: Vec::with_capacity(GENERATIONS_KEPT),
+            rate_mark: (Instant::now(), 0),
+            faded_out_reported: true,
+        })
+    }
+
+    fn say(&self, text: String) {
+        if !self.quiet {
             println!("{text}");
         }
-    };
-    say(format!(
-        "haptic {:?}: {} at {} Hz, operator {}{}",
-        names.name,
-        device.model,
-        args.rate,
-        args.operator,
-        match &scene {
-            Some(s) => format!(", scene {}", s.name),
-            None => String::new(),
+    }
+
+    /// Real-time setup, last before the loop (so that mlockall covers every buffer).
+    fn realtime(&mut self, args: &HapticArgs) -> Option<RealtimeReport> {
+        if !args.realtime {
+            return None;
         }
-    ));
-
-    let period = Duration::from_secs_f64(1.0 / args.rate);
-    let dt = period.as_secs_f64();
-    let spin = Duration::from_secs_f64(args.spin_us * 1e-6);
-    let timeout_ns = (args.planner_timeout * 1e9) as u64;
-    let fade_step = if args.fade > 0.0 { dt / args.fade } else { 1.0 };
-    let mut stats = TickStats::new((args.late_us * 1e3) as u64);
-    let mut hand: Option<Hand> = None;
-    let mut position = [0.0; MAX_DIM];
-    let mut velocity = [0.0; MAX_DIM];
-    let mut held: Option<iceoryx2::sample::Sample<ipc::Svc, [u64], ipc::FieldMeta>> = None;
-    let mut guide: Option<Guide> = None;
-    let mut gstate = None;
-    let mut forces = Forces::default();
-    let mut last_status_ns = 0u64;
-    let mut planner_stopped = false;
-    let mut fade = 0.0f64;
-    let mut refused = 0u64;
-    let mut refused_from = 0u64;
-    let mut switches = 0u64;
-    // Field switches kept for the exit statistics (the first GENERATIONS_KEPT; the loop
-    // never allocates for them).
-    const GENERATIONS_KEPT: usize = 4096;
-    let mut generations: Vec<(u64, u64)> = Vec::with_capacity(GENERATIONS_KEPT);
-    let mut tel = Telemetry {
-        magic: ipc::MAGIC,
-        pid: std::process::id(),
-        ..Default::default()
-    };
-    let mut rate_mark = (Instant::now(), 0u64);
-    // Only report a fade-out after guidance was on.
-    let mut faded_out_reported = true;
-
-    // Real-time setup, last before the loop (so that mlockall covers every buffer).
-    let realtime = if args.realtime {
         let config = ipc::rt::RealtimeConfig {
             priority: args.priority,
             cpu: if args.no_pin {
@@ -280,15 +312,15 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             },
             mlock: !args.no_mlock,
         };
-        stats.prefault();
-        ipc::rt::prefault_uninit(generations.spare_capacity_mut());
+        self.stats.prefault();
+        ipc::rt::prefault_uninit(self.generations.spare_capacity_mut());
         let report = config.apply();
         for step in report.refused() {
-            eprintln!("haptic {:?}: --realtime: {}", names.name, step.detail);
+            eprintln!("haptic {:?}: --realtime: {}", self.names.name, step.detail);
         }
-        say(format!(
+        self.say(format!(
             "haptic {:?}: real time: {}",
-            names.name,
+            self.names.name,
             report
                 .steps
                 .iter()
@@ -297,219 +329,186 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
                 .join("; ")
         ));
         Some(report)
-    } else {
-        None
-    };
+    }
 
-    // The loop's CPU, for the hypervisor's steal time over the run (exit statistics).
-    let loop_cpu = ipc::rt::pinned_cpu();
-    let steal_start = ipc::rt::steal_ms(loop_cpu);
-    let start = Instant::now();
-    let mut schedule = ipc::rt::Schedule::new(period, spin);
-    let mut tick = 0u64;
-    loop {
-        stats.record(schedule.wait());
-        tick += 1;
-
-        // Between ticks: the newest field sample and the planner's heartbeat.
-        if let Some(sample) = ipc::newest_field(&field_sub) {
-            let meta = *sample.user_header();
-            let refuse = if meta.magic != ipc::MAGIC {
-                Some("it is not an hfguide field sample".to_string())
-            } else if let Some(h) = expected_hash.filter(|&h| h != meta.scene_hash) {
-                Some(format!(
-                    "it was planned for another scene (scene hash {:016x}; --scene {} has {h:016x})",
-                    meta.scene_hash,
-                    args.scene.as_ref().map(|p| p.display().to_string()).unwrap_or_default()
-                ))
-            } else if scene
-                .as_ref()
-                .is_some_and(|s| s.dimension != meta.dimension as usize)
-            {
-                Some(format!(
-                    "its dimension {} is not the scene's",
-                    meta.dimension
-                ))
-            } else {
-                ipc::view(&sample)
-                    .err()
-                    .map(|e| format!("its field block is malformed: {e}"))
-            };
-            match refuse {
-                Some(why) => {
-                    refused += 1;
-                    if refused_from != meta.serve_id {
-                        refused_from = meta.serve_id;
-                        eprintln!(
-                            "haptic {:?}: refused field generation {} of the planner: {why}",
-                            names.name, meta.generation
-                        );
-                    }
+    /// After a switch to a new generation: the simulated hand follows a new goal (from where
+    /// the stylus is), the telemetry and the statistics record the switch.
+    fn switched(&mut self, tick: u64) {
+        let (Some(g), Some(guide)) = (self.servo.generation(), self.servo.guide()) else {
+            return;
+        };
+        let meta = *g.meta();
+        let view = g.view();
+        let d = view.dimension();
+        let same_goal = self
+            .hand
+            .as_ref()
+            .is_some_and(|h| h.d == d.min(AXES) && h.goal[..h.d] == view.goal()[..h.d]);
+        if !same_goal && d <= AXES {
+            let mut rotation = [false; MAX_DIM];
+            for (k, r) in rotation.iter_mut().enumerate().take(d) {
+                *r = matches!(
+                    guide.mapping.roles[k],
+                    crate::guidance::AxisRole::Rotation(_)
+                );
+            }
+            // Start where the stylus is (or at the field's start the first time).
+            let mut start = [0.0; MAX_DIM];
+            match &self.hand {
+                Some(h) if h.d == d => {
+                    start[..d].copy_from_slice(&h.hip(&guide.mapping).position[..d])
                 }
-                None => {
-                    let view = ipc::view(&sample).expect("checked above");
-                    let d = view.dimension();
-                    if guide
-                        .as_ref()
-                        .is_none_or(|g: &Guide| g.mapping.dimension() != d)
-                    {
-                        let mapping = if meta.kind == ipc::KIND_RIGID && d == 6 {
-                            Mapping::rigid(&device)
-                        } else {
-                            Mapping::point(&device, d)
-                        };
-                        let g = Guide::new(device.clone(), mapping);
-                        gstate = Some(g.state());
-                        guide = Some(g);
-                    } else if let Some(s) = gstate.as_mut() {
-                        s.reset_field();
-                    }
-                    let g = guide.as_ref().expect("set above");
-                    let same_goal = hand
-                        .as_ref()
-                        .is_some_and(|h| h.d == d.min(AXES) && h.goal[..h.d] == view.goal()[..h.d]);
-                    if !same_goal && d <= AXES {
-                        let mut rotation = [false; MAX_DIM];
-                        for (k, r) in rotation.iter_mut().enumerate().take(d) {
-                            *r = matches!(
-                                g.mapping.roles[k],
-                                crate::guidance::AxisRole::Rotation(_)
-                            );
-                        }
-                        // Start where the stylus is (or at the field's start the first time).
-                        let mut start = [0.0; MAX_DIM];
-                        match &hand {
-                            Some(h) if h.d == d => {
-                                start[..d].copy_from_slice(&h.hip(&g.mapping).position[..d])
-                            }
-                            _ => start[..d].copy_from_slice(&view.start()[..d]),
-                        }
-                        let seed = meta.generation ^ (std::process::id() as u64) << 20;
-                        let mut h = Hand::new(
-                            &device,
-                            style,
-                            &g.mapping,
-                            &rotation[..d],
-                            &start[..d],
-                            view.goal(),
-                            seed,
-                        );
-                        if let Some(old) = &hand {
-                            if old.d == h.d {
-                                h.dev = old.dev.clone();
-                            }
-                        }
-                        hand = Some(h);
-                    }
-                    switches += 1;
-                    if generations.len() < GENERATIONS_KEPT {
-                        generations.push((meta.serve_id, meta.generation));
-                    }
-                    tel.serve_id = meta.serve_id;
-                    tel.generation = meta.generation;
-                    tel.dimension = d as u32;
-                    held = Some(sample);
-                    if !args.quiet {
-                        say(format!(
-                            "tick {tick}: using generation {} ({} cells, {} bytes, read in place)",
-                            meta.generation, meta.cells, meta.field_bytes
-                        ));
-                    }
+                _ => start[..d].copy_from_slice(&view.start()[..d]),
+            }
+            let seed = meta.generation ^ (std::process::id() as u64) << 20;
+            let mut h = Hand::new(
+                self.servo.device(),
+                self.style,
+                &guide.mapping,
+                &rotation[..d],
+                &start[..d],
+                view.goal(),
+                seed,
+            );
+            if let Some(old) = &self.hand {
+                if old.d == h.d {
+                    h.dev = old.dev.clone();
                 }
             }
+            self.hand = Some(h);
         }
-        if let Some(st) = ipc::newest(&status_sub) {
-            let st = *st.payload();
-            last_status_ns = st.unix_ns;
-            planner_stopped = st.state == ipc::STATE_STOPPED;
+        self.switches += 1;
+        if self.generations.len() < GENERATIONS_KEPT {
+            self.generations.push((meta.serve_id, meta.generation));
         }
+        self.tel.serve_id = meta.serve_id;
+        self.tel.generation = meta.generation;
+        self.tel.dimension = d as u32;
+        self.say(format!(
+            "tick {tick}: using generation {} ({} cells, {} bytes, validated, read in place)",
+            meta.generation, meta.cells, meta.field_bytes
+        ));
+    }
+
+    /// One tick: the fade, the guidance, the simulated hand, the telemetry.
+    fn tick(&mut self, tick: u64) {
         let unix = ipc::unix_ns();
-        let alive = !planner_stopped && unix.saturating_sub(last_status_ns) < timeout_ns;
-        let field_state = match (&held, alive) {
-            (None, _) => ipc::FIELD_NONE,
-            (Some(_), true) => ipc::FIELD_LIVE,
-            (Some(_), false) => ipc::FIELD_STALE,
-        };
-        let target = if held.is_some() && alive { 1.0 } else { 0.0 };
-        fade = if target > fade {
-            (fade + fade_step).min(target)
-        } else {
-            (fade - fade_step).max(target)
-        };
-        let gain = smoothstep(fade);
-        if held.is_some() && !alive && fade == 0.0 && !faded_out_reported {
-            faded_out_reported = true;
-            say(format!(
+        let gain = self.servo.advance(unix, self.period);
+        let field_state = self.servo.field_state();
+        if field_state == ipc::FIELD_STALE && self.servo.gain() == 0.0 && !self.faded_out_reported {
+            self.faded_out_reported = true;
+            self.say(format!(
                 "tick {tick}: no planner heartbeat; guidance faded out"
             ));
         }
-        if alive {
-            faded_out_reported = false;
+        if field_state == ipc::FIELD_LIVE {
+            self.faded_out_reported = false;
         }
-
-        // The tick.
-        match (&held, &guide, gstate.as_mut()) {
-            (Some(sample), Some(g), Some(state)) => {
-                if let Ok(view) = ipc::view(sample) {
-                    let hip = match &hand {
-                        Some(h) => h.hip(&g.mapping),
-                        None => Hip::at(view.start()),
-                    };
-                    g.query(&view, state, &hip, contacts, &mut forces);
-                    let mut commanded = forces.wrench;
-                    commanded.iter_mut().for_each(|w| *w *= gain);
-                    match hand.as_mut() {
-                        Some(h) => {
-                            let f = h.op.step(&h.dev.position, &h.dev.velocity, dt);
-                            let out = h.dev.step(&commanded, &f.wrench, f.mass, f.inertia, dt);
-                            tel.wrench = out.output;
-                        }
-                        None => tel.wrench = commanded,
+        let dt = self.period.as_secs_f64();
+        let hip = match (&self.hand, self.servo.guide(), self.servo.generation()) {
+            (Some(h), Some(guide), _) => Some(h.hip(&guide.mapping)),
+            (None, _, Some(g)) => Some(Hip::at(g.view().start())),
+            _ => None,
+        };
+        match hip {
+            Some(hip)
+                if self.servo.query(
+                    Slot::Device,
+                    &hip,
+                    self.contacts.as_deref(),
+                    &mut self.forces,
+                ) =>
+            {
+                let commanded = self.forces.wrench;
+                match self.hand.as_mut() {
+                    Some(h) => {
+                        let f = h.op.step(&h.dev.position, &h.dev.velocity, dt);
+                        let out = h.dev.step(&commanded, &f.wrench, f.mass, f.inertia, dt);
+                        self.tel.wrench = out.output;
                     }
-                    position = hip.position;
-                    velocity = hip.velocity;
-                    tel.cell = forces.cell;
-                    tel.active = forces.active as u32;
+                    None => self.tel.wrench = commanded,
                 }
+                self.tel.position = hip.position;
+                self.tel.velocity = hip.velocity;
+                self.tel.cell = self.forces.cell;
+                self.tel.active = self.forces.active as u32;
             }
-            _ => tel.wrench = [0.0; 6],
+            _ => self.tel.wrench = [0.0; 6],
         }
+        self.publish(tick, unix, gain, field_state);
+    }
+
+    /// Fills and queues this tick's telemetry.
+    fn publish(&mut self, tick: u64, unix: u64, gain: f64, field_state: u32) {
+        let tel = &mut self.tel;
         tel.tick = tick;
         tel.unix_ns = unix;
         tel.gain = gain;
         tel.field_state = field_state;
         tel.force_norm =
             (tel.wrench[0].powi(2) + tel.wrench[1].powi(2) + tel.wrench[2].powi(2)).sqrt();
-        tel.position = position;
-        tel.velocity = velocity;
-        tel.late_ticks = stats.late();
-        tel.refused = refused;
-        tel.lateness_max_ns = stats.max_ns();
+        tel.late_ticks = self.stats.late();
+        tel.refused = self.servo.follower.refused();
+        tel.refused_generation = self.servo.follower.last_refused_generation();
+        tel.lateness_max_ns = self.stats.max_ns();
         if tick % 100 == 0 {
-            let el = rate_mark.0.elapsed().as_secs_f64();
-            tel.tick_rate_hz = (tick - rate_mark.1) as f64 / el.max(1e-9);
-            rate_mark = (Instant::now(), tick);
+            let el = self.rate_mark.0.elapsed().as_secs_f64();
+            tel.tick_rate_hz = (tick - self.rate_mark.1) as f64 / el.max(1e-9);
+            self.rate_mark = (Instant::now(), tick);
         }
         if tick % 1000 == 0 {
-            tel.lateness_p50_ns = stats.quantile_ns(0.5);
-            tel.lateness_p99_ns = stats.quantile_ns(0.99);
+            tel.lateness_p50_ns = self.stats.quantile_ns(0.5);
+            tel.lateness_p99_ns = self.stats.quantile_ns(0.99);
         }
-        telemetry.push(&tel);
-
-        if tick % 50 == 0 && node.wait(Duration::ZERO).is_err() {
-            break;
-        }
-        if let Some(limit) = args.duration {
-            if start.elapsed().as_secs_f64() >= limit {
-                break;
-            }
-        }
+        self.telemetry.push(&self.tel);
     }
 
-    let wall = start.elapsed().as_secs_f64();
-    // Publishes what is still queued before the summary.
-    let telemetry_dropped = telemetry.dropped();
-    drop(telemetry);
+    /// The loop, until `--duration` or a termination request.
+    fn run(&mut self, args: &HapticArgs, spin: Duration) -> f64 {
+        let start = Instant::now();
+        let mut schedule = ipc::rt::Schedule::new(self.period, spin);
+        let mut tick = 0u64;
+        loop {
+            self.stats.record(schedule.wait());
+            tick += 1;
+            // Between ticks: the newest validated field.
+            if self.servo.update() {
+                self.switched(tick);
+            }
+            self.tick(tick);
+            if tick % 50 == 0 && self.node.wait(Duration::ZERO).is_err() {
+                break;
+            }
+            if let Some(limit) = args.duration {
+                if start.elapsed().as_secs_f64() >= limit {
+                    break;
+                }
+            }
+        }
+        start.elapsed().as_secs_f64()
+    }
+}
+
+/// Runs `hfguide haptic`.
+pub fn run(args: HapticArgs) -> Result<(), CliError> {
+    let s = setup(&args)?;
+    let scene_note = match &s.scene {
+        Some(scene) => format!(", scene {}", scene.name),
+        None => String::new(),
+    };
+    let mut lp = Loop::start(&args, s)?;
+    lp.say(format!(
+        "haptic {:?}: {} at {} Hz, operator {}{scene_note}",
+        lp.names.name,
+        lp.servo.device().model,
+        args.rate,
+        args.operator,
+    ));
+    let realtime = lp.realtime(&args);
+    // The loop's CPU, for the hypervisor's steal time over the run (exit statistics).
+    let loop_cpu = ipc::rt::pinned_cpu();
+    let steal_start = ipc::rt::steal_ms(loop_cpu);
+    let wall = lp.run(&args, Duration::from_secs_f64(args.spin_us * 1e-6));
     let steal = steal_start
         .zip(ipc::rt::steal_ms(loop_cpu))
         .map(|(a, b)| b - a);
@@ -517,46 +516,83 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
         Some(c) => format!("CPU {c}"),
         None => "all CPUs".to_string(),
     };
-    let summary = stats.summary();
-    let shm = held.as_ref().map(|s| {
-        let p = ipc::payload_bytes(s).as_ptr();
-        (p as usize, ipc::shared_mapping_of(p))
-    });
-    if args.json {
-        let value = serde_json::json!({
-            "name": names.name,
-            "ticks": summary.ticks,
-            "seconds": wall,
-            "rate_hz": summary.ticks as f64 / wall.max(1e-9),
-            "late_ticks": summary.late_ticks,
-            "late_threshold_us": summary.late_threshold_us,
-            "lateness_us": {
-                "p50": summary.p50_us,
-                "p99": summary.p99_us,
-                "p999": summary.p999_us,
-                "max": summary.max_us,
-                "mean": summary.mean_us,
-            },
-            "generation": tel.generation,
-            "switches": switches,
-            "telemetry_dropped": telemetry_dropped,
-            "generations": generations.iter().map(|g| g.1).collect::<Vec<_>>(),
-            "refused": refused,
-            "field_state": ipc::field_state_name(tel.field_state),
-            "gain": tel.gain,
-            "payload_address": shm.as_ref().map(|s| format!("{:#x}", s.0)),
-            "payload_mapping": shm.as_ref().and_then(|s| s.1.clone()),
-            "steal_ms": steal,
-            "steal_cpus": steal_where,
-            "realtime": realtime.as_ref().map(|r| serde_json::json!({
-                "granted": r.granted,
-                "sched_fifo": r.sched_fifo,
-                "policy": r.policy,
-                "steps": r.steps,
-            })),
+    let exit = Exit {
+        wall,
+        steal,
+        steal_where,
+        realtime,
+    };
+    exit.report(&args, lp);
+    Ok(())
+}
+
+/// What the exit statistics add to the loop's state.
+struct Exit {
+    wall: f64,
+    steal: Option<f64>,
+    steal_where: String,
+    realtime: Option<RealtimeReport>,
+}
+
+impl Exit {
+    /// Prints the exit statistics (after publishing what telemetry is still queued).
+    fn report(self, args: &HapticArgs, lp: Loop) {
+        let Loop {
+            names,
+            servo,
+            telemetry,
+            stats,
+            tel,
+            switches,
+            generations,
+            ..
+        } = lp;
+        let telemetry_dropped = telemetry.dropped();
+        drop(telemetry);
+        let summary = stats.summary();
+        let refused = servo.follower.refused();
+        let shm = servo.generation().map(|g| {
+            let p = g.view().as_bytes().as_ptr();
+            (p as usize, ipc::shared_mapping_of(p))
         });
-        println!("{value}");
-    } else {
+        let wall = self.wall;
+        if args.json {
+            let value = serde_json::json!({
+                "name": names.name,
+                "ticks": summary.ticks,
+                "seconds": wall,
+                "rate_hz": summary.ticks as f64 / wall.max(1e-9),
+                "late_ticks": summary.late_ticks,
+                "late_threshold_us": summary.late_threshold_us,
+                "lateness_us": {
+                    "p50": summary.p50_us,
+                    "p99": summary.p99_us,
+                    "p999": summary.p999_us,
+                    "max": summary.max_us,
+                    "mean": summary.mean_us,
+                },
+                "generation": tel.generation,
+                "switches": switches,
+                "telemetry_dropped": telemetry_dropped,
+                "generations": generations.iter().map(|g| g.1).collect::<Vec<_>>(),
+                "refused": refused,
+                "last_refusal": servo.follower.last_refusal(),
+                "field_state": ipc::field_state_name(tel.field_state),
+                "gain": tel.gain,
+                "payload_address": shm.as_ref().map(|s| format!("{:#x}", s.0)),
+                "payload_mapping": shm.as_ref().and_then(|s| s.1.clone()),
+                "steal_ms": self.steal,
+                "steal_cpus": self.steal_where,
+                "realtime": self.realtime.as_ref().map(|r| serde_json::json!({
+                    "granted": r.granted,
+                    "sched_fifo": r.sched_fifo,
+                    "policy": r.policy,
+                    "steps": r.steps,
+                })),
+            });
+            println!("{value}");
+            return;
+        }
         println!(
             "haptic {:?}: {} ticks in {wall:.2} s ({:.1} Hz); lateness p50 {:.1} µs, p99 {:.1} µs, \
              p99.9 {:.1} µs, max {:.1} µs; {} late ticks (> {} µs); {switches} field switches, \
@@ -572,13 +608,14 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             summary.late_threshold_us,
             tel.generation
         );
-        if let Some(ms) = steal {
+        if let Some(ms) = self.steal {
             println!(
-                "  hypervisor steal on {steal_where} during the run: {ms:.0} ms (nothing runs \
-                 on a stolen CPU, real time or not)"
+                "  hypervisor steal on {} during the run: {ms:.0} ms (nothing runs \
+                 on a stolen CPU, real time or not)",
+                self.steal_where
             );
         }
-        match &realtime {
+        match &self.realtime {
             Some(r) => println!(
                 "  real time: {} ({}){}",
                 if r.granted {
@@ -605,5 +642,4 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
             );
         }
     }
-    Ok(())
 }

@@ -19,6 +19,8 @@ mod replan;
 mod serve;
 mod sim;
 
+pub use guide::penetration;
+
 /// hfguide: harmonic-function planning and haptic guidance for teleoperated assembly.
 #[derive(Parser, Debug)]
 #[command(name = "hfguide", version, about)]

@@ -300,8 +300,7 @@ fn print_table(rows: &[Row]) {
 /// tick on the new field). A failed replan leaves the current field in use; the reason is
 /// printed and the exit code is 1.
 fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
-    use crate::ipc::{self, GoalRequest, Names};
-    use std::time::Duration;
+    use crate::ipc::{self, Names};
 
     let name = args.name.as_deref().unwrap_or(ipc::DEFAULT_NAME);
     let names = Names::new(name).map_err(CliError::input)?;
@@ -327,46 +326,13 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::failed(format!("cannot create a goal client: {e:?}")))?;
 
     // The planner must be there (its heartbeat says so, and gives the dimension).
-    let wait_until = Instant::now() + Duration::from_secs(3);
-    let status = loop {
-        if let Some(s) = ipc::newest(&status_sub) {
-            let s = *s.payload();
-            let fresh = ipc::unix_ns().saturating_sub(s.unix_ns) < 1_000_000_000;
-            if fresh && s.state != ipc::STATE_STOPPED {
-                break s;
-            }
-        }
-        if Instant::now() >= wait_until {
-            return Err(CliError::failed(format!(
-                "no planner is serving --name {name:?} (start `hfguide serve SCENE --name {name}`)"
-            )));
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    };
+    let status = wait_for_planner(&status_sub, name)?;
     let d = status.dimension as usize;
     let goal = super::guide::parse_point(goal_text, d)
         .map_err(|e| CliError::input(e.message.replace("--at", "--goal")))?;
 
-    let request_id = ipc::random_id();
     let t0 = Instant::now();
-    let pending = client
-        .send_copy(GoalRequest::new(request_id, &goal))
-        .map_err(|e| CliError::failed(format!("cannot send the goal: {e:?}")))?;
-    let deadline = t0 + Duration::from_secs_f64(args.timeout);
-    let reply = loop {
-        match pending.receive() {
-            Ok(Some(r)) => break *r.payload(),
-            Ok(None) => {}
-            Err(e) => return Err(CliError::failed(format!("goal reply: {e:?}"))),
-        }
-        if Instant::now() >= deadline {
-            return Err(CliError::failed(format!(
-                "no reply from the planner within --timeout {} s",
-                args.timeout
-            )));
-        }
-        std::thread::sleep(Duration::from_micros(100));
-    };
+    let reply = request(&client, &goal, args.timeout)?;
     let reply_ms = t0.elapsed().as_secs_f64() * 1e3;
     let why = ipc::get_text(&reply.reason);
     if reply.code != ipc::REPLY_OK {
@@ -376,6 +342,7 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
                 serde_json::json!({
                     "name": name,
                     "ok": false,
+                    "busy": reply.code == ipc::REPLY_BUSY,
                     "goal": goal,
                     "generation": reply.generation,
                     "reason": why,
@@ -390,23 +357,112 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
             reply.generation
         )));
     }
-    // Wait for the haptic loop to tick on the new generation.
-    let haptic_deadline = Instant::now() + Duration::from_secs_f64(args.haptic_timeout);
-    let mut haptic_seen = false;
-    let used_ms = loop {
-        if let Some(t) = ipc::newest(&tel_sub) {
-            let t = *t.payload();
-            haptic_seen |= ipc::unix_ns().saturating_sub(t.unix_ns) < 500_000_000;
-            if t.serve_id == reply.serve_id && t.generation >= reply.generation {
-                break Some(t0.elapsed().as_secs_f64() * 1e3);
+    let (used_ms, haptic_seen) = wait_for_haptic(&tel_sub, &reply, t0, args.haptic_timeout);
+    print_live(args, name, &goal, &reply, reply_ms, used_ms, haptic_seen);
+    if used_ms.is_none() && haptic_seen {
+        return Err(CliError::failed(format!(
+            "the haptic loop did not use generation {} within {} s",
+            reply.generation, args.haptic_timeout
+        )));
+    }
+    Ok(())
+}
+
+/// Waits (3 s at most) for a fresh heartbeat of the planner of `name`.
+fn wait_for_planner(
+    status_sub: &iceoryx2::port::subscriber::Subscriber<crate::ipc::Svc, crate::ipc::Status, ()>,
+    name: &str,
+) -> Result<crate::ipc::Status, CliError> {
+    use crate::ipc;
+    use std::time::Duration;
+    let wait_until = Instant::now() + Duration::from_secs(3);
+    loop {
+        if let Some(s) = ipc::newest(status_sub) {
+            let s = *s.payload();
+            let fresh = ipc::unix_ns().saturating_sub(s.unix_ns) < 1_000_000_000;
+            if fresh && s.state != ipc::STATE_STOPPED {
+                return Ok(s);
             }
         }
-        if Instant::now() >= haptic_deadline {
-            break None;
+        if Instant::now() >= wait_until {
+            return Err(CliError::failed(format!(
+                "no planner is serving --name {name:?} (start `hfguide serve SCENE --name {name}`)"
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Sends the goal request and waits for its reply (at most `timeout` seconds).
+fn request(
+    client: &iceoryx2::port::client::Client<
+        crate::ipc::Svc,
+        crate::ipc::GoalRequest,
+        (),
+        crate::ipc::GoalReply,
+        (),
+    >,
+    goal: &[f64],
+    timeout: f64,
+) -> Result<crate::ipc::GoalReply, CliError> {
+    use crate::ipc::{self, GoalRequest};
+    use std::time::Duration;
+    let pending = client
+        .send_copy(GoalRequest::new(ipc::random_id(), goal))
+        .map_err(|e| CliError::failed(format!("cannot send the goal: {e:?}")))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(timeout);
+    loop {
+        match pending.receive() {
+            Ok(Some(r)) => return Ok(*r.payload()),
+            Ok(None) => {}
+            Err(e) => return Err(CliError::failed(format!("goal reply: {e:?}"))),
+        }
+        if Instant::now() >= deadline {
+            return Err(CliError::failed(format!(
+                "no reply from the planner within --timeout {timeout} s"
+            )));
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+}
+
+/// Waits (at most `timeout` s) for the haptic loop to tick on the reply's generation:
+/// the milliseconds since `t0` when it does, and whether a haptic loop was seen at all.
+fn wait_for_haptic(
+    tel_sub: &iceoryx2::port::subscriber::Subscriber<crate::ipc::Svc, crate::ipc::Telemetry, ()>,
+    reply: &crate::ipc::GoalReply,
+    t0: Instant,
+    timeout: f64,
+) -> (Option<f64>, bool) {
+    use crate::ipc;
+    use std::time::Duration;
+    let deadline = Instant::now() + Duration::from_secs_f64(timeout);
+    let mut seen = false;
+    loop {
+        if let Some(t) = ipc::newest(tel_sub) {
+            let t = *t.payload();
+            seen |= ipc::unix_ns().saturating_sub(t.unix_ns) < 500_000_000;
+            if t.serve_id == reply.serve_id && t.generation >= reply.generation {
+                return (Some(t0.elapsed().as_secs_f64() * 1e3), seen);
+            }
+        }
+        if Instant::now() >= deadline {
+            return (None, seen);
         }
         std::thread::sleep(Duration::from_micros(50));
-    };
-    let publish_to_haptic_ms = used_ms.map(|u| u - reply_ms);
+    }
+}
+
+/// The summary of a successful live replan.
+fn print_live(
+    args: &ReplanArgs,
+    name: &str,
+    goal: &[f64],
+    reply: &crate::ipc::GoalReply,
+    reply_ms: f64,
+    used_ms: Option<f64>,
+    haptic_seen: bool,
+) {
     if args.json {
         println!(
             "{}",
@@ -420,37 +476,30 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
                 "reply_ms": reply_ms,
                 "plan_ms": reply.plan_seconds * 1e3,
                 "haptic": used_ms.is_some(),
-                "reply_to_haptic_ms": publish_to_haptic_ms,
+                "reply_to_haptic_ms": used_ms.map(|u| u - reply_ms),
             })
         );
-    } else {
-        match used_ms {
-            Some(ms) => println!(
-                "generation {} ({} cells) in use by the haptic loop {ms:.2} ms after the request \
-                 (replan {:.2} ms, reply {reply_ms:.2} ms)",
-                reply.generation,
-                reply.cells,
-                reply.plan_seconds * 1e3
-            ),
-            None => println!(
-                "generation {} ({} cells) published {reply_ms:.2} ms after the request (replan \
-                 {:.2} ms); {}",
-                reply.generation,
-                reply.cells,
-                reply.plan_seconds * 1e3,
-                if haptic_seen {
-                    "the haptic loop did not switch within --haptic-timeout"
-                } else {
-                    "no haptic loop is running"
-                }
-            ),
-        }
+        return;
     }
-    if used_ms.is_none() && haptic_seen {
-        return Err(CliError::failed(format!(
-            "the haptic loop did not use generation {} within {} s",
-            reply.generation, args.haptic_timeout
-        )));
+    match used_ms {
+        Some(ms) => println!(
+            "generation {} ({} cells) in use by the haptic loop {ms:.2} ms after the request \
+             (replan {:.2} ms, reply {reply_ms:.2} ms)",
+            reply.generation,
+            reply.cells,
+            reply.plan_seconds * 1e3
+        ),
+        None => println!(
+            "generation {} ({} cells) published {reply_ms:.2} ms after the request (replan \
+             {:.2} ms); {}",
+            reply.generation,
+            reply.cells,
+            reply.plan_seconds * 1e3,
+            if haptic_seen {
+                "the haptic loop did not switch within --haptic-timeout"
+            } else {
+                "no haptic loop is running"
+            }
+        ),
     }
-    Ok(())
 }

@@ -4,7 +4,9 @@
 //! its status (planning, ready, failed with the reason) every 50 ms as a heartbeat.
 //!
 //! Planning runs in a worker thread, so the heartbeat and the goal service stay live while
-//! a replan is in progress; requests are answered in order.
+//! a replan is in progress; requests are answered in order. At most
+//! [`ipc::GOAL_QUEUE_LIMIT`] requests wait at once: one beyond is answered at once with
+//! [`ipc::REPLY_BUSY`] and a reason saying so.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -167,15 +169,218 @@ fn check_goal(req: &ipc::GoalRequest, d: usize) -> Result<Vec<f64>, String> {
     Ok(g)
 }
 
+/// The serve process's ports and state between the steps of its loop.
+struct Server<'a> {
+    names: &'a Names,
+    quiet: bool,
+    serve_id: u64,
+    scene_hash: u64,
+    kind: u32,
+    d: usize,
+    publisher: FieldPublisher,
+    status_pub: iceoryx2::port::publisher::Publisher<ipc::Svc, Status, ()>,
+    server: iceoryx2::port::server::Server<ipc::Svc, ipc::GoalRequest, (), GoalReply, ()>,
+    status: Status,
+    job_tx: mpsc::Sender<Job>,
+    /// Requests being planned, in order: (job id, the client's request id, the request).
+    waiting: VecDeque<(u64, u64, Active)>,
+    generation: u64,
+    current_goal: Vec<f64>,
+    next_id: u64,
+    last_beat: Instant,
+}
+
+impl Server<'_> {
+    fn say(&self, text: String) {
+        if !self.quiet {
+            println!("{text}");
+        }
+    }
+
+    fn send_status(&mut self) {
+        self.status.heartbeat += 1;
+        self.status.unix_ns = ipc::unix_ns();
+        let _ = self.status_pub.send_copy(self.status);
+        self.last_beat = Instant::now();
+    }
+
+    /// Publishes a new generation's field; fills the reply and the status.
+    fn publish(
+        &mut self,
+        done: &Done,
+        field: &FieldBuf,
+        reply: &mut GoalReply,
+    ) -> Result<(), CliError> {
+        self.generation += 1;
+        let generation = self.generation;
+        let view = field
+            .view()
+            .map_err(|e| CliError::failed(format!("field: {e}")))?;
+        let meta = ipc::field_meta(
+            self.serve_id,
+            generation,
+            self.scene_hash,
+            self.kind,
+            &view,
+            done.seconds,
+        );
+        // Every sample slot of a new data segment is faulted in before the publication (so
+        // that no publication writes fresh pages).
+        let (touched, touch_s) = self
+            .publisher
+            .prepare(field.as_bytes().len())
+            .map_err(ipc_err)?;
+        if touched > 0 {
+            self.say(format!(
+                "field segment: {:.1} MB (all sample slots) faulted in in {:.1} ms",
+                touched as f64 / 1e6,
+                touch_s * 1e3
+            ));
+        }
+        let t = Instant::now();
+        self.publisher.publish(field, meta).map_err(ipc_err)?;
+        let publish_ms = t.elapsed().as_secs_f64() * 1e3;
+        reply.code = ipc::REPLY_OK;
+        reply.published_unix_ns = ipc::unix_ns();
+        let status = &mut self.status;
+        status.state = ipc::STATE_READY;
+        status.generation = generation;
+        status.goal = ipc::vector(&done.goal);
+        status.cells = view.len() as u32;
+        status.plan_seconds = done.seconds;
+        status.reason = ipc::reason("");
+        if done.request_id != 0 {
+            status.last_result = ipc::RESULT_OK;
+        }
+        self.current_goal = done.goal.clone();
+        self.say(format!(
+            "generation {generation}: goal {:?}, {} cells, {} bytes, planned in {:.3} s, published in {publish_ms:.2} ms",
+            done.goal,
+            view.len(),
+            view.as_bytes().len(),
+            done.seconds
+        ));
+        Ok(())
+    }
+
+    /// A failed plan: the reply and the status carry the reason, the field stays.
+    fn failed(&mut self, done: &Done, code: u32, why: &str, reply: &mut GoalReply) {
+        reply.code = code;
+        reply.reason = ipc::reason(why);
+        self.status.reason = ipc::reason(why);
+        if self.generation == 0 {
+            self.status.state = ipc::STATE_FAILED;
+        } else {
+            self.status.state = ipc::STATE_READY;
+            self.status.goal = ipc::vector(&self.current_goal);
+        }
+        if done.request_id != 0 {
+            self.status.last_result = ipc::RESULT_FAILED;
+        }
+        eprintln!(
+            "{} for goal {:?} failed: {why} (generation {} stays current)",
+            if done.request_id == 0 {
+                "plan"
+            } else {
+                "replan"
+            },
+            done.goal,
+            self.generation
+        );
+    }
+
+    /// One result of the worker: publish or report, answer its request, send the status.
+    fn finish(&mut self, done: Done) -> Result<(), CliError> {
+        let mut reply = GoalReply {
+            request_id: done.request_id,
+            serve_id: self.serve_id,
+            plan_seconds: done.seconds,
+            ..Default::default()
+        };
+        match &done.result {
+            Ok(field) => self.publish(&done, field, &mut reply)?,
+            Err((code, why)) => self.failed(&done, *code, why, &mut reply),
+        }
+        reply.generation = self.generation;
+        reply.cells = self.status.cells;
+        self.status.last_request = done.request_id;
+        if done.request_id != 0 {
+            if let Some(pos) = self
+                .waiting
+                .iter()
+                .position(|(id, _, _)| *id == done.request_id)
+            {
+                if let Some((_, client_id, active)) = self.waiting.remove(pos) {
+                    reply.request_id = client_id;
+                    self.status.last_request = client_id;
+                    let _ = active.send_copy(reply);
+                }
+            }
+        }
+        self.send_status();
+        Ok(())
+    }
+
+    /// Answers a request at once (invalid goal, queue full).
+    fn refuse(&self, active: Active, req: &ipc::GoalRequest, code: u32, why: &str) {
+        let reply = GoalReply {
+            request_id: req.request_id,
+            serve_id: self.serve_id,
+            generation: self.generation,
+            code,
+            cells: self.status.cells,
+            reason: ipc::reason(why),
+            ..Default::default()
+        };
+        eprintln!(
+            "goal request {:?}: {why}",
+            &req.goal[..(req.dimension as usize).min(8)]
+        );
+        let _ = active.send_copy(reply);
+    }
+
+    /// New goal requests: checked, queued for the worker (up to the bound) or refused.
+    fn take_requests(&mut self) {
+        while let Ok(Some(active)) = self.server.receive() {
+            let req = *active.payload();
+            let goal = match check_goal(&req, self.d) {
+                Err(why) => {
+                    self.refuse(active, &req, ipc::REPLY_INVALID, &why);
+                    continue;
+                }
+                Ok(goal) => goal,
+            };
+            if self.waiting.len() >= ipc::GOAL_QUEUE_LIMIT {
+                let why = format!(
+                    "refused: {} goal requests are already waiting (the limit); send it again \
+                     once one is answered",
+                    self.waiting.len()
+                );
+                self.refuse(active, &req, ipc::REPLY_BUSY, &why);
+                continue;
+            }
+            let id = self.next_id;
+            self.next_id += 1;
+            self.say(format!("replanning for goal {goal:?}"));
+            self.status.state = ipc::STATE_PLANNING;
+            self.status.goal = ipc::vector(&goal);
+            self.send_status();
+            self.waiting.push_back((id, req.request_id, active));
+            let _ = self.job_tx.send(Job {
+                request_id: id,
+                goal: Some(goal),
+            });
+        }
+    }
+}
+
 /// Runs `hfguide serve`.
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
     let placement = place_threads(&args)?;
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let scene_hash = ipc::scene_hash(&args.scene).map_err(CliError::input)?;
-    let kind = ipc::kind_code(&scene);
     let d = scene.dimension;
-    let serve_id = ipc::random_id();
 
     let node = ipc::node(&names, "serve").map_err(ipc_err)?;
     let field_service = ipc::field_service(&node, &names).map_err(ipc_err)?;
@@ -194,8 +399,8 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             names.name
         ))
     })?;
-
-    let mut status = Status {
+    let serve_id = ipc::random_id();
+    let status = Status {
         serve_id,
         scene_hash,
         dimension: d as u32,
@@ -205,15 +410,27 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
         state: ipc::STATE_PLANNING,
         ..Default::default()
     };
-    let send_status = |status: &mut Status| {
-        status.heartbeat += 1;
-        status.unix_ns = ipc::unix_ns();
-        let _ = status_pub.send_copy(*status);
-    };
-    send_status(&mut status);
-
     let (job_tx, job_rx) = mpsc::channel::<Job>();
     let (done_tx, done_rx) = mpsc::channel::<Done>();
+    let mut s = Server {
+        names: &names,
+        quiet: args.quiet,
+        serve_id,
+        scene_hash,
+        kind: ipc::kind_code(&scene),
+        d,
+        publisher,
+        status_pub,
+        server,
+        status,
+        job_tx,
+        waiting: VecDeque::new(),
+        generation: 0,
+        current_goal: scene.goal.clone(),
+        next_id: 1,
+        last_beat: Instant::now(),
+    };
+    s.send_status();
     {
         let scene = scene.clone();
         std::thread::Builder::new()
@@ -221,26 +438,15 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             .spawn(move || worker(scene, config, job_rx, done_tx))
             .map_err(|e| CliError::failed(format!("cannot start the planner thread: {e}")))?;
     }
-    let say = |text: String| {
-        if !args.quiet {
-            println!("{text}");
-        }
-    };
-    say(format!(
+    s.say(format!(
         "serve {:?}: planning {} (d = {d}, scene hash {scene_hash:016x}; {placement})",
         names.name, scene.name
     ));
-    let _ = job_tx.send(Job {
+    let _ = s.job_tx.send(Job {
         request_id: 0,
         goal: None,
     });
-
-    let mut waiting: VecDeque<(u64, u64, Active)> = VecDeque::new();
-    let mut generation = 0u64;
-    let mut current_goal = scene.goal.clone();
-    let mut last_beat = Instant::now();
     let started = Instant::now();
-    let mut next_id = 1u64;
     loop {
         if node.wait(Duration::from_millis(2)).is_err() {
             break;
@@ -250,147 +456,21 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
                 break;
             }
         }
-        publisher.update_connections();
+        s.publisher.update_connections();
         // Results of the worker, in order.
         while let Ok(done) = done_rx.try_recv() {
-            let mut reply = GoalReply {
-                request_id: done.request_id,
-                serve_id,
-                plan_seconds: done.seconds,
-                ..Default::default()
-            };
-            match &done.result {
-                Ok(field) => {
-                    generation += 1;
-                    let view = field
-                        .view()
-                        .map_err(|e| CliError::failed(format!("field: {e}")))?;
-                    let meta = ipc::field_meta(
-                        serve_id,
-                        generation,
-                        scene_hash,
-                        kind,
-                        &view,
-                        done.seconds,
-                    );
-                    // Every sample slot of a new data segment is faulted in before the
-                    // publication (so that no publication writes fresh pages).
-                    let (touched, touch_s) =
-                        publisher.prepare(field.as_bytes().len()).map_err(ipc_err)?;
-                    if touched > 0 {
-                        say(format!(
-                            "field segment: {:.1} MB (all sample slots) faulted in in {:.1} ms",
-                            touched as f64 / 1e6,
-                            touch_s * 1e3
-                        ));
-                    }
-                    let t = Instant::now();
-                    publisher.publish(field, meta).map_err(ipc_err)?;
-                    let publish_ms = t.elapsed().as_secs_f64() * 1e3;
-                    reply.code = ipc::REPLY_OK;
-                    reply.published_unix_ns = ipc::unix_ns();
-                    status.state = ipc::STATE_READY;
-                    status.generation = generation;
-                    status.goal = ipc::vector(&done.goal);
-                    current_goal = done.goal.clone();
-                    status.cells = view.len() as u32;
-                    status.plan_seconds = done.seconds;
-                    status.reason = ipc::reason("");
-                    if done.request_id != 0 {
-                        status.last_result = ipc::RESULT_OK;
-                    }
-                    say(format!(
-                        "generation {generation}: goal {:?}, {} cells, {} bytes, planned in {:.3} s, published in {publish_ms:.2} ms",
-                        done.goal,
-                        view.len(),
-                        view.as_bytes().len(),
-                        done.seconds
-                    ));
-                }
-                Err((code, why)) => {
-                    reply.code = *code;
-                    reply.reason = ipc::reason(why);
-                    status.reason = ipc::reason(why);
-                    if generation == 0 {
-                        status.state = ipc::STATE_FAILED;
-                    } else {
-                        status.state = ipc::STATE_READY;
-                        status.goal = ipc::vector(&current_goal);
-                    }
-                    if done.request_id != 0 {
-                        status.last_result = ipc::RESULT_FAILED;
-                    }
-                    eprintln!(
-                        "{} for goal {:?} failed: {why} (generation {generation} stays current)",
-                        if done.request_id == 0 {
-                            "plan"
-                        } else {
-                            "replan"
-                        },
-                        done.goal
-                    );
-                }
-            }
-            reply.generation = generation;
-            reply.cells = status.cells;
-            status.last_request = done.request_id;
-            if done.request_id != 0 {
-                if let Some(pos) = waiting.iter().position(|(id, _, _)| *id == done.request_id) {
-                    if let Some((_, client_id, active)) = waiting.remove(pos) {
-                        reply.request_id = client_id;
-                        status.last_request = client_id;
-                        let _ = active.send_copy(reply);
-                    }
-                }
-            }
-            send_status(&mut status);
-            last_beat = Instant::now();
+            s.finish(done)?;
         }
-        // New goal requests.
-        while let Ok(Some(active)) = server.receive() {
-            let req = *active.payload();
-            let id = next_id;
-            next_id += 1;
-            match check_goal(&req, d) {
-                Err(why) => {
-                    let reply = GoalReply {
-                        request_id: req.request_id,
-                        serve_id,
-                        generation,
-                        code: ipc::REPLY_INVALID,
-                        cells: status.cells,
-                        reason: ipc::reason(&why),
-                        ..Default::default()
-                    };
-                    eprintln!(
-                        "goal request {:?}: {why}",
-                        &req.goal[..(req.dimension as usize).min(8)]
-                    );
-                    let _ = active.send_copy(reply);
-                }
-                Ok(goal) => {
-                    say(format!("replanning for goal {goal:?}"));
-                    status.state = ipc::STATE_PLANNING;
-                    status.goal = ipc::vector(&goal);
-                    send_status(&mut status);
-                    waiting.push_back((id, req.request_id, active));
-                    let _ = job_tx.send(Job {
-                        request_id: id,
-                        goal: Some(goal),
-                    });
-                }
-            }
-        }
-        if last_beat.elapsed() >= Duration::from_millis(50) {
-            send_status(&mut status);
-            last_beat = Instant::now();
+        s.take_requests();
+        if s.last_beat.elapsed() >= Duration::from_millis(50) {
+            s.send_status();
         }
     }
-    status.state = ipc::STATE_STOPPED;
-    send_status(&mut status);
-    say(format!(
-        "serve {:?}: stopped at generation {generation}",
-        names.name
+    s.status.state = ipc::STATE_STOPPED;
+    s.send_status();
+    s.say(format!(
+        "serve {:?}: stopped at generation {}",
+        s.names.name, s.generation
     ));
     Ok(())
 }

@@ -16,12 +16,18 @@
 //! payload is `[u64]` so that the block is 8-byte aligned, as [`FieldView`] requires; the
 //! first [`FieldMeta::field_bytes`] bytes are the block (a multiple of 8 already).
 //! Subscribers never copy the block: [`payload_bytes`] reinterprets the sample's slice.
+//! The publisher records a [`block_checksum`] of the block in the [`FieldMeta`]; a
+//! follower ([`follow::Follower`]) checks it, the layout and the contents before it uses a
+//! generation, and [`servo::Servo`] renders it (the one implementation behind `hfguide
+//! haptic` and the C API).
 //!
 //! Dead processes: every node created here cleans up dead nodes first
 //! ([`cleanup_dead_nodes`]); [`list_nodes`] reports the nodes of an instance with their
 //! state.
 
+pub mod follow;
 pub mod rt;
+pub mod servo;
 pub mod stats;
 
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -191,7 +197,8 @@ impl Names {
     }
 
     /// Node name of a role (`serve`, `haptic`, `telemetry` — the haptic process's telemetry
-    /// thread —, `monitor`, `replan`): `hfguide-ROLE-NAME`.
+    /// thread —, `haptic-reader` — its field reader —, `capi` — a C API client's reader —,
+    /// `monitor`, `replan`): `hfguide-ROLE-NAME`.
     pub fn node_name(&self, role: &str) -> String {
         format!("hfguide-{role}-{}", self.name)
     }
@@ -200,7 +207,7 @@ impl Names {
 /// What a field sample carries besides the block: the user header of the field service.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("hfguide::ipc::FieldMeta/1")]
+#[type_name("hfguide::ipc::FieldMeta/2")]
 pub struct FieldMeta {
     /// [`MAGIC`].
     pub magic: u64,
@@ -212,6 +219,8 @@ pub struct FieldMeta {
     pub scene_hash: u64,
     /// Bytes of the field block at the start of the payload.
     pub field_bytes: u64,
+    /// [`block_checksum`] of those bytes.
+    pub checksum: u64,
     /// When the sample was sent (Unix ns).
     pub published_unix_ns: u64,
     /// Seconds the plan of this generation took.
@@ -238,6 +247,7 @@ impl Default for FieldMeta {
             generation: 0,
             scene_hash: 0,
             field_bytes: 0,
+            checksum: 0,
             published_unix_ns: 0,
             plan_seconds: 0.0,
             dimension: 0,
@@ -391,6 +401,10 @@ pub const REPLY_OK: u32 = 0;
 pub const REPLY_FAILED: u32 = 1;
 /// Reply code: the goal is invalid (dimension, outside the cube, in collision).
 pub const REPLY_INVALID: u32 = 2;
+/// Reply code: refused at once, [`GOAL_QUEUE_LIMIT`] requests are already waiting.
+pub const REPLY_BUSY: u32 = 3;
+/// Goal requests serve keeps waiting at once (the one being planned included).
+pub const GOAL_QUEUE_LIMIT: usize = 4;
 
 /// The answer to a [`GoalRequest`].
 #[repr(C)]
@@ -450,7 +464,7 @@ pub fn field_state_name(state: u32) -> &'static str {
 /// What the haptic loop publishes every tick.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("hfguide::ipc::Telemetry/1")]
+#[type_name("hfguide::ipc::Telemetry/2")]
 pub struct Telemetry {
     /// [`MAGIC`].
     pub magic: u64,
@@ -464,8 +478,10 @@ pub struct Telemetry {
     pub unix_ns: u64,
     /// Ticks later than the late threshold so far.
     pub late_ticks: u64,
-    /// Field samples refused (scene hash or layout mismatch).
+    /// Field samples refused (another scene, checksum, layout or contents).
     pub refused: u64,
+    /// Generation number of the last refused sample (0: none).
+    pub refused_generation: u64,
     /// Lateness percentiles so far (ns), updated once a second.
     pub lateness_p50_ns: u64,
     /// 99th percentile.
@@ -498,12 +514,29 @@ pub struct Telemetry {
     pub _pad: u32,
 }
 
-/// A node for a role of an instance; dead nodes are cleaned up first.
+/// A node for a role of an instance; dead nodes are cleaned up first. It handles SIGINT and
+/// SIGTERM (see `Node::wait`).
 pub fn node(names: &Names, role: &str) -> Result<Node<Svc>> {
+    make_node(names, role, true)
+}
+
+/// A node that installs no signal handler: for helper threads, and inside other people's
+/// processes (the C API), whose signals are theirs.
+pub fn node_without_signals(names: &Names, role: &str) -> Result<Node<Svc>> {
+    make_node(names, role, false)
+}
+
+fn make_node(names: &Names, role: &str, signals: bool) -> Result<Node<Svc>> {
+    use iceoryx2::prelude::SignalHandlingMode;
     quiet_logs();
     let name = NodeName::new(&names.node_name(role)).map_err(|e| err("node name", e))?;
     let node = NodeBuilder::new()
         .name(&name)
+        .signal_handling_mode(if signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        })
         .create::<Svc>()
         .map_err(|e| err("cannot create an iceoryx2 node", e))?;
     node.try_cleanup_dead_nodes();
@@ -745,23 +778,37 @@ impl Drop for TelemetryPort {
     }
 }
 
-/// The newest sample of a fixed-size subscriber (drains older ones), or `None`.
-pub fn newest<P: std::fmt::Debug + ZeroCopySend, H: std::fmt::Debug + ZeroCopySend>(
-    sub: &Subscriber<Svc, P, H>,
-) -> Option<Sample<Svc, P, H>> {
-    let mut last = None;
-    while let Ok(Some(s)) = sub.receive() {
-        last = Some(s);
-    }
-    last
+/// What [`newest`] receives from: subscribers of fixed-size payloads and of the field's
+/// `[u64]` slices alike.
+pub trait Receive {
+    /// The sample type.
+    type Sample;
+    /// One sample, or `None` when there is none (or receiving failed).
+    fn next_sample(&self) -> Option<Self::Sample>;
 }
 
-/// The newest field sample (drains older ones), or `None`.
-pub fn newest_field(
-    sub: &Subscriber<Svc, [u64], FieldMeta>,
-) -> Option<Sample<Svc, [u64], FieldMeta>> {
+impl<P: std::fmt::Debug + ZeroCopySend, H: std::fmt::Debug + ZeroCopySend> Receive
+    for Subscriber<Svc, P, H>
+{
+    type Sample = Sample<Svc, P, H>;
+    fn next_sample(&self) -> Option<Self::Sample> {
+        self.receive().ok().flatten()
+    }
+}
+
+impl<P: std::fmt::Debug + ZeroCopySend, H: std::fmt::Debug + ZeroCopySend> Receive
+    for Subscriber<Svc, [P], H>
+{
+    type Sample = Sample<Svc, [P], H>;
+    fn next_sample(&self) -> Option<Self::Sample> {
+        self.receive().ok().flatten()
+    }
+}
+
+/// The newest sample of a subscriber (drains older ones), or `None`.
+pub fn newest<S: Receive>(sub: &S) -> Option<S::Sample> {
     let mut last = None;
-    while let Ok(Some(s)) = sub.receive() {
+    while let Some(s) = sub.next_sample() {
         last = Some(s);
     }
     last
@@ -863,7 +910,9 @@ impl FieldPublisher {
                 "the sample mapping {start:#x}-{end:#x} is not writable"
             )));
         }
-        let n = rt::populate_write(start, end).map_err(IpcError)?;
+        // SAFETY: `[start, end)` is the writable mapping of this process that holds the
+        // sample, as /proc/self/maps reports it just now.
+        let n = unsafe { rt::populate_write(start, end) }.map_err(IpcError)?;
         self.touched.set((start, end));
         let out = (n, t.elapsed().as_secs_f64());
         self.last_prefault.set(Some(out));
@@ -900,6 +949,7 @@ impl FieldPublisher {
         self.touch(sample.payload().as_ptr() as usize)?;
         meta.magic = MAGIC;
         meta.field_bytes = bytes.len() as u64;
+        meta.checksum = block_checksum(bytes);
         meta.published_unix_ns = unix_ns();
         *sample.user_header_mut() = *meta;
         let dst = sample.payload_mut();
@@ -919,6 +969,68 @@ impl FieldPublisher {
             .map_err(|e| err("cannot send the field sample", e))?;
         Ok(())
     }
+}
+
+impl FieldPublisher {
+    /// Publishes `bytes` with `meta` exactly as given: no size, checksum or time is set.
+    /// For testing followers against samples whose header and block disagree.
+    pub fn publish_raw(&self, bytes: &[u8], meta: &FieldMeta) -> Result<()> {
+        let words = bytes.len().div_ceil(8).max(1);
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(words)
+            .map_err(|e| err("cannot loan a field sample", e))?;
+        self.touch(sample.payload().as_ptr() as usize)?;
+        *sample.user_header_mut() = *meta;
+        let dst = sample.payload_mut();
+        // SAFETY: `dst` has `words * 8 >= bytes.len()` bytes; it is zeroed before the copy
+        // so that every word is initialised.
+        unsafe {
+            let p = dst.as_mut_ptr() as *mut u8;
+            std::ptr::write_bytes(p, 0, words * 8);
+            std::ptr::copy_nonoverlapping(bytes.as_ptr(), p, bytes.len());
+        }
+        // SAFETY: every word was written above.
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| err("cannot send the field sample", e))?;
+        Ok(())
+    }
+}
+
+/// The checksum of a field block: four interleaved lanes over its 64-bit little-endian
+/// words (the tail zero-padded), each step `lane = rotl(lane + w · P2, 31) · P1` (the
+/// xxHash64 round), the lanes and the length folded the same way. Each step is a bijection
+/// of the lane for a fixed word and of the word for a fixed lane, so a change of any single
+/// word always changes the sum; at 8 bytes per step it runs at memory speed (a 134 MB
+/// 10^6-cell field in some 20 ms).
+pub fn block_checksum(bytes: &[u8]) -> u64 {
+    const P1: u64 = 0x9E37_79B1_85EB_CA87;
+    const P2: u64 = 0xC2B2_AE3D_27D4_EB4F;
+    #[inline(always)]
+    fn round(lane: u64, w: u64) -> u64 {
+        lane.wrapping_add(w.wrapping_mul(P2))
+            .rotate_left(31)
+            .wrapping_mul(P1)
+    }
+    let mut lanes = [P1, P2, !P1, !P2];
+    let mut chunks = bytes.chunks_exact(32);
+    for c in &mut chunks {
+        for (k, lane) in lanes.iter_mut().enumerate() {
+            let mut w = [0u8; 8];
+            w.copy_from_slice(&c[8 * k..8 * k + 8]);
+            *lane = round(*lane, u64::from_le_bytes(w));
+        }
+    }
+    for (k, w) in chunks.remainder().chunks(8).enumerate() {
+        let mut word = [0u8; 8];
+        word[..w.len()].copy_from_slice(w);
+        lanes[k] = round(lanes[k], u64::from_le_bytes(word));
+    }
+    lanes
+        .iter()
+        .fold(bytes.len() as u64, |h, &lane| round(h, lane))
 }
 
 /// The shared-memory mapping (from `/proc/self/maps`) that contains `ptr`: its path, or
@@ -1007,6 +1119,7 @@ pub fn field_meta(
         generation,
         scene_hash,
         field_bytes: field.as_bytes().len() as u64,
+        checksum: 0,
         published_unix_ns: 0,
         plan_seconds,
         dimension: field.dimension() as u32,

@@ -215,7 +215,11 @@ pub fn prefault_stack() -> Step {
 }
 
 /// Writes one byte of every page of `buf` (its current value) so that it is resident.
-pub fn prefault<T: Copy>(buf: &mut [T]) {
+///
+/// # Safety
+/// Every byte of `buf` must be initialised: `T` has no padding bytes (integers, floats and
+/// arrays of them), since the byte of each page is read as a `u8`.
+pub unsafe fn prefault<T: Copy>(buf: &mut [T]) {
     let bytes = std::mem::size_of_val(buf);
     let p = buf.as_mut_ptr() as *mut u8;
     for i in (0..bytes).step_by(4096) {
@@ -481,7 +485,11 @@ pub fn pinned_cpu() -> Option<usize> {
 /// without changing its contents: `madvise(MADV_POPULATE_WRITE)` (Linux 5.14), or, where
 /// that is refused, an atomic `fetch_or(0)` on one word of every page (safe even on words
 /// that other processes update atomically). Returns the bytes touched.
-pub fn populate_write(start: usize, end: usize) -> Result<usize, String> {
+///
+/// # Safety
+/// `[start, end)` must lie inside one writable mapping of this process (as
+/// [`mapping_range`] reports it) for the whole call; `start` is rounded down to its page.
+pub unsafe fn populate_write(start: usize, end: usize) -> Result<usize, String> {
     let page = 4096usize;
     let start = start & !(page - 1);
     if end <= start {
@@ -538,7 +546,8 @@ mod tests {
         let s = prefault_stack();
         assert!(s.granted);
         let mut v = vec![0u8; 100_000];
-        prefault(&mut v);
+        // SAFETY: u8 has no padding; the vector is initialised.
+        unsafe { prefault(&mut v) };
         let t = Instant::now();
         let deadline = t + Duration::from_millis(3);
         sleep_until(deadline, Duration::from_micros(100));

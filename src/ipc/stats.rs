@@ -66,7 +66,8 @@ impl TickStats {
 
     /// Writes every page of the histogram once (so that recording never faults).
     pub fn prefault(&mut self) {
-        super::rt::prefault(&mut self.counts);
+        // SAFETY: the histogram is plain integers, all initialised.
+        unsafe { super::rt::prefault(&mut self.counts) };
     }
 
     /// Ticks recorded.
