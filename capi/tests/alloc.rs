@@ -1,0 +1,99 @@
+//! The C API's tick calls allocate nothing: `hfg_cspace_force`, `hfg_device_force` and
+//! `hfg_update` (with and without a new generation), counted with a counting global
+//! allocator on the calling thread (the client's reader thread allocates when it checks a
+//! new sample; that is off the tick path and not counted).
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use common::{root, unique, Client, TestPublisher};
+use hfguide::ipc::Names;
+use hfguide_capi as c;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    COUNTING.with(|c| c.set(true));
+    let v = f();
+    COUNTING.with(|c| c.set(false));
+    (v, ALLOCATIONS.load(Ordering::SeqCst) - before)
+}
+
+#[test]
+fn tick_calls_allocate_nothing() {
+    let name = unique("alloc");
+    let names = Names::new(&name).unwrap();
+    let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));
+    let mut publisher = TestPublisher::new(&names);
+    let client = Client::open(&name, None, "premium").unwrap();
+    client.set_fade(0.1);
+    publisher.publish(&field, 1, 0);
+    common::until(Duration::from_secs(10), "generation 1", || {
+        publisher.beat();
+        (client.update() == 1).then_some(())
+    });
+    // The counting allocator works on this thread.
+    let (_, n) = counted(|| std::hint::black_box(vec![1u8; 10]));
+    assert_eq!(n, 1);
+
+    let mut active = 0;
+    let (_, n) = counted(|| {
+        for i in 0..5000 {
+            let s = i as f64 / 5000.0;
+            client.update();
+            let (rc, _, _) = client.device(&[0.02 * s, -0.01, 0.0], None, &[0.01, 0.0, 0.0], None);
+            active += (rc == c::HFG_OK) as usize;
+            let mut out = [0.0; 2];
+            assert!(client.cspace(&[s, 1.0 - s], &[0.1, 0.0], &mut out) >= 0);
+        }
+    });
+    assert_eq!(n, 0, "the tick calls allocated {n} times");
+    assert!(active > 1000, "{active}");
+
+    // A new generation is swapped in without an allocation on this thread either.
+    publisher.publish(&field, 2, 0);
+    let t = Instant::now();
+    let mut taken = false;
+    while !taken && t.elapsed() < Duration::from_secs(10) {
+        let (g, n) = counted(|| client.update());
+        assert_eq!(n, 0, "hfg_update allocated {n} times");
+        taken = g == 2;
+        publisher.beat();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(taken, "generation 2 was not taken");
+    let (_, n) = counted(|| client.device(&[0.0; 3], None, &[0.0; 3], None));
+    assert_eq!(n, 0);
+}

@@ -1,0 +1,558 @@
+//! The C API against real `hfguide serve` processes and an in-process publisher of
+//! malformed fields: its forces equal the Rust guidance's, it follows replans, fades on
+//! planner loss and back, refuses bad fields and bad arguments.
+
+mod common;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use common::{root, unique, until, Children, Client, TestPublisher};
+use hfguide::guidance::{Device, Forces, Guide, Hip};
+use hfguide::ipc::{self, servo::field_mapping, FieldMeta, Names};
+use hfguide::space::MAX_DIM;
+use hfguide_capi as c;
+
+/// The newest field sample of instance `names`, received in this process.
+struct FieldReader {
+    _node: iceoryx2::node::Node<ipc::Svc>,
+    sub: iceoryx2::port::subscriber::Subscriber<ipc::Svc, [u64], FieldMeta>,
+}
+
+impl FieldReader {
+    fn new(names: &Names) -> FieldReader {
+        let node = ipc::node(names, "test").unwrap();
+        let sub = ipc::field_service(&node, names)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        FieldReader { _node: node, sub }
+    }
+
+    fn generation(&self, g: u64) -> iceoryx2::sample::Sample<ipc::Svc, [u64], FieldMeta> {
+        until(
+            Duration::from_secs(120),
+            &format!("field generation {g}"),
+            || ipc::newest(&self.sub).filter(|s| s.user_header().generation == g),
+        )
+    }
+}
+
+/// A small deterministic generator of test states.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Rz(yaw)·Ry(pitch)·Rx(roll), row-major.
+fn rotation(rpy: &[f64; 3]) -> [f64; 9] {
+    let (sr, cr) = rpy[0].sin_cos();
+    let (sp, cp) = rpy[1].sin_cos();
+    let (sy, cy) = rpy[2].sin_cos();
+    [
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    ]
+}
+
+/// Angular velocity (fixed axes) of roll, pitch, yaw rates at `rpy`.
+fn omega(rpy: &[f64; 3], rates: &[f64; 3]) -> [f64; 3] {
+    let (sp, cp) = rpy[1].sin_cos();
+    let (sy, cy) = rpy[2].sin_cos();
+    [
+        cy * cp * rates[0] - sy * rates[1],
+        sy * cp * rates[0] + cy * rates[1],
+        -sp * rates[0] + rates[2],
+    ]
+}
+
+fn close(a: &[f64], b: &[f64]) -> bool {
+    a.iter()
+        .zip(b)
+        .all(|(x, y)| (x - y).abs() <= 1e-9 * (1.0 + y.abs()))
+}
+
+/// Serves `scene`, follows it through the C API with `device`, and compares every force of
+/// a random walk of device states and C-space configurations with the Rust guidance on the
+/// same field.
+fn forces_match(scene: &str, device: &str) {
+    let name = unique(&format!("eq-{}", device));
+    let name = format!(
+        "{name}-{}",
+        Path::new(scene).file_stem().unwrap().to_string_lossy()
+    );
+    let names = Names::new(&name).unwrap();
+    let mut kids = Children::new();
+    kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    let reader = FieldReader::new(&names);
+    let client = Client::open(&name, Some(&root().join(scene)), device).unwrap();
+    assert_eq!(client.set_fade(0.0), c::HFG_OK);
+    client.wait_for(1, Duration::from_secs(120));
+    let sample = reader.generation(1);
+    let meta = *sample.user_header();
+    let view = ipc::view(&sample).unwrap();
+    let d = view.dimension();
+    assert_eq!(client.dimension(), d);
+
+    let dev = Device::by_name(device).unwrap();
+    let guide = Guide::new(dev, field_mapping(&dev_of(device), &meta, d));
+    let scene_file = hfguide::scene::Scene::load(&root().join(scene)).unwrap();
+    let contacts = hfguide::cli::penetration(&scene_file);
+    let mut device_state = guide.state();
+    let mut cspace_state = guide.state();
+    let rigid = ipc::servo::is_rigid(&meta, d);
+    let m = &guide.mapping;
+    let mut rng = Lcg(0x5eed ^ d as u64);
+    let mut active = 0;
+    for step in 0..400 {
+        // A device state inside the workspace.
+        let mut w = [0.0; MAX_DIM];
+        let mut wdot = [0.0; MAX_DIM];
+        let mut hip = Hip::at(view.start());
+        for k in 0..d.min(3) {
+            w[k] = m.offset[k] + m.scale[k] * (rng.next() - 0.5);
+            wdot[k] = 0.05 * (rng.next() - 0.5);
+        }
+        let pos = [w[0], w[1], w[2]];
+        let vel = [wdot[0], wdot[1], wdot[2]];
+        let (mut rot, mut angvel) = (None, None);
+        if rigid {
+            let rpy = [
+                (rng.next() - 0.5) * 2.0,
+                (rng.next() - 0.5) * 2.0,
+                (rng.next() - 0.5) * 2.0,
+            ];
+            let rates = [rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5];
+            rot = Some(rotation(&rpy));
+            angvel = Some(omega(&rpy, &rates));
+            for k in 3..6 {
+                w[k] = rpy[k - 3];
+                wdot[k] = rates[k - 3];
+            }
+        }
+        let given = if rigid { 6 } else { d.min(3) };
+        let from = Hip::from_workspace(m, &w[..given], &wdot[..given]);
+        hip.position[..given].copy_from_slice(&from.position[..given]);
+        hip.velocity[..given].copy_from_slice(&from.velocity[..given]);
+        let mut want = Forces::default();
+        guide.query(
+            &view,
+            &mut device_state,
+            &hip,
+            contacts.as_deref(),
+            &mut want,
+        );
+        let (rc, f, t) = client.device(&pos, rot.as_ref(), &vel, angvel.as_ref());
+        assert!(rc == c::HFG_OK || rc == c::HFG_IDLE, "step {step}: {rc}");
+        assert!(
+            close(&f, &want.wrench[..3]) && close(&t, &want.wrench[3..]),
+            "step {step} at {:?}: C {f:?} {t:?}, Rust {:?}",
+            &hip.position[..d],
+            want.wrench
+        );
+        active += (want.wrench.iter().any(|x| *x != 0.0)) as usize;
+
+        // A C-space configuration.
+        let q: Vec<f64> = (0..d).map(|_| rng.next()).collect();
+        let dq: Vec<f64> = (0..d).map(|_| 0.1 * (rng.next() - 0.5)).collect();
+        let mut hq = Hip::at(&q);
+        hq.velocity[..d].copy_from_slice(&dq);
+        let mut want = Forces::default();
+        guide.query(
+            &view,
+            &mut cspace_state,
+            &hq,
+            contacts.as_deref(),
+            &mut want,
+        );
+        let mut out = vec![f64::NAN; d];
+        let rc = client.cspace(&q, &dq, &mut out);
+        assert!(rc == c::HFG_OK || rc == c::HFG_IDLE, "step {step}: {rc}");
+        assert!(
+            close(&out, &want.sum[..d]),
+            "step {step} at {q:?}: C {out:?}, Rust {:?}",
+            &want.sum[..d]
+        );
+    }
+    assert!(
+        active > 100,
+        "only {active} of 400 device states had guidance"
+    );
+}
+
+fn dev_of(name: &str) -> Device {
+    Device::by_name(name).unwrap()
+}
+
+#[test]
+fn forces_equal_the_rust_guidance_on_a_2d_field() {
+    forces_match("scenes/bend_corridor.toml", "omni");
+}
+
+#[test]
+fn forces_equal_the_rust_guidance_on_a_3d_field() {
+    forces_match("scenes/two_windows_3d.toml", "desktop");
+}
+
+#[test]
+fn forces_equal_the_rust_guidance_on_6d_point_and_rigid_fields() {
+    forces_match("scenes/bench/window_6d_6k.toml", "premium");
+    forces_match("scenes/bend_corridor_3d.toml", "premium");
+}
+
+#[test]
+fn a_replans_generation_is_taken_at_the_next_update_after_it_is_validated() {
+    let name = unique("replan");
+    let names = Names::new(&name).unwrap();
+    let scene = "scenes/bend_corridor.toml";
+    let mut kids = Children::new();
+    kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    let reader = FieldReader::new(&names);
+    let client = Client::open(&name, None, "omni").unwrap();
+    client.set_fade(0.0);
+    client.wait_for(1, Duration::from_secs(60));
+    let out = std::process::Command::new(common::hfguide_bin())
+        .args(["replan", "--name", &name, "--goal", "0.5,0.5", "--json"])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sample = reader.generation(2);
+    until(Duration::from_secs(10), "generation 2", || {
+        (client.update() == 2).then_some(())
+    });
+    // The new field is the one rendered: a C-space query equals the probe of generation 2.
+    let view = ipc::view(&sample).unwrap();
+    let meta = *sample.user_header();
+    let guide = Guide::new(dev_of("omni"), field_mapping(&dev_of("omni"), &meta, 2));
+    let q = [0.3, 0.2];
+    let want = guide.probe(&view, &q, None);
+    let mut out = [0.0; 2];
+    assert_eq!(client.cspace(&q, &[0.0, 0.0], &mut out), c::HFG_OK);
+    assert!(
+        close(&out, &want.sum[..2]),
+        "{out:?} vs {:?}",
+        &want.sum[..2]
+    );
+    assert_eq!(view.goal(), &[0.5, 0.5]);
+}
+
+#[test]
+fn killing_serve_fades_guidance_out_and_a_new_serve_fades_it_back_in() {
+    let name = unique("kill");
+    let scene = "scenes/bend_corridor.toml";
+    let mut kids = Children::new();
+    let serve = kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    let client = Client::open(&name, None, "omni").unwrap();
+    assert_eq!(client.set_timeout(0.3), c::HFG_OK);
+    assert_eq!(client.set_fade(0.2), c::HFG_OK);
+    client.wait_for(1, Duration::from_secs(60));
+    let pos = [0.01, -0.01, 0.0];
+    let v = [0.0; 3];
+    kids.kill(serve);
+    let killed = Instant::now();
+    let mut last_gain = 1.0;
+    let mut first_drop = None;
+    until(Duration::from_secs(10), "the fade to zero", || {
+        client.update();
+        let (rc, f, _) = client.device(&pos, None, &v, None);
+        let g = client.gain();
+        assert!(
+            g <= last_gain + 1e-12,
+            "the gain rose from {last_gain} to {g} while fading"
+        );
+        if g < 1.0 && first_drop.is_none() {
+            first_drop = Some(killed.elapsed());
+        }
+        last_gain = g;
+        std::thread::sleep(Duration::from_millis(1));
+        (g == 0.0).then(|| {
+            assert_eq!(rc, c::HFG_IDLE);
+            assert_eq!(f, [0.0; 3]);
+        })
+    });
+    // Guidance stayed full while the last heartbeat was younger than the timeout.
+    assert!(
+        first_drop.unwrap() >= Duration::from_millis(250),
+        "{first_drop:?}"
+    );
+    // The last field stays in use.
+    assert_eq!(client.update(), 1);
+    kids.spawn("serve2", &["serve", scene, "--name", &name, "--quiet"]);
+    let mut seen_between = false;
+    until(
+        Duration::from_secs(60),
+        "full guidance from the new planner",
+        || {
+            client.update();
+            let (rc, _, _) = client.device(&pos, None, &v, None);
+            let g = client.gain();
+            seen_between |= g > 0.0 && g < 1.0;
+            std::thread::sleep(Duration::from_millis(1));
+            (g == 1.0 && rc == c::HFG_OK).then_some(())
+        },
+    );
+    assert!(seen_between, "the gain jumped back instead of fading in");
+}
+
+/// Flips `n` bytes of `bytes[lo..hi]`.
+fn flip(bytes: &mut [u8], lo: usize, hi: usize, n: usize, rng: &mut Lcg) {
+    for _ in 0..n {
+        let i = lo + ((rng.next() * (hi - lo) as f64) as usize).min(hi - lo - 1);
+        bytes[i] ^= 1 + (rng.next() * 255.0) as u8;
+    }
+}
+
+#[test]
+fn corrupted_and_foreign_fields_are_refused_with_a_message() {
+    let name = unique("refuse");
+    let names = Names::new(&name).unwrap();
+    let scene = root().join("scenes/bend_corridor.toml");
+    let hash = ipc::scene_hash(&scene).unwrap();
+    let field = common::plan_field(&scene);
+    let mut publisher = TestPublisher::new(&names);
+    let client = Client::open(&name, Some(&scene), "omni").unwrap();
+    client.set_fade(0.0);
+    let keep_beating = |p: &mut TestPublisher, c: &Client, n: u64| {
+        until(Duration::from_secs(10), &format!("refusal {n}"), || {
+            p.beat();
+            c.update();
+            (c.refused().0 >= n).then(|| c.refused().1)
+        })
+    };
+    publisher.publish(&field, 1, hash);
+    until(Duration::from_secs(10), "generation 1", || {
+        publisher.beat();
+        (client.update() == 1).then_some(())
+    });
+    let good = field.as_bytes().to_vec();
+    let mut rng = Lcg(7);
+
+    // A byte flipped in a section after the checksum was taken.
+    let mut bad = good.clone();
+    let len = bad.len();
+    flip(&mut bad, 300, len, 1, &mut rng);
+    let meta = publisher.meta(&field, 2, hash);
+    let mut m = meta;
+    m.checksum = ipc::block_checksum(&good);
+    m.field_bytes = bad.len() as u64;
+    publisher.publish_raw(&bad, &m);
+    let why = keep_beating(&mut publisher, &client, 1);
+    assert!(
+        why.contains("generation 2") && why.contains("checksum"),
+        "{why}"
+    );
+
+    // Another scene's field.
+    publisher.publish(&field, 3, hash ^ 1);
+    let why = keep_beating(&mut publisher, &client, 2);
+    assert!(why.contains("another scene"), "{why}");
+
+    // Inconsistent contents with a matching checksum: two cells out of Morton order.
+    let view = field.view().unwrap();
+    let s = view.header().sections[hfguide::field::section::CORNERS];
+    let (o, dbytes) = (s.offset as usize, 2 * 4);
+    let mut bad = good.clone();
+    let (a, b) = (o + dbytes, o + 2 * dbytes);
+    let tmp: Vec<u8> = bad[a..a + dbytes].to_vec();
+    bad.copy_within(b..b + dbytes, a);
+    bad[b..b + dbytes].copy_from_slice(&tmp);
+    let mut m = publisher.meta(&field, 4, hash);
+    m.checksum = ipc::block_checksum(&bad);
+    m.field_bytes = bad.len() as u64;
+    publisher.publish_raw(&bad, &m);
+    let why = keep_beating(&mut publisher, &client, 3);
+    assert!(why.contains("invalid field"), "{why}");
+
+    // Truncated: the header announces more than the sample holds.
+    let mut m = publisher.meta(&field, 5, hash);
+    m.checksum = ipc::block_checksum(&good);
+    m.field_bytes = good.len() as u64;
+    publisher.publish_raw(&good[..good.len() / 2], &m);
+    let why = keep_beating(&mut publisher, &client, 4);
+    assert!(why.contains("truncated"), "{why}");
+
+    // Through all of it the first generation stayed in use, and a good one is taken.
+    assert_eq!(client.update(), 1);
+    publisher.publish(&field, 6, hash);
+    until(Duration::from_secs(10), "generation 6", || {
+        publisher.beat();
+        (client.update() == 6).then_some(())
+    });
+    assert_eq!(client.refused().0, 4);
+}
+
+#[test]
+fn bad_arguments_give_negative_codes() {
+    use std::ptr::{null, null_mut};
+    // hfg_open refusals carry a message.
+    let e = Client::open("bad name!", None, "omni").err().unwrap();
+    assert!(e.contains("name"), "{e}");
+    let e = Client::open("ok", None, "phantom").err().unwrap();
+    assert!(e.contains("phantom") && e.contains("omni"), "{e}");
+    let e = Client::open("ok", Some(Path::new("/nonexistent.toml")), "omni")
+        .err()
+        .unwrap();
+    assert!(e.contains("nonexistent"), "{e}");
+    // SAFETY: every call below is given NULL or valid pointers.
+    unsafe {
+        let mut err = [0i8; 4];
+        assert!(c::hfg_open(null(), null(), null(), err.as_mut_ptr(), err.len()).is_null());
+        assert_eq!(err[3], 0, "err is NUL-terminated");
+        assert!(c::hfg_open(null(), null(), null(), null_mut(), 0).is_null());
+        let (q, mut out) = ([0.5; 2], [0.0; 2]);
+        assert_eq!(c::hfg_update(null_mut()), 0);
+        assert_eq!(c::hfg_dimension(null()), 0);
+        assert_eq!(
+            c::hfg_cspace_force(null_mut(), q.as_ptr(), q.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_ENULL
+        );
+        // Not a client: a buffer of the right alignment with other contents.
+        let mut fake = vec![0u64; 4096];
+        let fake = fake.as_mut_ptr() as *mut c::hfg_client;
+        assert_eq!(
+            c::hfg_cspace_force(fake, q.as_ptr(), q.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_ECLIENT
+        );
+        assert_eq!(c::hfg_set_fade(fake, 1.0), c::HFG_ECLIENT);
+        c::hfg_close(fake); // ignored
+        c::hfg_close(null_mut());
+        assert!(!c::hfg_version().is_null());
+    }
+
+    let name = unique("args");
+    let names = Names::new(&name).unwrap();
+    let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));
+    let mut publisher = TestPublisher::new(&names);
+    let client = Client::open(&name, None, "omni").unwrap();
+    // No field yet: nothing to render, not an error.
+    let mut out = [1.0; 2];
+    assert_eq!(
+        client.cspace(&[0.5, 0.5], &[0.0, 0.0], &mut out),
+        c::HFG_IDLE
+    );
+    publisher.publish(&field, 1, 0);
+    until(Duration::from_secs(10), "generation 1", || {
+        publisher.beat();
+        (client.update() == 1).then_some(())
+    });
+    let p = client.0;
+    // SAFETY: valid pointers except where NULL or misaligned on purpose (never read then).
+    unsafe {
+        let (q, dq, mut out) = ([0.5f64; 3], [0.0f64; 3], [0.0f64; 3]);
+        assert_eq!(
+            c::hfg_cspace_force(p, q.as_ptr(), dq.as_ptr(), 3, out.as_mut_ptr()),
+            c::HFG_EDIM
+        );
+        assert_eq!(
+            c::hfg_cspace_force(p, null(), dq.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_ENULL
+        );
+        assert_eq!(
+            c::hfg_cspace_force(p, q.as_ptr(), dq.as_ptr(), 2, null_mut()),
+            c::HFG_ENULL
+        );
+        let nan = [f64::NAN, 0.5];
+        assert_eq!(
+            c::hfg_cspace_force(p, nan.as_ptr(), dq.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_ENONFINITE
+        );
+        let inf = [0.5, f64::INFINITY];
+        assert_eq!(
+            c::hfg_cspace_force(p, q.as_ptr(), inf.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_ENONFINITE
+        );
+        let bytes = [0u8; 64];
+        let odd = bytes.as_ptr().add(1) as *const f64;
+        assert_eq!(
+            c::hfg_cspace_force(p, odd, dq.as_ptr(), 2, out.as_mut_ptr()),
+            c::HFG_EALIGN
+        );
+        let (mut f, mut t) = ([0.0; 3], [0.0; 3]);
+        assert_eq!(
+            c::hfg_device_force(
+                p,
+                null(),
+                null(),
+                dq.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+                t.as_mut_ptr()
+            ),
+            c::HFG_ENULL
+        );
+        assert_eq!(
+            c::hfg_device_force(
+                p,
+                q.as_ptr(),
+                null(),
+                dq.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+                null_mut()
+            ),
+            c::HFG_ENULL
+        );
+        let nanpos = [f64::NAN, 0.0, 0.0];
+        assert_eq!(
+            c::hfg_device_force(
+                p,
+                nanpos.as_ptr(),
+                null(),
+                dq.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+                t.as_mut_ptr()
+            ),
+            c::HFG_ENONFINITE
+        );
+        let rot = [f64::NAN; 9];
+        assert_eq!(
+            c::hfg_device_force(
+                p,
+                q.as_ptr(),
+                rot.as_ptr(),
+                dq.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+                t.as_mut_ptr()
+            ),
+            c::HFG_ENONFINITE
+        );
+        assert_eq!(
+            c::hfg_device_force(
+                p,
+                q.as_ptr(),
+                null(),
+                dq.as_ptr(),
+                odd,
+                f.as_mut_ptr(),
+                t.as_mut_ptr()
+            ),
+            c::HFG_EALIGN
+        );
+        assert_eq!(c::hfg_set_planner_timeout(p, -1.0), c::HFG_ERANGE);
+        assert_eq!(c::hfg_set_fade(p, f64::NAN), c::HFG_ERANGE);
+        // The client still works after all of it.
+        assert!(c::hfg_cspace_force(p, q.as_ptr(), dq.as_ptr(), 2, out.as_mut_ptr()) >= 0);
+    }
+}
