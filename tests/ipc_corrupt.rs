@@ -157,7 +157,7 @@ fn haptic_refuses_a_thousand_corrupted_generations_and_keeps_the_good_field() {
     };
     let dir = tempfile::tempdir().unwrap();
     let err_path = dir.path().join("haptic.err");
-    let mut haptic = Command::new(BIN)
+    let haptic = Command::new(BIN)
         .args(["haptic", "--name", &name, "--quiet", "--json"])
         .current_dir(root())
         .stdin(Stdio::null())

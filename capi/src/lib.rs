@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use hfguide::guidance::{Device, Forces, Hip, PenetrationModel, DEVICE_NAMES};
 use hfguide::ipc::follow::{Accept, Follower};
-use hfguide::ipc::servo::{device_hip, is_rigid, Servo, Slot};
+use hfguide::ipc::servo::{device_hip, Servo, Slot};
 use hfguide::ipc::{self, Names};
 use hfguide::space::MAX_DIM;
 
@@ -55,6 +55,8 @@ pub struct hfg_client {
     servo: Servo,
     contacts: Option<Box<dyn PenetrationModel>>,
     last_advance: Option<Instant>,
+    /// The last device HIP (the inverse kinematics' seed of a joint-space scene).
+    last_hip: Hip,
 }
 
 impl hfg_client {
@@ -113,6 +115,7 @@ fn open(
     })?;
     let mut accept = Accept::default();
     let mut contacts = None;
+    let mut mapping = None;
     if let Some(path) = text_arg(scene, "scene")? {
         let path = Path::new(&path);
         let s = hfguide::scene::Scene::load(path).map_err(|e| e.to_string())?;
@@ -120,15 +123,17 @@ fn open(
         accept.dimension = Some(s.dimension);
         accept.scene_label = format!("scene {}", path.display());
         contacts = hfguide::cli::penetration(&s);
+        mapping = Some(hfguide::sim::mapping::for_scene(&s, &device)?);
     }
     let follower =
         Follower::start(&names, "capi", accept, Some("hfguide".into()), None).map_err(|e| e.0)?;
     Ok(hfg_client {
         magic: MAGIC,
         poisoned: false,
-        servo: Servo::new(follower, device),
+        servo: Servo::new(follower, device, mapping),
         contacts,
         last_advance: None,
+        last_hip: Hip::at(&[]),
     })
 }
 
@@ -372,20 +377,18 @@ pub unsafe extern "C" fn hfg_device_force(
                     }
                     cl.advance();
                     let hip = match (cl.servo.generation(), cl.servo.guide()) {
-                        (Some(g), Some(guide)) => {
-                            let d = g.view().dimension();
-                            device_hip(
-                                &guide.mapping,
-                                is_rigid(g.meta(), d),
-                                g.view().start(),
-                                pos,
-                                vel,
-                                rot,
-                                angvel,
-                            )
-                        }
+                        (Some(g), Some(guide)) => device_hip(
+                            &guide.mapping,
+                            g.view().start(),
+                            &cl.last_hip,
+                            pos,
+                            vel,
+                            rot,
+                            angvel,
+                        ),
                         _ => return Ok(HFG_IDLE),
                     };
+                    cl.last_hip = hip;
                     let mut forces = Forces::default();
                     let queried =
                         cl.servo

@@ -8,9 +8,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use common::{root, unique, until, Children, Client, TestPublisher};
-use hfguide::guidance::{Device, Forces, Guide, Hip};
+use hfguide::guidance::{AxisRole, Device, Forces, Guide, Hip};
 use hfguide::ipc::{self, servo::field_mapping, FieldMeta, Names};
-use hfguide::space::MAX_DIM;
 use hfguide_capi as c;
 
 /// The newest field sample of instance `names`, received in this process.
@@ -104,51 +103,40 @@ fn forces_match(scene: &str, device: &str) {
     assert_eq!(client.set_fade(0.0), c::HFG_OK);
     client.wait_for(1, Duration::from_secs(120));
     let sample = reader.generation(1);
-    let meta = *sample.user_header();
     let view = ipc::view(&sample).unwrap();
     let d = view.dimension();
     assert_eq!(client.dimension(), d);
 
     let dev = Device::by_name(device).unwrap();
-    let guide = Guide::new(dev, field_mapping(&dev_of(device), &meta, d));
     let scene_file = hfguide::scene::Scene::load(&root().join(scene)).unwrap();
+    // The scene's one mapping, as guide and sim use it.
+    let mapping = hfguide::sim::mapping::for_scene(&scene_file, &dev).unwrap();
+    let guide = Guide::new(dev, mapping);
     let contacts = hfguide::cli::penetration(&scene_file);
     let mut device_state = guide.state();
     let mut cspace_state = guide.state();
-    let rigid = ipc::servo::is_rigid(&meta, d);
     let m = &guide.mapping;
     let mut rng = Lcg(0x5eed ^ d as u64);
     let mut active = 0;
     for step in 0..400 {
-        // A device state inside the workspace.
-        let mut w = [0.0; MAX_DIM];
-        let mut wdot = [0.0; MAX_DIM];
+        // A device state inside the workspace: position, orientation and their rates.
+        let pos: [f64; 3] = std::array::from_fn(|_| 0.06 * (rng.next() - 0.5));
+        let vel: [f64; 3] = std::array::from_fn(|_| 0.05 * (rng.next() - 0.5));
+        let rpy: [f64; 3] = std::array::from_fn(|_| 2.0 * (rng.next() - 0.5));
+        let rates: [f64; 3] = std::array::from_fn(|_| rng.next() - 0.5);
+        let (rot, angvel) = (rotation(&rpy), omega(&rpy, &rates));
+        // The HIP per axis role; axes the device does not drive stay at the start.
         let mut hip = Hip::at(view.start());
-        for k in 0..d.min(3) {
-            w[k] = m.offset[k] + m.scale[k] * (rng.next() - 0.5);
-            wdot[k] = 0.05 * (rng.next() - 0.5);
+        for k in 0..d {
+            let (value, rate) = match m.roles[k] {
+                AxisRole::Translation(a) => (pos[a as usize], vel[a as usize]),
+                AxisRole::Rotation(r) => (rpy[r as usize], rates[r as usize]),
+                AxisRole::Unrendered => continue,
+            };
+            hip.position[k] = 0.5 + (value - m.offset[k]) / m.scale[k];
+            hip.velocity[k] = rate / m.scale[k];
         }
-        let pos = [w[0], w[1], w[2]];
-        let vel = [wdot[0], wdot[1], wdot[2]];
-        let (mut rot, mut angvel) = (None, None);
-        if rigid {
-            let rpy = [
-                (rng.next() - 0.5) * 2.0,
-                (rng.next() - 0.5) * 2.0,
-                (rng.next() - 0.5) * 2.0,
-            ];
-            let rates = [rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5];
-            rot = Some(rotation(&rpy));
-            angvel = Some(omega(&rpy, &rates));
-            for k in 3..6 {
-                w[k] = rpy[k - 3];
-                wdot[k] = rates[k - 3];
-            }
-        }
-        let given = if rigid { 6 } else { d.min(3) };
-        let from = Hip::from_workspace(m, &w[..given], &wdot[..given]);
-        hip.position[..given].copy_from_slice(&from.position[..given]);
-        hip.velocity[..given].copy_from_slice(&from.velocity[..given]);
+        let (rot, angvel) = (Some(rot), Some(angvel));
         let mut want = Forces::default();
         guide.query(
             &view,

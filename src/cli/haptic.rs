@@ -264,7 +264,13 @@ impl Loop {
                 s.names.name, e.0
             ))
         })?;
-        let mut servo = Servo::new(follower, s.device);
+        let mapping = match &s.scene {
+            Some(scene) => {
+                Some(crate::sim::mapping::for_scene(scene, &s.device).map_err(CliError::input)?)
+            }
+            None => None,
+        };
+        let mut servo = Servo::new(follower, s.device, mapping);
         servo.set_planner_timeout(args.planner_timeout);
         servo.set_fade(args.fade);
         let contacts = s.scene.as_ref().and_then(super::penetration);

@@ -540,7 +540,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn steps_report_and_sleep_is_on_time() {
+    fn steps_report_and_sleep_until_never_returns_early() {
         let cpus = allowed_cpus();
         assert!(!cpus.is_empty());
         let s = prefault_stack();

@@ -20,20 +20,16 @@ pub const DEFAULT_PLANNER_TIMEOUT_S: f64 = 1.0;
 /// Default seconds of the fade out (and back in).
 pub const DEFAULT_FADE_S: f64 = 0.5;
 
-/// The device mapping of a field of dimension `d` of scene kind `meta.kind`: a rigid body
-/// for a 6-d rigid scene, a point otherwise. Every consumer of a shared field renders
-/// through this function.
+/// The device mapping of a field of dimension `d` of scene kind `meta.kind` when its scene
+/// is not known: a rigid body for a 6-d rigid scene, a point otherwise. With the scene,
+/// [`Servo::new`] is given its mapping (`crate::sim::mapping::for_scene`), the one `guide`
+/// and `sim` use.
 pub fn field_mapping(device: &Device, meta: &FieldMeta, d: usize) -> Mapping {
-    if is_rigid(meta, d) {
+    if meta.kind == KIND_RIGID && d == 6 {
         Mapping::rigid(device)
     } else {
         Mapping::point(device, d)
     }
-}
-
-/// Whether a field of dimension `d` and scene kind `meta.kind` is rendered as a rigid body.
-pub fn is_rigid(meta: &FieldMeta, d: usize) -> bool {
-    meta.kind == KIND_RIGID && d == 6
 }
 
 /// Roll, pitch, yaw (radians) of a row-major rotation matrix R = Rz(yaw)·Ry(pitch)·Rx(roll),
@@ -60,33 +56,37 @@ pub fn rpy_rates(rpy: &[f64; 3], w: &[f64; 3]) -> [f64; 3] {
 }
 
 /// The HIP of a device state: translation axes from `pos`/`vel` (m, m/s), rotation axes
-/// from `rot` (row-major 3×3) and `angvel` (rad/s) as roll, pitch, yaw. C-space axes the
-/// state does not give (point axes beyond the third; rotations without `rot`) stay at
-/// `hold` (the field's start) at rest.
+/// from `rot` (row-major 3×3) and `angvel` (rad/s) as roll, pitch, yaw, each C-space axis
+/// by its role in `mapping`. Axes the state does not give (unrendered axes; rotations
+/// without `rot`) stay at `hold` (the field's start) at rest. A joint-space mapping goes
+/// through [`Hip::from_device`] (inverse kinematics of the stylus pose, seeded at `last`;
+/// this allocates).
 pub fn device_hip(
     mapping: &Mapping,
-    rigid: bool,
     hold: &[f64],
+    last: &Hip,
     pos: &[f64; 3],
     vel: &[f64; 3],
     rot: Option<&[f64; 9]>,
     angvel: Option<&[f64; 3]>,
 ) -> Hip {
-    let d = mapping.dimension();
-    let mut hip = Hip::at(hold);
     let rpy = rot.map(rpy_of);
     let rates = match (&rpy, angvel) {
-        (Some(a), Some(w)) => Some(rpy_rates(a, w)),
-        _ => None,
+        (Some(a), Some(w)) => rpy_rates(a, w),
+        _ => [0.0; 3],
     };
-    for k in 0..d {
+    if mapping.arm().is_some() {
+        let a = rpy.unwrap_or([0.0; 3]);
+        let pose = [pos[0], pos[1], pos[2], a[0], a[1], a[2]];
+        let twist = [vel[0], vel[1], vel[2], rates[0], rates[1], rates[2]];
+        return Hip::from_device(mapping, &pose, &twist, last).0;
+    }
+    let mut hip = Hip::at(hold);
+    for k in 0..mapping.dimension() {
         let (value, rate) = match mapping.roles[k] {
             AxisRole::Translation(a) => (Some(pos[a as usize % 3]), vel[a as usize % 3]),
-            // Axes 3..6 of a rigid body are its three angles, rendered or not.
-            _ if rigid && (3..6).contains(&k) => {
-                (rpy.map(|a| a[k - 3]), rates.map_or(0.0, |r| r[k - 3]))
-            }
-            _ => (None, 0.0),
+            AxisRole::Rotation(r) => (rpy.map(|a| a[r as usize % 3]), rates[r as usize % 3]),
+            AxisRole::Unrendered => (None, 0.0),
         };
         if let Some(v) = value {
             hip.position[k] = 0.5 + (v - mapping.offset[k]) / mapping.scale[k];
@@ -111,6 +111,7 @@ pub struct Servo {
     /// The follower.
     pub follower: Follower,
     device: Device,
+    scene_mapping: Option<Mapping>,
     guide: Option<Guide>,
     states: [Option<GuideState>; 2],
     fade: Fade,
@@ -121,10 +122,13 @@ pub struct Servo {
 
 impl Servo {
     /// Guidance for `device` on the fields of `follower`, with the default timeout and fade.
-    pub fn new(follower: Follower, device: Device) -> Servo {
+    /// `scene_mapping`: the scene's mapping, used for fields of its dimension (the follower
+    /// refuses fields of other scenes when it knows the scene).
+    pub fn new(follower: Follower, device: Device, scene_mapping: Option<Mapping>) -> Servo {
         Servo {
             follower,
             device,
+            scene_mapping,
             guide: None,
             states: [None, None],
             fade: Fade::new(DEFAULT_FADE_S),
@@ -157,7 +161,10 @@ impl Servo {
             return false;
         };
         let d = g.view().dimension();
-        let mapping = field_mapping(&self.device, g.meta(), d);
+        let mapping = match &self.scene_mapping {
+            Some(m) if m.dimension() == d => m.clone(),
+            _ => field_mapping(&self.device, g.meta(), d),
+        };
         if self
             .guide
             .as_ref()
