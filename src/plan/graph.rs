@@ -79,6 +79,92 @@ impl CellGraph {
         }
     }
 
+    /// The graph of `tree` after some of the leaves this graph was built for were split
+    /// (`old_leaves`: the leaf node of each of this graph's cells, by id). Only the rows of
+    /// the new cells and of the old neighbours of split cells are searched in the tree
+    /// again ([`full_row`]); every other row is the old one renumbered: depth-first
+    /// numbering keeps the surviving leaves in order, so those rows stay sorted, and a cell
+    /// none of whose neighbours split has the same neighbours as before. Equals
+    /// [`CellGraph::build`] (tested). Also returns, per new cell, the old cell it lies in.
+    pub fn update(&self, old_leaves: &[u32], tree: &Tree) -> (CellGraph, Vec<u32>) {
+        let n = tree.leaf_count();
+        let new_of_old: Vec<u32> = old_leaves
+            .iter()
+            .map(|&v| match tree.nodes()[v as usize].is_leaf() {
+                true => tree.leaf_id_of_node(v),
+                false => u32::MAX,
+            })
+            .collect();
+        let origin = origins(old_leaves, tree);
+        let mut fresh: Vec<bool> = origin
+            .iter()
+            .map(|&o| new_of_old[o as usize] == u32::MAX)
+            .collect();
+        for (o, _) in new_of_old
+            .iter()
+            .enumerate()
+            .filter(|(_, &j)| j == u32::MAX)
+        {
+            for &k in self.neighbours(o).0 {
+                if let Some(&j) = new_of_old.get(k as usize).filter(|&&j| j != u32::MAX) {
+                    fresh[j as usize] = true;
+                }
+            }
+        }
+        let fresh_ids: Vec<usize> = (0..n).filter(|&j| fresh[j]).collect();
+        let rows: Vec<(Vec<(u32, f64)>, f64)> =
+            fresh_ids.par_iter().map(|&j| full_row(tree, j)).collect();
+        let mut slot = vec![u32::MAX; n];
+        for (k, &j) in fresh_ids.iter().enumerate() {
+            slot[j] = k as u32;
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        offsets.push(0);
+        let mut boundary = Vec::with_capacity(n);
+        for j in 0..n {
+            let len = if fresh[j] {
+                let (row, b) = &rows[slot[j] as usize];
+                boundary.push(*b);
+                row.len()
+            } else {
+                let o = origin[j] as usize;
+                boundary.push(self.boundary[o]);
+                self.offsets[o + 1] - self.offsets[o]
+            };
+            offsets.push(offsets[j] + len);
+        }
+        let mut neighbours = vec![0u32; offsets[n]];
+        let mut weights = vec![0.0; offsets[n]];
+        let chunks = row_chunks(n, ROWS_PER_JOB);
+        let parts_n = split_entries(&mut neighbours, &offsets, &chunks);
+        let parts_w = split_entries(&mut weights, &offsets, &chunks);
+        let jobs = chunks.par_iter().zip(parts_n).zip(parts_w);
+        jobs.for_each(|((range, nb), w)| {
+            let mut at = 0;
+            for j in range.clone() {
+                if fresh[j] {
+                    for &(k, wk) in &rows[slot[j] as usize].0 {
+                        (nb[at], w[at]) = (k, wk);
+                        at += 1;
+                    }
+                } else {
+                    let (old_nb, old_w) = self.neighbours(origin[j] as usize);
+                    for (&k, &wk) in old_nb.iter().zip(old_w) {
+                        (nb[at], w[at]) = (new_of_old[k as usize], wk);
+                        at += 1;
+                    }
+                }
+            }
+        });
+        let graph = CellGraph {
+            offsets,
+            neighbours,
+            weights,
+            boundary,
+        };
+        (graph, origin)
+    }
+
     /// Number of cells.
     pub fn len(&self) -> usize {
         self.offsets.len().saturating_sub(1)
@@ -211,6 +297,71 @@ pub fn face_neighbours(
     }
 }
 
+/// Per leaf of `tree`, the cell among `old_leaves` (the leaf nodes of an earlier version
+/// of the same tree, by id) that contains it.
+pub fn origins(old_leaves: &[u32], tree: &Tree) -> Vec<u32> {
+    let children = 1u32 << tree.dimension();
+    let mut origin = vec![u32::MAX; tree.leaf_count()];
+    let mut stack = Vec::new();
+    for (o, &v) in old_leaves.iter().enumerate() {
+        stack.push(v);
+        while let Some(u) = stack.pop() {
+            let node = &tree.nodes()[u as usize];
+            if node.is_leaf() {
+                origin[tree.leaf_id_of_node(u) as usize] = o as u32;
+            } else {
+                stack.extend((0..children).map(|c| node.first_child + c));
+            }
+        }
+    }
+    origin
+}
+
+/// Every face neighbour of leaf `i` (larger, equal and smaller ones), sorted by id, with
+/// the eq. 5 weights, and the summed weight of its faces on the cube's boundary. Across
+/// each face the tree is descended to the leaves that touch it.
+pub fn full_row(tree: &Tree, i: usize) -> (Vec<(u32, f64)>, f64) {
+    let d = tree.dimension();
+    let m_max = tree.max_level();
+    let leaf = tree.leaf(i);
+    let m = leaf.level;
+    let own = border_weight(d, m_max, m);
+    let (mut row, mut boundary) = (Vec::new(), 0.0);
+    let mut stack = Vec::new();
+    for axis in 0..d {
+        for upward in [true, false] {
+            let c = leaf.coords[axis];
+            let mut coords = leaf.coords;
+            if upward && (c as u64) + 1 < 1u64 << m {
+                coords[axis] = c + 1;
+            } else if !upward && c > 0 {
+                coords[axis] = c - 1;
+            } else {
+                boundary += own;
+                continue;
+            }
+            // The children touching the face lie on the face's side along the axis.
+            let side = u32::from(!upward);
+            stack.push(tree.locate_cell(m, &coords));
+            while let Some(v) = stack.pop() {
+                let node = &tree.nodes()[v as usize];
+                if node.is_leaf() {
+                    let w = border_weight(d, m_max, m.max(node.level));
+                    row.push((tree.leaf_id_of_node(v), w));
+                } else {
+                    stack.extend(
+                        (0..1u32 << d)
+                            .filter(|&ch| (ch >> axis) & 1 == side)
+                            .map(|ch| node.first_child + ch),
+                    );
+                }
+            }
+        }
+    }
+    row.sort_unstable_by_key(|&(j, _)| j);
+    (row, boundary)
+}
+
 /// Border weight of eq. 5 between an m-cell and an n-cell, given `finer = max(m, n)`.
 pub fn border_weight(dimension: usize, max_level: u8, finer: u8) -> f64 {
     let exponent = (dimension as i32 - 1) * (max_level as i32 - finer as i32);
@@ -276,6 +427,50 @@ mod tests {
             }
             ours.sort();
             assert_eq!(ours, brute(&tree), "d = {d}");
+        }
+    }
+
+    /// Splits `count` random leaves (below the finest level) of `tree`, biased towards a
+    /// corner so that splits cluster as a channel's do.
+    fn split_random(tree: &mut Tree, seq: &Sequence, rng: &mut crate::rng::SplitMix, count: usize) {
+        for _ in 0..count {
+            let n = tree.leaf_count();
+            let pick = (rng.next_u64() % n as u64) as usize;
+            let pick = pick * pick / n.max(1);
+            let v = tree.leaf_nodes()[pick];
+            if tree.nodes()[v as usize].level < tree.max_level() {
+                tree.split(v, seq, &[]);
+                tree.renumber();
+            }
+        }
+    }
+
+    #[test]
+    fn the_updated_graph_equals_a_rebuilt_one_after_random_local_splits() {
+        let mut rng = crate::rng::SplitMix::new(11);
+        for d in [1, 2, 3, 4, 6] {
+            let m = if d >= 4 { 3 } else { 5 };
+            let seq = Sequence::new(d, m, None);
+            let mut tree = Tree::new(d, m);
+            split_random(&mut tree, &seq, &mut rng, 3);
+            let mut graph = CellGraph::build(&tree);
+            for round in 0..6 {
+                let old_leaves = tree.leaf_nodes().to_vec();
+                split_random(&mut tree, &seq, &mut rng, 1 + round % 3);
+                let (updated, origin) = graph.update(&old_leaves, &tree);
+                let rebuilt = CellGraph::build(&tree);
+                assert_eq!(updated.offsets, rebuilt.offsets, "d = {d}, round {round}");
+                assert_eq!(updated.neighbours, rebuilt.neighbours, "d = {d}");
+                assert_eq!(updated.weights, rebuilt.weights, "d = {d}");
+                assert_eq!(updated.boundary, rebuilt.boundary, "d = {d}");
+                for (j, &o) in origin.iter().enumerate() {
+                    let (cell, old) =
+                        (tree.leaf(j), &tree.nodes()[old_leaves[o as usize] as usize]);
+                    let shift = cell.level - old.level;
+                    assert!((0..d).all(|a| cell.coords[a] >> shift == old.coords[a]));
+                }
+                graph = updated;
+            }
         }
     }
 }

@@ -7,7 +7,7 @@
 //! which its transparency (eq. 1-2) follows.
 
 use crate::plan::sampling::Sequence;
-use crate::space::{side, MAX_DIM};
+use crate::space::{side, CellClass, MAX_DIM};
 
 /// Marks a node without children.
 pub const NO_CHILD: u32 = u32::MAX;
@@ -33,6 +33,11 @@ pub struct Node {
     /// Closed by the planner: a finest mixed cell the roadmap could not pass through,
     /// treated as opaque from then on.
     pub closed: bool,
+    /// What geometry certified about the whole cell (then it takes no samples; the
+    /// children of a certified cell inherit its class).
+    pub certified: CellClass,
+    /// Whether geometry has been asked about the cell.
+    pub classified: bool,
 }
 
 impl Node {
@@ -66,6 +71,11 @@ impl Node {
     pub fn transparency(&self) -> f64 {
         if self.closed {
             return -1.0;
+        }
+        match self.certified {
+            CellClass::Free => return 1.0,
+            CellClass::Obstacle => return -1.0,
+            CellClass::Unknown => {}
         }
         let k = self.free + self.obstacle;
         if k == 0 {
@@ -103,6 +113,8 @@ impl Tree {
             drawn: 0,
             colours: Vec::new(),
             closed: false,
+            certified: CellClass::Unknown,
+            classified: false,
         };
         Tree {
             dimension,
@@ -197,6 +209,24 @@ impl Tree {
         }
     }
 
+    /// The deepest node containing the cell at `level` with integer `coords` (level
+    /// units): that cell's own node where the tree reaches it, else the leaf around it.
+    pub fn locate_cell(&self, level: u8, coords: &[u32]) -> u32 {
+        let mut node = 0u32;
+        loop {
+            let n = &self.nodes[node as usize];
+            if n.is_leaf() || n.level >= level {
+                return node;
+            }
+            let shift = level - n.level - 1;
+            let mut child = 0u32;
+            for (i, &c) in coords.iter().enumerate().take(self.dimension) {
+                child |= ((c >> shift) & 1) << i;
+            }
+            node = n.first_child + child;
+        }
+    }
+
     /// Id of the leaf containing point `x` of the unit cube.
     pub fn locate(&self, x: &[f64]) -> usize {
         let mut q = [0u32; MAX_DIM];
@@ -220,6 +250,7 @@ impl Tree {
         let colours = std::mem::take(&mut parent.colours);
         parent.first_child = first;
         let parent_level = parent.level;
+        let certified = parent.certified;
         let children = 1u64 << d;
         for c in 0..1usize << d {
             let mut cc = [0u32; MAX_DIM];
@@ -236,6 +267,8 @@ impl Tree {
                 drawn: 0,
                 colours: Vec::new(),
                 closed: false,
+                certified,
+                classified: certified != CellClass::Unknown,
             };
             let inherited = sequence.inherited(drawn, digit);
             for k in 0..inherited {

@@ -32,6 +32,17 @@ pub fn finest_of_point(x: &[f64], max_level: u32, q: &mut [u32; MAX_DIM]) {
     }
 }
 
+/// What geometry can say about a whole cell without sampling it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CellClass {
+    /// Every configuration of the cell is free.
+    Free,
+    /// Every configuration of the cell collides.
+    Obstacle,
+    /// Geometry cannot tell: the cell is sampled.
+    Unknown,
+}
+
 /// Tells whether configurations and straight motions between them are collision-free.
 /// Coordinates are unit-cube C-space coordinates.
 pub trait ValidityChecker: Sync {
@@ -41,4 +52,10 @@ pub trait ValidityChecker: Sync {
     fn is_free(&self, q: &[f64]) -> bool;
     /// Whether the straight segment from `a` to `b` is free (the local planner).
     fn motion_free(&self, a: &[f64], b: &[f64]) -> bool;
+    /// Classifies every configuration of the unit-cube box [lo, hi] at once, when geometry
+    /// can certify it; returns the class and the number of geometric queries it made.
+    fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
+        let _ = (lo, hi);
+        (CellClass::Unknown, 0)
+    }
 }
