@@ -45,11 +45,13 @@ pub const LEVEL_LIMIT: u8 = 20;
 pub struct PlannerConfig {
     /// M: finest cells have side 2^-M.
     pub max_level: u8,
-    /// Leaves with |T| strictly below this are split (the "interval around 0" of the paper).
+    /// Leaves with |T| strictly below this are inhomogeneous (the "interval around 0" of
+    /// the paper): split while coarse, and near the channel where it needs them.
     pub split_transparency: f64,
     /// Samples drawn in each leaf (while its subsequence lasts).
     pub samples_per_cell: u64,
-    /// Jitter seed; `None` puts samples at finest-cell centres.
+    /// Jitter seed; `None` puts samples at the centres of the sampling grid's cells (the
+    /// grid of side 2^-R, R = M + ceil(12/d), finer than the finest cells).
     pub jitter: Option<u64>,
     /// Linear solver name (see [`SOLVER_NAMES`]).
     pub solver: String,
@@ -197,18 +199,24 @@ impl PlannerConfig {
         node + samples + graph_and_matrix
     }
 
-    /// Refuses resolutions that cannot fit this machine: resolving an obstacle boundary of
-    /// (d-1)-measure `boundary` to M-cells in dimension `d` would need more memory than is
-    /// available. (The `max_cells` budget is enforced while planning, as an outcome.)
+    /// Refuses resolutions that cannot fit this machine. The planner resolves the
+    /// obstacle boundary to M-cells only along the channel it follows: at least a tube
+    /// 2^M finest cells long, each split with its 2d face neighbours into 2^d children,
+    /// and never more than the whole boundary of (d-1)-measure `boundary`. When even that
+    /// needs more memory than is available, `max_level` is absurd. (The `max_cells`
+    /// budget is enforced while planning, as an outcome.)
     pub fn check_resources(&self, d: usize, boundary: f64) -> Result<(), String> {
-        let estimate = boundary * 2f64.powi((d as i32 - 1) * self.max_level as i32);
+        let m = self.max_level as i32;
+        let whole = boundary * 2f64.powi((d as i32 - 1) * m);
+        let tube = 2f64.powi(m) * 2f64.powi(d as i32) * (2 * d + 1) as f64;
+        let estimate = whole.min(tube);
         let per_cell = self.bytes_per_cell(d) as f64;
         let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
         if estimate * per_cell > available {
             return Err(format!(
-                "max_level = {} is absurd for this scene in {d} dimensions: resolving the obstacle \
-                 boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB at {} bytes per cell) \
-                 but {:.1} GiB of memory is available; lower max_level",
+                "max_level = {} is absurd for this scene in {d} dimensions: resolving a channel \
+                 through the obstacle boundary to side 2^-{} needs about {:.1e} cells ({:.1} GiB \
+                 at {} bytes per cell) but {:.1} GiB of memory is available; lower max_level",
                 self.max_level,
                 self.max_level,
                 estimate,

@@ -14,7 +14,7 @@ use std::fmt;
 use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
 
 use crate::plan::graph::CellGraph;
-use crate::plan::system::{equation_residual, roles, Boundary, Role, System, LOW};
+use crate::plan::system::{equation_residual, roles, Boundary, Role, System, HIGH, LOW};
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
 pub const EQUATION_TOLERANCE: f64 = 1e-9;
@@ -295,6 +295,7 @@ impl Green {
         boundary: Boundary,
         goal: usize,
         solver: &mut dyn Solver,
+        warm_start: Option<&[f64]>,
     ) -> Result<Field, HarmonicError> {
         let kind = FieldKind::Hf1;
         let g = self.index[goal];
@@ -307,6 +308,9 @@ impl Green {
         let mut b = vec![0.0; a.n()];
         b[g] = diagonal;
         let mut y = vec![0.0; a.n()];
+        if let Some(h) = warm_start {
+            self.warm_start(graph, goal, h, &mut y);
+        }
         let mut info = run_solver(kind, a, &b, solver, &mut y, false)?;
         let yg = y[g];
         if !(yg > 0.0) || !yg.is_finite() {
@@ -336,6 +340,30 @@ impl Green {
         )?;
         field.values[goal] = LOW;
         Ok(field)
+    }
+}
+
+impl Green {
+    /// The initial guess of the Green's function `y` from an HF1 field `h` of about the
+    /// right shape (the previous round's, carried to the children of split cells): HF1
+    /// is `H = -y / y_g`, and `y_g` follows from the goal's own row,
+    /// `a_g y_g - Σ w_gi y_i = a_g`. Left at zero when that gives no positive `y_g`.
+    fn warm_start(&self, graph: &CellGraph, goal: usize, h: &[f64], y: &mut [f64]) {
+        let diagonal = self.system.matrix.diag()[self.index[goal] as usize];
+        let (nb, w) = graph.neighbours(goal);
+        let pull: f64 = nb
+            .iter()
+            .zip(w)
+            .filter(|(&i, _)| self.index[i as usize] != u32::MAX)
+            .map(|(&i, &wi)| wi * h[i as usize].clamp(LOW, HIGH))
+            .sum();
+        let yg = diagonal / (diagonal + pull);
+        if !(yg.is_finite() && yg > 0.0) {
+            return;
+        }
+        for (yk, &c) in y.iter_mut().zip(&self.system.unknowns) {
+            *yk = -h[c as usize].clamp(LOW, HIGH) * yg;
+        }
     }
 }
 

@@ -23,8 +23,7 @@ use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::Tree;
 use crate::scene::Scene;
-use crate::space::ValidityChecker;
-use crate::space::MAX_DIM;
+use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
 
 /// Largest tree (leaves) in d > 3 for which an invalid iterative field is re-solved with
 /// the direct solver; beyond it the fill-in costs minutes and gigabytes, and the error is
@@ -32,8 +31,10 @@ use crate::space::MAX_DIM;
 pub const FALLBACK_CELLS_HIGH_D: usize = 50_000;
 
 /// How many rings of neighbours around a channel the roadmap could not follow are
-/// searched for leaky wall cells.
-const LEAK_RINGS: usize = 2;
+/// searched for inhomogeneous and leaky wall cells to refine at first...
+const NEAR_RINGS: usize = 2;
+/// ... and one more ring for each this many failed rounds.
+const WIDEN_EVERY: usize = 3;
 
 /// Seconds spent per stage, summed over the refinement rounds.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -54,6 +55,8 @@ pub struct StageSeconds {
     pub hf2: f64,
     /// Everything.
     pub total: f64,
+    /// Each refinement round, in order (they sum to about `total`).
+    pub rounds: Vec<f64>,
 }
 
 /// Counters of a planning run.
@@ -67,6 +70,13 @@ pub struct PlanStats {
     pub rounds: usize,
     /// Local-planner checks in the roadmap.
     pub motion_checks: usize,
+    /// Geometric queries of every kind: each configuration checked (samples, the steps
+    /// of checked motions, the fine re-check of the path) and each cell certification.
+    pub checks: u64,
+    /// Of those, the cell certifications.
+    pub certification_queries: u64,
+    /// Samples checked (certified cells take none).
+    pub sample_checks: u64,
     /// Seconds per stage.
     pub seconds: StageSeconds,
     /// Approximate memory of the tree and samples.
@@ -144,14 +154,28 @@ pub struct Planner<'s> {
     tree: Tree,
     /// Free configurations that are samples but not part of the sequence (start, goals).
     extras: Vec<Vec<f64>>,
-    /// Bumped on every split; the graph and solver set-ups belong to one version.
-    tree_version: u64,
+    /// Bumped on every split: the cell graph belongs to one version.
+    structure_version: u64,
+    /// Bumped whenever a transparency may have changed (samples, certified or closed
+    /// cells): the solver set-ups belong to one version of both.
+    values_version: u64,
+    /// Leaves made since the last sampling pass.
+    pending: Vec<u32>,
     graph: CellGraph,
-    graph_version: Option<u64>,
+    /// The leaf nodes of the graph's cells, by id.
+    graph_leaves: Vec<u32>,
+    graph_version: Option<(u64, u64)>,
     transparency: Vec<f64>,
+    /// Whether mixed finest cells count as obstacle ([`Planner::close_finest`]): not yet
+    /// decided, yes, or no longer (they hold the only passage).
+    mixed_finest_closed: Option<bool>,
+    /// Rounds of this plan in which the roadmap failed.
+    failed_rounds: usize,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
+    /// The last fields, over the graph's cells: warm starts of the next solves.
+    last_hf1: Option<Vec<f64>>,
     last_hf2: Option<Vec<f64>>,
     stats: PlanStats,
 }
@@ -166,13 +190,19 @@ impl<'s> Planner<'s> {
             sequence: Sequence::new(d, config.max_level, config.jitter),
             tree: Tree::new(d, config.max_level),
             extras: Vec::new(),
-            tree_version: 0,
+            structure_version: 0,
+            values_version: 0,
+            pending: vec![0],
             graph: CellGraph::default(),
+            graph_leaves: Vec::new(),
             graph_version: None,
             transparency: Vec::new(),
+            mixed_finest_closed: None,
+            failed_rounds: 0,
             green: None,
             green_solver: None,
             hf2_solver: None,
+            last_hf1: None,
             last_hf2: None,
             stats: PlanStats::default(),
             config,
@@ -191,7 +221,7 @@ impl<'s> Planner<'s> {
         let node = self.tree.locate_finest(&f);
         self.tree.node_mut(node).free += 1;
         self.extras.push(q.to_vec());
-        self.tree_version += 1;
+        self.values_version += 1;
     }
 
     /// The tree (leaf ids are those of the last plan).
@@ -237,6 +267,7 @@ impl<'s> Planner<'s> {
     /// Plans; `progress` receives a one-line status after each round.
     pub fn plan(&mut self, progress: &mut dyn FnMut(&str)) -> Result<Outcome, PlanError> {
         self.stats = PlanStats::default();
+        self.failed_rounds = 0;
         let total = Instant::now();
         let make = || {
             hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
@@ -247,7 +278,20 @@ impl<'s> Planner<'s> {
             _ => (make()?, make()?),
         };
         let mut solvers = [green_solver, hf2_solver];
+        // Workspace checkers count their own queries (sample checks, motion steps and
+        // re-checks alike); point scenes' are counted here, one per sample and motion.
+        let counted = self.scene.workspace().map(|ws| ws.checks());
         let outcome = self.plan_loop(&mut solvers, progress);
+        match (counted, self.scene.workspace()) {
+            (Some(before), Some(ws)) => {
+                self.stats.checks = self.stats.certification_queries + (ws.checks() - before)
+            }
+            _ => {
+                self.stats.checks = self.stats.certification_queries
+                    + self.stats.sample_checks
+                    + self.stats.motion_checks as u64
+            }
+        }
         let [green_solver, hf2_solver] = solvers;
         self.green_solver = Some(green_solver);
         self.hf2_solver = Some(hf2_solver);
@@ -300,7 +344,13 @@ impl<'s> Planner<'s> {
             // Closed as impassable for an earlier channel; holding the goal, it must be
             // reachable again.
             self.tree.node_mut(cell).closed = false;
-            self.tree_version += 1;
+            self.values_version += 1;
+        }
+        let id = self.tree.leaf_id_of_node(cell) as usize;
+        if self.transparency.get(id).is_some_and(|&t| t <= -1.0) {
+            // Counted as obstacle with the other mixed finest cells; holding the goal, it
+            // must be reachable.
+            self.values_version += 1;
         }
         if self.tree.nodes()[cell as usize].transparency() <= -1.0 {
             // An opaque cell cannot hold the goal: the goal is a free sample there, which
@@ -328,7 +378,16 @@ impl<'s> Planner<'s> {
         let Some(green) = self.green.as_ref() else {
             return Ok(None);
         };
-        let mut hf1 = green.hf1(&self.graph, &self.transparency, boundary, goal_cell, solver)?;
+        let warm = self.last_hf1.as_deref();
+        let mut hf1 = green.hf1(
+            &self.graph,
+            &self.transparency,
+            boundary,
+            goal_cell,
+            solver,
+            warm,
+        )?;
+        self.last_hf1 = Some(hf1.values.clone());
         hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
         if hf1.values[start_cell] == 0.0 {
             // Structurally separated, or connected but left at zero by the solver (its
@@ -393,327 +452,292 @@ impl<'s> Planner<'s> {
         true
     }
 
-    /// Rebuilds the cell graph and drops the solver set-ups when the tree has changed.
-    fn refresh_graph(&mut self) {
-        if self.graph_version == Some(self.tree_version) {
-            return;
-        }
-        let t = Instant::now();
-        self.graph = CellGraph::build(&self.tree);
-        self.transparency = (0..self.tree.leaf_count())
-            .map(|j| self.tree.leaf(j).transparency())
-            .collect();
-        self.green = None;
-        self.last_hf2 = None;
-        self.graph_version = Some(self.tree_version);
-        self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
-    }
-
-    /// The loop of the module docs; `solvers` are the Green's-function (HF1) and HF2
-    /// solvers, kept with their set-ups across calls.
+    /// The loop of the module docs, one [`Planner::round`] at a time, each round's seconds
+    /// recorded.
     fn plan_loop(
         &mut self,
         solvers: &mut [Box<dyn Solver>; 2],
         progress: &mut dyn FnMut(&str),
     ) -> Result<Outcome, PlanError> {
-        let boundary = self.config.boundary;
-        let [green_solver, hf2_solver] = solvers;
         loop {
-            self.stats.rounds += 1;
-            if self.stats.rounds > self.config.max_rounds {
-                return Ok(Outcome::BudgetExhausted(format!(
-                    "no path after max_rounds = {} refinement rounds ({} cells)",
-                    self.config.max_rounds,
-                    self.tree.leaf_count()
-                )));
-            }
-            if let Some(budget) = self.sample_and_partition() {
-                return Ok(Outcome::BudgetExhausted(budget));
-            }
-            self.refresh_graph();
-            self.stats.cells = self.tree.leaf_count();
-            self.stats.samples = self.sample_count();
-            self.stats.tree_bytes = self.tree.memory_bytes();
-            progress(&format!(
-                "round {}: {} cells, {} samples",
-                self.stats.rounds,
-                self.tree.leaf_count(),
-                self.stats.samples
-            ));
-
-            let n = self.tree.leaf_count();
-            let start_cell = self.tree.locate(&self.scene.start);
-            let goal_cell = self.tree.locate(&self.goal);
-
             let t = Instant::now();
-            let attempt = self.hf1_and_channel(green_solver.as_mut(), start_cell, goal_cell);
-            self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
-            let (hf1, channel) = match attempt {
-                Ok(Some(found)) => found,
-                Ok(None) => {
-                    // Start and goal lie in parts of C-space that the opaque cells separate.
-                    if self.split_where(|_, node| node.transparency().abs() < 1.0) == 0 {
-                        return Ok(Outcome::Unreachable(format!(
-                            "the goal cannot be reached from the start at max_level = {}: they \
-                             are separated by obstacle cells at the finest resolution",
-                            self.config.max_level
-                        )));
-                    }
-                    continue;
-                }
-                Err(e) => {
-                    if self.fall_back(green_solver, hf2_solver, &e) {
-                        continue;
-                    }
-                    return Err(e.into());
-                }
-            };
-
-            let t = Instant::now();
-            let route = roadmap::connect(
-                &self.tree,
-                &self.sequence,
-                &channel,
-                &self.scene.start,
-                &self.goal,
-                self.scene.checker(),
-            );
-            self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
-            let route = match route {
-                Ok(route) => {
-                    self.stats.motion_checks += route.checks;
-                    // Paths of physical scenes are re-checked at a finer resolution than
-                    // the planner's before anything uses them.
-                    if let Err(why) = self.scene.recheck_path(&route.path) {
-                        if !self.refine_channel(&channel, 0) {
-                            return Ok(Outcome::Unreachable(format!(
-                                "the path through the channel fails its fine re-check ({why}) \
-                                 and the channel cannot be refined further"
-                            )));
-                        }
-                        continue;
-                    }
-                    route
-                }
-                Err(failure) => {
-                    self.stats.motion_checks += failure.checks;
-                    if !self.refine_channel(&channel, failure.frontier) {
-                        return Ok(Outcome::Unreachable(format!(
-                            "no collision-free path through the channel of {} cells, all at the \
-                             finest level max_level = {}; the passage is narrower than the \
-                             resolution (raise max_level) or closed",
-                            channel.len(),
-                            self.config.max_level
-                        )));
-                    }
-                    continue;
-                }
-            };
-
-            let t = Instant::now();
-            let mut in_channel = vec![false; n];
-            for &c in &channel {
-                in_channel[c as usize] = true;
+            let step = self.round(solvers, progress);
+            self.stats.seconds.rounds.push(t.elapsed().as_secs_f64());
+            match step? {
+                Step::Again => continue,
+                Step::Done(outcome) => return Ok(outcome),
             }
-            let hf2 = harmonic::solve_with_base(
-                FieldKind::Hf2,
-                &self.graph,
-                &self.transparency,
-                &in_channel,
-                boundary,
-                hf2_solver.as_mut(),
-                self.last_hf2.as_deref(),
-                self.green.as_ref().map(|g| g.system()),
-            )
-            .and_then(|hf2| {
-                harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
-                    .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
-                Ok(hf2)
-            });
-            let hf2 = match hf2 {
-                Ok(hf2) => hf2,
-                Err(e) => {
-                    self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
-                    if self.fall_back(green_solver, hf2_solver, &e) {
-                        continue;
-                    }
-                    return Err(e.into());
-                }
-            };
-            self.last_hf2 = Some(hf2.values.clone());
-            self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
-
-            return Ok(Outcome::Solved(Box::new(Plan {
-                hf1,
-                hf2,
-                channel,
-                route,
-                transparency: self.transparency.clone(),
-                solver: hf2_solver.name().to_string(),
-                goal: self.goal.clone(),
-                stats: PlanStats::default(),
-            })));
         }
     }
 
-    /// Refines the channel so that the roadmap gets another chance: splits its mixed
-    /// cells, the two cells between which the roadmap got stuck (`frontier`: the last
-    /// channel position reached from the start) and the leaky wall cells near the channel
-    /// (mostly opaque but not fully, so left unsplit by the partition); when every channel
-    /// cell is at the finest level, closes the channel's mixed cells and the stuck pair
-    /// (other than the start's and the goal's) — at the maximum resolution a cell the
-    /// roadmap cannot cross counts as obstacle, and HF1 looks for another way. Returns
-    /// false when nothing is left to refine or close.
-    fn refine_channel(&mut self, channel: &[u32], frontier: usize) -> bool {
-        let nodes: Vec<u32> = channel
-            .iter()
-            .map(|&c| self.tree.leaf_nodes()[c as usize])
-            .collect();
-        let max_level = self.config.max_level;
-        let tree = &self.tree;
-        let node = |v: u32| &tree.nodes()[v as usize];
-        let mixed = |v: u32| node(v).transparency().abs() < 1.0;
-        let stuck = [frontier, frontier + 1];
-        let mut chosen: Vec<u32> = nodes
-            .iter()
-            .enumerate()
-            .filter(|&(k, &v)| node(v).level < max_level && (mixed(v) || stuck.contains(&k)))
-            .map(|(_, &v)| v)
-            .collect();
-        // Leaky walls: mostly-opaque cells that still hold a free sample pass a little of
-        // the field through, and far from the goal that little beats the long way round,
-        // so the channel keeps cutting through them, one neighbour after the other.
-        // Refine those within LEAK_RINGS cells of the channel at once.
-        let threshold = self.config.split_transparency;
-        let mut near = vec![false; tree.leaf_count()];
-        let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
-        for &c in &ring {
-            near[c] = true;
+    /// One round: sample what is new and split what is still coarse, HF1 and its channel,
+    /// the roadmap in the channel; then either HF2 and the plan, or refinement where the
+    /// channel needs it.
+    fn round(
+        &mut self,
+        solvers: &mut [Box<dyn Solver>; 2],
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Step, PlanError> {
+        let [green_solver, hf2_solver] = solvers;
+        self.stats.rounds += 1;
+        if self.stats.rounds > self.config.max_rounds {
+            return Ok(Step::Done(Outcome::BudgetExhausted(format!(
+                "no path after max_rounds = {} refinement rounds ({} cells)",
+                self.config.max_rounds,
+                self.tree.leaf_count()
+            ))));
         }
-        for _ in 0..LEAK_RINGS {
-            let mut next = Vec::new();
-            for &c in &ring {
-                for &j in self.graph.neighbours(c).0 {
-                    if !near[j as usize] {
-                        near[j as usize] = true;
-                        next.push(j as usize);
-                    }
+        if let Err(budget) = self.sample_and_partition_coarse() {
+            return Ok(Step::Done(Outcome::BudgetExhausted(budget)));
+        }
+        self.refresh_graph();
+        self.stats.cells = self.tree.leaf_count();
+        self.stats.samples = self.sample_count();
+        self.stats.tree_bytes = self.tree.memory_bytes();
+        progress(&format!(
+            "round {}: {} cells, {} samples",
+            self.stats.rounds,
+            self.tree.leaf_count(),
+            self.stats.samples
+        ));
+        let start_cell = self.tree.locate(&self.scene.start);
+        let goal_cell = self.tree.locate(&self.goal);
+        let t = Instant::now();
+        let attempt = self.hf1_and_channel(green_solver.as_mut(), start_cell, goal_cell);
+        self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
+        let (hf1, channel) = match attempt {
+            Ok(Some(found)) => found,
+            Ok(None) => return self.separated(start_cell, goal_cell),
+            Err(e) => {
+                if self.fall_back(green_solver, hf2_solver, &e) {
+                    return Ok(Step::Again);
                 }
+                return Err(e.into());
             }
-            ring = next;
-        }
-        chosen.extend(
-            (0..tree.leaf_count())
-                .filter(|&j| near[j])
-                .map(|j| tree.leaf_nodes()[j])
-                .filter(|&v| {
-                    let t = node(v).transparency();
-                    node(v).level < max_level && t > -1.0 && t <= -threshold
-                }),
+        };
+        let route = match self.route(&channel)? {
+            Ok(route) => route,
+            Err(step) => return Ok(step),
+        };
+        self.finish(hf1, channel, route, green_solver, hf2_solver)
+    }
+
+    /// The roadmap in the channel, re-checked finely for physical scenes. `Err(step)`:
+    /// no path this round, and what was refined or closed instead.
+    fn route(&mut self, channel: &[u32]) -> Result<Result<ChannelPath, Step>, PlanError> {
+        let t = Instant::now();
+        let route = roadmap::connect(
+            &self.tree,
+            &self.sequence,
+            self.config.samples_per_cell,
+            channel,
+            &self.scene.start,
+            &self.goal,
+            self.scene.checker(),
         );
-        chosen.sort_unstable();
-        chosen.dedup();
-        if chosen.is_empty() {
-            // Close what the roadmap showed impassable: the channel's mixed finest cells and
-            // the pair it got stuck between (even if all their samples are free: a sliver
-            // thinner than the samples' spacing), never the start's or the goal's cell.
-            // Their mixed finest face neighbours go too: the next channel would otherwise
-            // slide into them one round at a time.
-            let ends = [nodes[0], nodes[nodes.len() - 1]];
-            let mut closing: Vec<u32> = nodes
-                .iter()
-                .enumerate()
-                .filter(|&(k, &v)| {
-                    node(v).level == max_level
-                        && !node(v).closed
-                        && (mixed(v) || stuck.contains(&k))
-                        && !ends.contains(&v)
-                })
-                .map(|(_, &v)| v)
-                .collect();
-            for &c in channel {
-                for &j in self.graph.neighbours(c as usize).0 {
-                    let v = tree.leaf_nodes()[j as usize];
-                    if node(v).level == max_level
-                        && !node(v).closed
-                        && mixed(v)
-                        && !ends.contains(&v)
+        self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
+        let (frontier, why) = match route {
+            Ok(route) => {
+                self.stats.motion_checks += route.checks;
+                // Paths of physical scenes are re-checked at a finer resolution than the
+                // planner's before anything uses them.
+                match self.scene.recheck_path(&route.path) {
+                    Ok(()) => return Ok(Ok(route)),
+                    Err(why) => (0, Some(why)),
+                }
+            }
+            Err(failure) => {
+                self.stats.motion_checks += failure.checks;
+                (failure.frontier, None)
+            }
+        };
+        self.failed_rounds += 1;
+        match self.refine_channel(channel, frontier) {
+            Ok(true) => Ok(Err(Step::Again)),
+            Err(budget) => Ok(Err(Step::Done(Outcome::BudgetExhausted(budget)))),
+            Ok(false) => Ok(Err(Step::Done(Outcome::Unreachable(match why {
+                Some(why) => format!(
+                    "the path through the channel fails its fine re-check ({why}) and the \
+                     channel cannot be refined further"
+                ),
+                None => format!(
+                    "no collision-free path through the channel of {} cells, all at the finest \
+                     level max_level = {} (side 2^-{}); the passage is narrower than that \
+                     resolution (raise max_level) or closed",
+                    channel.len(),
+                    self.config.max_level,
+                    self.config.max_level
+                ),
+            })))),
+        }
+    }
+
+    /// HF2 over the whole tree with the channel low, checked for descent everywhere, and
+    /// the plan.
+    fn finish(
+        &mut self,
+        hf1: Field,
+        channel: Vec<u32>,
+        route: ChannelPath,
+        green_solver: &mut Box<dyn Solver>,
+        hf2_solver: &mut Box<dyn Solver>,
+    ) -> Result<Step, PlanError> {
+        let t = Instant::now();
+        let mut in_channel = vec![false; self.tree.leaf_count()];
+        for &c in &channel {
+            in_channel[c as usize] = true;
+        }
+        let hf2 = harmonic::solve_with_base(
+            FieldKind::Hf2,
+            &self.graph,
+            &self.transparency,
+            &in_channel,
+            self.config.boundary,
+            hf2_solver.as_mut(),
+            self.last_hf2.as_deref(),
+            self.green.as_ref().map(|g| g.system()),
+        )
+        .and_then(|hf2| {
+            harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
+                .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
+            Ok(hf2)
+        });
+        self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
+        let hf2 = match hf2 {
+            Ok(hf2) => hf2,
+            Err(e) => {
+                if self.fall_back(green_solver, hf2_solver, &e) {
+                    return Ok(Step::Again);
+                }
+                return Err(e.into());
+            }
+        };
+        self.last_hf2 = Some(hf2.values.clone());
+        Ok(Step::Done(Outcome::Solved(Box::new(Plan {
+            hf1,
+            hf2,
+            channel,
+            route,
+            transparency: self.transparency.clone(),
+            solver: hf2_solver.name().to_string(),
+            goal: self.goal.clone(),
+            stats: PlanStats::default(),
+        }))))
+    }
+
+    /// Start and goal lie in parts of C-space that opaque cells separate. When the mixed
+    /// finest cells were being treated as obstacle, that was wrong here (the only passage
+    /// runs through them): they count as mixed again. Otherwise the opaque cells that
+    /// border the start's or the goal's part and are not yet at the finest level are
+    /// split (their samples may all have missed a narrow passage).
+    fn separated(&mut self, start_cell: usize, goal_cell: usize) -> Result<Step, PlanError> {
+        if self.mixed_finest_closed == Some(true) {
+            self.mixed_finest_closed = Some(false);
+            self.values_version += 1;
+            return Ok(Step::Again);
+        }
+        let max_level = self.config.max_level;
+        let (tree, graph, transparency) = (&self.tree, &self.graph, &self.transparency);
+        let mut seen = vec![false; tree.leaf_count()];
+        let mut chosen = Vec::new();
+        for from in [start_cell, goal_cell] {
+            let mut queue = std::collections::VecDeque::from([from]);
+            seen[from] = true;
+            while let Some(j) = queue.pop_front() {
+                for &i in graph.neighbours(j).0 {
+                    let i = i as usize;
+                    if seen[i] {
+                        continue;
+                    }
+                    seen[i] = true;
+                    let node = tree.leaf(i);
+                    if transparency[i] > -1.0 {
+                        queue.push_back(i);
+                    } else if node.level < max_level
+                        && !node.closed
+                        && node.certified == CellClass::Unknown
                     {
-                        closing.push(v);
+                        chosen.push(tree.leaf_nodes()[i]);
                     }
                 }
             }
-            closing.sort_unstable();
-            closing.dedup();
-            for &v in &closing {
-                self.tree.node_mut(v).closed = true;
-            }
-            if !closing.is_empty() {
-                self.tree_version += 1;
-            }
-            return !closing.is_empty();
+        }
+        if chosen.is_empty() {
+            return Ok(Step::Done(Outcome::Unreachable(format!(
+                "the goal cannot be reached from the start at max_level = {} (cells of side \
+                 2^-{}): they are separated by obstacle cells at the finest resolution; a \
+                 passage narrower than those cells is not resolved (raise max_level)",
+                self.config.max_level, self.config.max_level
+            ))));
+        }
+        chosen.sort_unstable();
+        match self.split_nodes(&chosen) {
+            Ok(_) => Ok(Step::Again),
+            Err(budget) => Ok(Step::Done(Outcome::BudgetExhausted(budget))),
+        }
+    }
+
+    /// Splits the given leaves (all below the finest level) after checking the cell budget
+    /// against the leaves the split will make, so that the budget stops the planner
+    /// before memory runs out. The children are queued for sampling.
+    fn split_nodes(&mut self, chosen: &[u32]) -> Result<usize, String> {
+        if chosen.is_empty() {
+            return Ok(0);
+        }
+        let grow = chosen.len() * ((1usize << self.scene.dimension) - 1);
+        let after = self.tree.leaf_count() + grow;
+        if after > self.config.max_cells {
+            return Err(format!(
+                "the decomposition would exceed max_cells = {} leaves (splitting {} of the {} \
+                 leaves makes {after}); raise max_cells or lower max_level",
+                self.config.max_cells,
+                chosen.len(),
+                self.tree.leaf_count()
+            ));
         }
         let t = Instant::now();
-        for v in chosen {
+        let children = 1u32 << self.scene.dimension;
+        for &v in chosen {
             self.tree.split(v, &self.sequence, &self.extras);
+            let first = self.tree.nodes()[v as usize].first_child;
+            self.pending.extend((0..children).map(|c| first + c));
         }
         self.tree.renumber();
-        self.tree_version += 1;
+        self.structure_version += 1;
         self.stats.seconds.partition += t.elapsed().as_secs_f64();
-        true
+        Ok(chosen.len())
     }
 
-    /// Splits every leaf (below the finest level) for which `pred` holds; returns how many.
-    fn split_where(&mut self, pred: impl Fn(u32, &crate::plan::tree::Node) -> bool) -> usize {
-        let t = Instant::now();
-        let max_level = self.config.max_level;
-        let chosen: Vec<u32> = self
-            .tree
-            .leaf_nodes()
-            .iter()
-            .copied()
-            .filter(|&v| {
-                let node = &self.tree.nodes()[v as usize];
-                node.level < max_level && pred(v, node)
-            })
-            .collect();
-        for &v in &chosen {
-            self.tree.split(v, &self.sequence, &self.extras);
-        }
-        if !chosen.is_empty() {
-            self.tree.renumber();
-            self.tree_version += 1;
-        }
-        self.stats.seconds.partition += t.elapsed().as_secs_f64();
-        chosen.len()
-    }
-
-    /// Samples every leaf up to `samples_per_cell` and splits the inhomogeneous ones, until
-    /// no leaf splits. Returns a message when the cell budget runs out.
-    fn sample_and_partition(&mut self) -> Option<String> {
+    /// Samples the leaves made since the last call, then splits those below `min_level`
+    /// and the inhomogeneous ones that are still coarse (below [`coarse_level`]), until no
+    /// leaf splits: the tree every round starts from; finer cells are made only where a
+    /// channel needs them. `Err`: the cell budget would be exceeded.
+    fn sample_and_partition_coarse(&mut self) -> Result<(), String> {
+        let coarse = coarse_level(self.scene.dimension, &self.config);
         loop {
             self.top_up_samples();
             let threshold = self.config.split_transparency;
             let min_level = self.config.min_level;
-            let split = self.split_where(|_, node| {
-                node.level < min_level || node.transparency().abs() < threshold
-            });
-            if self.tree.leaf_count() > self.config.max_cells {
-                return Some(format!(
-                    "the decomposition exceeds max_cells = {} leaves ({} now); raise max_cells \
-                     or lower max_level",
-                    self.config.max_cells,
-                    self.tree.leaf_count()
-                ));
-            }
-            if split == 0 {
-                return None;
+            let chosen: Vec<u32> = self
+                .tree
+                .leaf_nodes()
+                .iter()
+                .copied()
+                .filter(|&v| {
+                    let node = &self.tree.nodes()[v as usize];
+                    node.level < min_level
+                        || (node.level < coarse && node.transparency().abs() < threshold)
+                })
+                .collect();
+            if self.split_nodes(&chosen)? == 0 {
+                return Ok(());
             }
         }
     }
 
-    /// Draws the missing samples of every leaf's subsequence and classifies them in
-    /// parallel, a bounded batch at a time so that memory stays small.
+    /// Classifies the leaves made since the last call by geometry where it can certify
+    /// them, and draws and classifies the samples of the others, in parallel, a bounded
+    /// batch at a time so that memory stays small. A certified cell takes no samples.
     fn top_up_samples(&mut self) {
         // Leaves per parallel job, and per batch (bounding the colours held at once).
         const JOB: usize = 512;
@@ -721,53 +745,283 @@ impl<'s> Planner<'s> {
         let t = Instant::now();
         let d = self.scene.dimension;
         let target = self.config.samples_per_cell;
-        let leaves: Vec<u32> = self.tree.leaf_nodes().to_vec();
-        for batch in leaves.chunks(BATCH) {
-            // Generate and classify in parallel: per job, the leaves that drew samples (with
-            // how many) and the colours, each leaf's consecutive and in index order.
-            let (nodes, sequence, checker) =
-                (self.tree.nodes(), &self.sequence, self.scene.checker());
-            let jobs: Vec<(Vec<(u32, u32)>, Vec<bool>)> = batch
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.retain(|&v| self.tree.nodes()[v as usize].is_leaf());
+        for batch in pending.chunks(BATCH) {
+            let (tree, sequence, checker) = (&self.tree, &self.sequence, self.scene.checker());
+            let jobs: Vec<Job> = batch
                 .par_chunks(JOB)
-                .map(|job| {
-                    let mut q = [0u32; MAX_DIM];
-                    let mut x = [0.0; MAX_DIM];
-                    let (mut drawn, mut colours) = (Vec::new(), Vec::new());
-                    for &v in job {
-                        let node = &nodes[v as usize];
-                        let before = colours.len();
-                        let mut j = node.drawn;
-                        while j < target
-                            && sequence.sample_in_cell(
-                                node.level,
-                                &node.coords,
-                                j,
-                                &mut q,
-                                &mut x[..d],
-                            )
-                        {
-                            colours.push(checker.is_free(&x[..d]));
-                            j += 1;
-                        }
-                        if colours.len() > before {
-                            drawn.push((v, (colours.len() - before) as u32));
-                        }
-                    }
-                    (drawn, colours)
-                })
+                .map(|job| sample_job(tree, sequence, checker, target, d, job))
                 .collect();
-            if jobs.iter().any(|(drawn, _)| !drawn.is_empty()) {
-                self.tree_version += 1;
-            }
-            for (drawn, colours) in jobs {
-                let mut colours = colours.into_iter();
-                for (v, count) in drawn {
+            for job in jobs {
+                self.stats.certification_queries += job.queries;
+                self.stats.sample_checks += job.colours.len() as u64;
+                if !job.drawn.is_empty() || !job.certified.is_empty() {
+                    self.values_version += 1;
+                }
+                for (v, class) in job.certified {
+                    let node = self.tree.node_mut(v);
+                    node.certified = class;
+                }
+                let mut colours = job.colours.into_iter();
+                for (v, count) in job.drawn {
+                    let node = self.tree.node_mut(v);
+                    node.classified = true;
                     for f in colours.by_ref().take(count as usize) {
-                        self.tree.node_mut(v).push_sample(f);
+                        node.push_sample(f);
                     }
                 }
+            }
+            for &v in batch {
+                self.tree.node_mut(v).classified = true;
             }
         }
         self.stats.seconds.sampling += t.elapsed().as_secs_f64();
     }
+
+    /// Refines where the channel needs it so that the roadmap gets another chance: the
+    /// channel's mixed cells, their inhomogeneous neighbours, the two cells between which
+    /// the roadmap got stuck (`frontier`: the last channel position reached from the start)
+    /// and the leaky wall cells near the channel (mostly opaque but not fully), all below
+    /// the finest level. When there is nothing of that left, closes instead
+    /// ([`Planner::close_finest`]). `Ok(false)`: nothing left to refine or close;
+    /// `Err`: the cell budget would be exceeded.
+    fn refine_channel(&mut self, channel: &[u32], frontier: usize) -> Result<bool, String> {
+        let nodes: Vec<u32> = channel
+            .iter()
+            .map(|&c| self.tree.leaf_nodes()[c as usize])
+            .collect();
+        let max_level = self.config.max_level;
+        let threshold = self.config.split_transparency;
+        let (tree, graph) = (&self.tree, &self.graph);
+        let node = |v: u32| &tree.nodes()[v as usize];
+        let mixed = |v: u32| node(v).transparency().abs() < 1.0;
+        let stuck = [frontier, frontier + 1];
+        let mut chosen: Vec<u32> = Vec::new();
+        let mut near = vec![false; tree.leaf_count()];
+        for (k, (&c, &v)) in channel.iter().zip(&nodes).enumerate() {
+            near[c as usize] = true;
+            if node(v).level < max_level && (mixed(v) || stuck.contains(&k)) {
+                chosen.push(v);
+            }
+        }
+        // Around the channel: the inhomogeneous cells, which the next channel would slide
+        // into, and the leaky walls, mostly-opaque cells that still hold a free sample and
+        // pass a little of the field through (far from the goal that little beats the
+        // long way round, so the channel keeps cutting through them one neighbour after
+        // the other). The rings searched widen as failed rounds add up, so that a
+        // passage the channel cannot see is found in a bounded number of rounds.
+        let rings = NEAR_RINGS + self.failed_rounds / WIDEN_EVERY;
+        let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
+        for _ in 0..rings {
+            let mut next = Vec::new();
+            for &c in &ring {
+                for &j in graph.neighbours(c).0 {
+                    let j = j as usize;
+                    if near[j] {
+                        continue;
+                    }
+                    near[j] = true;
+                    next.push(j);
+                    let u = tree.leaf_nodes()[j];
+                    let t = node(u).transparency();
+                    if node(u).level < max_level
+                        && t > -1.0
+                        && (t.abs() < threshold || t <= -threshold)
+                    {
+                        chosen.push(u);
+                    }
+                }
+            }
+            ring = next;
+        }
+        chosen.sort_unstable();
+        chosen.dedup();
+        if chosen.is_empty() {
+            return Ok(self.close_finest(channel, &nodes, stuck));
+        }
+        self.split_nodes(&chosen).map(|_| true)
+    }
+
+    /// At the finest level, a cell the roadmap cannot cross counts as obstacle and HF1
+    /// looks for another way. The first time, every mixed finest cell (but the start's and
+    /// the goal's) is treated as obstacle from then on, so that channels run through free
+    /// cells wherever there are free cells all the way; if that separates start and goal,
+    /// the only passage runs through mixed cells and they count as mixed again
+    /// ([`Planner::separated`]). After that, only what the roadmap showed impassable is
+    /// closed: the channel's mixed finest cells and the pair it got stuck between (even if
+    /// all their samples are free: a sliver thinner than the samples' spacing), and their
+    /// mixed finest face neighbours, which the next channel would otherwise slide into one
+    /// round at a time. Returns false when nothing is left to close.
+    fn close_finest(&mut self, channel: &[u32], nodes: &[u32], stuck: [usize; 2]) -> bool {
+        if self.mixed_finest_closed.is_none() {
+            self.mixed_finest_closed = Some(true);
+            self.values_version += 1;
+            return true;
+        }
+        let max_level = self.config.max_level;
+        let tree = &self.tree;
+        let node = |v: u32| &tree.nodes()[v as usize];
+        let mixed = |v: u32| node(v).transparency().abs() < 1.0;
+        let ends = [nodes[0], nodes[nodes.len() - 1]];
+        let closable = |v: u32| {
+            node(v).level == max_level
+                && !node(v).closed
+                && node(v).certified != CellClass::Free
+                && !ends.contains(&v)
+        };
+        let mut closing: Vec<u32> = nodes
+            .iter()
+            .enumerate()
+            .filter(|&(k, &v)| closable(v) && (mixed(v) || stuck.contains(&k)))
+            .map(|(_, &v)| v)
+            .collect();
+        for &c in channel {
+            for &j in self.graph.neighbours(c as usize).0 {
+                let v = tree.leaf_nodes()[j as usize];
+                if closable(v) && mixed(v) {
+                    closing.push(v);
+                }
+            }
+        }
+        closing.sort_unstable();
+        closing.dedup();
+        for &v in &closing {
+            self.tree.node_mut(v).closed = true;
+        }
+        if !closing.is_empty() {
+            self.values_version += 1;
+        }
+        !closing.is_empty()
+    }
+
+    /// Brings the cell graph and the transparencies up to date with the tree: after splits
+    /// the graph is updated around the split cells ([`CellGraph::update`]) and the last
+    /// fields are carried to the children as warm starts; the solver set-ups are dropped
+    /// whenever a transparency may have changed.
+    fn refresh_graph(&mut self) {
+        if self.graph_version == Some((self.structure_version, self.values_version)) {
+            return;
+        }
+        let t = Instant::now();
+        if self.graph_version.map(|(s, _)| s) != Some(self.structure_version) {
+            if self.graph.is_empty() {
+                self.graph = CellGraph::build(&self.tree);
+                self.last_hf1 = None;
+                self.last_hf2 = None;
+            } else {
+                let (graph, origin) = self.graph.update(&self.graph_leaves, &self.tree);
+                self.graph = graph;
+                let carry = |h: &Option<Vec<f64>>| {
+                    h.as_ref()
+                        .map(|h| origin.iter().map(|&o| h[o as usize]).collect())
+                };
+                self.last_hf1 = carry(&self.last_hf1);
+                self.last_hf2 = carry(&self.last_hf2);
+            }
+            self.graph_leaves = self.tree.leaf_nodes().to_vec();
+        }
+        self.transparency = self.transparencies();
+        self.green = None;
+        self.graph_version = Some((self.structure_version, self.values_version));
+        self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
+    }
+
+    /// Transparency per leaf; while mixed finest cells count as obstacle, theirs is -1
+    /// (but for the cells of the start and the goal).
+    fn transparencies(&self) -> Vec<f64> {
+        let max_level = self.config.max_level;
+        let closing = self.mixed_finest_closed == Some(true);
+        let tree = &self.tree;
+        let ends = [tree.locate(&self.scene.start), tree.locate(&self.goal)];
+        (0..tree.leaf_count())
+            .into_par_iter()
+            .map(|j| {
+                let node = tree.leaf(j);
+                let t = node.transparency();
+                if closing && node.level == max_level && t.abs() < 1.0 && !ends.contains(&j) {
+                    -1.0
+                } else {
+                    t
+                }
+            })
+            .collect()
+    }
+}
+
+/// What one round of the loop leads to.
+enum Step {
+    /// Refined or closed something: another round.
+    Again,
+    /// Finished, one way or another.
+    Done(Outcome),
+}
+
+/// What one parallel sampling job found: the leaves certified by geometry (and how many
+/// queries that took), and for the others the leaves that drew samples (with how many)
+/// and the colours, each leaf's consecutive and in order.
+struct Job {
+    certified: Vec<(u32, CellClass)>,
+    queries: u64,
+    drawn: Vec<(u32, u32)>,
+    colours: Vec<bool>,
+}
+
+/// Certifies or samples the leaves `job` (see [`Job`]).
+fn sample_job(
+    tree: &Tree,
+    sequence: &Sequence,
+    checker: &dyn ValidityChecker,
+    target: u64,
+    d: usize,
+    job: &[u32],
+) -> Job {
+    let mut out = Job {
+        certified: Vec::new(),
+        queries: 0,
+        drawn: Vec::new(),
+        colours: Vec::new(),
+    };
+    let mut q = [0u32; MAX_DIM];
+    let mut x = [0.0; MAX_DIM];
+    let (mut lo, mut hi) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+    for &v in job {
+        let node = &tree.nodes()[v as usize];
+        if node.certified != CellClass::Unknown {
+            continue;
+        }
+        if !node.classified {
+            let size = side(node.level);
+            for i in 0..d {
+                lo[i] = node.coords[i] as f64 * size;
+                hi[i] = lo[i] + size;
+            }
+            let (class, queries) = checker.classify_cell(&lo[..d], &hi[..d]);
+            out.queries += queries;
+            if class != CellClass::Unknown {
+                out.certified.push((v, class));
+                continue;
+            }
+        }
+        let before = out.colours.len();
+        let mut j = node.drawn;
+        while j < target
+            && sequence.sample_in_cell(node.level, &node.coords, j, &mut q, &mut x[..d])
+        {
+            out.colours.push(checker.is_free(&x[..d]));
+            j += 1;
+        }
+        if out.colours.len() > before {
+            out.drawn.push((v, (out.colours.len() - before) as u32));
+        }
+    }
+    out
+}
+
+/// The level up to which inhomogeneous cells are split everywhere before any channel is
+/// computed: about 2^12 cells of that size fill the cube (level 6 in the plane, 4 in 3-d,
+/// 2 in 6-d), never below `min_level` nor above `max_level`. Finer cells are made only
+/// where a channel needs them.
+pub fn coarse_level(d: usize, config: &PlannerConfig) -> u8 {
+    ((12 / d.max(1)) as u8).clamp(config.min_level, config.max_level)
 }

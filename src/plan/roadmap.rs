@@ -12,8 +12,8 @@ use std::collections::BinaryHeap;
 
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::Tree;
-use crate::space::ValidityChecker;
 use crate::space::MAX_DIM;
+use crate::space::{CellClass, ValidityChecker};
 
 /// Each vertex keeps at most this many candidate edges of its own.
 const NEAREST: usize = 16;
@@ -86,10 +86,12 @@ fn distance(a: &[f64], b: &[f64]) -> f64 {
         .sqrt()
 }
 
-/// Connects start and goal through the free samples of the channel cells.
+/// Connects start and goal through the free samples of the channel cells (`per_cell`
+/// samples in each cell certified free).
 pub fn connect(
     tree: &Tree,
     sequence: &Sequence,
+    per_cell: u64,
     channel: &[u32],
     start: &[f64],
     goal: &[f64],
@@ -102,8 +104,12 @@ pub fn connect(
     let mut p = vec![0.0; start.len()];
     for (g, &cell) in channel.iter().enumerate() {
         let leaf = tree.leaf(cell as usize);
-        for j in 0..leaf.drawn {
-            if leaf.sample_is_free(j)
+        // A cell that geometry certified free holds no samples: its first `per_cell` are
+        // drawn here, all free without a check.
+        let certified = leaf.certified == CellClass::Free;
+        let count = if certified { per_cell } else { leaf.drawn };
+        for j in 0..count {
+            if (certified || leaf.sample_is_free(j))
                 && sequence.sample_in_cell(leaf.level, &leaf.coords, j, &mut q, &mut p)
             {
                 vertices.push(p.clone());
