@@ -156,8 +156,9 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         plan.channel.len()
     );
     println!(
-        "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks",
-        s.cells, s.samples, s.rounds, s.motion_checks
+        "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks, {} \
+         geometric checks ({} cell certifications)",
+        s.cells, s.samples, s.rounds, s.motion_checks, s.checks, s.certification_queries
     );
     for (name, f) in [("HF1", &plan.hf1), ("HF2", &plan.hf2)] {
         println!(
@@ -186,6 +187,8 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         "  seconds: sampling {:.3}, partition {:.3}, neighbours {:.3}, hf1 {:.3}, channel {:.3}, roadmap {:.3}, hf2 {:.3}, total {:.3}",
         t.sampling, t.partition, t.neighbours, t.hf1, t.channel, t.roadmap, t.hf2, t.total
     );
+    let rounds: Vec<String> = t.rounds.iter().map(|r| format!("{r:.3}")).collect();
+    println!("  seconds per round: {}", rounds.join(", "));
     println!(
         "  wrote {}, {}",
         out.join("plan.json").display(),

@@ -64,6 +64,10 @@ pub struct StatsRecord {
     pub rounds: usize,
     /// Local-planner checks.
     pub motion_checks: usize,
+    /// Geometric queries of every kind: configurations checked (samples, the steps of
+    /// checked motions, the path's fine re-check) and cell certifications.
+    #[serde(default)]
+    pub checks: u64,
     /// Euclidean length of the path (unit-cube units).
     pub path_length: f64,
     /// HF1 solve report.
@@ -166,6 +170,7 @@ impl PlanRecord {
                 },
                 rounds: plan.stats.rounds,
                 motion_checks: plan.stats.motion_checks,
+                checks: plan.stats.checks,
                 path_length: path_length(&plan.route.path),
                 hf1: report(&plan.hf1),
                 hf2: report(&plan.hf2),
