@@ -39,7 +39,7 @@ pub enum CellClass {
     Free,
     /// Every configuration of the cell collides.
     Obstacle,
-    /// Geometry cannot tell: the cell is sampled.
+    /// Geometry cannot tell: the cell needs samples.
     Unknown,
 }
 
@@ -54,8 +54,8 @@ pub trait ValidityChecker: Sync {
     fn motion_free(&self, a: &[f64], b: &[f64]) -> bool;
     /// Classifies every configuration of the unit-cube box [lo, hi] at once, when geometry
     /// can certify it; returns the class and the number of geometric queries it made.
+    #[allow(unused_variables)]
     fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
-        let _ = (lo, hi);
         (CellClass::Unknown, 0)
     }
 }
