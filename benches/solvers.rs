@@ -34,7 +34,7 @@ fn solvers(c: &mut Criterion) {
         let config = scene.planner.clone();
         let prepared = BenchScene::prepare(&scene, &config).expect("shipped scene plans");
         let params = config.solve_params();
-        let mut group = c.benchmark_group(format!("{}", scene.name));
+        let mut group = c.benchmark_group(scene.name.to_string());
         group.sample_size(10);
         for problem in &prepared.problems {
             let reference = prepared.reference(problem, &params);

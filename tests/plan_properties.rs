@@ -114,7 +114,7 @@ fn neighbours(record: &PlanRecord) -> Neighbours {
         }
     }
     for l in &mut sym {
-        l.sort_by(|a, b| a.0.cmp(&b.0));
+        l.sort_by_key(|e| e.0);
         l.dedup_by(|a, b| a.0 == b.0);
     }
     Neighbours {
