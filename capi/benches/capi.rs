@@ -82,7 +82,7 @@ fn main() {
         std::env::var("HFG_BENCH_PERIOD_MS")
             .ok()
             .and_then(|s| s.parse().ok())
-            .unwrap_or(400),
+            .unwrap_or(1500),
     );
     let calls: usize = std::env::var("HFG_BENCH_CALLS")
         .ok()
@@ -159,8 +159,11 @@ fn main() {
         .arg(root().join("capi/benches/force_bench.c"))
         .arg("-o")
         .arg(&exe)
+        // The bench profile leaves the shared library in deps/ unless a build uplifted it.
+        .arg(format!("-L{}", lib_dir.join("deps").display()))
         .arg(format!("-L{}", lib_dir.display()))
         .arg("-lhfguide_capi")
+        .arg(format!("-Wl,-rpath,{}", lib_dir.join("deps").display()))
         .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
         .arg("-lm")
         .status()
