@@ -1,6 +1,7 @@
 //! PNG plots of a run: the trajectory over the harmonic field (point scenes) or in the
-//! workspace (rigid scenes: the part; robot scenes: the tool), force against time by contribution, and the channel's energy
-//! against time (also for several runs at once, to compare channels).
+//! workspace (rigid scenes: the part; robot scenes: the tool), force against time by
+//! contribution, and the channel's energy against time (also for several runs at once, to
+//! compare channels).
 
 use std::path::Path;
 
