@@ -412,19 +412,7 @@ pub unsafe extern "C" fn hfg_device_force(
 #[no_mangle]
 pub unsafe extern "C" fn hfg_set_planner_timeout(c: *mut hfg_client, seconds: f64) -> c_int {
     // SAFETY: forwarded.
-    unsafe {
-        with_client(
-            c,
-            |e| e,
-            |cl| {
-                if !seconds.is_finite() || seconds < 0.0 {
-                    return HFG_ERANGE;
-                }
-                cl.servo.set_planner_timeout(seconds);
-                HFG_OK
-            },
-        )
-    }
+    unsafe { set_seconds(c, seconds, Servo::set_planner_timeout) }
 }
 
 /// Sets the fade time (seconds, finite, >= 0; 0: at once). Default 0.5 s.
@@ -434,6 +422,15 @@ pub unsafe extern "C" fn hfg_set_planner_timeout(c: *mut hfg_client, seconds: f6
 #[no_mangle]
 pub unsafe extern "C" fn hfg_set_fade(c: *mut hfg_client, seconds: f64) -> c_int {
     // SAFETY: forwarded.
+    unsafe { set_seconds(c, seconds, Servo::set_fade) }
+}
+
+/// Sets a duration of the client's servo: `seconds` must be finite and >= 0.
+///
+/// # Safety
+/// `c` is NULL or a pointer from `hfg_open`.
+unsafe fn set_seconds(c: *mut hfg_client, seconds: f64, set: fn(&mut Servo, f64)) -> c_int {
+    // SAFETY: forwarded.
     unsafe {
         with_client(
             c,
@@ -442,7 +439,7 @@ pub unsafe extern "C" fn hfg_set_fade(c: *mut hfg_client, seconds: f64) -> c_int
                 if !seconds.is_finite() || seconds < 0.0 {
                     return HFG_ERANGE;
                 }
-                cl.servo.set_fade(seconds);
+                set(&mut cl.servo, seconds);
                 HFG_OK
             },
         )

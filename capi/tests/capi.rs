@@ -426,7 +426,11 @@ fn bad_arguments_give_negative_codes() {
         c::hfg_close(null_mut());
         assert!(!c::hfg_version().is_null());
     }
+}
 
+#[test]
+fn bad_arguments_on_a_live_client_give_negative_codes() {
+    use std::ptr::{null, null_mut};
     let name = unique("args");
     let names = Names::new(&name).unwrap();
     let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));

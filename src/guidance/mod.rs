@@ -20,6 +20,7 @@
 pub mod arm;
 pub mod cell;
 pub mod device;
+pub mod mapping;
 pub mod path;
 pub mod primitives;
 pub mod reaction;
@@ -27,7 +28,8 @@ pub mod safety;
 
 pub use arm::{Arm, Rendered, TaskFrame, ToolWrench};
 pub use cell::{CellTarget, CellTracker};
-pub use device::{AxisRole, Device, Mapping, Wrench, DEVICE_NAMES};
+pub use device::{Device, Wrench, DEVICE_NAMES};
+pub use mapping::{AxisRole, Mapping};
 pub use primitives::{Effect, Vector};
 pub use reaction::{BoxPenetration, Penetration, PenetrationModel};
 pub use safety::{Limiter, SafetyLimits};
