@@ -248,16 +248,13 @@ fn random_scene(rng: &mut SplitMix, k: usize) -> Option<Scene> {
     Scene::parse(&text, Path::new("random.toml")).ok()
 }
 
-/// The safety contract over > 10^6 ticks: output always finite, |F| within the device
-/// maximum, the change per tick within the slew bound, within the ramp at start; the
-/// located cell contains the (clamped) HIP.
-#[test]
-fn safety_holds_for_a_million_random_hip_states() {
-    let mut rng = SplitMix(2024);
+/// Planned random point scenes (with their contact models) and synthetic fields of several
+/// dimensions.
+fn random_fields(rng: &mut SplitMix) -> Vec<(FieldBuf, Option<BoxPenetration>, usize)> {
     let mut fields: Vec<(FieldBuf, Option<BoxPenetration>, usize)> = Vec::new();
     let mut k = 0;
     while fields.len() < 5 && k < 40 {
-        if let Some(scene) = random_scene(&mut rng, k) {
+        if let Some(scene) = random_scene(rng, k) {
             if let Some(p) = plan_scene(scene) {
                 let c = contacts(&p.scene);
                 fields.push((p.from_plan, Some(c), p.scene.dimension));
@@ -281,6 +278,16 @@ fn safety_holds_for_a_million_random_hip_states() {
         .unwrap();
         fields.push((field, None, d));
     }
+    fields
+}
+
+/// The safety contract over > 10^6 ticks: output always finite, |F| within the device
+/// maximum, the change per tick within the slew bound, within the ramp at start; the
+/// located cell contains the (clamped) HIP.
+#[test]
+fn safety_holds_for_a_million_random_hip_states() {
+    let mut rng = SplitMix(2024);
+    let fields = random_fields(&mut rng);
     let specials = [
         f64::NAN,
         f64::INFINITY,
