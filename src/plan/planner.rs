@@ -169,7 +169,7 @@ pub struct Planner<'s> {
     /// Whether mixed finest cells count as obstacle ([`Planner::close_finest`]): not yet
     /// decided, yes, or no longer (they hold the only passage).
     mixed_finest_closed: Option<bool>,
-    /// Rounds of this plan in which the roadmap failed.
+    /// Rounds of this plan in which the roadmap failed after cells began to be closed.
     failed_rounds: usize,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
@@ -551,7 +551,9 @@ impl<'s> Planner<'s> {
                 (failure.frontier, None)
             }
         };
-        self.failed_rounds += 1;
+        if self.mixed_finest_closed.is_some() {
+            self.failed_rounds += 1;
+        }
         match self.refine_channel(channel, frontier) {
             Ok(true) => Ok(Err(Step::Again)),
             Err(budget) => Ok(Err(Step::Done(Outcome::BudgetExhausted(budget)))),
@@ -809,11 +811,15 @@ impl<'s> Planner<'s> {
         // into, and the leaky walls, mostly-opaque cells that still hold a free sample and
         // pass a little of the field through (far from the goal that little beats the
         // long way round, so the channel keeps cutting through them one neighbour after
-        // the other). The rings searched widen as failed rounds add up, so that a
-        // passage the channel cannot see is found in a bounded number of rounds.
+        // the other). Inhomogeneous cells are taken from the first ring only until the
+        // finest level has been reached and cells closed; from then on the channel is
+        // searching for a passage it cannot see, and the rings widen as its failed
+        // rounds add up, so that the passage is found in a bounded number of rounds.
+        let searching = self.mixed_finest_closed.is_some();
         let rings = NEAR_RINGS + self.failed_rounds / WIDEN_EVERY;
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
-        for _ in 0..rings {
+        for r in 0..rings {
+            let inhomogeneous = searching || r == 0;
             let mut next = Vec::new();
             for &c in &ring {
                 for &j in graph.neighbours(c).0 {
@@ -827,7 +833,7 @@ impl<'s> Planner<'s> {
                     let t = node(u).transparency();
                     if node(u).level < max_level
                         && t > -1.0
-                        && (t.abs() < threshold || t <= -threshold)
+                        && ((inhomogeneous && t.abs() < threshold) || t <= -threshold)
                     {
                         chosen.push(u);
                     }
@@ -1024,4 +1030,80 @@ fn sample_job(
 /// where a channel needs them.
 pub fn coarse_level(d: usize, config: &PlannerConfig) -> u8 {
     ((12 / d.max(1)) as u8).clamp(config.min_level, config.max_level)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    const BOX_3D: &str = r#"
+kind = "cspace"
+dimension = 3
+start = [0.1, 0.5, 0.5]
+goal = [0.9, 0.5, 0.5]
+
+[planner]
+max_level = 6
+solver = "cg-dic"
+
+[[obstacle]]
+min = [0.4, 0.0, 0.0]
+max = [0.6, 0.8, 1.0]
+"#;
+
+    #[test]
+    fn a_warm_started_hf1_equals_a_cold_solve_after_a_round_of_splits() {
+        let scene = Scene::parse(BOX_3D, Path::new("warm.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = match planner.plan(&mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{other:?}"),
+        };
+        // Split the channel's cells as a round does; the last HF1 is carried to the
+        // children of the split cells.
+        let max_level = planner.config.max_level;
+        let chosen: Vec<u32> = plan
+            .channel
+            .iter()
+            .map(|&c| planner.tree.leaf_nodes()[c as usize])
+            .filter(|&v| planner.tree.nodes()[v as usize].level < max_level)
+            .collect();
+        assert!(!chosen.is_empty());
+        planner.split_nodes(&chosen).unwrap();
+        planner.top_up_samples();
+        planner.refresh_graph();
+        let warm = planner.last_hf1.clone().unwrap();
+        assert_eq!(warm.len(), planner.tree.leaf_count());
+        let boundary = planner.config.boundary;
+        let params = planner.config.solve_params();
+        let mut solver = hfguide_solvers::by_name("cg-dic", params).unwrap();
+        let (graph, t) = (&planner.graph, &planner.transparency);
+        let (green, _) = Green::new(graph, t, boundary, solver.as_mut()).unwrap();
+        let goal = planner.tree.locate(&scene.goal);
+        let cold = green
+            .hf1(graph, t, boundary, goal, solver.as_mut(), None)
+            .unwrap();
+        let warmed = green
+            .hf1(graph, t, boundary, goal, solver.as_mut(), Some(&warm))
+            .unwrap();
+        let gap = cold
+            .values
+            .iter()
+            .zip(&warmed.values)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(gap <= 1e-9, "warm and cold HF1 differ by {gap:e}");
+        assert!(warmed.equation_residual <= harmonic::EQUATION_TOLERANCE);
+        // The warm start is not the answer already: the split changed the system.
+        let start_gap = warm
+            .iter()
+            .zip(&cold.values)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            start_gap > 1e-9,
+            "the carried field already solves the new system"
+        );
+    }
 }
