@@ -66,7 +66,8 @@ pub fn transform_matrix(d: usize) -> Vec<Vec<u8>> {
 impl Sequence {
     /// The sequence for dimension `d` (1..=8) and maximum level `max_level`. With
     /// `jitter = Some(seed)` each sample lies at a seeded pseudo-random offset inside its
-    /// finest cell; with `None` at the finest cell's centre.
+    /// cell of the sampling grid (side 2^-R, R = M + ceil(12/d), finer than the finest
+    /// cells); with `None` at the centre of that grid cell.
     pub fn new(dimension: usize, max_level: u8, jitter: Option<u64>) -> Self {
         let t = transform_matrix(dimension);
         let children = 1usize << dimension;
