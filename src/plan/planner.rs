@@ -169,7 +169,7 @@ pub struct Planner<'s> {
     /// Whether mixed finest cells count as obstacle ([`Planner::close_finest`]): not yet
     /// decided, yes, or no longer (they hold the only passage).
     mixed_finest_closed: Option<bool>,
-    /// Rounds of this plan in which the roadmap failed after cells began to be closed.
+    /// Rounds of this plan in which the roadmap failed.
     failed_rounds: usize,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
@@ -551,9 +551,7 @@ impl<'s> Planner<'s> {
                 (failure.frontier, None)
             }
         };
-        if self.mixed_finest_closed.is_some() {
-            self.failed_rounds += 1;
-        }
+        self.failed_rounds += 1;
         match self.refine_channel(channel, frontier) {
             Ok(true) => Ok(Err(Step::Again)),
             Err(budget) => Ok(Err(Step::Done(Outcome::BudgetExhausted(budget)))),
@@ -811,15 +809,15 @@ impl<'s> Planner<'s> {
         // into, and the leaky walls, mostly-opaque cells that still hold a free sample and
         // pass a little of the field through (far from the goal that little beats the
         // long way round, so the channel keeps cutting through them one neighbour after
-        // the other). Inhomogeneous cells are taken from the first ring only until the
-        // finest level has been reached and cells closed; from then on the channel is
-        // searching for a passage it cannot see, and the rings widen as its failed
-        // rounds add up, so that the passage is found in a bounded number of rounds.
+        // the other). Inhomogeneous cells are taken from the first ring only in the first
+        // failed rounds (or until cells are closed at the finest level); from then on the
+        // channel is searching for a passage it cannot see, and the rings widen as its
+        // failed rounds add up, so that the passage is found in a bounded number of rounds.
         let searching = self.mixed_finest_closed.is_some();
         let rings = NEAR_RINGS + self.failed_rounds / WIDEN_EVERY;
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
         for r in 0..rings {
-            let inhomogeneous = searching || r == 0;
+            let inhomogeneous = searching || r == 0 || self.failed_rounds >= WIDEN_EVERY;
             let mut next = Vec::new();
             for &c in &ring {
                 for &j in graph.neighbours(c).0 {
