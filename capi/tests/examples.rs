@@ -10,17 +10,17 @@ use std::collections::BTreeMap;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{profile_dir, root, unique, Children, Client};
+use common::{lib_dir, root, unique, Children, Client};
 use hfguide::guidance::{Device, Guide};
 use hfguide::ipc::{self, servo::field_mapping, Names};
 
 fn lib_path() -> std::path::PathBuf {
-    profile_dir().join("libhfguide_capi.so")
+    lib_dir().join("libhfguide_capi.so")
 }
 
 /// Compiles C file `src` against the header and the shared library.
 fn compile(src: &std::path::Path, out: &std::path::Path) {
-    let dir = profile_dir();
+    let dir = lib_dir();
     let o = Command::new("cc")
         .args([
             "-std=c99",

@@ -32,6 +32,17 @@ pub fn profile_dir() -> PathBuf {
         .to_path_buf()
 }
 
+/// The directory holding `libhfguide_capi.so`: beside the test executable (`deps/`, where
+/// `cargo test` leaves the library it builds for the tests), else the profile directory
+/// (where `cargo build` copies it).
+pub fn lib_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    match exe.parent() {
+        Some(deps) if deps.join("libhfguide_capi.so").exists() => deps.to_path_buf(),
+        _ => profile_dir(),
+    }
+}
+
 /// The `hfguide` binary of this profile. `cargo test --workspace` builds it before any test
 /// runs; alone, `cargo test -p hfguide-capi` needs `cargo build -p hfguide` first (a build
 /// from inside the test would wait for the build lock that the running `cargo test` holds).
