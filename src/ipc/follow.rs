@@ -149,23 +149,12 @@ impl Follower {
                 reader.run();
             })
             .map_err(|e| IpcError(format!("cannot start the field reader thread: {e}")))?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => Ok(Follower {
-                shared,
-                current: std::ptr::null_mut(),
-                thread: Some(thread),
-            }),
-            Ok(Err(e)) => {
-                let _ = thread.join();
-                Err(e)
-            }
-            Err(_) => {
-                let _ = thread.join();
-                Err(IpcError(
-                    "the field reader thread stopped before it was ready".into(),
-                ))
-            }
-        }
+        let thread = super::when_ready(thread, &ready_rx, "field reader")?;
+        Ok(Follower {
+            shared,
+            current: std::ptr::null_mut(),
+            thread: Some(thread),
+        })
     }
 
     /// Takes the newest validated generation if one is offered: `Some` with it when the

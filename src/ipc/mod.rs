@@ -733,24 +733,13 @@ impl TelemetryPort {
                 }
             })
             .map_err(|e| IpcError(format!("cannot start the telemetry thread: {e}")))?;
-        match ready_rx.recv() {
-            Ok(Ok(())) => Ok(TelemetryPort {
-                producer,
-                stop,
-                thread: Some(thread),
-                dropped: 0,
-            }),
-            Ok(Err(e)) => {
-                let _ = thread.join();
-                Err(e)
-            }
-            Err(_) => {
-                let _ = thread.join();
-                Err(IpcError(
-                    "the telemetry thread stopped before it was ready".into(),
-                ))
-            }
-        }
+        let thread = when_ready(thread, &ready_rx, "telemetry")?;
+        Ok(TelemetryPort {
+            producer,
+            stop,
+            thread: Some(thread),
+            dropped: 0,
+        })
     }
 
     /// Queues one tick's telemetry: wait-free and without allocating. `false` when the ring
@@ -1139,4 +1128,25 @@ pub fn reason(text: &str) -> [u8; REASON_BYTES] {
 /// Fills a fixed-size vector.
 pub fn vector(v: &[f64]) -> [f64; MAX_DIM] {
     fill(v)
+}
+/// Waits until a worker thread that opens its own iceoryx2 ports says it is ready; on its
+/// error (or when it stopped without a word) joins it and returns the error.
+pub(crate) fn when_ready(
+    thread: std::thread::JoinHandle<()>,
+    ready: &std::sync::mpsc::Receiver<Result<()>>,
+    what: &str,
+) -> Result<std::thread::JoinHandle<()>> {
+    match ready.recv() {
+        Ok(Ok(())) => Ok(thread),
+        Ok(Err(e)) => {
+            let _ = thread.join();
+            Err(e)
+        }
+        Err(_) => {
+            let _ = thread.join();
+            Err(IpcError(format!(
+                "the {what} thread stopped before it was ready"
+            )))
+        }
+    }
 }
