@@ -28,7 +28,9 @@
 //! with |Δp| the cell's position half-diagonal, the Δ angles its half-ranges and the
 //! pitch over the cell's range ([`RigidSpace::cell_bound`]). So the
 //! whole cell is free when the part at c is farther than the bound from every obstacle,
-//! and obstacle when a convex piece at c penetrates a convex obstacle deeper than it
+//! and obstacle when a convex piece at c penetrates a convex obstacle deeper than it, or
+//! when one of the balls inside the part ([`RigidSpace::cores_collide`]) stays nearer to
+//! a convex obstacle than its radius wherever the cell puts it
 //! ([`crate::space::ValidityChecker::classify_cell`]).
 //!
 //! ```toml
@@ -131,6 +133,37 @@ impl RigidSpace {
         dp + self.body.reach * turn_bound(h[3], h[4], h[5], lo[4].abs().max(hi[4].abs()))
     }
 
+    /// Whether every configuration of the physical box `[lo, hi]` certainly collides
+    /// because one of the body's inner balls ([`Body::cores`](crate::space::workspace::Body))
+    /// always comes nearer to an obstacle than its radius. Across the box the ball's
+    /// centre stays within |c| ω of where the centre orientation R₀ puts it (ω from
+    /// [`turn_bound`] over the half-ranges), so it suffices that the position box moved by
+    /// R₀ c is covered at the radius less |c| ω ([`Obstacles::cover`]). Adds the queries made.
+    pub fn cores_collide(&self, lo: &[f64], hi: &[f64], queries: &mut u64) -> bool {
+        // Halvings of the position box when no one obstacle covers it whole.
+        const DEPTH: u32 = 3;
+        let h: Vec<f64> = (3..6).map(|i| 0.5 * (hi[i] - lo[i]).abs()).collect();
+        let omega = turn_bound(h[0], h[1], h[2], lo[4].abs().max(hi[4].abs()));
+        let mid: Vec<f64> = (3..6).map(|i| 0.5 * (lo[i] + hi[i])).collect();
+        let r0 = rotation_rpy(mid[0], mid[1], mid[2]);
+        let (plo, phi) = (
+            Vector::new(lo[0], lo[1], lo[2]),
+            Vector::new(hi[0], hi[1], hi[2]),
+        );
+        self.body.cores.iter().any(|core| {
+            // A ball that the turns within the box may move by more than half its radius
+            // is left out: the cover it would need is rarely there, and costs queries.
+            let sway = core.centre.length() * omega;
+            if !(sway <= 0.5 * core.radius) {
+                return false;
+            }
+            let radius = core.radius - sway;
+            let shift = r0 * core.centre;
+            self.obstacles
+                .cover(plo + shift, phi + shift, radius, DEPTH, queries)
+        })
+    }
+
     /// The pose a fraction `t` of the way from physical configuration `a` to `b` along
     /// the straight C-space segment: every coordinate, the angles included, linearly.
     pub fn interpolate(a: &[f64], b: &[f64], t: f64) -> Pose {
@@ -171,8 +204,9 @@ impl ValidityChecker for RigidSpace {
     /// `Free` when every piece at the centre configuration is farther from every obstacle
     /// than [`RigidSpace::cell_bound`], how far a part point can move in the cell (one distance
     /// query of the part against the obstacles); otherwise, when the part at the centre
-    /// overlaps an obstacle, `Obstacle` when a convex piece penetrates a convex obstacle
-    /// deeper than that bound (one contact query more).
+    /// overlaps an obstacle, `Obstacle` when an inner ball certainly collides throughout
+    /// ([`RigidSpace::cores_collide`], a query per box it tests) or a convex piece penetrates
+    /// a convex obstacle deeper than that bound (one contact query more).
     fn classify_cell(&self, lo: &[f64], hi: &[f64]) -> (CellClass, u64) {
         let (plo, phi) = (self.axes.physical(lo), self.axes.physical(hi));
         let centre: Vec<f64> = plo.iter().zip(&phi).map(|(a, b)| 0.5 * (a + b)).collect();
@@ -198,6 +232,10 @@ impl ValidityChecker for RigidSpace {
             Clearance::Near => return (CellClass::Unknown, 1),
             Clearance::Overlap => {}
         }
+        let mut queries = 1;
+        if self.cores_collide(&plo, &phi, &mut queries) {
+            return (CellClass::Obstacle, queries);
+        }
         let deep = placed
             .iter()
             .any(|(at, pc)| self.obstacles.penetrated_deeper(pc, at, bound));
@@ -206,7 +244,7 @@ impl ValidityChecker for RigidSpace {
         } else {
             CellClass::Unknown
         };
-        (class, 2)
+        (class, queries + 1)
     }
 }
 

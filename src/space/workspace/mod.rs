@@ -109,6 +109,52 @@ impl Piece {
         }
     }
 
+    /// Balls inside the piece, in the owner's frame: an obstacle point nearer than a
+    /// ball's radius to its centre lies in the piece. A cuboid gets a row of balls of
+    /// its smallest half-extent along its longest axis; a ball, capsule or cylinder the
+    /// balls of its inscribed radius along its axis; other shapes none.
+    pub fn cores(&self) -> Vec<Core> {
+        // Most balls along one axis: beyond that the row is spaced wider than the radius.
+        const MOST: usize = 9;
+        let s = &*self.shape;
+        let (mid, axis, half, radius) = if let Some(c) = s.as_cuboid() {
+            let h = c.half_extents;
+            let r = h.x.min(h.y).min(h.z);
+            let (axis, half) = [(Vector::X, h.x), (Vector::Y, h.y), (Vector::Z, h.z)]
+                .into_iter()
+                .fold((Vector::Z, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+            (Vector::ZERO, axis, half - r, r)
+        } else if let Some(b) = s.as_ball() {
+            (Vector::ZERO, Vector::Z, 0.0, b.radius)
+        } else if let Some(c) = s.as_capsule() {
+            let (a, b) = (c.segment.a, c.segment.b);
+            let axis = (b - a).try_normalize().unwrap_or(Vector::Z);
+            (0.5 * (a + b), axis, 0.5 * (b - a).length(), c.radius)
+        } else if let Some(c) = s.as_cylinder() {
+            let r = c.radius.min(c.half_height);
+            (Vector::ZERO, Vector::Y, c.half_height - r, r)
+        } else {
+            return Vec::new();
+        };
+        if !(radius > 0.0) {
+            return Vec::new();
+        }
+        let count = ((2.0 * half / radius).ceil() as usize + 1).min(MOST);
+        (0..count)
+            .map(|k| {
+                let t = if count == 1 {
+                    0.0
+                } else {
+                    -half + 2.0 * half * k as f64 / (count - 1) as f64
+                };
+                Core {
+                    centre: self.pose.transform_point(mid + axis * t),
+                    radius,
+                }
+            })
+            .collect()
+    }
+
     /// Farthest distance of a point of the piece from the owner frame's origin.
     pub fn reach(&self) -> f64 {
         let bs = self.shape.compute_local_bounding_sphere();
@@ -134,6 +180,15 @@ impl Piece {
                     .shape
                     .contains_point(pose_a, pose_b.transform_point(other.probe)))
     }
+}
+
+/// A ball inside a solid ([`Piece::cores`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Core {
+    /// Centre in the owner's frame.
+    pub centre: Vector,
+    /// Radius (m).
+    pub radius: f64,
 }
 
 /// The static obstacles with a BVH over their world bounding boxes.
@@ -204,6 +259,76 @@ impl Obstacles {
         worst
     }
 
+    /// Whether every point of the box `[lo, hi]` (world) is certainly nearer than `radius`
+    /// to a convex obstacle: each of the box's corners is, for one obstacle (the distance
+    /// to a convex set is convex, so its largest value on the box is at a corner), or
+    /// else each half of the box is, splitting the longest side, at most `depth` times.
+    /// Adds one to `queries` per box tested against the obstacles (as a part check counts
+    /// one for the part against all of them).
+    pub fn cover(
+        &self,
+        lo: Vector,
+        hi: Vector,
+        radius: f64,
+        depth: u32,
+        queries: &mut u64,
+    ) -> bool {
+        let Some(bvh) = self.bvh.as_ref() else {
+            return false;
+        };
+        let reach = radius * (1.0 + CERTIFY_SLACK_REL) + CERTIFY_SLACK_M;
+        let within = radius * (1.0 - CERTIFY_SLACK_REL) - CERTIFY_SLACK_M;
+        if within <= 0.0 {
+            return false;
+        }
+        let aabb = Aabb::new(lo, hi).loosened(reach);
+        let (mut near, mut counted) = (false, false);
+        for leaf in bvh.intersect_aabb(&aabb) {
+            let ob = &self.pieces[leaf as usize];
+            if !ob.shape.is_convex() {
+                continue;
+            }
+            if !counted {
+                *queries += 1;
+                counted = true;
+            }
+            // The box's centre is nearest to some covering obstacle: a box whose centre no
+            // obstacle comes near is not covered, whole or in halves.
+            let centre = 0.5 * (lo + hi);
+            if ob.shape.distance_to_point(&ob.pose, centre, true) >= within {
+                continue;
+            }
+            near = true;
+            let covered = (0..8).all(|k| {
+                let corner = Vector::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                );
+                ob.shape.distance_to_point(&ob.pose, corner, true) < within
+            });
+            if covered {
+                return true;
+            }
+        }
+        if !near || depth == 0 {
+            return false;
+        }
+        let size = hi - lo;
+        let axis = if size.x >= size.y && size.x >= size.z {
+            Vector::X
+        } else if size.y >= size.z {
+            Vector::Y
+        } else {
+            Vector::Z
+        };
+        let cut = lo + axis * (0.5 * size.dot(axis));
+        let mid_hi = hi - axis * (hi - cut).dot(axis);
+        let mid_lo = lo + axis * (cut - lo).dot(axis);
+        self.cover(lo, mid_hi, radius, depth - 1, queries)
+            && self.cover(mid_lo, hi, radius, depth - 1, queries)
+    }
+
     /// Whether `piece` at world pose `pose` certainly penetrates some obstacle deeper than
     /// `depth` ([`Piece::penetrates_deeper`]).
     pub fn penetrated_deeper(&self, piece: &Piece, pose: &Pose, depth: f64) -> bool {
@@ -226,13 +351,22 @@ pub struct Body {
     pub pieces: Vec<Piece>,
     /// Farthest distance of a body point from the body origin (r_max of the motion bound).
     pub reach: f64,
+    /// Balls inside the body, in the body frame ([`Piece::cores`]).
+    pub cores: Vec<Core>,
 }
 
 impl Body {
     /// A body from its pieces.
     pub fn new(pieces: Vec<Piece>) -> Body {
         let reach = pieces.iter().map(Piece::reach).fold(0.0, f64::max);
-        Body { pieces, reach }
+        let mut cores: Vec<Core> = pieces.iter().flat_map(Piece::cores).collect();
+        // Nearest the body origin first: they move least when the body turns.
+        cores.sort_by(|a, b| a.centre.length().total_cmp(&b.centre.length()));
+        Body {
+            pieces,
+            reach,
+            cores,
+        }
     }
 }
 
@@ -412,5 +546,114 @@ mod tests {
         // Rz(yaw) Ry(pitch) Rx(roll) applied to x.
         let v = rotation_rpy(0.0, 0.0, std::f64::consts::FRAC_PI_2) * Vector::X;
         assert!((v - Vector::Y).length() < 1e-12);
+    }
+
+    fn piece(shape: SharedShape, pose: Pose) -> Piece {
+        Piece {
+            pose,
+            shape,
+            closed_mesh: false,
+            probe: Vector::ZERO,
+        }
+    }
+
+    /// Points spread through a ball of radius `r` (a shell grid plus the centre).
+    fn ball_points(centre: Vector, r: f64) -> Vec<Vector> {
+        let mut out = vec![centre];
+        for i in 0..12 {
+            for j in 0..7 {
+                let (a, b) = (i as f64 * 0.5236, j as f64 * 0.4488);
+                for f in [0.5, 0.999] {
+                    let dir = Vector::new(b.sin() * a.cos(), b.sin() * a.sin(), b.cos());
+                    out.push(centre + dir * (r * f));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn cores_lie_inside_their_pieces() {
+        let pose = Pose::from_parts(Vector::new(0.3, -0.2, 0.1), rotation_rpy(0.4, -0.7, 1.1));
+        for shape in [
+            SharedShape::cuboid(0.08, 0.08, 0.30),
+            SharedShape::cuboid(0.5, 0.1, 0.2),
+            SharedShape::ball(0.2),
+            SharedShape::capsule_z(0.25, 0.05),
+            SharedShape::cylinder(0.3, 0.1),
+        ] {
+            let pc = piece(shape, pose);
+            let cores = pc.cores();
+            assert!(!cores.is_empty());
+            for core in cores {
+                for p in ball_points(core.centre, core.radius) {
+                    assert!(
+                        pc.shape.contains_point(&pc.pose, p),
+                        "{:?}: {p:?} of core {core:?} is outside",
+                        pc.shape.shape_type()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_covered_box_is_within_the_radius_everywhere() {
+        // An L of two slabs: their union covers boxes neither covers alone.
+        let slabs = [
+            piece(
+                SharedShape::cuboid(0.5, 0.1, 0.05),
+                Pose::from_translation(Vector::new(0.5, 0.0, 0.0)),
+            ),
+            piece(
+                SharedShape::cuboid(0.1, 0.5, 0.05),
+                Pose::from_translation(Vector::new(0.0, 0.5, 0.0)),
+            ),
+        ];
+        let obstacles = Obstacles::new(slabs.to_vec());
+        let alone: Vec<Obstacles> = slabs
+            .iter()
+            .map(|s| Obstacles::new(vec![s.clone()]))
+            .collect();
+        let r = 0.04;
+        let mut covered = 0;
+        let mut queries = 0;
+        for i in 0..40 {
+            for j in 0..40 {
+                let lo = Vector::new(-0.2 + 0.03 * i as f64, -0.2 + 0.03 * j as f64, -0.06);
+                let hi = lo + Vector::new(0.07, 0.05, 0.1);
+                if !obstacles.cover(lo, hi, r, 3, &mut queries) {
+                    continue;
+                }
+                covered += 1;
+                for a in 0..=6 {
+                    for b in 0..=6 {
+                        for c in 0..=6 {
+                            let t = Vector::new(a as f64, b as f64, c as f64) / 6.0;
+                            let p = lo + (hi - lo) * t;
+                            let nearest = obstacles
+                                .pieces()
+                                .iter()
+                                .map(|o| o.shape.distance_to_point(&o.pose, p, true))
+                                .fold(f64::INFINITY, f64::min);
+                            assert!(
+                                nearest < r,
+                                "{p:?} of covered box {lo:?}..{hi:?} is {nearest} away"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(covered > 50, "{covered} boxes covered");
+        // A box across the corner is covered by the two slabs together, in halves, and by
+        // neither alone.
+        let (lo, hi) = (Vector::new(-0.08, 0.0, -0.06), Vector::new(0.3, 0.12, 0.04));
+        assert!(obstacles.cover(lo, hi, r, 3, &mut queries));
+        assert!(!obstacles.cover(lo, hi, r, 0, &mut queries));
+        for o in &alone {
+            assert!(!o.cover(lo, hi, r, 3, &mut queries));
+        }
+        assert!(queries > 0);
     }
 }
