@@ -858,7 +858,7 @@ impl Hierarchy {
             } else {
                 (&done[l - 1], &mut self.xs[l - 1])
             };
-            pre_smooth(a, level, b, x, smoother, sweeps);
+            smooth(a, level, b, x, smoother, sweeps, Pass::Pre);
             a.residual_plain(b, x, &mut level.res);
             level.r.apply(&level.res, &mut rest[0], false);
         }
@@ -890,7 +890,7 @@ impl Hierarchy {
                 (&self.bs[l - 1], &mut fine[l - 1])
             };
             level.p.apply(&coarse[0], x, true);
-            post_smooth(a, level, b, x, smoother, sweeps);
+            smooth(a, level, b, x, smoother, sweeps, Pass::Post);
         }
     }
 }
@@ -906,50 +906,48 @@ impl Preconditioner for Hierarchy {
     }
 }
 
-fn pre_smooth(
-    a: &SymCsr,
-    level: &mut Level,
-    b: &[f64],
-    x: &mut [f64],
-    smoother: Smoother,
-    sweeps: usize,
-) {
-    match smoother {
-        Smoother::GaussSeidel => {
-            gs_forward_from_zero(a, &level.inv_diag, b, x);
-            for _ in 1..sweeps {
-                gs_forward(a, &level.inv_diag, b, x);
-            }
-        }
-        Smoother::Jacobi => {
-            let w = level.jacobi_omega;
-            for ((xi, &bi), &d) in x.iter_mut().zip(b).zip(&level.inv_diag) {
-                *xi = w * bi * d;
-            }
-            for _ in 1..sweeps {
-                jacobi(a, &level.inv_diag, w, b, x, &mut level.res);
-            }
-        }
-    }
+/// Which side of the coarse-grid correction a smoothing pass is on. Before it, `x` starts
+/// at zero (the first sweep uses that) and Gauss-Seidel runs forward; after it, from the
+/// corrected `x`, Gauss-Seidel runs backward, so that the V-cycle is symmetric (a valid CG
+/// preconditioner). Jacobi sweeps are the same on both sides.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Pass {
+    Pre,
+    Post,
 }
 
-fn post_smooth(
+/// `sweeps` sweeps of `smoother` on `a x = b` for the `pass` (at least one before the
+/// correction).
+fn smooth(
     a: &SymCsr,
     level: &mut Level,
     b: &[f64],
     x: &mut [f64],
     smoother: Smoother,
     sweeps: usize,
+    pass: Pass,
 ) {
-    match smoother {
-        Smoother::GaussSeidel => {
-            for _ in 0..sweeps {
-                gs_backward(a, &level.inv_diag, b, x);
+    let more = match pass {
+        Pass::Pre => {
+            match smoother {
+                Smoother::GaussSeidel => gs_forward_from_zero(a, &level.inv_diag, b, x),
+                Smoother::Jacobi => {
+                    let w = level.jacobi_omega;
+                    for ((xi, &bi), &d) in x.iter_mut().zip(b).zip(&level.inv_diag) {
+                        *xi = w * bi * d;
+                    }
+                }
             }
+            1..sweeps
         }
-        Smoother::Jacobi => {
-            for _ in 0..sweeps {
-                jacobi(a, &level.inv_diag, level.jacobi_omega, b, x, &mut level.res);
+        Pass::Post => 0..sweeps,
+    };
+    for _ in more {
+        match (smoother, pass) {
+            (Smoother::GaussSeidel, Pass::Pre) => gs_forward(a, &level.inv_diag, b, x),
+            (Smoother::GaussSeidel, Pass::Post) => gs_backward(a, &level.inv_diag, b, x),
+            (Smoother::Jacobi, _) => {
+                jacobi(a, &level.inv_diag, level.jacobi_omega, b, x, &mut level.res)
             }
         }
     }
