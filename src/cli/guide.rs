@@ -35,6 +35,16 @@ pub struct GuideArgs {
     pub overrides: PlannerOverrides,
 }
 
+/// The device preset `--device NAME` names.
+pub fn parse_device(name: &str) -> Result<Device, CliError> {
+    Device::by_name(name).ok_or_else(|| {
+        CliError::input(format!(
+            "--device {name:?} is not a known device (known: {})",
+            DEVICE_NAMES.join(", ")
+        ))
+    })
+}
+
 /// Parses `--at`: exactly `d` finite numbers in [0, 1].
 pub fn parse_point(text: &str, d: usize) -> Result<Vec<f64>, CliError> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
@@ -69,13 +79,7 @@ pub fn parse_point(text: &str, d: usize) -> Result<Vec<f64>, CliError> {
 /// Runs `hfguide guide`.
 pub fn run(args: GuideArgs) -> Result<(), CliError> {
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
-    let device = Device::by_name(&args.device).ok_or_else(|| {
-        CliError::input(format!(
-            "--device {:?} is not a known device (known: {})",
-            args.device,
-            DEVICE_NAMES.join(", ")
-        ))
-    })?;
+    let device = parse_device(&args.device)?;
     let x = parse_point(&args.at, scene.dimension)?;
     let field = match &args.plan {
         Some(path) => load_plan(&scene, path)?,
@@ -172,14 +176,18 @@ fn plan_field(
             )))
         }
     };
-    FieldBuf::from_plan_with_graph(
-        &scene.start,
-        &scene.goal,
-        planner.tree(),
-        planner.graph(),
-        &plan,
-    )
-    .map_err(|e| CliError::failed(format!("{}: field: {e}", scene.name)))
+    field_of(scene, &planner, &plan)
+        .map_err(|e| CliError::failed(format!("{}: field: {e}", scene.name)))
+}
+
+/// The field of `planner`'s `plan` of `scene`.
+fn field_of(
+    scene: &Scene,
+    planner: &Planner,
+    plan: &crate::plan::planner::Plan,
+) -> Result<FieldBuf, crate::field::FieldError> {
+    let (tree, graph) = (planner.tree(), planner.graph());
+    FieldBuf::from_plan_with_graph(&scene.start, &scene.goal, tree, graph, plan)
 }
 
 fn vector(v: &[f64]) -> serde_json::Value {
@@ -348,13 +356,7 @@ pub fn plan_arrows(
     if scene.dimension != 2 || scene.kind() != "cspace" {
         return Vec::new();
     }
-    let Ok(field) = FieldBuf::from_plan_with_graph(
-        &scene.start,
-        &scene.goal,
-        planner.tree(),
-        planner.graph(),
-        plan,
-    ) else {
+    let Ok(field) = field_of(scene, planner, plan) else {
         return Vec::new();
     };
     let Ok(view) = field.view() else {
