@@ -15,11 +15,18 @@
 //! `crate::sim`'s models ([`crate::sim::Device`] with its safety, [`crate::sim::Operator`]
 //! of the chosen style), stepped once per tick; fields of more than six dimensions get no
 //! simulated motion (the stylus has six axes): the HIP stays at the start.
+//!
+//! With `--trajectory FILE` a scripted HIP takes the place of the operator and the device
+//! ([`trajectory`]): the loop renders along it (the telemetry's wrench is the commanded one),
+//! its clock starting at the tick that takes the first field into use, and the run ends at
+//! its last row. A jump in it restarts the cell trackers where the HIP lands
+//! ([`Servo::relocate`]), so that at rest there, once the ramp, the slew and the fade have
+//! settled, the loop renders what `hfguide guide --at` prints for that configuration.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::guidance::{Device, Forces, Hip, Mapping, PenetrationModel, DEVICE_NAMES};
+use crate::guidance::{Device, Forces, Hip, Mapping, PenetrationModel};
 use crate::ipc::follow::{Accept, Follower};
 use crate::ipc::rt::RealtimeReport;
 use crate::ipc::servo::{Servo, Slot};
@@ -30,6 +37,10 @@ use crate::sim::{Device as SimDevice, DeviceParams, Operator, OperatorParams, St
 use crate::space::MAX_DIM;
 
 use super::CliError;
+
+mod trajectory;
+
+use trajectory::{Cursor, Trajectory};
 
 /// Operator styles.
 pub const STYLES: &[&str] = crate::sim::STYLE_NAMES;
@@ -52,6 +63,12 @@ pub struct HapticArgs {
     /// The scene this process serves: fields of another scene (by scene hash) are refused.
     #[arg(long)]
     pub scene: Option<PathBuf>,
+    /// Replay this HIP trajectory instead of the simulated operator and device: rows `t,
+    /// x_1, ..., x_d` (seconds from the first field in use, unit-cube coordinates; `#`
+    /// comments). The HIP moves straight between rows; two rows at the same time are a
+    /// jump. The run ends at the last row. Needs --scene.
+    #[arg(long, requires = "scene")]
+    pub trajectory: Option<PathBuf>,
     /// Seconds without a planner heartbeat after which guidance fades out.
     #[arg(long = "planner-timeout", default_value_t = ipc::servo::DEFAULT_PLANNER_TIMEOUT_S)]
     pub planner_timeout: f64,
@@ -150,6 +167,33 @@ impl Hand {
     }
 }
 
+/// A scripted HIP being replayed: the trajectory, where the replay stands, and the tick
+/// its clock started at (the first field in use).
+struct Replay {
+    path: Trajectory,
+    cursor: Cursor,
+    start_tick: Option<u64>,
+}
+
+impl Replay {
+    /// Seconds since the replay's start at `tick`, if it has started.
+    fn time(&self, tick: u64, dt: f64) -> Option<f64> {
+        self.start_tick
+            .map(|start| tick.saturating_sub(start) as f64 * dt)
+    }
+
+    /// The HIP at `tick`, and whether the trajectory jumped since the last tick.
+    fn hip(&mut self, tick: u64, dt: f64) -> Option<(Hip, bool)> {
+        let t = self.time(tick, dt)?;
+        Some(self.path.sample(&mut self.cursor, t))
+    }
+
+    /// Whether the replay has reached its last row at `tick`.
+    fn done(&self, tick: u64, dt: f64) -> bool {
+        self.time(tick, dt).is_some_and(|t| t >= self.path.end())
+    }
+}
+
 /// The checked arguments.
 struct Setup {
     names: Names,
@@ -157,18 +201,13 @@ struct Setup {
     style: Style,
     scene: Option<Scene>,
     accept: Accept,
+    trajectory: Option<Trajectory>,
 }
 
 /// Checks the arguments and loads the scene.
 fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
-    let device = Device::by_name(&args.device).ok_or_else(|| {
-        CliError::input(format!(
-            "--device {:?} is not a known device (known: {})",
-            args.device,
-            DEVICE_NAMES.join(", ")
-        ))
-    })?;
+    let device = super::guide::parse_device(&args.device)?;
     let style = Style::by_name(&args.operator).ok_or_else(|| {
         CliError::input(format!(
             "--operator {:?} is not a known style (known: {})",
@@ -195,12 +234,17 @@ fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
         }
     }
     let mut accept = Accept::default();
+    let mut trajectory = None;
     let scene = match &args.scene {
         Some(path) => {
             let scene = Scene::load(path).map_err(CliError::input)?;
             accept.scene_hash = Some(ipc::scene_hash(path).map_err(CliError::input)?);
             accept.dimension = Some(scene.dimension);
             accept.scene_label = format!("--scene {}", path.display());
+            if let Some(file) = &args.trajectory {
+                trajectory =
+                    Some(Trajectory::load(file, scene.dimension).map_err(CliError::input)?);
+            }
             Some(scene)
         }
         None => None,
@@ -211,6 +255,7 @@ fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
         style,
         scene,
         accept,
+        trajectory,
     })
 }
 
@@ -230,6 +275,7 @@ struct Loop {
     node: iceoryx2::node::Node<ipc::Svc>,
     stats: TickStats,
     hand: Option<Hand>,
+    replay: Option<Replay>,
     forces: Forces,
     tel: Telemetry,
     switches: u64,
@@ -285,6 +331,11 @@ impl Loop {
             node,
             stats: TickStats::new((args.late_us * 1e3) as u64),
             hand: None,
+            replay: s.trajectory.map(|path| Replay {
+                path,
+                cursor: Cursor::default(),
+                start_tick: None,
+            }),
             forces: Forces::default(),
             tel: Telemetry {
                 magic: ipc::MAGIC,
@@ -346,11 +397,14 @@ impl Loop {
         let meta = *g.meta();
         let view = g.view();
         let d = view.dimension();
+        if let Some(r) = self.replay.as_mut() {
+            r.start_tick.get_or_insert(tick);
+        }
         let same_goal = self
             .hand
             .as_ref()
             .is_some_and(|h| h.d == d.min(AXES) && h.goal[..h.d] == view.goal()[..h.d]);
-        if !same_goal && d <= AXES {
+        if !same_goal && d <= AXES && self.replay.is_none() {
             let mut rotation = [false; MAX_DIM];
             for (k, r) in rotation.iter_mut().enumerate().take(d) {
                 *r = matches!(
@@ -411,11 +465,24 @@ impl Loop {
             self.faded_out_reported = false;
         }
         let dt = self.period.as_secs_f64();
-        let hip = match (&self.hand, self.servo.guide(), self.servo.generation()) {
-            (Some(h), Some(guide), _) => Some(h.hip(&guide.mapping)),
-            (None, _, Some(g)) => Some(Hip::at(g.view().start())),
+        let mut jumped = false;
+        let hip = match (
+            self.replay.as_mut(),
+            &self.hand,
+            self.servo.guide(),
+            self.servo.generation(),
+        ) {
+            (Some(r), ..) => r.hip(tick, dt).map(|(hip, j)| {
+                jumped = j;
+                hip
+            }),
+            (None, Some(h), Some(guide), _) => Some(h.hip(&guide.mapping)),
+            (None, None, _, Some(g)) => Some(Hip::at(g.view().start())),
             _ => None,
         };
+        if jumped {
+            self.servo.relocate(Slot::Device);
+        }
         match hip {
             Some(hip)
                 if self.servo.query(
@@ -490,6 +557,10 @@ impl Loop {
                     break;
                 }
             }
+            let dt = self.period.as_secs_f64();
+            if self.replay.as_ref().is_some_and(|r| r.done(tick, dt)) {
+                break;
+            }
         }
         start.elapsed().as_secs_f64()
     }
@@ -510,6 +581,16 @@ pub fn run(args: HapticArgs) -> Result<(), CliError> {
         args.rate,
         args.operator,
     ));
+    if let (Some(r), Some(file)) = (&lp.replay, &args.trajectory) {
+        lp.say(format!(
+            "haptic {:?}: replaying {} ({} rows, {} s from the first field) in place of the \
+             operator and the device",
+            lp.names.name,
+            file.display(),
+            r.path.rows(),
+            r.path.end()
+        ));
+    }
     let realtime = lp.realtime(&args);
     // The loop's CPU, for the hypervisor's steal time over the run (exit statistics).
     let loop_cpu = ipc::rt::pinned_cpu();
@@ -551,8 +632,18 @@ impl Exit {
             tel,
             switches,
             generations,
+            replay,
+            period,
             ..
         } = lp;
+        // Whether a replay reached its last row: its clock ran from its start to the end.
+        let replayed = replay.as_ref().map(|r| {
+            serde_json::json!({
+                "rows": r.path.rows(),
+                "seconds": r.path.end(),
+                "completed": r.done(tel.tick, period.as_secs_f64()),
+            })
+        });
         let telemetry_dropped = telemetry.dropped();
         drop(telemetry);
         let summary = stats.summary();
@@ -587,6 +678,7 @@ impl Exit {
                 "gain": tel.gain,
                 "payload_address": shm.as_ref().map(|s| format!("{:#x}", s.0)),
                 "payload_mapping": shm.as_ref().and_then(|s| s.1.clone()),
+                "trajectory": replayed,
                 "steal_ms": self.steal,
                 "steal_cpus": self.steal_where,
                 "realtime": self.realtime.as_ref().map(|r| serde_json::json!({
@@ -614,6 +706,18 @@ impl Exit {
             summary.late_threshold_us,
             tel.generation
         );
+        if let Some(r) = &replayed {
+            println!(
+                "  trajectory: {} rows over {} s, {}",
+                r["rows"],
+                r["seconds"],
+                if r["completed"] == true {
+                    "replayed to the end"
+                } else {
+                    "stopped before its end"
+                }
+            );
+        }
         if let Some(ms) = self.steal {
             println!(
                 "  hypervisor steal on {} during the run: {ms:.0} ms (nothing runs \

@@ -215,6 +215,16 @@ impl Servo {
         self.field_state
     }
 
+    /// Forgets the cell trackers and the location hint of loop state `slot`: for a HIP placed
+    /// anew rather than moved (a jump of a scripted trajectory), so that the next query
+    /// starts at the cell where the HIP is, as a fresh state does. The limiter keeps its
+    /// output (the change of force is slew-limited as any other).
+    pub fn relocate(&mut self, slot: Slot) {
+        if let Some(state) = self.states[slot as usize].as_mut() {
+            state.reset_field();
+        }
+    }
+
     /// One query at `hip` on the field in use with loop state `slot`, the wrench scaled by
     /// the gain: `false` (and `out` untouched) when there is no field yet.
     pub fn query(
