@@ -2,167 +2,15 @@
 //! `monitor`. Every test uses its own `--name` (pid + test), and a guard kills every
 //! spawned process even when the test panics.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+mod common;
 
-use hfguide::field::FieldBuf;
+use std::time::Duration;
+
+use common::{
+    last_json as json, plan_field, run, scene_path, unique, until, Children, FieldReader, Watch,
+};
 use hfguide::guidance::{Device, Guide, Mapping};
 use hfguide::ipc::{self, Names, Telemetry};
-use hfguide::plan::planner::Planner;
-use hfguide::scene::Scene;
-
-const BIN: &str = env!("CARGO_BIN_EXE_hfguide");
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn scene_path(name: &str) -> PathBuf {
-    root().join("scenes").join(name)
-}
-
-/// Kills (SIGKILL) and reaps every child on drop.
-struct Children {
-    kids: Vec<(String, Child)>,
-    dir: tempfile::TempDir,
-}
-
-impl Children {
-    fn new() -> Children {
-        Children {
-            kids: Vec::new(),
-            dir: tempfile::tempdir().expect("tempdir"),
-        }
-    }
-
-    /// Spawns `hfguide ARGS` with stdout/stderr to files; returns its index.
-    fn spawn(&mut self, tag: &str, args: &[&str]) -> usize {
-        let out = std::fs::File::create(self.dir.path().join(format!("{tag}.out"))).unwrap();
-        let err = std::fs::File::create(self.dir.path().join(format!("{tag}.err"))).unwrap();
-        let child = Command::new(BIN)
-            .args(args)
-            .current_dir(root())
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .expect("spawn hfguide");
-        self.kids.push((tag.to_string(), child));
-        self.kids.len() - 1
-    }
-
-    fn kill(&mut self, i: usize) {
-        let _ = self.kids[i].1.kill();
-        let _ = self.kids[i].1.wait();
-    }
-
-    /// Waits for child `i` to exit (at most `limit`), returns its stdout.
-    fn wait(&mut self, i: usize, limit: Duration) -> (Option<i32>, String, String) {
-        let t = Instant::now();
-        loop {
-            if let Ok(Some(status)) = self.kids[i].1.try_wait() {
-                let tag = &self.kids[i].0;
-                return (status.code(), self.read(tag, "out"), self.read(tag, "err"));
-            }
-            assert!(
-                t.elapsed() < limit,
-                "{} did not exit in {limit:?}",
-                self.kids[i].0
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn read(&self, tag: &str, ext: &str) -> String {
-        std::fs::read_to_string(self.dir.path().join(format!("{tag}.{ext}"))).unwrap_or_default()
-    }
-}
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.kids {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn unique(tag: &str) -> String {
-    format!("t{}-{tag}", std::process::id())
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(BIN)
-        .args(args)
-        .current_dir(root())
-        .output()
-        .expect("run hfguide")
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| {
-            panic!(
-                "no JSON in stdout {text:?}, stderr {:?}",
-                String::from_utf8_lossy(&out.stderr)
-            )
-        });
-    serde_json::from_str(line).expect("JSON")
-}
-
-/// Polls `f` until it returns Some or `limit` passes.
-fn until<T>(limit: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let t = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(t.elapsed() < limit, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-/// Telemetry reader of an instance.
-struct Watch {
-    _node: iceoryx2::node::Node<ipc::Svc>,
-    sub: iceoryx2::port::subscriber::Subscriber<ipc::Svc, Telemetry, ()>,
-    last: Option<Telemetry>,
-}
-
-impl Watch {
-    fn new(names: &Names) -> Watch {
-        let node = ipc::node(names, "test").unwrap();
-        let sub = ipc::telemetry_service(&node, names)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        Watch {
-            _node: node,
-            sub,
-            last: None,
-        }
-    }
-
-    fn poll(&mut self) -> Option<Telemetry> {
-        if let Some(s) = ipc::newest(&self.sub) {
-            self.last = Some(*s.payload());
-        }
-        self.last
-    }
-}
-
-fn in_process_field(path: &Path) -> FieldBuf {
-    let scene = Scene::load(path).unwrap();
-    let mut planner = Planner::new(&scene, scene.planner.clone());
-    let plan = planner.plan(&mut |_| {}).unwrap().into_plan().unwrap();
-    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan).unwrap()
-}
 
 #[test]
 fn shared_field_equals_in_process_and_is_read_in_place() {
@@ -170,22 +18,12 @@ fn shared_field_equals_in_process_and_is_read_in_place() {
     let names = Names::new(&name).unwrap();
     let scene = scene_path("bend_corridor.toml");
     let mut kids = Children::new();
-    kids.spawn(
-        "serve",
-        &["serve", scene.to_str().unwrap(), "--name", &name],
-    );
+    kids.serve("serve", scene.to_str().unwrap(), &name, &[]);
 
-    let local = in_process_field(&scene);
+    let local = plan_field(&scene);
     {
-        let node = ipc::node(&names, "test").unwrap();
-        let sub = ipc::field_service(&node, &names)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        let sample = until(Duration::from_secs(20), "the field sample", || {
-            ipc::newest(&sub)
-        });
+        let reader = FieldReader::new(&names);
+        let sample = reader.first(Duration::from_secs(20));
         let meta = *sample.user_header();
         assert_eq!(meta.generation, 1);
         assert_eq!(meta.dimension, 2);
@@ -216,12 +54,10 @@ fn shared_field_equals_in_process_and_is_read_in_place() {
     }
 
     // A haptic process of another scene refuses the field; another --name sees nothing.
-    let wrong = kids.spawn(
+    let wrong = kids.haptic(
         "wrong",
+        &name,
         &[
-            "haptic",
-            "--name",
-            &name,
             "--scene",
             "scenes/maze_2d.toml",
             "--duration",
@@ -230,10 +66,7 @@ fn shared_field_equals_in_process_and_is_read_in_place() {
         ],
     );
     let other_name = format!("{name}-other");
-    let other = kids.spawn(
-        "other",
-        &["haptic", "--name", &other_name, "--duration", "1", "--json"],
-    );
+    let other = kids.haptic("other", &other_name, &["--duration", "1", "--json"]);
     let (code, out, err) = kids.wait(wrong, Duration::from_secs(20));
     assert_eq!(code, Some(0), "{err}");
     let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
@@ -256,19 +89,11 @@ fn replan_round_trip_and_failed_replan_keeps_the_field() {
     let names = Names::new(&name).unwrap();
     let scene = "scenes/bend_corridor.toml";
     let mut kids = Children::new();
-    kids.spawn("serve", &["serve", scene, "--name", &name]);
-    let haptic = kids.spawn(
+    kids.serve("serve", scene, &name, &[]);
+    let haptic = kids.haptic(
         "haptic",
-        &[
-            "haptic",
-            "--name",
-            &name,
-            "--scene",
-            scene,
-            "--duration",
-            "60",
-            "--json",
-        ],
+        &name,
+        &["--scene", scene, "--duration", "60", "--json"],
     );
     let mut watch = Watch::new(&names);
     until(Duration::from_secs(20), "haptic on generation 1", || {
@@ -340,21 +165,16 @@ fn killing_the_planner_fades_guidance_and_a_new_planner_is_picked_up() {
     let names = Names::new(&name).unwrap();
     let scene = "scenes/bend_corridor.toml";
     let mut kids = Children::new();
-    let serve = kids.spawn("serve", &["serve", scene, "--name", &name]);
-    kids.spawn(
-        "haptic",
-        &[
-            "haptic",
-            "--name",
-            &name,
-            "--duration",
-            "60",
-            "--planner-timeout",
-            "0.3",
-            "--fade",
-            "0.3",
-        ],
-    );
+    let serve = kids.serve("serve", scene, &name, &[]);
+    let fade = [
+        "--duration",
+        "60",
+        "--planner-timeout",
+        "0.3",
+        "--fade",
+        "0.3",
+    ];
+    kids.haptic("haptic", &name, &fade);
     let mut watch = Watch::new(&names);
     let first = until(Duration::from_secs(20), "full guidance", || {
         watch.poll().filter(|t| t.generation == 1 && t.gain == 1.0)
@@ -394,7 +214,7 @@ fn killing_the_planner_fades_guidance_and_a_new_planner_is_picked_up() {
         !nodes.iter().any(|n| n.name == serve_name && n.alive),
         "{nodes:?}"
     );
-    kids.spawn("serve2", &["serve", scene, "--name", &name]);
+    kids.serve("serve2", scene, &name, &[]);
     let back = until(Duration::from_secs(20), "the new planner's field", || {
         watch
             .poll()
@@ -410,10 +230,12 @@ fn realtime_haptic_runs_and_reports_what_was_granted() {
     // Granted or not (CI may lack CAP_SYS_NICE / CAP_IPC_LOCK), the loop runs and the exit
     // statistics say which real-time steps were granted.
     let name = unique("rt");
-    let out = run(&[
-        "haptic",
-        "--name",
-        &name,
+    let haptic = |extra: &[&str]| {
+        let mut args = vec!["haptic", "--name", &name];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let out = haptic(&[
         "--realtime",
         "--priority",
         "10",
@@ -446,13 +268,10 @@ fn realtime_haptic_runs_and_reports_what_was_granted() {
     }
     eprintln!("real time granted: {fifo} ({policy}); {rt}");
     // Without --realtime there is no report; an invalid priority is refused, not fatal.
-    let out = run(&["haptic", "--name", &name, "--duration", "0.2", "--json"]);
+    let out = haptic(&["--duration", "0.2", "--json"]);
     assert!(out.status.success());
     assert!(json(&out)["realtime"].is_null());
-    let out = run(&[
-        "haptic",
-        "--name",
-        &name,
+    let out = haptic(&[
         "--realtime",
         "--priority",
         "500",

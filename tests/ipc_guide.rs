@@ -47,13 +47,22 @@ fn bits(names: &serde_json::Value) -> u32 {
 }
 
 fn coords(x: &[f64]) -> String {
-    x.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")
+    x.iter()
+        .map(|v| v.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// Plans `scene` with `overrides`, serves it, and runs `haptic` on `device` along a
 /// trajectory that rests at `warm_up` and then at each of `points`; asserts that its
 /// settled telemetry at each point equals `guide --json` there.
-fn haptic_agrees_with_guide(scene: &str, overrides: &[&str], device: &str, warm_up: &[f64], points: &[&[f64]]) {
+fn haptic_agrees_with_guide(
+    scene: &str,
+    overrides: &[&str],
+    device: &str,
+    warm_up: &[f64],
+    points: &[&[f64]],
+) {
     let path = scene_path(scene);
     let path = path.to_str().unwrap();
     let mut kids = Children::new();
@@ -62,28 +71,40 @@ fn haptic_agrees_with_guide(scene: &str, overrides: &[&str], device: &str, warm_
     let mut args = vec!["plan", path, "-q", "--out", plan_dir.to_str().unwrap()];
     args.extend_from_slice(overrides);
     let out = common::run(&args);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let plan = plan_dir.join("plan.json");
     let plan = plan.to_str().unwrap();
     let expected: Vec<serde_json::Value> = points
         .iter()
         .map(|x| {
             run_json(&[
-                "guide", path, "--plan", plan, "--device", device, "--at", &coords(x), "--json",
+                "guide",
+                path,
+                "--plan",
+                plan,
+                "--device",
+                device,
+                "--at",
+                &coords(x),
+                "--json",
             ])
         })
         .collect();
 
-    let name = unique(&format!("guide-{device}-{}", scene.trim_end_matches(".toml")));
+    let name = unique(&format!(
+        "guide-{device}-{}",
+        scene.trim_end_matches(".toml")
+    ));
     let names = Names::new(&name).unwrap();
-    let mut serve = vec!["serve", path, "--name", &name, "--quiet"];
-    serve.extend_from_slice(overrides);
-    kids.spawn("serve", &serve);
+    kids.serve("serve", path, &name, overrides);
     // The field haptic follows is the one guide read: the same bytes.
     let reader = FieldReader::new(&names);
     let sample = reader.first(Duration::from_secs(120));
-    let record: PlanRecord =
-        serde_json::from_str(&std::fs::read_to_string(plan).unwrap()).unwrap();
+    let record: PlanRecord = serde_json::from_str(&std::fs::read_to_string(plan).unwrap()).unwrap();
     let planned = FieldBuf::from_record(&record).unwrap();
     assert_eq!(
         ipc::view(&sample).unwrap().as_bytes(),
@@ -106,23 +127,18 @@ fn haptic_agrees_with_guide(scene: &str, overrides: &[&str], device: &str, warm_
     let trajectory = dir.join("trajectory.csv");
     std::fs::write(&trajectory, text).unwrap();
     let mut watch = Watch::new(&names);
-    let haptic = kids.spawn(
-        "haptic",
-        &[
-            "haptic",
-            "--name",
-            &name,
-            "--scene",
-            path,
-            "--device",
-            device,
-            "--trajectory",
-            trajectory.to_str().unwrap(),
-            "--duration",
-            "120",
-            "--json",
-        ],
-    );
+    let replay = [
+        "--scene",
+        path,
+        "--device",
+        device,
+        "--trajectory",
+        trajectory.to_str().unwrap(),
+        "--duration",
+        "120",
+        "--json",
+    ];
+    let haptic = kids.haptic("haptic", &name, &replay);
     // Every settled sample seen at each point, by tick.
     let d = warm_up.len();
     let mut first_seen: Vec<Option<u64>> = vec![None; points.len()];
@@ -138,9 +154,8 @@ fn haptic_agrees_with_guide(scene: &str, overrides: &[&str], device: &str, warm_
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    let (code, out, err) = kids.wait(haptic, Duration::from_secs(10));
-    assert_eq!(code, Some(0), "{err}");
-    let exit = common::last_json_line(&out, &err);
+    let out = kids.finish(haptic, Duration::from_secs(10));
+    let exit = common::last_json_line(&out, "");
     assert_eq!(exit["trajectory"]["completed"], true, "{exit}");
     assert_eq!(exit["refused"], 0, "{exit}");
 
@@ -157,8 +172,17 @@ fn haptic_agrees_with_guide(scene: &str, overrides: &[&str], device: &str, warm_
             let at = format!("{scene} {device} at {x:?}, tick {}", tel.tick);
             assert_eq!((tel.gain, tel.field_state), (1.0, ipc::FIELD_LIVE), "{at}");
             assert_eq!(tel.velocity[..d], vec![0.0; d][..], "{at}: not at rest");
-            assert_eq!(u64::from(tel.cell), g["cell"].as_u64().unwrap(), "{at}: cell");
-            assert_eq!(tel.active, bits(&g["active"]), "{at}: active {}", g["active"]);
+            assert_eq!(
+                u64::from(tel.cell),
+                g["cell"].as_u64().unwrap(),
+                "{at}: cell"
+            );
+            assert_eq!(
+                tel.active,
+                bits(&g["active"]),
+                "{at}: active {}",
+                g["active"]
+            );
             for k in 0..6 {
                 assert!(
                     (tel.wrench[k] - wrench[k]).abs() <= TOL * (1.0 + wrench[k].abs()),

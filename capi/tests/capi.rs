@@ -7,36 +7,10 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{root, unique, until, Children, Client, TestPublisher};
+use common::{root, unique, until, Children, Client, FieldReader, TestPublisher};
 use hfguide::guidance::{AxisRole, Device, Forces, Guide, Hip};
-use hfguide::ipc::{self, servo::field_mapping, FieldMeta, Names};
+use hfguide::ipc::{self, servo::field_mapping, Names};
 use hfguide_capi as c;
-
-/// The newest field sample of instance `names`, received in this process.
-struct FieldReader {
-    _node: iceoryx2::node::Node<ipc::Svc>,
-    sub: iceoryx2::port::subscriber::Subscriber<ipc::Svc, [u64], FieldMeta>,
-}
-
-impl FieldReader {
-    fn new(names: &Names) -> FieldReader {
-        let node = ipc::node(names, "test").unwrap();
-        let sub = ipc::field_service(&node, names)
-            .unwrap()
-            .subscriber_builder()
-            .create()
-            .unwrap();
-        FieldReader { _node: node, sub }
-    }
-
-    fn generation(&self, g: u64) -> iceoryx2::sample::Sample<ipc::Svc, [u64], FieldMeta> {
-        until(
-            Duration::from_secs(120),
-            &format!("field generation {g}"),
-            || ipc::newest(&self.sub).filter(|s| s.user_header().generation == g),
-        )
-    }
-}
 
 /// A small deterministic generator of test states.
 struct Lcg(u64);
@@ -97,7 +71,7 @@ fn forces_match(scene: &str, device: &str) {
     );
     let names = Names::new(&name).unwrap();
     let mut kids = Children::new();
-    kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    kids.serve("serve", scene, &name, &[]);
     let reader = FieldReader::new(&names);
     let client = Client::open(&name, Some(&root().join(scene)), device).unwrap();
     assert_eq!(client.set_fade(0.0), c::HFG_OK);
@@ -209,21 +183,12 @@ fn a_replans_generation_is_taken_at_the_next_update_after_it_is_validated() {
     let names = Names::new(&name).unwrap();
     let scene = "scenes/bend_corridor.toml";
     let mut kids = Children::new();
-    kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    kids.serve("serve", scene, &name, &[]);
     let reader = FieldReader::new(&names);
     let client = Client::open(&name, None, "omni").unwrap();
     client.set_fade(0.0);
     client.wait_for(1, Duration::from_secs(60));
-    let out = std::process::Command::new(common::hfguide_bin())
-        .args(["replan", "--name", &name, "--goal", "0.5,0.5", "--json"])
-        .current_dir(root())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::run_ok(&["replan", "--name", &name, "--goal", "0.5,0.5", "--json"]);
     let sample = reader.generation(2);
     until(Duration::from_secs(10), "generation 2", || {
         (client.update() == 2).then_some(())
@@ -249,7 +214,7 @@ fn killing_serve_fades_guidance_out_and_a_new_serve_fades_it_back_in() {
     let name = unique("kill");
     let scene = "scenes/bend_corridor.toml";
     let mut kids = Children::new();
-    let serve = kids.spawn("serve", &["serve", scene, "--name", &name, "--quiet"]);
+    let serve = kids.serve("serve", scene, &name, &[]);
     let client = Client::open(&name, None, "omni").unwrap();
     assert_eq!(client.set_timeout(0.3), c::HFG_OK);
     assert_eq!(client.set_fade(0.2), c::HFG_OK);
@@ -285,7 +250,7 @@ fn killing_serve_fades_guidance_out_and_a_new_serve_fades_it_back_in() {
     );
     // The last field stays in use.
     assert_eq!(client.update(), 1);
-    kids.spawn("serve2", &["serve", scene, "--name", &name, "--quiet"]);
+    kids.serve("serve2", scene, &name, &[]);
     let mut seen_between = false;
     until(
         Duration::from_secs(60),

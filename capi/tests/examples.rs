@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{lib_dir, root, unique, Children, Client};
+use common::{lib_dir, numbers, root, unique, Children, Client, FieldReader};
 use hfguide::guidance::{Device, Guide};
 use hfguide::ipc::{self, servo::field_mapping, Names};
 
@@ -53,16 +53,7 @@ fn compile(src: &std::path::Path, out: &std::path::Path) {
 fn the_c_servo_loop_runs_against_a_real_serve() {
     let name = unique("cloop");
     let mut kids = Children::new();
-    kids.spawn(
-        "serve",
-        &[
-            "serve",
-            "scenes/bend_corridor.toml",
-            "--name",
-            &name,
-            "--quiet",
-        ],
-    );
+    kids.serve("serve", "scenes/bend_corridor.toml", &name, &[]);
     // The field first, so that the 2-second loop spends its time guided.
     let probe = Client::open(&name, None, "omni").unwrap();
     common::until(Duration::from_secs(60), "the field", || {
@@ -71,13 +62,7 @@ fn the_c_servo_loop_runs_against_a_real_serve() {
     let exe = kids.dir.path().join("servo_loop");
     compile(&root().join("examples/c/servo_loop.c"), &exe);
     let run = kids.spawn_program("loop", &exe, &[&name, "omni", "2"], &[]);
-    assert_eq!(
-        kids.wait(run, Duration::from_secs(30)),
-        Some(0),
-        "{}",
-        kids.read("loop", "err")
-    );
-    let out = kids.read("loop", "out");
+    let out = kids.finish(run, Duration::from_secs(30));
     let summary = out.lines().find(|l| l.starts_with("summary")).expect(&out);
     let fields: Vec<&str> = summary.split_whitespace().collect();
     let get = |k: &str| -> f64 {
@@ -102,23 +87,9 @@ fn the_python_example_runs_and_agrees_with_the_rust_guidance() {
     let name = unique("py");
     let names = Names::new(&name).unwrap();
     let mut kids = Children::new();
-    kids.spawn(
-        "serve",
-        &[
-            "serve",
-            "scenes/bend_corridor.toml",
-            "--name",
-            &name,
-            "--quiet",
-        ],
-    );
-    let node = ipc::node(&names, "test").unwrap();
-    let sub = ipc::field_service(&node, &names)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let sample = common::until(Duration::from_secs(60), "the field", || ipc::newest(&sub));
+    kids.serve("serve", "scenes/bend_corridor.toml", &name, &[]);
+    let reader = FieldReader::new(&names);
+    let sample = reader.first(Duration::from_secs(60));
     let lib = lib_path();
     let run = kids.spawn_program(
         "py",
@@ -126,13 +97,7 @@ fn the_python_example_runs_and_agrees_with_the_rust_guidance() {
         &["examples/python/servo_loop.py", &name, "omni", "0.5"],
         &[("HFGUIDE_LIB", lib.to_str().unwrap())],
     );
-    assert_eq!(
-        kids.wait(run, Duration::from_secs(60)),
-        Some(0),
-        "{}",
-        kids.read("py", "err")
-    );
-    let out = kids.read("py", "out");
+    let out = kids.finish(run, Duration::from_secs(60));
     let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).expect(&out);
     assert_eq!(v["generation"], 1, "{v}");
     assert_eq!(v["dimension"], 2, "{v}");
@@ -142,18 +107,7 @@ fn the_python_example_runs_and_agrees_with_the_rust_guidance() {
     let meta = *sample.user_header();
     let dev = Device::by_name("omni").unwrap();
     let guide = Guide::new(dev.clone(), field_mapping(&dev, &meta, 2));
-    let q: Vec<f64> = v["first"]["q"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
-    let f: Vec<f64> = v["first"]["force"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
+    let (q, f) = (numbers(&v["first"]["q"]), numbers(&v["first"]["force"]));
     let want = guide.probe(&view, &q, None);
     for k in 0..2 {
         assert!(

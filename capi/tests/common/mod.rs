@@ -1,18 +1,21 @@
-//! Helpers of the C API tests: the real `hfguide` binary, spawned children that are killed
-//! on drop, an in-process field publisher for malformed fields, safe wrappers of the C
-//! entry points.
+//! Helpers of the C API tests: the real `hfguide` binary and the harness the `hfguide` tests
+//! use (`tests/common/harness.rs`: spawned children killed on drop, polling, field and
+//! telemetry readers), an in-process field publisher for malformed fields, safe wrappers of
+//! the C entry points.
 #![allow(dead_code)]
 
 use std::ffi::{c_char, CStr, CString};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use hfguide::field::FieldBuf;
 use hfguide::ipc::{self, FieldMeta, FieldPublisher, Names, Status};
-use hfguide::plan::planner::Planner;
-use hfguide::scene::Scene;
 use hfguide_capi as c;
+
+#[path = "../../../tests/common/harness.rs"]
+mod harness;
+
+pub use harness::*;
 
 /// The repository root.
 pub fn root() -> PathBuf {
@@ -59,107 +62,6 @@ pub fn hfguide_bin() -> PathBuf {
 /// A unique instance name per test.
 pub fn unique(tag: &str) -> String {
     format!("c{}-{tag}", std::process::id())
-}
-
-/// Kills (SIGKILL) and reaps every child on drop; their output goes to files.
-pub struct Children {
-    kids: Vec<(String, Child)>,
-    pub dir: tempfile::TempDir,
-}
-
-impl Children {
-    pub fn new() -> Children {
-        Children {
-            kids: Vec::new(),
-            dir: tempfile::tempdir().expect("tempdir"),
-        }
-    }
-
-    /// Spawns `program ARGS` in the repository root; returns its index.
-    pub fn spawn_program(
-        &mut self,
-        tag: &str,
-        program: &Path,
-        args: &[&str],
-        env: &[(&str, &str)],
-    ) -> usize {
-        let out = std::fs::File::create(self.dir.path().join(format!("{tag}.out"))).unwrap();
-        let err = std::fs::File::create(self.dir.path().join(format!("{tag}.err"))).unwrap();
-        let mut cmd = Command::new(program);
-        cmd.args(args)
-            .current_dir(root())
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err);
-        for (k, v) in env {
-            cmd.env(k, v);
-        }
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {}: {e}", program.display()));
-        self.kids.push((tag.to_string(), child));
-        self.kids.len() - 1
-    }
-
-    /// Spawns `hfguide ARGS`.
-    pub fn spawn(&mut self, tag: &str, args: &[&str]) -> usize {
-        self.spawn_program(tag, &hfguide_bin(), args, &[])
-    }
-
-    pub fn kill(&mut self, i: usize) {
-        let _ = self.kids[i].1.kill();
-        let _ = self.kids[i].1.wait();
-    }
-
-    /// Waits for child `i` to exit (at most `limit`): its exit code.
-    pub fn wait(&mut self, i: usize, limit: Duration) -> Option<i32> {
-        let t = Instant::now();
-        loop {
-            if let Ok(Some(s)) = self.kids[i].1.try_wait() {
-                return s.code();
-            }
-            assert!(
-                t.elapsed() < limit,
-                "{} did not exit; stderr: {}",
-                self.kids[i].0,
-                self.read(&self.kids[i].0.clone(), "err")
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    pub fn read(&self, tag: &str, ext: &str) -> String {
-        std::fs::read_to_string(self.dir.path().join(format!("{tag}.{ext}"))).unwrap_or_default()
-    }
-}
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for (_, k) in &mut self.kids {
-            let _ = k.kill();
-            let _ = k.wait();
-        }
-    }
-}
-
-/// Polls `f` every 2 ms until it gives a value (panics with `what` after `limit`).
-pub fn until<T>(limit: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let t = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(t.elapsed() < limit, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(2));
-    }
-}
-
-/// A planned field of a scene, in process.
-pub fn plan_field(path: &Path) -> FieldBuf {
-    let scene = Scene::load(path).unwrap();
-    let mut planner = Planner::new(&scene, scene.planner.clone());
-    let plan = planner.plan(&mut |_| {}).unwrap().into_plan().unwrap();
-    FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan).unwrap()
 }
 
 /// A client of the C API, closed on drop.
