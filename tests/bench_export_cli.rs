@@ -3,38 +3,57 @@
 //! script reads, and Matrix Market systems whose x solves A x = b, row by row relative
 //! to the row's own terms.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn hfguide(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_hfguide"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use std::path::Path;
+
+use common::{read_json, run as hfguide, run_ok};
 
 const SCENE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/bend_corridor.toml");
 
-#[test]
-fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
+/// `hfguide bench SCENE --solvers SOLVERS EXTRA... -q` into a fresh directory, which must
+/// succeed: the directory (`bench.log` and the rest) and the rows of its `bench.json`.
+fn bench(
+    scene: &str,
+    solvers: &str,
+    extra: &[&str],
+) -> (tempfile::TempDir, Vec<serde_json::Value>) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("b");
-    let o = hfguide(&[
+    let mut args = vec![
         "bench",
-        SCENE,
+        scene,
         "--solvers",
-        "relaxation,cholesky",
-        "--runs",
-        "2",
+        solvers,
         "--out",
         out.to_str().unwrap(),
         "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let rows: Vec<serde_json::Map<String, serde_json::Value>> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    ];
+    args.extend_from_slice(extra);
+    run_ok(&args);
+    let rows = read_json(&out.join("bench.json"));
+    (
+        dir,
+        rows.as_array().expect("bench.json is an array").clone(),
+    )
+}
+
+/// `hfguide export SCENE --solver SOLVER --out OUT` (the scene's solver without one).
+fn export(scene: &str, solver: Option<&str>, out: &Path) -> std::process::Output {
+    let mut args = vec!["export", scene, "--out", out.to_str().unwrap()];
+    if let Some(s) = solver {
+        args.extend(["--solver", s]);
+    }
+    hfguide(&args)
+}
+
+#[test]
+fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
+    let (dir, rows) = bench(SCENE, "relaxation,cholesky", &["--runs", "2"]);
+    let out = dir.path().join("b");
     assert_eq!(rows.len(), 2 * 2 * 2, "2 fields x 2 solvers x 2 runs");
-    let mut keys: Vec<&str> = rows[0].keys().map(|k| k.as_str()).collect();
+    let first = rows[0].as_object().expect("a row is an object");
+    let mut keys: Vec<&str> = first.keys().map(|k| k.as_str()).collect();
     keys.sort();
     let mut expected = vec![
         "scene",
@@ -212,7 +231,7 @@ fn exported_systems_are_symmetric_matrix_market_and_x_solves_them_row_by_row() {
     let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_2d.toml");
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("e");
-    let o = hfguide(&["export", scene, "--out", out.to_str().unwrap()]);
+    let o = export(scene, None, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for field in ["hf1", "hf2"] {
         let e = read_exported(&out, field);
@@ -248,14 +267,7 @@ fn export_writes_the_named_solvers_validated_solution_or_nothing() {
         "/scenes/bench/window_6d_6k.toml"
     );
     let out = dir.path().join("six");
-    let o = hfguide(&[
-        "export",
-        scene,
-        "--solver",
-        "cg-jacobi",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = export(scene, Some("cg-jacobi"), &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for field in ["hf1", "hf2"] {
         let e = read_exported(&out, field);
@@ -274,14 +286,7 @@ fn export_writes_the_named_solvers_validated_solution_or_nothing() {
     // nothing written.
     let zigzag = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_2d.toml");
     let out = dir.path().join("invalid");
-    let o = hfguide(&[
-        "export",
-        zigzag,
-        "--solver",
-        "cg-jacobi",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = export(zigzag, Some("cg-jacobi"), &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(
@@ -290,14 +295,7 @@ fn export_writes_the_named_solvers_validated_solution_or_nothing() {
     );
     assert!(!out.exists());
     // An unknown solver is bad input.
-    let o = hfguide(&[
-        "export",
-        scene,
-        "--solver",
-        "banana",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = export(scene, Some("banana"), &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--solver") && err.contains("banana"), "{err}");
@@ -309,48 +307,25 @@ fn replan_writes_one_plan_per_goal_ending_at_that_goal() {
     let dir = tempfile::tempdir().unwrap();
     let goals = dir.path().join("goals.txt");
     std::fs::write(&goals, "# two goals\n0.1 0.7\n0.55, 0.6\n").unwrap();
+    let replan = |out: &Path| {
+        let (goals, out) = (goals.to_str().unwrap(), out.to_str().unwrap());
+        hfguide(&["replan", SCENE, "--goals", goals, "--out", out, "-q"])
+    };
     let out = dir.path().join("r");
-    let o = hfguide(&[
-        "replan",
-        SCENE,
-        "--goals",
-        goals.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    let o = replan(&out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for (label, goal) in [("goal-001", [0.1, 0.7]), ("goal-002", [0.55, 0.6])] {
-        let plan: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(out.join(label).join("plan.json")).unwrap(),
-        )
-        .unwrap();
-        let path = plan["path"].as_array().unwrap();
-        let last: Vec<f64> = path
-            .last()
-            .unwrap()
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
+        let plan = read_json(&out.join(label).join("plan.json"));
+        let last = common::numbers(plan["path"].as_array().unwrap().last().unwrap());
         assert_eq!(last, goal);
     }
-    let timing: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("replan.json")).unwrap()).unwrap();
-    assert_eq!(timing.len(), 3, "cold + two goals");
+    let timing = read_json(&out.join("replan.json"));
+    assert_eq!(timing.as_array().unwrap().len(), 3, "cold + two goals");
 
     // A malformed goals file: exit 2 naming the line, nothing written.
     std::fs::write(&goals, "0.1 0.7\n0.2 banana\n").unwrap();
     let out2 = dir.path().join("r2");
-    let o = hfguide(&[
-        "replan",
-        SCENE,
-        "--goals",
-        goals.to_str().unwrap(),
-        "--out",
-        out2.to_str().unwrap(),
-    ]);
+    let o = replan(&out2);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(":2:") && err.contains("banana"), "{err}");
@@ -388,20 +363,7 @@ fn relaxation_to_valid_sweeps_on_where_the_ordinary_tolerance_leaves_an_invalid_
     // zigzag_3d: Gauss-Seidel stopped at the ordinary tolerance leaves HF1 invalid (the
     // precision problem); the paper's stopping rule sweeps on until the field is valid.
     let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_3d.toml");
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("b");
-    let o = hfguide(&[
-        "bench",
-        scene,
-        "--solvers",
-        "relaxation,relaxation-valid",
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("bench.json")).unwrap()).unwrap();
+    let (_dir, rows) = bench(scene, "relaxation,relaxation-valid", &[]);
     let row = |field: &str, solver: &str| {
         rows.iter()
             .find(|r| r["field"] == field && r["solver"] == solver)
