@@ -13,6 +13,7 @@ use parry3d_f64::math::Vector;
 use hfguide::rng::SplitMix;
 use hfguide::scene::{Scene, Space};
 use hfguide::space::rigid::RigidSpace;
+use hfguide::space::workspace::Piece;
 use hfguide::space::{CellClass, ValidityChecker};
 
 fn scene_path(name: &str) -> PathBuf {
@@ -20,6 +21,33 @@ fn scene_path(name: &str) -> PathBuf {
         .join("scenes")
         .join(name)
 }
+
+/// The dimension and the rigid space of a shipped rigid scene.
+fn rigid(file: &str) -> (usize, Box<RigidSpace>) {
+    let scene = Scene::load(&scene_path(file)).unwrap();
+    match scene.space {
+        Space::Rigid(space) => (scene.dimension, space),
+        _ => panic!("{file} is not rigid"),
+    }
+}
+
+/// The points `of` gives for each piece of the part, in the part frame.
+fn part_points<const N: usize>(
+    space: &RigidSpace,
+    of: impl Fn(&Piece) -> [Vector; N],
+) -> Vec<Vector> {
+    space.body.pieces.iter().flat_map(of).collect()
+}
+
+/// The six unit directions ±x, ±y, ±z: towards the extreme points of a sphere.
+const DIRECTIONS: [Vector; 6] = [
+    Vector::X,
+    Vector::Y,
+    Vector::Z,
+    Vector::NEG_X,
+    Vector::NEG_Y,
+    Vector::NEG_Z,
+];
 
 /// A random point of the unit cube.
 fn point(rng: &mut SplitMix, d: usize) -> Vec<f64> {
@@ -150,26 +178,15 @@ fn certified_robot_cells_hold() {
 #[test]
 fn rigid_cell_bound_holds_for_the_part_corners() {
     for file in ["peg_se3.toml", "peg_in_hole.toml"] {
-        let scene = Scene::load(&scene_path(file)).unwrap();
-        let Space::Rigid(space) = &scene.space else {
-            panic!("{file} is not rigid");
-        };
-        let corners: Vec<Vector> = space
-            .body
-            .pieces
-            .iter()
-            .flat_map(|pc| {
-                let h = pc.shape.as_cuboid().unwrap().half_extents;
-                (0..8).map(move |s| {
-                    let sign = |b: usize| if s & b == 0 { -1.0 } else { 1.0 };
-                    pc.pose.transform_point(Vector::new(
-                        sign(1) * h.x,
-                        sign(2) * h.y,
-                        sign(4) * h.z,
-                    ))
-                })
+        let (_, space) = rigid(file);
+        let corners = part_points(&space, |pc| {
+            let h = pc.shape.as_cuboid().unwrap().half_extents;
+            std::array::from_fn::<_, 8, _>(|s| {
+                let sign = |b: usize| if s & b == 0 { -1.0 } else { 1.0 };
+                pc.pose
+                    .transform_point(Vector::new(sign(1) * h.x, sign(2) * h.y, sign(4) * h.z))
             })
-            .collect();
+        });
         let mut rng = SplitMix::new(5);
         for level in 1..=6 {
             for _ in 0..50 {
@@ -197,32 +214,16 @@ fn rigid_cell_bound_holds_for_the_part_corners() {
 #[test]
 fn rigid_motion_bound_holds_along_segments() {
     for file in ["peg_se3.toml", "bend_corridor_3d.toml"] {
-        let scene = Scene::load(&scene_path(file)).unwrap();
-        let Space::Rigid(space) = &scene.space else {
-            panic!("{file} is not rigid");
-        };
+        let (d, space) = rigid(file);
         // The bounding sphere of each piece's corners: the farthest points from the frame.
-        let far: Vec<Vector> = space
-            .body
-            .pieces
-            .iter()
-            .flat_map(|pc| {
-                let r = pc.shape.compute_local_bounding_sphere().radius;
-                [
-                    Vector::X,
-                    Vector::Y,
-                    Vector::Z,
-                    -Vector::X,
-                    -Vector::Y,
-                    -Vector::Z,
-                ]
-                .map(|v| pc.pose.transform_point(v * r))
-            })
-            .collect();
+        let far = part_points(&space, |pc| {
+            let r = pc.shape.compute_local_bounding_sphere().radius;
+            DIRECTIONS.map(|v| pc.pose.transform_point(v * r))
+        });
         let mut rng = SplitMix::new(8);
         for _ in 0..300 {
-            let a = space.axes.physical(&point(&mut rng, scene.dimension));
-            let b = space.axes.physical(&point(&mut rng, scene.dimension));
+            let a = space.axes.physical(&point(&mut rng, d));
+            let b = space.axes.physical(&point(&mut rng, d));
             let bound = space.displacement_bound(&a, &b);
             let steps = 2000;
             let mut travelled = vec![0.0; far.len()];
@@ -264,15 +265,7 @@ fn robot_lever_bounds_hold() {
                 .iter()
                 .flat_map(|pc| {
                     let bs = pc.shape.compute_local_bounding_sphere();
-                    [
-                        Vector::X,
-                        Vector::Y,
-                        Vector::Z,
-                        -Vector::X,
-                        -Vector::Y,
-                        -Vector::Z,
-                    ]
-                    .map(|v| pc.pose.transform_point(bs.center + v * bs.radius))
+                    DIRECTIONS.map(|v| pc.pose.transform_point(bs.center + v * bs.radius))
                 })
                 .collect()
         })
