@@ -3,6 +3,8 @@
 //! is found, the cell budget stops the planner before a split would exceed it, and plans
 //! are reproducible to the byte.
 
+mod common;
+
 use std::path::Path;
 
 use hfguide::plan::config::PlannerConfig;
@@ -48,14 +50,7 @@ fn assert_path_free(scene: &Scene, plan: &Plan, boxes: &Boxes) {
     assert_eq!(path[0], scene.start);
     assert_eq!(path[path.len() - 1], scene.goal);
     for w in path.windows(2) {
-        let steps = 20_000;
-        for k in 0..=steps {
-            let t = k as f64 / steps as f64;
-            let q: Vec<f64> = w[0]
-                .iter()
-                .zip(&w[1])
-                .map(|(a, b)| a + t * (b - a))
-                .collect();
+        for q in common::segment_points(&w[0], &w[1], 20_000) {
             assert!(!inside(boxes, &q), "path point {q:?} inside an obstacle");
         }
     }

@@ -2,6 +2,8 @@
 //! data structures: the obstacles are read from the TOML again, the cell neighbours are
 //! recomputed from the cells' bounds, and the path is re-checked densely.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -184,13 +186,7 @@ fn check_plan(path: &Path, solver: &str) {
             .sum::<f64>()
             .sqrt();
         let n = (len / step).ceil().max(1.0) as usize;
-        for k in 0..=n {
-            let t = k as f64 / n as f64;
-            let q: Vec<f64> = w[0]
-                .iter()
-                .zip(&w[1])
-                .map(|(a, b)| a + t * (b - a))
-                .collect();
+        for q in common::segment_points(&w[0], &w[1], n) {
             assert!(
                 !boxes.hit(&q),
                 "{}: path point {q:?} is inside an obstacle",

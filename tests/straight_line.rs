@@ -5,6 +5,8 @@
 //! accepts hold up when re-checked here independently along that line at ε/8. (Planned
 //! paths of the shipped 6-dof scenes are re-checked the same way in workspace_scenes.rs.)
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -14,6 +16,8 @@ use parry3d_f64::query::{contact, intersection_test};
 use hfguide::rng::SplitMix;
 use hfguide::scene::{Scene, Space};
 use hfguide::space::rigid::RigidSpace;
+
+use common::r_max;
 
 fn load(name: &str) -> Scene {
     let path: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -67,19 +71,6 @@ fn depth(space: &RigidSpace, pose: &Pose) -> f64 {
         }
     }
     deepest
-}
-
-/// r_max from the part's bounding spheres.
-fn r_max(space: &RigidSpace) -> f64 {
-    space
-        .body
-        .pieces
-        .iter()
-        .map(|p| {
-            let bs = p.shape.compute_local_bounding_sphere();
-            p.pose.transform_point(bs.center).length() + bs.radius
-        })
-        .fold(0.0, f64::max)
 }
 
 /// The configurations along the roll-pitch-yaw line from `a` to `b` (physical), stepped

@@ -9,6 +9,8 @@
 //! offsets), steps at ε/8 and tests every moving piece against every obstacle with parry,
 //! with no broad phase.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -66,16 +68,7 @@ fn check_rigid(scene: &Scene, record: &PlanRecord) {
         unreachable!()
     };
     let phys = record.path_physical.as_ref().expect("path_physical");
-    // r_max from the part's pieces, computed here.
-    let r_max = space
-        .body
-        .pieces
-        .iter()
-        .map(|p| {
-            let bs = p.shape.compute_local_bounding_sphere();
-            p.pose.transform_point(bs.center).length() + bs.radius
-        })
-        .fold(0.0, f64::max);
+    let r_max = common::r_max(space);
     let eps = space.epsilon / 8.0;
     let mut checks = 0usize;
     for w in phys.windows(2) {
@@ -226,23 +219,7 @@ fn start_and_goal_are_given_in_physical_units() {
 #[test]
 fn motion_check_respects_the_physical_resolution() {
     // A part passing through a thin wall is caught whatever the number of unit-cube steps.
-    let text = r#"
-kind = "rigid"
-position_min = [-1.0, -0.1, -0.1]
-position_max = [1.0, 0.1, 0.1]
-roll_deg = [0.0, 0.0]
-pitch_deg = [0.0, 0.0]
-yaw_deg = [-90.0, 90.0]
-motion_resolution = 0.001
-start = { position = [-0.9, 0.0, 0.0] }
-goal = { position = [0.9, 0.0, 0.0] }
-[[part]]
-shape = "sphere"
-radius = 0.002
-[[obstacle]]
-shape = "box"
-half_extents = [0.0005, 1.0, 1.0]
-"#;
+    let text = include_str!("scenes/thin_wall.toml");
     let scene = Scene::parse(text, Path::new("wall.toml")).unwrap();
     assert_eq!(scene.dimension, 4);
     let ws = scene.workspace().unwrap();
