@@ -4,22 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
-const RIGID: &str = r#"
-kind = "rigid"
-position_min = [-0.1, -0.1, 0.0]
-position_max = [0.1, 0.1, 0.2]
-roll_deg = [-10.0, 10.0]
-pitch_deg = [-10.0, 10.0]
-yaw_deg = [0.0, 0.0]
-start = { position = [0.0, 0.0, 0.15] }
-goal = { position = [0.05, 0.0, 0.15] }
-[[part]]
-shape = "sphere"
-radius = 0.01
-[[obstacle]]
-shape = "box"
-half_extents = [0.2, 0.2, 0.01]
-"#;
+/// A valid rigid scene, edited by each test into a bad one.
+const RIGID: &str = include_str!("scenes/sphere_over_plate.toml");
 
 const CUBE_OBJ: &str = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n\
 f 1 4 3\nf 1 3 2\nf 5 6 7\nf 5 7 8\nf 1 2 6\nf 1 6 5\nf 2 3 7\nf 2 7 6\nf 3 4 8\nf 3 8 7\nf 4 1 5\nf 4 5 8\n";
