@@ -114,7 +114,8 @@ impl Trajectory {
         let mut jumped = false;
         while cursor.row + 1 < n && self.times[cursor.row + 1] <= t {
             let (a, b) = (cursor.row, cursor.row + 1);
-            if self.times[a] == self.times[b] && self.points[a][..self.d] != self.points[b][..self.d]
+            if self.times[a] == self.times[b]
+                && self.points[a][..self.d] != self.points[b][..self.d]
             {
                 jumped = true;
             }
@@ -161,25 +162,37 @@ mod tests {
 
     #[test]
     fn holds_are_exact_and_at_rest_segments_move_at_their_slope_and_jumps_are_reported() {
-        let t = Trajectory::parse(
-            "0 0.2 0.4\n1 0.2 0.4\n3 0.6 0.4\n3 0.9 0.1\n4 0.9 0.1\n",
-            2,
-        )
-        .unwrap();
+        let t = Trajectory::parse("0 0.2 0.4\n1 0.2 0.4\n3 0.6 0.4\n3 0.9 0.1\n4 0.9 0.1\n", 2)
+            .unwrap();
         let mut c = Cursor::default();
         let (h, j) = t.sample(&mut c, 0.5);
-        assert_eq!((&h.position[..2], &h.velocity[..2], j), (&[0.2, 0.4][..], &[0.0, 0.0][..], false));
+        assert_eq!(
+            (&h.position[..2], &h.velocity[..2], j),
+            (&[0.2, 0.4][..], &[0.0, 0.0][..], false)
+        );
         let (h, j) = t.sample(&mut c, 2.0);
-        assert!((h.position[0] - 0.4).abs() < 1e-15 && h.position[1] == 0.4, "{h:?}");
-        assert!((h.velocity[0] - 0.2).abs() < 1e-15 && h.velocity[1] == 0.0, "{h:?}");
+        assert!(
+            (h.position[0] - 0.4).abs() < 1e-15 && h.position[1] == 0.4,
+            "{h:?}"
+        );
+        assert!(
+            (h.velocity[0] - 0.2).abs() < 1e-15 && h.velocity[1] == 0.0,
+            "{h:?}"
+        );
         assert!(!j);
         let (h, j) = t.sample(&mut c, 3.25);
-        assert_eq!((&h.position[..2], &h.velocity[..2], j), (&[0.9, 0.1][..], &[0.0, 0.0][..], true));
+        assert_eq!(
+            (&h.position[..2], &h.velocity[..2], j),
+            (&[0.9, 0.1][..], &[0.0, 0.0][..], true)
+        );
         let (h, j) = t.sample(&mut c, 3.5);
         assert!(!j, "a jump is reported once");
         assert_eq!(&h.position[..2], &[0.9, 0.1]);
         // After the end: at rest at the last row.
         let (h, j) = t.sample(&mut c, 10.0);
-        assert_eq!((&h.position[..2], &h.velocity[..2], j), (&[0.9, 0.1][..], &[0.0, 0.0][..], false));
+        assert_eq!(
+            (&h.position[..2], &h.velocity[..2], j),
+            (&[0.9, 0.1][..], &[0.0, 0.0][..], false)
+        );
     }
 }
