@@ -251,3 +251,33 @@ fn haptic_renders_what_guide_prints_on_a_rigid_scene_with_a_6dof_device() {
         &RIGID_POINTS,
     );
 }
+
+#[test]
+fn a_trajectory_needs_its_scene_and_rows_of_the_scenes_dimension() {
+    let name = unique("trajectory-input");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("t.csv");
+    let file = file.to_str().unwrap();
+    std::fs::write(file, "0, 0.5, 0.5\n1, 0.5\n").unwrap();
+    // Without --scene the dimension is not known: a usage error.
+    let out = common::run(&["haptic", "--name", &name, "--trajectory", file]);
+    assert_eq!(out.status.code(), Some(2));
+    // A row of the wrong length: bad input, naming the file and the line.
+    let scene = scene_path("bend_corridor.toml");
+    let args = [
+        "haptic",
+        "--name",
+        &name,
+        "--scene",
+        scene.to_str().unwrap(),
+        "--trajectory",
+        file,
+    ];
+    let out = common::run(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(file) && err.contains("line 2: 2 numbers"),
+        "{err}"
+    );
+}
