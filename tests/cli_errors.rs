@@ -374,6 +374,22 @@ fn split_transparency_out_of_range() {
 }
 
 #[test]
+fn refinement_unknown() {
+    let text = edit(
+        BASE,
+        "max_level = 5",
+        "max_level = 5\nrefinement = \"widest\"",
+    );
+    expect_scene_error(
+        "refinement.toml",
+        &text,
+        &[],
+        2,
+        &["planner.refinement", "widest", "stuck-face"],
+    );
+}
+
+#[test]
 fn samples_per_cell_zero() {
     let text = edit(BASE, "max_level = 5", "max_level = 5\nsamples_per_cell = 0");
     expect_scene_error(

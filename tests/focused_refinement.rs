@@ -7,7 +7,7 @@ mod common;
 
 use std::path::Path;
 
-use hfguide::plan::config::PlannerConfig;
+use hfguide::plan::config::{PlannerConfig, Refinement};
 use hfguide::plan::harmonic::{check_descent_everywhere, descend};
 use hfguide::plan::planner::{coarse_level, Outcome, Plan, Planner};
 use hfguide::plan::system::{equation_residual, Role};
@@ -205,4 +205,27 @@ fn plans_are_byte_identical_across_runs() {
         assert!(first.contains("\"checks\""));
         assert_eq!(first, record_bytes(scene), "{}", scene.name);
     }
+}
+
+/// The medium SE(3) peg (whose default refinement runs out of cells): with `refinement =
+/// "stuck-face"` it plans, both fields are valid over the whole uneven tree, and the cells
+/// finer than the coarse level are a small part of the tree.
+#[test]
+fn the_stuck_face_refinement_plans_the_medium_peg_with_valid_fields() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/peg_se3_stuck_face.toml");
+    let scene = Scene::load(&path).unwrap();
+    assert_eq!(scene.planner.refinement, Refinement::StuckFace);
+    let (planner, plan) = solve(&scene, scene.planner.clone());
+    assert_fields_valid(&scene, &planner, &plan);
+    let tree = planner.tree();
+    let coarse = coarse_level(scene.dimension, &scene.planner);
+    let fine = (0..tree.leaf_count())
+        .filter(|&j| tree.leaf(j).level > coarse + 1)
+        .count();
+    assert!(
+        fine < tree.leaf_count() / 2,
+        "{fine} of {} leaves are finer than level {}",
+        tree.leaf_count(),
+        coarse + 1
+    );
 }

@@ -191,6 +191,11 @@ fn bend_corridor_3d_plans_a_valid_path() {
 }
 
 #[test]
+fn the_medium_peg_plans_a_valid_path_with_stuck_face_refinement() {
+    check_scene("bench/peg_se3_stuck_face.toml");
+}
+
+#[test]
 fn tx90_fixture_plans_a_valid_path() {
     check_scene("tx90_fixture.toml");
 }

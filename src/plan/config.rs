@@ -35,6 +35,26 @@ pub struct PlannerKeys {
     pub min_level: Option<i64>,
     /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
     pub boundary: Option<String>,
+    /// `"rings"` (default) or `"stuck-face"`: how a round the roadmap failed refines
+    /// ([`Refinement`]).
+    pub refinement: Option<String>,
+}
+
+/// How a round whose roadmap could not follow the channel refines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refinement {
+    /// The channel's mixed cells, the pair the roadmap got stuck between and the
+    /// inhomogeneous and leaky cells in rings around the channel, the rings widening with
+    /// every few failed rounds.
+    Rings,
+    /// The channel's mixed cells, and the stuck pair split again and again towards their
+    /// shared face, down to the finest level, keeping only the children that touch the
+    /// face, are mixed and whose part of the face is not certified obstacle. Rings widen
+    /// only with the rounds stuck where an earlier round was stuck. The fields count a
+    /// mixed cell finer than the coarse level as leaking a quarter as much per level
+    /// finer, so that a refined, partly free passage is not outweighed by coarse cells
+    /// nobody has looked into.
+    StuckFace,
 }
 
 /// Finest supported level: cells of side 2^-20.
@@ -67,6 +87,8 @@ pub struct PlannerConfig {
     pub min_level: u8,
     /// What lies beyond the cube's faces.
     pub boundary: Boundary,
+    /// How failed rounds refine.
+    pub refinement: Refinement,
 }
 
 /// Default minimum level: a few dozen cells to start from in the plane, the 2^d children
@@ -99,6 +121,7 @@ impl PlannerConfig {
             max_rounds: 200,
             min_level: default_min_level(d),
             boundary: Boundary::Obstacle,
+            refinement: Refinement::Rings,
         }
     }
 
@@ -175,6 +198,18 @@ impl PlannerConfig {
                     return bad(
                         "boundary",
                         format!("= {other:?} is neither \"obstacle\" nor \"free\""),
+                    )
+                }
+            };
+        }
+        if let Some(r) = &keys.refinement {
+            c.refinement = match r.as_str() {
+                "rings" => Refinement::Rings,
+                "stuck-face" => Refinement::StuckFace,
+                other => {
+                    return bad(
+                        "refinement",
+                        format!("= {other:?} is neither \"rings\" nor \"stuck-face\""),
                     )
                 }
             };

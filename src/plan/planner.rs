@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 use hfguide_solvers::{Solver, SOLVER_NAMES};
 
-use crate::plan::config::PlannerConfig;
+use crate::plan::config::{PlannerConfig, Refinement};
 use crate::plan::graph::CellGraph;
 use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError};
 use crate::plan::roadmap::{self, ChannelPath};
@@ -35,6 +35,10 @@ pub const FALLBACK_CELLS_HIGH_D: usize = 50_000;
 const NEAR_RINGS: usize = 2;
 /// ... and one more ring for each this many failed rounds.
 const WIDEN_EVERY: usize = 3;
+
+/// With [`Refinement::StuckFace`], how much less a mixed cell leaks (the (1 − T)/(1 + T)
+/// of eq. 4-6) for each level it is finer than the coarse level.
+const LEAK_PER_LEVEL: f64 = 0.25;
 
 /// Seconds spent per stage, summed over the refinement rounds.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
@@ -171,6 +175,10 @@ pub struct Planner<'s> {
     mixed_finest_closed: Option<bool>,
     /// Rounds of this plan in which the roadmap failed.
     failed_rounds: usize,
+    /// Failed rounds stuck inside a cell that an earlier round got stuck in.
+    repeated_rounds: usize,
+    /// The cells (boxes) of the recent stuck pairs.
+    stuck_boxes: Vec<([f64; MAX_DIM], [f64; MAX_DIM])>,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
@@ -199,6 +207,8 @@ impl<'s> Planner<'s> {
             transparency: Vec::new(),
             mixed_finest_closed: None,
             failed_rounds: 0,
+            repeated_rounds: 0,
+            stuck_boxes: Vec::new(),
             green: None,
             green_solver: None,
             hf2_solver: None,
@@ -268,6 +278,8 @@ impl<'s> Planner<'s> {
     pub fn plan(&mut self, progress: &mut dyn FnMut(&str)) -> Result<Outcome, PlanError> {
         self.stats = PlanStats::default();
         self.failed_rounds = 0;
+        self.repeated_rounds = 0;
+        self.stuck_boxes.clear();
         let total = Instant::now();
         let make = || {
             hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
@@ -551,7 +563,7 @@ impl<'s> Planner<'s> {
                 (failure.frontier, None)
             }
         };
-        self.failed_rounds += 1;
+        self.note_stuck(channel, frontier);
         match self.refine_channel(channel, frontier) {
             Ok(true) => Ok(Err(Step::Again)),
             Err(budget) => Ok(Err(Step::Done(Outcome::BudgetExhausted(budget)))),
@@ -814,10 +826,17 @@ impl<'s> Planner<'s> {
         // channel is searching for a passage it cannot see, and the rings widen as its
         // failed rounds add up, so that the passage is found in a bounded number of rounds.
         let searching = self.mixed_finest_closed.is_some();
-        let rings = NEAR_RINGS + self.failed_rounds / WIDEN_EVERY;
+        let stuck_face = self.config.refinement == Refinement::StuckFace;
+        // Failed rounds that widen the rings, and the rings to begin with.
+        let (failed, base) = if stuck_face {
+            (self.repeated_rounds, 0)
+        } else {
+            (self.failed_rounds, NEAR_RINGS)
+        };
+        let rings = base + failed / WIDEN_EVERY;
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
         for r in 0..rings {
-            let inhomogeneous = searching || r == 0 || self.failed_rounds >= WIDEN_EVERY;
+            let inhomogeneous = searching || r == 0 || failed >= WIDEN_EVERY;
             let mut next = Vec::new();
             for &c in &ring {
                 for &j in graph.neighbours(c).0 {
@@ -844,7 +863,124 @@ impl<'s> Planner<'s> {
         if chosen.is_empty() {
             return Ok(self.close_finest(channel, &nodes, stuck));
         }
-        self.split_nodes(&chosen).map(|_| true)
+        let pair = self.stuck_pair(&nodes, frontier);
+        if stuck_face {
+            chosen.retain(|&v| v != pair.0 && v != pair.1);
+        }
+        self.split_nodes(&chosen)?;
+        if stuck_face && pair.0 != pair.1 {
+            self.deepen(pair.0, pair.1)?;
+        }
+        Ok(true)
+    }
+
+    /// The channel cells, as tree nodes, between which the roadmap got stuck (`frontier`:
+    /// the last channel position it reached).
+    fn stuck_pair(&self, nodes: &[u32], frontier: usize) -> (u32, u32) {
+        let last = nodes.len() - 1;
+        (nodes[frontier.min(last)], nodes[(frontier + 1).min(last)])
+    }
+
+    /// Counts a failed round, and a repeated one when the roadmap got stuck inside a cell
+    /// it had got stuck in before (an earlier stuck cell overlaps this round's pair).
+    fn note_stuck(&mut self, channel: &[u32], frontier: usize) {
+        const REMEMBERED: usize = 256;
+        self.failed_rounds += 1;
+        let nodes: Vec<u32> = channel
+            .iter()
+            .map(|&c| self.tree.leaf_nodes()[c as usize])
+            .collect();
+        let (a, b) = self.stuck_pair(&nodes, frontier);
+        let d = self.scene.dimension;
+        let boxes = [self.node_box(a), self.node_box(b)];
+        let overlaps = |p: &([f64; MAX_DIM], [f64; MAX_DIM]),
+                        q: &([f64; MAX_DIM], [f64; MAX_DIM])| {
+            (0..d).all(|k| p.0[k].max(q.0[k]) < p.1[k].min(q.1[k]))
+        };
+        if self
+            .stuck_boxes
+            .iter()
+            .any(|old| boxes.iter().any(|new| overlaps(old, new)))
+        {
+            self.repeated_rounds += 1;
+        }
+        self.stuck_boxes.extend(boxes);
+        if self.stuck_boxes.len() > REMEMBERED {
+            let excess = self.stuck_boxes.len() - REMEMBERED;
+            self.stuck_boxes.drain(..excess);
+        }
+    }
+
+    /// The closed box of tree node `v` in the unit cube (the first d entries).
+    fn node_box(&self, v: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
+        let n = &self.tree.nodes()[v as usize];
+        let s = side(n.level);
+        let mut lo = [0.0; MAX_DIM];
+        let mut hi = [0.0; MAX_DIM];
+        for k in 0..self.scene.dimension {
+            lo[k] = n.coords[k] as f64 * s;
+            hi[k] = lo[k] + s;
+        }
+        (lo, hi)
+    }
+
+    /// [`Refinement::StuckFace`]: splits the stuck pair `a`, `b` (face neighbours), then
+    /// those of their children that touch the shared face, are mixed after sampling and
+    /// whose part of the face the checker does not certify obstacle (no free path can cross
+    /// a face all of whose configurations collide), level after level down to the finest.
+    /// `Err`: the cell budget would be exceeded.
+    fn deepen(&mut self, a: u32, b: u32) -> Result<(), String> {
+        let d = self.scene.dimension;
+        let max_level = self.config.max_level;
+        let (alo, ahi) = self.node_box(a);
+        let (blo, bhi) = self.node_box(b);
+        let mut flo = [0.0; MAX_DIM];
+        let mut fhi = [0.0; MAX_DIM];
+        for k in 0..d {
+            flo[k] = alo[k].max(blo[k]);
+            fhi[k] = ahi[k].min(bhi[k]);
+        }
+        let mut front = vec![a, b];
+        loop {
+            front.retain(|&v| {
+                let n = &self.tree.nodes()[v as usize];
+                n.is_leaf() && n.level < max_level
+            });
+            if front.is_empty() {
+                break;
+            }
+            self.split_nodes(&front)?;
+            self.top_up_samples();
+            let children = 1u32 << d;
+            let mut next = Vec::new();
+            for &v in &front {
+                let first = self.tree.nodes()[v as usize].first_child;
+                for c in first..first + children {
+                    let (clo, chi) = self.node_box(c);
+                    let mut slo = [0.0; MAX_DIM];
+                    let mut shi = [0.0; MAX_DIM];
+                    let mut touches = true;
+                    for k in 0..d {
+                        slo[k] = clo[k].max(flo[k]);
+                        shi[k] = chi[k].min(fhi[k]);
+                        if slo[k] > shi[k] || (flo[k] < fhi[k] && slo[k] >= shi[k]) {
+                            touches = false;
+                        }
+                    }
+                    let t = self.tree.nodes()[c as usize].transparency();
+                    if !touches || t <= -1.0 || t >= 1.0 {
+                        continue;
+                    }
+                    let (class, q) = self.scene.checker().classify_cell(&slo[..d], &shi[..d]);
+                    self.stats.certification_queries += q;
+                    if class != CellClass::Obstacle {
+                        next.push(c);
+                    }
+                }
+            }
+            front = next;
+        }
+        Ok(())
     }
 
     /// At the finest level, a cell the roadmap cannot cross counts as obstacle and HF1
@@ -932,12 +1068,17 @@ impl<'s> Planner<'s> {
     }
 
     /// Transparency per leaf; while mixed finest cells count as obstacle, theirs is -1
-    /// (but for the cells of the start and the goal).
+    /// (but for the cells of the start and the goal). With [`Refinement::StuckFace`] a
+    /// mixed cell finer than the coarse level leaks [`LEAK_PER_LEVEL`] times less per
+    /// level: its (1 − T)/(1 + T) is scaled so, and the T the fields are solved with (and
+    /// `plan.json` records) is the one that gives.
     fn transparencies(&self) -> Vec<f64> {
         let max_level = self.config.max_level;
         let closing = self.mixed_finest_closed == Some(true);
         let tree = &self.tree;
         let ends = [tree.locate(&self.scene.start), tree.locate(&self.goal)];
+        let coarse = coarse_level(self.scene.dimension, &self.config);
+        let leak = (self.config.refinement == Refinement::StuckFace).then_some(LEAK_PER_LEVEL);
         (0..tree.leaf_count())
             .into_par_iter()
             .map(|j| {
@@ -945,6 +1086,10 @@ impl<'s> Planner<'s> {
                 let t = node.transparency();
                 if closing && node.level == max_level && t.abs() < 1.0 && !ends.contains(&j) {
                     -1.0
+                } else if let Some(f) = leak.filter(|_| t > -1.0 && t < 1.0 && node.level > coarse)
+                {
+                    let rho = (1.0 - t) / (1.0 + t) * f.powi((node.level - coarse) as i32);
+                    (1.0 - rho) / (1.0 + rho)
                 } else {
                     t
                 }
