@@ -11,8 +11,8 @@
  *
  * Real time: hfg_update swaps in a generation that the client's reader thread has already
  * validated in full (checksum, layout, contents); it never blocks. hfg_cspace_force and
- * hfg_device_force neither allocate nor take a lock (hfg_device_force on a joint-space
- * scene excepted: its inverse kinematics allocates).
+ * hfg_device_force neither allocate nor take a lock (on a joint-space scene too: its
+ * inverse kinematics works in fixed-size scratch).
  *
  * Threads: use one client from one thread at a time (the servo thread); distinct clients
  * are independent. hfg_version may be called from any thread. hfg_open and hfg_close may
@@ -76,7 +76,7 @@ int hfg_cspace_force(hfg_client *c, const double *q, const double *dq, size_t d,
    `scene`; else a point mapping): translations from pos/vel, rotations from roll, pitch,
    yaw of rot9 (R = Rz(yaw) Ry(pitch) Rx(roll)) and their rates from angvel3. Axes the
    state does not give stay at the field's start. Joint-space (robot) scenes run inverse
-   kinematics here, which allocates. */
+   kinematics here (without allocating). */
 int hfg_device_force(hfg_client *c, const double pos[3], const double *rot9,
                      const double vel[3], const double *angvel3,
                      double force[3], double torque[3]);

@@ -5,9 +5,15 @@
 
 mod alloc;
 
+use std::path::Path;
+
 use hfguide::field::Synthetic;
-use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
+use hfguide::guidance::{
+    active, BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel,
+};
 use hfguide::rng::SplitMix;
+use hfguide::scene::{Scene, Space};
+use hfguide::space::MAX_DIM;
 
 #[test]
 fn a_guidance_query_allocates_nothing() {
@@ -77,5 +83,91 @@ fn a_guidance_query_allocates_nothing() {
             hips.len()
         );
         println!("d = {d}: 0 allocations in {} queries", hips.len());
+    }
+}
+
+/// A robot scene's tick: the stylus pose through the task frame and the master's inverse
+/// kinematics (`Hip::from_device`, seeded at the last HIP), then the query with the links'
+/// contact torques as the reaction. Stylus poses come from random joint configurations
+/// (a third of them with a link in the table or the fixture, so that the contact path runs
+/// too) plus a small random offset, with random rates.
+#[test]
+fn a_robot_scene_tick_with_its_inverse_kinematics_allocates_nothing() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/tx90_fixture.toml");
+    let scene = Scene::load(&path).unwrap();
+    let Space::Robot(space) = &scene.space else {
+        panic!("a robot scene");
+    };
+    let d = scene.dimension;
+    let field = Synthetic {
+        dimension: d,
+        coarse: 2,
+        fine: 3,
+        band: 0.1,
+        random_split: 0.1,
+        seed: 3,
+        start: scene.start.clone(),
+        goal: scene.goal.clone(),
+    }
+    .build()
+    .unwrap();
+    let view = field.view().unwrap();
+    let contacts = hfguide::sim::mapping::contacts(&scene);
+    for device in [Device::omni(), Device::premium()] {
+        let mapping = hfguide::sim::mapping::for_scene(&scene, &device).unwrap();
+        let arm = mapping.arm().unwrap();
+        let mut rng = SplitMix(21);
+        let (mut poses, mut colliding) = (Vec::new(), 0);
+        while poses.len() < 3000 {
+            let u: Vec<f64> = (0..d).map(|_| rng.unit()).collect();
+            let hit = space.collision(&space.joints(&u)).is_some();
+            if hit && colliding * 3 >= poses.len() {
+                continue;
+            }
+            colliding += hit as usize;
+            let mut q = [0.0; MAX_DIM];
+            arm.joints(&u, &mut q);
+            let mut pose = [0.0; 6];
+            arm.device_pose(&arm.tool_pose(&q[..arm.dof()]), &mut pose);
+            let mut rate = [0.0; 6];
+            for k in 0..6 {
+                pose[k] += 0.002 * (rng.unit() - 0.5);
+                rate[k] = 0.05 * (rng.unit() - 0.5);
+            }
+            poses.push((pose, rate));
+        }
+        let guide = Guide::new(device.clone(), mapping.clone());
+        let mut state = guide.state();
+        let mut out = Forces::default();
+        let mut last = Hip::at(&scene.start);
+        let ((sum, reacted), allocations, _) = alloc::counted(|| {
+            let (mut sum, mut reacted) = (0.0, 0);
+            for (pose, rate) in &poses {
+                let (hip, _) = Hip::from_device(&mapping, pose, rate, &last);
+                guide.query(&view, &mut state, &hip, Some(contacts.as_ref()), &mut out);
+                last = hip;
+                sum += out.wrench[0];
+                reacted += (out.active & active::REACTION != 0) as usize;
+            }
+            (sum, reacted)
+        });
+        assert!(sum.is_finite());
+        assert!(
+            reacted > 100,
+            "{}: only {reacted} ticks felt a link contact",
+            device.name
+        );
+        assert_eq!(
+            allocations,
+            0,
+            "{}: {allocations} allocations in {} ticks",
+            device.name,
+            poses.len()
+        );
+        println!(
+            "{}: 0 allocations in {} robot ticks ({reacted} with contact)",
+            device.name,
+            poses.len()
+        );
     }
 }

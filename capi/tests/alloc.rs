@@ -1,9 +1,12 @@
 //! The C API's tick calls allocate nothing: `hfg_cspace_force`, `hfg_device_force` and
 //! `hfg_update` (with and without a new generation), counted with a counting global
 //! allocator on the calling thread (the client's reader thread allocates when it checks a
-//! new sample; that is off the tick path and not counted).
+//! new sample; that is off the tick path and not counted). On a joint-space scene
+//! `hfg_device_force` runs the master's inverse kinematics and the links' contact torques:
+//! counted too.
 
 mod common;
+mod stylus;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -96,4 +99,60 @@ fn tick_calls_allocate_nothing() {
     assert!(taken, "generation 2 was not taken");
     let (_, n) = counted(|| client.device(&[0.0; 3], None, &[0.0; 3], None));
     assert_eq!(n, 0);
+}
+
+#[test]
+fn device_force_on_a_robot_scene_allocates_nothing() {
+    let scene_path = root().join("scenes/tx90_fixture.toml");
+    let scene = hfguide::scene::Scene::load(&scene_path).unwrap();
+    let d = scene.dimension;
+    // A 6-d field of the scene's start and goal: what is counted is the tick's work (IK,
+    // guidance, rendering at the tool, contacts), not the plan.
+    let field = hfguide::field::Synthetic {
+        dimension: d,
+        coarse: 2,
+        fine: 3,
+        band: 0.1,
+        random_split: 0.1,
+        seed: 3,
+        start: scene.start.clone(),
+        goal: scene.goal.clone(),
+    }
+    .build()
+    .unwrap();
+    let hash = hfguide::ipc::scene_hash(&scene_path).unwrap();
+    for (i, device) in ["omni", "premium"].into_iter().enumerate() {
+        let name = unique(&format!("alloc-robot-{i}"));
+        let names = Names::new(&name).unwrap();
+        let mut publisher = TestPublisher::new(&names);
+        let client = Client::open(&name, Some(&scene_path), device).unwrap();
+        client.set_fade(0.0);
+        client.set_timeout(60.0);
+        publisher.publish(&field, 1, hash);
+        common::until(Duration::from_secs(10), "generation 1", || {
+            publisher.beat();
+            (client.update() == 1).then_some(())
+        });
+        let preset = hfguide::guidance::Device::by_name(device).unwrap();
+        let mapping = hfguide::sim::mapping::for_scene(&scene, &preset).unwrap();
+        // Around the start, and wider (links in the table, IK at the joint limits).
+        let mut states = stylus::robot_states(&mapping, &scene.start, 0.1, 1500, 5);
+        states.extend(stylus::robot_states(&mapping, &[0.5; 6], 0.5, 1500, 6));
+        let torque = device == "premium";
+        let mut active = 0;
+        let (_, n) = counted(|| {
+            for (pos, rot, vel, angvel) in &states {
+                client.update();
+                let (rc, f, t) =
+                    client.device(pos, torque.then_some(rot), vel, torque.then_some(angvel));
+                assert!(f.iter().chain(&t).all(|x| x.is_finite()));
+                active += (rc == c::HFG_OK && f.iter().any(|&x| x != 0.0)) as usize;
+            }
+        });
+        assert_eq!(
+            n, 0,
+            "{device}: hfg_device_force allocated {n} times on the TX-90"
+        );
+        assert!(active > 1000, "{device}: {active} ticks with a force");
+    }
 }

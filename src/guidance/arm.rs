@@ -25,8 +25,9 @@
 //!    generalised force (the mapping redistributes guidance, it does not amplify it);
 //!    [`Rendered::tool`] keeps the exact `J⁻ᵀ F_q`.
 //!
-//! Everything here is fixed-size and allocation-free except [`Arm::new`] and
-//! [`Arm::inverse_kinematics`] (the chain's damped least-squares IK allocates).
+//! Everything here is fixed-size and allocation-free except [`Arm::new`]; inverse
+//! kinematics uses the chain's allocation-free damped least squares
+//! ([`Chain::ik_into`]).
 
 use parry3d_f64::math::{Pose, Rotation, Vector};
 
@@ -587,21 +588,24 @@ impl Arm {
         out
     }
 
-    /// Inverse kinematics (allocates): the C-space point whose tool pose is `tool`, from the
-    /// joints of `seed` (a C-space point), within the joint ranges. Writes `u` and returns
-    /// the residual (m + rad).
+    /// Inverse kinematics without allocating: the C-space point whose tool pose is
+    /// `tool`, from the joints of `seed` (a C-space point), within the joint ranges. Writes
+    /// `u` and returns the residual (m + rad).
     pub fn inverse_kinematics(&self, tool: &Pose, seed: &[f64], u: &mut [f64]) -> f64 {
         let mut q = [0.0; MAX_DIM];
         self.joints(seed, &mut q);
-        let (sol, r) = self.chain.ik(
+        let (mut sol, mut scratch) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+        let r = self.chain.ik_into(
             &self.base,
             &self.tcp,
             tool,
             &q[..self.dof],
             &self.lo[..self.dof],
             &self.hi[..self.dof],
+            &mut sol[..self.dof],
+            &mut scratch[..self.dof],
         );
-        self.unit(&sol, u);
+        self.unit(&sol[..self.dof], u);
         r
     }
 }

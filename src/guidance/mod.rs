@@ -158,7 +158,7 @@ impl Hip {
     /// From the device pose (six stylus axes, metres and radians, and their rates) through
     /// the scene's mapping: per axis for point and rigid scenes; for a joint-space scene
     /// the commanded tool pose through inverse kinematics seeded at `last` (the previous
-    /// HIP; this allocates) and the joint rates of the tool's twist. Returns the HIP and
+    /// HIP) and the joint rates of the tool's twist. Returns the HIP and
     /// the IK residual (m + rad; 0 for other scenes).
     pub fn from_device(
         mapping: &Mapping,

@@ -59,8 +59,7 @@ pub fn rpy_rates(rpy: &[f64; 3], w: &[f64; 3]) -> [f64; 3] {
 /// from `rot` (row-major 3×3) and `angvel` (rad/s) as roll, pitch, yaw, each C-space axis
 /// by its role in `mapping`. Axes the state does not give (unrendered axes; rotations
 /// without `rot`) stay at `hold` (the field's start) at rest. A joint-space mapping goes
-/// through [`Hip::from_device`] (inverse kinematics of the stylus pose, seeded at `last`;
-/// this allocates).
+/// through [`Hip::from_device`] (inverse kinematics of the stylus pose, seeded at `last`).
 pub fn device_hip(
     mapping: &Mapping,
     hold: &[f64],

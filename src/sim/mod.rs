@@ -13,7 +13,8 @@
 //!   point to a tool pose, and the TX-90 following it by IK with joint limits.
 //! - [`channel`]: delay, jitter and loss; naive position/force or wave variables.
 //! - [`sensor`]: contact of the robot's tool or part with the workspace, the wrist force
-//!   sensor, and the virtual-reaction model of 6-dof scenes.
+//!   sensor, and the virtual-reaction model of 6-dof scenes; [`contact`]: parry's contact
+//!   query with a reusable workspace (no allocation on overlap).
 //! - [`mapping`]: the one device mapping of each scene (point, rigid, joint space at the
 //!   tool), shared with `guide`, `haptic` and the C API.
 //! - [`run`]: the 1 kHz loop, the trace and the summary; [`plots`]: the PNGs.
@@ -22,6 +23,7 @@
 //! real-time loop (the haptic process) can drive them directly.
 
 pub mod channel;
+pub mod contact;
 pub mod device;
 pub mod mapping;
 pub mod operator;

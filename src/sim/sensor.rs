@@ -19,6 +19,7 @@
 use parry3d_f64::math::{Pose, Vector};
 use parry3d_f64::query;
 
+use super::contact::ContactQuery;
 use super::robot::{physical, rpy_axes, ToolMap};
 use crate::guidance::{BoxPenetration, Mapping, Penetration, PenetrationModel};
 use crate::rng::SplitMix;
@@ -229,15 +230,29 @@ impl WristSensor {
 /// roll, pitch or yaw turns about at q ([`rpy_axes`]: the generalised torque `Jᵀ τ` of the
 /// roll/pitch/yaw parametrisation) — and the depth `depth / |g|` in C-space units.
 /// Allocation-free.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RigidPenetration {
     space: RigidSpace,
+    query: ContactQuery,
+}
+
+impl Clone for RigidPenetration {
+    /// The same model with a contact workspace of its own, warmed as [`RigidPenetration::new`] warms it.
+    fn clone(&self) -> Self {
+        RigidPenetration::new(self.space.clone())
+    }
 }
 
 impl RigidPenetration {
     /// Over the part and obstacles of `space`.
     pub fn new(space: RigidSpace) -> RigidPenetration {
-        RigidPenetration { space }
+        let query = ContactQuery::new();
+        for pc in &space.body.pieces {
+            for ob in space.obstacles.pieces() {
+                query.warm(&*pc.shape, &*ob.shape);
+            }
+        }
+        RigidPenetration { space, query }
     }
 }
 
@@ -255,7 +270,9 @@ impl PenetrationModel for RigidPenetration {
         for pc in &self.space.body.pieces {
             let pp: Pose = pose * pc.pose;
             for ob in self.space.obstacles.pieces() {
-                let Ok(Some(hit)) = query::contact(&pp, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
+                let Some(hit) = self
+                    .query
+                    .contact(&pp, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
                 else {
                     continue;
                 };
@@ -300,9 +317,10 @@ const MAX_JOINTS: usize = MAX_DIM;
 /// it pushes the link with `f_c = k d_c n_c − b min(v_c · n_c, 0) n_c`, and the joints
 /// before that link feel `τ_j = f_c · (z_j × (p_c − o_j))` (z_j, o_j joint j's world axis
 /// and origin): `τ = Σ_c J_cᵀ f_c`. Allocation-free; chains of at most [`MAX_DIM`] joints.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RobotPenetration {
     space: RobotSpace,
+    query: ContactQuery,
 }
 
 /// The contacts of one configuration, summed.
@@ -321,10 +339,25 @@ pub struct LinkContacts {
     pub energy: f64,
 }
 
+impl Clone for RobotPenetration {
+    /// The same model with a contact workspace of its own, warmed as [`RobotPenetration::new`] warms it.
+    fn clone(&self) -> Self {
+        RobotPenetration::new(self.space.clone())
+    }
+}
+
 impl RobotPenetration {
     /// Over the links and obstacles of `space`.
     pub fn new(space: RobotSpace) -> RobotPenetration {
-        RobotPenetration { space }
+        let query = ContactQuery::new();
+        for pieces in space.chain.links.iter().skip(1) {
+            for pc in pieces {
+                for ob in space.obstacles.pieces() {
+                    query.warm(&*pc.shape, &*ob.shape);
+                }
+            }
+        }
+        RobotPenetration { space, query }
     }
 
     /// The space.
@@ -355,8 +388,9 @@ impl RobotPenetration {
             for pc in pieces {
                 let pose = links[l] * pc.pose;
                 for ob in self.space.obstacles.pieces() {
-                    let Ok(Some(hit)) =
-                        query::contact(&pose, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
+                    let Some(hit) = self
+                        .query
+                        .contact(&pose, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
                     else {
                         continue;
                     };

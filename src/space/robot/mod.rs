@@ -10,7 +10,7 @@ pub mod space;
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, DVector, Matrix6, Vector6};
+use nalgebra::{Matrix6, Vector6};
 use parry3d_f64::math::{Pose, Rotation, Vector};
 use parry3d_f64::shape::SharedShape;
 
@@ -315,7 +315,8 @@ impl Chain {
 
     /// Inverse kinematics by damped least squares from `seed`: joint angles (rad, within
     /// `[lo, hi]`) that put frame `tcp` (in the flange frame) at `target`. Returns the
-    /// solution and its residual (position m + orientation rad).
+    /// solution and its residual (position m + orientation rad). Allocates the solution
+    /// and a scratch vector; [`Chain::ik_into`] is the same without allocating.
     pub fn ik(
         &self,
         base: &Pose,
@@ -326,10 +327,42 @@ impl Chain {
         hi: &[f64],
     ) -> (Vec<f64>, f64) {
         let n = self.dof();
-        let mut q: Vec<f64> = (0..n).map(|i| seed[i].clamp(lo[i], hi[i])).collect();
-        let error = |q: &[f64]| -> (Vector6<f64>, Vec<Pose>, Pose) {
-            let frames = self.link_poses(base, q);
-            let tool = frames[n] * self.flange * *tcp;
+        let mut q = vec![0.0; n];
+        let mut scratch = vec![0.0; n];
+        let residual = self.ik_into(base, tcp, target, seed, lo, hi, &mut q, &mut scratch);
+        (q, residual)
+    }
+
+    /// [`Chain::ik`] into `q` (at least `dof` entries) with `scratch` (as many) for the
+    /// trial step, without allocating: the Jacobian is never stored (J Jᵀ and Jᵀ y are
+    /// accumulated column by column from the joint frames), and the 6 × 6 system is
+    /// fixed-size. Returns the residual; infinite (and `q` untouched) when a slice is
+    /// shorter than the chain.
+    #[allow(clippy::too_many_arguments)]
+    pub fn ik_into(
+        &self,
+        base: &Pose,
+        tcp: &Pose,
+        target: &Pose,
+        seed: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        q: &mut [f64],
+        scratch: &mut [f64],
+    ) -> f64 {
+        let n = self.dof();
+        if [seed.len(), lo.len(), hi.len(), q.len(), scratch.len()]
+            .iter()
+            .any(|&l| l < n)
+        {
+            return f64::INFINITY;
+        }
+        let (q, trial) = (&mut q[..n], &mut scratch[..n]);
+        for i in 0..n {
+            q[i] = seed[i].clamp(lo[i], hi[i]);
+        }
+        let error = |q: &[f64]| -> (Vector6<f64>, Pose) {
+            let tool = self.tool_pose(base, tcp, q);
             let ep = target.translation - tool.translation;
             // The shorter way round: q and -q are one rotation.
             let mut dr = target.rotation * tool.rotation.inverse();
@@ -337,45 +370,44 @@ impl Chain {
                 dr = -dr;
             }
             let er = dr.to_scaled_axis();
-            (
-                Vector6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z),
-                frames,
-                tool,
-            )
+            (Vector6::new(ep.x, ep.y, ep.z, er.x, er.y, er.z), tool)
+        };
+        // Column i of the Jacobian at `q` with the tool at `tool`, for each joint in turn.
+        let columns = |q: &[f64], tool: &Pose, f: &mut dyn FnMut(usize, Vector6<f64>)| {
+            let mut t = *base;
+            for (i, (j, &qi)) in self.joints.iter().zip(q).enumerate() {
+                let frame = t * j.origin;
+                let z = frame.rotation * j.axis;
+                let v = z.cross(tool.translation - frame.translation);
+                f(i, Vector6::new(v.x, v.y, v.z, z.x, z.y, z.z));
+                t = frame * Pose::from_rotation(Rotation::from_axis_angle(j.axis, qi));
+            }
         };
         let mut lambda = 0.05;
-        let (mut e, mut frames, mut tool) = error(&q);
+        let (mut e, mut tool) = error(q);
         for _ in 0..500 {
             if e.norm() < 1e-10 {
                 break;
             }
-            let mut jac = DMatrix::<f64>::zeros(6, n);
-            for i in 0..n {
-                let frame = frames[i] * self.joints[i].origin;
-                let z = frame.rotation * self.joints[i].axis;
-                let v = z.cross(tool.translation - frame.translation);
-                for (r, x) in [v.x, v.y, v.z, z.x, z.y, z.z].into_iter().enumerate() {
-                    jac[(r, i)] = x;
-                }
-            }
-            let jjt: Matrix6<f64> = {
-                let m = &jac * jac.transpose();
-                Matrix6::from_fn(|r, c| m[(r, c)]) + Matrix6::identity() * (lambda * lambda)
-            };
+            let mut jjt = Matrix6::identity() * (lambda * lambda);
+            columns(q, &tool, &mut |_, c| jjt += c * c.transpose());
             let Some(y) = jjt.cholesky().map(|c| c.solve(&e)) else {
                 break;
             };
-            let dq: DVector<f64> = jac.transpose() * DVector::from_column_slice(y.as_slice());
-            let biggest = dq.amax();
+            // dq = Jᵀ y, kept in `trial` until the step is scaled.
+            let mut biggest = 0.0f64;
+            columns(q, &tool, &mut |i, c| {
+                trial[i] = c.dot(&y);
+                biggest = biggest.max(trial[i].abs());
+            });
             let scale = if biggest > 0.3 { 0.3 / biggest } else { 1.0 };
-            let trial: Vec<f64> = (0..n)
-                .map(|i| (q[i] + scale * dq[i]).clamp(lo[i], hi[i]))
-                .collect();
-            let (e2, f2, t2) = error(&trial);
+            for i in 0..n {
+                trial[i] = (q[i] + scale * trial[i]).clamp(lo[i], hi[i]);
+            }
+            let (e2, t2) = error(trial);
             if e2.norm() < e.norm() {
-                q = trial;
+                q.copy_from_slice(trial);
                 e = e2;
-                frames = f2;
                 tool = t2;
                 lambda = (lambda * 0.5).max(1e-6);
             } else {
@@ -385,7 +417,6 @@ impl Chain {
                 }
             }
         }
-        let residual = e.norm();
-        (q, residual)
+        e.norm()
     }
 }
