@@ -16,7 +16,7 @@
 //!   is inside the tracked cell i itself the attraction to B_next(i) stays on.
 
 use super::primitives::{norm, Vector};
-use crate::field::{FieldView, NONE};
+use crate::field::{FieldView, CHANNEL, NONE};
 use crate::space::MAX_DIM;
 
 /// At most this many B_home entries are followed in one tick.
@@ -134,6 +134,114 @@ impl CellTracker {
             relocated,
         }
     }
+}
+
+/// Depth (fraction of its side) to which [`into_cell`] aims inside the next cell, and the
+/// distance (fraction of the side of the cell at hand) within which [`settle`] counts the
+/// HIP as in a better neighbour.
+pub const INTO_CELL_DEPTH: f64 = 0.1;
+
+/// The point of cell `j` nearest to `x`, moved [`INTO_CELL_DEPTH`] of the side inside on
+/// the axes on which `x` lies outside the cell: where cell guidance in joint space
+/// attracts to (see [`crate::guidance`]). Only the joints that separate `x` from `j` are
+/// asked to move; the others keep the operator's values.
+pub fn into_cell(field: &FieldView, j: usize, x: &[f64], out: &mut [f64; MAX_DIM]) {
+    let d = field.dimension().min(x.len());
+    let mut c = [0.0; MAX_DIM];
+    field.center(j, &mut c);
+    let half = 0.5 * field.side(j);
+    let depth = INTO_CELL_DEPTH * field.side(j);
+    for k in 0..d {
+        let (lo, hi) = (c[k] - half, c[k] + half);
+        out[k] = if x[k] < lo {
+            lo + depth
+        } else if x[k] > hi {
+            hi - depth
+        } else {
+            x[k]
+        };
+    }
+}
+
+/// Distance from `x` to the box of cell `j`.
+pub fn distance_to_cell(field: &FieldView, j: usize, x: &[f64]) -> f64 {
+    let d = field.dimension().min(x.len());
+    let mut c = [0.0; MAX_DIM];
+    field.center(j, &mut c);
+    let half = 0.5 * field.side(j);
+    let mut s = 0.0;
+    for k in 0..d {
+        let e = (x[k] - c[k]).abs() - half;
+        if e > 0.0 {
+            s += e * e;
+        }
+    }
+    s.sqrt()
+}
+
+/// Faces of the located cell within reach that [`settle`] looks across (the nearest
+/// ones; 2^this cells at most are located).
+pub const SETTLE_FACES: usize = 4;
+
+/// The cell whose guidance applies at `x`, located in `cell`: the best of the cells within
+/// [`INTO_CELL_DEPTH`] of `cell`'s side from `x` — across the faces of `cell` that close,
+/// and their edges and corners — a channel cell before any other, then the lowest HF1 in
+/// the channel or HF2 outside. A HIP that lies on a face between cells (a task whose start
+/// and goal have a joint at a value where cells meet, as the TX-90 fixture's wrist at 0°)
+/// then gets the guidance of the better side instead of flickering between them, and is
+/// not pushed across a face it already touches. No allocation: at most 2^[`SETTLE_FACES`]
+/// locations.
+pub fn settle(field: &FieldView, cell: u32, x: &[f64]) -> u32 {
+    let n = field.len();
+    let d = field.dimension().min(x.len());
+    if cell as usize >= n {
+        return cell;
+    }
+    let side = field.side(cell as usize);
+    let reach = INTO_CELL_DEPTH * side;
+    let mut c = [0.0; MAX_DIM];
+    field.center(cell as usize, &mut c);
+    // The near faces, nearest first: axis and the coordinate just across.
+    let mut faces = [(0usize, 0.0f64, f64::INFINITY); MAX_DIM];
+    let mut m = 0;
+    for k in 0..d {
+        let gap = 0.5 * side - (x[k] - c[k]).abs();
+        let across = if x[k] >= c[k] {
+            c[k] + 0.5 * side * (1.0 + 1e-9)
+        } else {
+            c[k] - 0.5 * side * (1.0 + 1e-9)
+        };
+        if gap < reach && (0.0..=1.0).contains(&across) {
+            faces[m] = (k, across, gap);
+            m += 1;
+        }
+    }
+    faces[..m].sort_unstable_by(|a, b| a.2.total_cmp(&b.2));
+    let m = m.min(SETTLE_FACES);
+    let key = |i: usize| {
+        let inside = field.flags(i) & CHANNEL != 0;
+        let value = if inside { field.hf1()[i] } else { field.hf2()[i] };
+        (!inside, value)
+    };
+    let mut best = (cell, key(cell as usize));
+    let mut p = [0.0; MAX_DIM];
+    for mask in 1u32..(1 << m) {
+        p[..d].copy_from_slice(&x[..d]);
+        for (b, &(k, across, _)) in faces[..m].iter().enumerate() {
+            if mask & (1 << b) != 0 {
+                p[k] = across;
+            }
+        }
+        let j = field.locate_near(&p[..d], cell);
+        if j as usize >= n {
+            continue;
+        }
+        let k = key(j as usize);
+        if k.0 < best.1 .0 || (k.0 == best.1 .0 && k.1 < best.1 .1) {
+            best = (j, k);
+        }
+    }
+    best.0
 }
 
 #[inline]

@@ -372,8 +372,15 @@ impl Guide {
     ) {
         let d = x.len();
         let p = &self.params;
-        let cell = field.locate_near(x, state.last_cell);
-        state.last_cell = cell;
+        let located = field.locate_near(x, state.last_cell);
+        state.last_cell = located;
+        // Joint space: the guidance of the better cell when the HIP lies on its face.
+        let joint_space = self.mapping.arm().is_some();
+        let cell = if joint_space {
+            cell::settle(field, located, x)
+        } else {
+            located
+        };
         out.cell = cell;
         let in_channel = field.flags(cell as usize) & field::CHANNEL != 0;
         let (tracker, other, next, bit, enabled) = if in_channel {
@@ -394,7 +401,27 @@ impl Guide {
             )
         };
         other.reset();
-        if enabled {
+        if enabled && joint_space {
+            tracker.reset();
+            let j = next.get(cell as usize).copied().unwrap_or(NONE);
+            if j != NONE {
+                out.target = j;
+                let f = if in_channel {
+                    &mut out.channel
+                } else {
+                    &mut out.cspace
+                };
+                let mut target = [0.0; MAX_DIM];
+                if in_channel && j == field.goal_cell() {
+                    target[..d].copy_from_slice(&field.goal()[..d]);
+                } else {
+                    cell::into_cell(field, j as usize, x, &mut target);
+                }
+                if point_attraction(x, &target[..d], f64::INFINITY, v, &p.cell, &mut f[..d]) {
+                    out.active |= bit;
+                }
+            }
+        } else if enabled {
             let t = tracker.update(field, next, cell, x);
             if t.next != NONE {
                 out.target = t.next;
