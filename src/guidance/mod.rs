@@ -107,6 +107,14 @@ impl GuideParams {
     /// within 0.04 units of the path, fading over its outer half. A joint-space model's
     /// contact stiffness is that 90% seen from the device (divided by the square of the
     /// tool's metres per device metre).
+    ///
+    /// Joint-space scenes: path guidance only inside the goal cell, within
+    /// [`JOINT_PATH_REACH`] of the path. Elsewhere the channel's cells lead (into the next
+    /// cell across the faces between, `cell::into_cell`), and the planned path is one
+    /// sampled route through cells tens of degrees wide (on the TX-90 fixture it turns the
+    /// wrist first) that an operator on another free route only fights; inside the goal
+    /// cell HF1 is final (no gradient) while the cell may hold the obstacles around the
+    /// goal (the fixture's walls), so the path is the only guidance finer than the cell.
     pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
         let ratio2 = mapping.tool_ratio().powi(2);
         let rot_k = device.max_torque / 0.2;
@@ -120,7 +128,11 @@ impl GuideParams {
             levels: Levels::default(),
             cell,
             path: Effect { fade: 0.5, ..cell },
-            path_reach: 0.04,
+            path_reach: if mapping.arm().is_some() {
+                JOINT_PATH_REACH
+            } else {
+                0.04
+            },
             reaction: Effect {
                 gain: mapping.gains(0.9 * device.max_stiffness, 0.9 * rot_k),
                 damping: mapping.damping(0.5 * device.max_damping, 0.0),
@@ -132,6 +144,12 @@ impl GuideParams {
         }
     }
 }
+
+/// Path guidance reach of joint-space scenes (C-space units): most of a level-2 goal cell
+/// (0.25 wide), where the operator's joints lie 0.1–0.15 from the planned path on the TX-90
+/// fixture (mean over a run). Measured on the fixture, 10 seeds, careful and drifting:
+/// 0.12 leaves drifting runs in contact with the fixture's walls, 0.25 slows careful ones.
+pub const JOINT_PATH_REACH: f64 = 0.2;
 
 /// The haptic interface point: a C-space configuration and its velocity.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -452,7 +470,8 @@ impl Guide {
         } else {
             tracker.reset();
         }
-        if p.levels.path {
+        // Joint space: path guidance in the goal cell only (see `GuideParams::for_device`).
+        if p.levels.path && (!joint_space || cell == field.goal_cell()) {
             if let Some(s) =
                 path::path_force(field, x, v, p.path_reach, &p.path, &mut out.path[..d])
             {
