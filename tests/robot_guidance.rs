@@ -1,7 +1,9 @@
 //! Joint-space guidance rendered at the TX-90's tool (`kind = "robot"`): the tool wrench
 //! does the joint force's work (power consistency), damped least squares keeps it finite
-//! at a singular wrist, following the rendered force descends the harmonic field, and the
-//! link contacts' joint torques match the depth they come from.
+//! at a singular wrist, following the rendered force descends the harmonic field (on the
+//! 6-DOF Premium, and on the 3-DOF Omni, whose walk keeps the tool's orientation: cell
+//! guidance asks only for the joints that cross into the next cell), and the link
+//! contacts' joint torques match the depth they come from.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -180,7 +182,7 @@ fn following_the_rendered_tool_force_descends_the_field_from_20_starts() {
     let Space::Robot(space) = &scene.space else {
         panic!("a robot scene");
     };
-    for device in [Device::premium()] {
+    for device in [Device::omni(), Device::premium()] {
         let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
         guide.params.levels = Levels {
             cspace: true,
