@@ -226,7 +226,10 @@ fn main() {
                     black_box(out.wrench[0])
                 })
             });
-            check(&view, &hips[(k.max(1) - 1) & (hips.len() - 1)], &out);
+            // A filtered run (`-- render`) never calls the closure: nothing to check.
+            if k > 0 {
+                check(&view, &hips[(k - 1) & (hips.len() - 1)], &out);
+            }
         }
         let mut k = 0usize;
         group.bench_function("locate/random", |b| {
