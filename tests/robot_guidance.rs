@@ -291,3 +291,64 @@ fn energy_gradient(
         assert!((tau[j] - c.torques[j]).abs() <= 1e-9 * (1.0 + c.torques[j].abs()));
     }
 }
+
+/// Cell guidance in joint space: at the fixture's start (joints 1, 4, 5 and 6 exactly where
+/// level-2 cells meet) the HIP gets the channel's guidance, not HF2's pull into it; and
+/// wherever cell guidance pulls, it pulls only on the joints on which the HIP lies outside
+/// the next cell (the others keep the operator's values), towards that cell.
+#[test]
+fn joint_space_cell_guidance_moves_only_the_joints_that_cross_into_the_next_cell() {
+    let scene = fixture();
+    let view = field().view().unwrap();
+    let device = Device::omni();
+    let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
+    guide.params.levels = Levels {
+        cspace: true,
+        channel: true,
+        path: false,
+        reaction: false,
+    };
+    let at_start = guide.probe(&view, &scene.start, None);
+    assert_ne!(
+        view.flags(at_start.cell as usize) & CHANNEL,
+        0,
+        "{at_start:?}"
+    );
+    let mut rng = 5u64;
+    let mut pulled = 0;
+    for _ in 0..500 {
+        let u: Vec<f64> = (0..6).map(|_| lcg(&mut rng)).collect();
+        let f = guide.probe(&view, &u, None);
+        if f.target == hfguide::field::NONE || f.target == view.goal_cell() {
+            continue;
+        }
+        let j = f.target as usize;
+        let level = if view.flags(f.cell as usize) & CHANNEL != 0 {
+            &f.channel
+        } else {
+            &f.cspace
+        };
+        let mut c = [0.0; MAX_DIM];
+        view.center(j, &mut c);
+        let half = 0.5 * view.side(j);
+        let mut crossing = 0;
+        for k in 0..6 {
+            let outside = (u[k] - c[k]).abs() > half;
+            if outside {
+                crossing += 1;
+                assert!(
+                    level[k] * (c[k] - u[k]) > 0.0,
+                    "at {u:?}: joint {k} pulled away from cell {j}: {level:?}"
+                );
+            } else {
+                assert_eq!(level[k], 0.0, "at {u:?}: joint {k} is inside cell {j}");
+            }
+        }
+        assert!(
+            crossing > 0,
+            "at {u:?}: the next cell {j} already holds the HIP"
+        );
+        pulled += 1;
+    }
+    assert!(pulled > 100, "{pulled}");
+}

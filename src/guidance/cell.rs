@@ -220,7 +220,11 @@ pub fn settle(field: &FieldView, cell: u32, x: &[f64]) -> u32 {
     let m = m.min(SETTLE_FACES);
     let key = |i: usize| {
         let inside = field.flags(i) & CHANNEL != 0;
-        let value = if inside { field.hf1()[i] } else { field.hf2()[i] };
+        let value = if inside {
+            field.hf1()[i]
+        } else {
+            field.hf2()[i]
+        };
         (!inside, value)
     };
     let mut best = (cell, key(cell as usize));

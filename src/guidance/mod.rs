@@ -13,6 +13,16 @@
 //!   the task frame the operator's device pose commands).
 //! - [`safety`]: clamping, ramp-up, slew limit, finite output.
 //!
+//! Joint-space scenes evaluate the field differently, because their cells are coarse
+//! against the task (a level-2 cell of the TX-90 fixture spans 30° on every joint) and
+//! the operator commands the tool, not the joints: the HIP counts as in a better cell when
+//! it lies within a tenth of a cell side of one ([`cell::settle`]: a task whose joints sit
+//! where cells meet would flicker between them), cell guidance attracts into the next
+//! cell across the faces that separate the HIP from it rather than to its centre
+//! ([`cell::into_cell`]: only those joints are asked to move, not all six towards a
+//! configuration the operator's tool orientation never takes), and path guidance acts in
+//! the goal cell only (see [`GuideParams::for_device`]).
+//!
 //! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
 //! fresh state and the clamp only (no ramp, no slew), as `hfguide guide` prints it.
