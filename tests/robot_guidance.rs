@@ -1,7 +1,9 @@
 //! Joint-space guidance rendered at the TX-90's tool (`kind = "robot"`): the tool wrench
 //! does the joint force's work (power consistency), damped least squares keeps it finite
-//! at a singular wrist, following the rendered force descends the harmonic field, and the
-//! link contacts' joint torques match the depth they come from.
+//! at a singular wrist, following the rendered force descends the harmonic field (on the
+//! 6-DOF Premium, and on the 3-DOF Omni, whose walk keeps the tool's orientation: cell
+//! guidance asks only for the joints that cross into the next cell), and the link
+//! contacts' joint torques match the depth they come from.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -180,7 +182,7 @@ fn following_the_rendered_tool_force_descends_the_field_from_20_starts() {
     let Space::Robot(space) = &scene.space else {
         panic!("a robot scene");
     };
-    for device in [Device::premium()] {
+    for device in [Device::omni(), Device::premium()] {
         let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
         guide.params.levels = Levels {
             cspace: true,
@@ -288,4 +290,65 @@ fn energy_gradient(
     for j in 0..6 {
         assert!((tau[j] - c.torques[j]).abs() <= 1e-9 * (1.0 + c.torques[j].abs()));
     }
+}
+
+/// Cell guidance in joint space: at the fixture's start (joints 1, 4, 5 and 6 exactly where
+/// level-2 cells meet) the HIP gets the channel's guidance, not HF2's pull into it; and
+/// wherever cell guidance pulls, it pulls only on the joints on which the HIP lies outside
+/// the next cell (the others keep the operator's values), towards that cell.
+#[test]
+fn joint_space_cell_guidance_moves_only_the_joints_that_cross_into_the_next_cell() {
+    let scene = fixture();
+    let view = field().view().unwrap();
+    let device = Device::omni();
+    let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
+    guide.params.levels = Levels {
+        cspace: true,
+        channel: true,
+        path: false,
+        reaction: false,
+    };
+    let at_start = guide.probe(&view, &scene.start, None);
+    assert_ne!(
+        view.flags(at_start.cell as usize) & CHANNEL,
+        0,
+        "{at_start:?}"
+    );
+    let mut rng = 5u64;
+    let mut pulled = 0;
+    for _ in 0..500 {
+        let u: Vec<f64> = (0..6).map(|_| lcg(&mut rng)).collect();
+        let f = guide.probe(&view, &u, None);
+        if f.target == hfguide::field::NONE || f.target == view.goal_cell() {
+            continue;
+        }
+        let j = f.target as usize;
+        let level = if view.flags(f.cell as usize) & CHANNEL != 0 {
+            &f.channel
+        } else {
+            &f.cspace
+        };
+        let mut c = [0.0; MAX_DIM];
+        view.center(j, &mut c);
+        let half = 0.5 * view.side(j);
+        let mut crossing = 0;
+        for k in 0..6 {
+            let outside = (u[k] - c[k]).abs() > half;
+            if outside {
+                crossing += 1;
+                assert!(
+                    level[k] * (c[k] - u[k]) > 0.0,
+                    "at {u:?}: joint {k} pulled away from cell {j}: {level:?}"
+                );
+            } else {
+                assert_eq!(level[k], 0.0, "at {u:?}: joint {k} is inside cell {j}");
+            }
+        }
+        assert!(
+            crossing > 0,
+            "at {u:?}: the next cell {j} already holds the HIP"
+        );
+        pulled += 1;
+    }
+    assert!(pulled > 100, "{pulled}");
 }

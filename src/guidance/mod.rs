@@ -13,6 +13,16 @@
 //!   the task frame the operator's device pose commands).
 //! - [`safety`]: clamping, ramp-up, slew limit, finite output.
 //!
+//! Joint-space scenes evaluate the field differently, because their cells are coarse
+//! against the task (a level-2 cell of the TX-90 fixture spans 30° on every joint) and
+//! the operator commands the tool, not the joints: the HIP counts as in a better cell when
+//! it lies within a tenth of a cell side of one ([`cell::settle`]: a task whose joints sit
+//! where cells meet would flicker between them), cell guidance attracts into the next
+//! cell across the faces that separate the HIP from it rather than to its centre
+//! ([`cell::into_cell`]: only those joints are asked to move, not all six towards a
+//! configuration the operator's tool orientation never takes), and path guidance acts in
+//! the goal cell only (see [`GuideParams::for_device`]).
+//!
 //! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
 //! fresh state and the clamp only (no ramp, no slew), as `hfguide guide` prints it.
@@ -107,6 +117,14 @@ impl GuideParams {
     /// within 0.04 units of the path, fading over its outer half. A joint-space model's
     /// contact stiffness is that 90% seen from the device (divided by the square of the
     /// tool's metres per device metre).
+    ///
+    /// Joint-space scenes: path guidance only inside the goal cell, within
+    /// [`JOINT_PATH_REACH`] of the path. Elsewhere the channel's cells lead (into the next
+    /// cell across the faces between, `cell::into_cell`), and the planned path is one
+    /// sampled route through cells tens of degrees wide (on the TX-90 fixture it turns the
+    /// wrist first) that an operator on another free route only fights; inside the goal
+    /// cell HF1 is final (no gradient) while the cell may hold the obstacles around the
+    /// goal (the fixture's walls), so the path is the only guidance finer than the cell.
     pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
         let ratio2 = mapping.tool_ratio().powi(2);
         let rot_k = device.max_torque / 0.2;
@@ -120,7 +138,11 @@ impl GuideParams {
             levels: Levels::default(),
             cell,
             path: Effect { fade: 0.5, ..cell },
-            path_reach: 0.04,
+            path_reach: if mapping.arm().is_some() {
+                JOINT_PATH_REACH
+            } else {
+                0.04
+            },
             reaction: Effect {
                 gain: mapping.gains(0.9 * device.max_stiffness, 0.9 * rot_k),
                 damping: mapping.damping(0.5 * device.max_damping, 0.0),
@@ -132,6 +154,12 @@ impl GuideParams {
         }
     }
 }
+
+/// Path guidance reach of joint-space scenes (C-space units): most of a level-2 goal cell
+/// (0.25 wide), where the operator's joints lie 0.1–0.15 from the planned path on the TX-90
+/// fixture (mean over a run). Measured on the fixture, 10 seeds, careful and drifting:
+/// 0.12 leaves drifting runs in contact with the fixture's walls, 0.25 slows careful ones.
+pub const JOINT_PATH_REACH: f64 = 0.2;
 
 /// The haptic interface point: a C-space configuration and its velocity.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -158,7 +186,7 @@ impl Hip {
     /// From the device pose (six stylus axes, metres and radians, and their rates) through
     /// the scene's mapping: per axis for point and rigid scenes; for a joint-space scene
     /// the commanded tool pose through inverse kinematics seeded at `last` (the previous
-    /// HIP; this allocates) and the joint rates of the tool's twist. Returns the HIP and
+    /// HIP) and the joint rates of the tool's twist. Returns the HIP and
     /// the IK residual (m + rad; 0 for other scenes).
     pub fn from_device(
         mapping: &Mapping,
@@ -372,8 +400,15 @@ impl Guide {
     ) {
         let d = x.len();
         let p = &self.params;
-        let cell = field.locate_near(x, state.last_cell);
-        state.last_cell = cell;
+        let located = field.locate_near(x, state.last_cell);
+        state.last_cell = located;
+        // Joint space: the guidance of the better cell when the HIP lies on its face.
+        let joint_space = self.mapping.arm().is_some();
+        let cell = if joint_space {
+            cell::settle(field, located, x)
+        } else {
+            located
+        };
         out.cell = cell;
         let in_channel = field.flags(cell as usize) & field::CHANNEL != 0;
         let (tracker, other, next, bit, enabled) = if in_channel {
@@ -394,7 +429,27 @@ impl Guide {
             )
         };
         other.reset();
-        if enabled {
+        if enabled && joint_space {
+            tracker.reset();
+            let j = next.get(cell as usize).copied().unwrap_or(NONE);
+            if j != NONE {
+                out.target = j;
+                let f = if in_channel {
+                    &mut out.channel
+                } else {
+                    &mut out.cspace
+                };
+                let mut target = [0.0; MAX_DIM];
+                if in_channel && j == field.goal_cell() {
+                    target[..d].copy_from_slice(&field.goal()[..d]);
+                } else {
+                    cell::into_cell(field, j as usize, x, &mut target);
+                }
+                if point_attraction(x, &target[..d], f64::INFINITY, v, &p.cell, &mut f[..d]) {
+                    out.active |= bit;
+                }
+            }
+        } else if enabled {
             let t = tracker.update(field, next, cell, x);
             if t.next != NONE {
                 out.target = t.next;
@@ -425,7 +480,8 @@ impl Guide {
         } else {
             tracker.reset();
         }
-        if p.levels.path {
+        // Joint space: path guidance in the goal cell only (see `GuideParams::for_device`).
+        if p.levels.path && (!joint_space || cell == field.goal_cell()) {
             if let Some(s) =
                 path::path_force(field, x, v, p.path_reach, &p.path, &mut out.path[..d])
             {
