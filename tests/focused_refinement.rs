@@ -208,8 +208,8 @@ fn plans_are_byte_identical_across_runs() {
 }
 
 /// The medium SE(3) peg (whose default refinement runs out of cells): with `refinement =
-/// "stuck-face"` it plans, both fields are valid over the whole uneven tree, and the cells
-/// finer than the coarse level are a small part of the tree.
+/// "stuck-face"` it plans, both fields are valid over the whole uneven tree, and the tree
+/// holds under 1 % of the leaves of the uniform tree at its finest level.
 #[test]
 fn the_stuck_face_refinement_plans_the_medium_peg_with_valid_fields() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/peg_se3_stuck_face.toml");
@@ -218,14 +218,14 @@ fn the_stuck_face_refinement_plans_the_medium_peg_with_valid_fields() {
     let (planner, plan) = solve(&scene, scene.planner.clone());
     assert_fields_valid(&scene, &planner, &plan);
     let tree = planner.tree();
-    let coarse = coarse_level(scene.dimension, &scene.planner);
-    let fine = (0..tree.leaf_count())
-        .filter(|&j| tree.leaf(j).level > coarse + 1)
-        .count();
+    let finest = (0..tree.leaf_count())
+        .map(|j| tree.leaf(j).level)
+        .max()
+        .unwrap();
+    let uniform = 2f64.powi((scene.dimension * finest as usize) as i32);
     assert!(
-        fine < tree.leaf_count() / 2,
-        "{fine} of {} leaves are finer than level {}",
-        tree.leaf_count(),
-        coarse + 1
+        (tree.leaf_count() as f64) < 0.01 * uniform,
+        "{} leaves, the uniform level-{finest} tree has {uniform}",
+        tree.leaf_count()
     );
 }
