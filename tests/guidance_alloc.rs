@@ -4,6 +4,7 @@
 //! workers winding down after the field was built — cannot disturb the count.
 
 mod alloc;
+mod common;
 
 use std::path::Path;
 
@@ -99,18 +100,7 @@ fn a_robot_scene_tick_with_its_inverse_kinematics_allocates_nothing() {
         panic!("a robot scene");
     };
     let d = scene.dimension;
-    let field = Synthetic {
-        dimension: d,
-        coarse: 2,
-        fine: 3,
-        band: 0.1,
-        random_split: 0.1,
-        seed: 3,
-        start: scene.start.clone(),
-        goal: scene.goal.clone(),
-    }
-    .build()
-    .unwrap();
+    let field = common::synthetic_field_of(&scene);
     let view = field.view().unwrap();
     let contacts = hfguide::sim::mapping::contacts(&scene);
     for device in [Device::omni(), Device::premium()] {

@@ -103,17 +103,13 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
             let t: Vec<f64> = (0..n).map(|j| tree.leaf(j).transparency()).collect();
             let mut low = vec![false; n];
             low[tree.locate(&goal)] = true;
-            let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
-            let cold = harmonic::solve(
-                FieldKind::Hf1,
-                graph,
-                &t,
-                &low,
-                scene.planner.boundary,
-                fresh.as_mut(),
-                None,
-            )
-            .unwrap();
+            // A cold direct solve of the same system, by a solver set up afresh.
+            let cold_solve = |kind, low: &[bool]| {
+                let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
+                let boundary = scene.planner.boundary;
+                harmonic::solve(kind, graph, &t, low, boundary, fresh.as_mut(), None, None).unwrap()
+            };
+            let cold = cold_solve(FieldKind::Hf1, &low);
             assert!(
                 close(&plan.hf1.values, &cold.values),
                 "{file} {goal:?}: HF1 differs"
@@ -122,17 +118,7 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
             for &c in &plan.channel {
                 in_channel[c as usize] = true;
             }
-            let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
-            let cold2 = harmonic::solve(
-                FieldKind::Hf2,
-                graph,
-                &t,
-                &in_channel,
-                scene.planner.boundary,
-                fresh.as_mut(),
-                None,
-            )
-            .unwrap();
+            let cold2 = cold_solve(FieldKind::Hf2, &in_channel);
             assert!(
                 close(&plan.hf2.values, &cold2.values),
                 "{file} {goal:?}: HF2 differs"

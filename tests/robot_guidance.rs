@@ -40,6 +40,19 @@ fn field() -> &'static FieldBuf {
     })
 }
 
+/// A guide for `device` on `scene` with cell guidance only (C-space and channel levels):
+/// no path guidance, no reaction.
+fn cell_guide(scene: &Scene, device: &Device) -> Guide {
+    let mut guide = Guide::new(device.clone(), mapping(scene, device));
+    guide.params.levels = Levels {
+        cspace: true,
+        channel: true,
+        path: false,
+        reaction: false,
+    };
+    guide
+}
+
 #[test]
 fn the_tool_wrench_does_the_joint_forces_work_at_200_configurations() {
     let scene = fixture();
@@ -183,13 +196,7 @@ fn following_the_rendered_tool_force_descends_the_field_from_20_starts() {
         panic!("a robot scene");
     };
     for device in [Device::omni(), Device::premium()] {
-        let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
-        guide.params.levels = Levels {
-            cspace: true,
-            channel: true,
-            path: false,
-            reaction: false,
-        };
+        let guide = cell_guide(&scene, &device);
         let mut rng = 11u64;
         let mut starts = 0;
         let mut tries = 0;
@@ -301,13 +308,7 @@ fn joint_space_cell_guidance_moves_only_the_joints_that_cross_into_the_next_cell
     let scene = fixture();
     let view = field().view().unwrap();
     let device = Device::omni();
-    let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
-    guide.params.levels = Levels {
-        cspace: true,
-        channel: true,
-        path: false,
-        reaction: false,
-    };
+    let guide = cell_guide(&scene, &device);
     let at_start = guide.probe(&view, &scene.start, None);
     assert_ne!(
         view.flags(at_start.cell as usize) & CHANNEL,

@@ -105,21 +105,9 @@ fn tick_calls_allocate_nothing() {
 fn device_force_on_a_robot_scene_allocates_nothing() {
     let scene_path = root().join("scenes/tx90_fixture.toml");
     let scene = hfguide::scene::Scene::load(&scene_path).unwrap();
-    let d = scene.dimension;
     // A 6-d field of the scene's start and goal: what is counted is the tick's work (IK,
     // guidance, rendering at the tool, contacts), not the plan.
-    let field = hfguide::field::Synthetic {
-        dimension: d,
-        coarse: 2,
-        fine: 3,
-        band: 0.1,
-        random_split: 0.1,
-        seed: 3,
-        start: scene.start.clone(),
-        goal: scene.goal.clone(),
-    }
-    .build()
-    .unwrap();
+    let field = common::synthetic_field_of(&scene);
     let hash = hfguide::ipc::scene_hash(&scene_path).unwrap();
     for (i, device) in ["omni", "premium"].into_iter().enumerate() {
         let name = unique(&format!("alloc-robot-{i}"));

@@ -3,6 +3,7 @@
 //! planner loss and back, refuses bad fields and bad arguments.
 
 mod common;
+mod stylus;
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -23,24 +24,6 @@ impl Lcg {
             .wrapping_add(1442695040888963407);
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
-}
-
-/// Rz(yaw)·Ry(pitch)·Rx(roll), row-major.
-fn rotation(rpy: &[f64; 3]) -> [f64; 9] {
-    let (sr, cr) = rpy[0].sin_cos();
-    let (sp, cp) = rpy[1].sin_cos();
-    let (sy, cy) = rpy[2].sin_cos();
-    [
-        cy * cp,
-        cy * sp * sr - sy * cr,
-        cy * sp * cr + sy * sr,
-        sy * cp,
-        sy * sp * sr + cy * cr,
-        sy * sp * cr - cy * sr,
-        -sp,
-        cp * sr,
-        cp * cr,
-    ]
 }
 
 /// Angular velocity (fixed axes) of roll, pitch, yaw rates at `rpy`.
@@ -98,7 +81,10 @@ fn forces_match(scene: &str, device: &str) {
         let vel: [f64; 3] = std::array::from_fn(|_| 0.05 * (rng.next() - 0.5));
         let rpy: [f64; 3] = std::array::from_fn(|_| 2.0 * (rng.next() - 0.5));
         let rates: [f64; 3] = std::array::from_fn(|_| rng.next() - 0.5);
-        let (rot, angvel) = (rotation(&rpy), omega(&rpy, &rates));
+        let (rot, angvel) = (
+            stylus::rotation(rpy[0], rpy[1], rpy[2]),
+            omega(&rpy, &rates),
+        );
         // The HIP per axis role; axes the device does not drive stay at the start.
         let mut hip = Hip::at(view.start());
         for k in 0..d {

@@ -109,34 +109,13 @@ pub enum HarmonicError {
 
 /// Solves the field with the given low cells and checks its equations. The system is
 /// assembled on the shared pattern ([`System::assemble_on_shared_pattern`]), so a solver
-/// that is set up again for the same tree reuses its symbolic analysis; `warm_start` (a
-/// field over all cells, e.g. the previous one) is the initial guess of iterative solvers.
-pub fn solve(
-    kind: FieldKind,
-    graph: &CellGraph,
-    transparency: &[f64],
-    low: &[bool],
-    boundary: Boundary,
-    solver: &mut dyn Solver,
-    warm_start: Option<&[f64]>,
-) -> Result<Field, HarmonicError> {
-    solve_with_base(
-        kind,
-        graph,
-        transparency,
-        low,
-        boundary,
-        solver,
-        warm_start,
-        None,
-    )
-}
-
-/// [`solve`], with the system derived from `base` (the shared-pattern system without
-/// low cells of the same tree, e.g. [`Green::system`]) by [`System::with_low_cells`]
-/// where it applies, which skips the assembly's walk over the graph.
+/// that is set up again for the same tree reuses its symbolic analysis; or, given `base`
+/// (the shared-pattern system without low cells of the same tree, e.g. [`Green::system`]),
+/// derived from it by [`System::with_low_cells`] where that applies, which skips the
+/// assembly's walk over the graph. `warm_start` (a field over all cells, e.g. the previous
+/// one) is the initial guess of iterative solvers.
 #[allow(clippy::too_many_arguments)]
-pub fn solve_with_base(
+pub fn solve(
     kind: FieldKind,
     graph: &CellGraph,
     transparency: &[f64],

@@ -599,7 +599,7 @@ impl<'s> Planner<'s> {
         for &c in &channel {
             in_channel[c as usize] = true;
         }
-        let hf2 = harmonic::solve_with_base(
+        let hf2 = harmonic::solve(
             FieldKind::Hf2,
             &self.graph,
             &self.transparency,

@@ -85,6 +85,23 @@ impl Node {
         }
     }
 
+    /// A leaf at `level` and `coords` with no samples, classified when `certified` is
+    /// known.
+    fn unsampled(level: u8, coords: [u32; MAX_DIM], certified: CellClass) -> Node {
+        Node {
+            level,
+            coords,
+            first_child: NO_CHILD,
+            free: 0,
+            obstacle: 0,
+            drawn: 0,
+            colours: Vec::new(),
+            closed: false,
+            certified,
+            classified: certified != CellClass::Unknown,
+        }
+    }
+
     /// Whether the node has no children.
     pub fn is_leaf(&self) -> bool {
         self.first_child == NO_CHILD
@@ -104,18 +121,7 @@ pub struct Tree {
 impl Tree {
     /// A tree holding only the root cell, the unit cube.
     pub fn new(dimension: usize, max_level: u8) -> Self {
-        let root = Node {
-            level: 0,
-            coords: [0; MAX_DIM],
-            first_child: NO_CHILD,
-            free: 0,
-            obstacle: 0,
-            drawn: 0,
-            colours: Vec::new(),
-            closed: false,
-            certified: CellClass::Unknown,
-            classified: false,
-        };
+        let root = Node::unsampled(0, [0; MAX_DIM], CellClass::Unknown);
         Tree {
             dimension,
             max_level,
@@ -258,18 +264,7 @@ impl Tree {
                 cc[i] = (coords[i] << 1) | ((c >> i) & 1) as u32;
             }
             let digit = sequence.child_digit(parent_level, &coords, c);
-            let mut child = Node {
-                level,
-                coords: cc,
-                first_child: NO_CHILD,
-                free: 0,
-                obstacle: 0,
-                drawn: 0,
-                colours: Vec::new(),
-                closed: false,
-                certified,
-                classified: certified != CellClass::Unknown,
-            };
+            let mut child = Node::unsampled(level, cc, certified);
             let inherited = sequence.inherited(drawn, digit);
             for k in 0..inherited {
                 let j = digit as u64 + k * children;

@@ -271,3 +271,20 @@ pub fn plan_field(path: &Path) -> FieldBuf {
     let plan = planner.plan(&mut |_| {}).unwrap().into_plan().unwrap();
     FieldBuf::from_plan(&scene.start, &scene.goal, planner.tree(), &plan).unwrap()
 }
+
+/// A 6-d-style synthetic field between `scene`'s start and goal (coarse level 2, a finer
+/// band around the straight line): what a tick test needs of a field, without a plan.
+pub fn synthetic_field_of(scene: &hfguide::scene::Scene) -> FieldBuf {
+    hfguide::field::Synthetic {
+        dimension: scene.dimension,
+        coarse: 2,
+        fine: 3,
+        band: 0.1,
+        random_split: 0.1,
+        seed: 3,
+        start: scene.start.clone(),
+        goal: scene.goal.clone(),
+    }
+    .build()
+    .expect("a synthetic field of the scene")
+}
