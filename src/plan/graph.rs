@@ -191,36 +191,6 @@ impl CellGraph {
         self.boundary[i]
     }
 
-    /// This graph without the adjacencies `blocked` names (a symmetric test): each such
-    /// face counts as a boundary face of both its cells instead, fixed at U_H like an
-    /// obstacle, with its weight.
-    pub fn without(&self, blocked: impl Fn(usize, usize) -> bool) -> CellGraph {
-        let n = self.len();
-        let mut offsets = Vec::with_capacity(n + 1);
-        let mut neighbours = Vec::with_capacity(self.neighbours.len());
-        let mut weights = Vec::with_capacity(self.weights.len());
-        let mut boundary = self.boundary.clone();
-        offsets.push(0);
-        for i in 0..n {
-            let (nb, w) = self.neighbours(i);
-            for (&j, &w) in nb.iter().zip(w) {
-                if blocked(i, j as usize) {
-                    boundary[i] += w;
-                } else {
-                    neighbours.push(j);
-                    weights.push(w);
-                }
-            }
-            offsets.push(neighbours.len());
-        }
-        CellGraph {
-            offsets,
-            neighbours,
-            weights,
-            boundary,
-        }
-    }
-
     /// Row offsets (CSR), neighbour ids and weights as flat arrays.
     pub fn raw_parts(&self) -> (&[usize], &[u32], &[f64]) {
         (&self.offsets, &self.neighbours, &self.weights)

@@ -36,7 +36,7 @@ const NEAR_RINGS: usize = 2;
 /// ... and one more ring for each this many failed rounds.
 const WIDEN_EVERY: usize = 3;
 
-/// With [`Refinement::StuckFace`], how much less a mixed cell leaks (the (1 − T)/(1 + T)
+/// With [`Refinement::StuckFace`], the factor on a mixed cell's leak (the (1 − T)/(1 + T)
 /// of eq. 4-6) for each level it is finer than the coarse level.
 const LEAK_PER_LEVEL: f64 = 0.25;
 
@@ -1068,9 +1068,9 @@ impl<'s> Planner<'s> {
     }
 
     /// Transparency per leaf; while mixed finest cells count as obstacle, theirs is -1
-    /// (but for the cells of the start and the goal). With [`Refinement::StuckFace`] a
-    /// mixed cell finer than the coarse level leaks [`LEAK_PER_LEVEL`] times less per
-    /// level: its (1 − T)/(1 + T) is scaled so, and the T the fields are solved with (and
+    /// (but for the cells of the start and the goal). With [`Refinement::StuckFace`] the
+    /// leak (1 − T)/(1 + T) of a mixed cell finer than the coarse level is multiplied by
+    /// [`LEAK_PER_LEVEL`] per level finer, and the T the fields are solved with (and
     /// `plan.json` records) is the one that gives.
     fn transparencies(&self) -> Vec<f64> {
         let max_level = self.config.max_level;
