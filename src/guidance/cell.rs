@@ -163,22 +163,6 @@ pub fn into_cell(field: &FieldView, j: usize, x: &[f64], out: &mut [f64; MAX_DIM
     }
 }
 
-/// Distance from `x` to the box of cell `j`.
-pub fn distance_to_cell(field: &FieldView, j: usize, x: &[f64]) -> f64 {
-    let d = field.dimension().min(x.len());
-    let mut c = [0.0; MAX_DIM];
-    field.center(j, &mut c);
-    let half = 0.5 * field.side(j);
-    let mut s = 0.0;
-    for k in 0..d {
-        let e = (x[k] - c[k]).abs() - half;
-        if e > 0.0 {
-            s += e * e;
-        }
-    }
-    s.sqrt()
-}
-
 /// Faces of the located cell within reach that [`settle`] looks across (the nearest
 /// ones; 2^this cells at most are located).
 pub const SETTLE_FACES: usize = 4;

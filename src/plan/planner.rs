@@ -863,7 +863,7 @@ impl<'s> Planner<'s> {
         if chosen.is_empty() {
             return Ok(self.close_finest(channel, &nodes, stuck));
         }
-        let pair = self.stuck_pair(&nodes, frontier);
+        let pair = self.stuck_pair(channel, frontier);
         if stuck_face {
             chosen.retain(|&v| v != pair.0 && v != pair.1);
         }
@@ -876,9 +876,10 @@ impl<'s> Planner<'s> {
 
     /// The channel cells, as tree nodes, between which the roadmap got stuck (`frontier`:
     /// the last channel position it reached).
-    fn stuck_pair(&self, nodes: &[u32], frontier: usize) -> (u32, u32) {
-        let last = nodes.len() - 1;
-        (nodes[frontier.min(last)], nodes[(frontier + 1).min(last)])
+    fn stuck_pair(&self, channel: &[u32], frontier: usize) -> (u32, u32) {
+        let last = channel.len() - 1;
+        let node = |k: usize| self.tree.leaf_nodes()[channel[k.min(last)] as usize];
+        (node(frontier), node(frontier + 1))
     }
 
     /// Counts a failed round, and a repeated one when the roadmap got stuck inside a cell
@@ -886,11 +887,7 @@ impl<'s> Planner<'s> {
     fn note_stuck(&mut self, channel: &[u32], frontier: usize) {
         const REMEMBERED: usize = 256;
         self.failed_rounds += 1;
-        let nodes: Vec<u32> = channel
-            .iter()
-            .map(|&c| self.tree.leaf_nodes()[c as usize])
-            .collect();
-        let (a, b) = self.stuck_pair(&nodes, frontier);
+        let (a, b) = self.stuck_pair(channel, frontier);
         let d = self.scene.dimension;
         let boxes = [self.node_box(a), self.node_box(b)];
         let overlaps = |p: &([f64; MAX_DIM], [f64; MAX_DIM]),

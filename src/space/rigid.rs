@@ -142,10 +142,10 @@ impl RigidSpace {
     pub fn cores_collide(&self, lo: &[f64], hi: &[f64], queries: &mut u64) -> bool {
         // Halvings of the position box when no one obstacle covers it whole.
         const DEPTH: u32 = 3;
-        let h: Vec<f64> = (3..6).map(|i| 0.5 * (hi[i] - lo[i]).abs()).collect();
-        let omega = turn_bound(h[0], h[1], h[2], lo[4].abs().max(hi[4].abs()));
-        let mid: Vec<f64> = (3..6).map(|i| 0.5 * (lo[i] + hi[i])).collect();
-        let r0 = rotation_rpy(mid[0], mid[1], mid[2]);
+        let h = |i: usize| 0.5 * (hi[i] - lo[i]).abs();
+        let omega = turn_bound(h(3), h(4), h(5), lo[4].abs().max(hi[4].abs()));
+        let mid = |i: usize| 0.5 * (lo[i] + hi[i]);
+        let r0 = rotation_rpy(mid(3), mid(4), mid(5));
         let (plo, phi) = (
             Vector::new(lo[0], lo[1], lo[2]),
             Vector::new(hi[0], hi[1], hi[2]),
