@@ -137,16 +137,25 @@ fn slab_window() -> Boxes {
     boxes
 }
 
+/// With either refinement: the default one slides along the slab a coarse cell per round,
+/// the rings search around the channel.
 #[test]
 fn a_six_d_slab_window_one_finest_cell_wide_plans_at_max_level_3() {
     let boxes = slab_window();
     let start = [0.1, 0.25, 0.25, 0.25, 0.25, 0.25];
     let goal = [0.9, 0.25, 0.25, 0.25, 0.25, 0.25];
-    let text = scene_text(6, &start, &goal, "max_level = 3", &boxes);
-    let scene = Scene::parse(&text, Path::new("slab.toml")).unwrap();
-    let (planner, plan) = solve(&scene, scene.planner.clone());
-    assert_path_free(&scene, &plan, &boxes);
-    assert_fields_valid(&scene, &planner, &plan);
+    for refinement in ["stuck-face", "rings"] {
+        let planner = format!("max_level = 3\nrefinement = \"{refinement}\"");
+        let text = scene_text(6, &start, &goal, &planner, &boxes);
+        let scene = Scene::parse(&text, Path::new("slab.toml")).unwrap();
+        slab_window_plan_crosses_the_window(&scene, &boxes);
+    }
+}
+
+fn slab_window_plan_crosses_the_window(scene: &Scene, boxes: &Boxes) {
+    let (planner, plan) = solve(scene, scene.planner.clone());
+    assert_path_free(scene, &plan, boxes);
+    assert_fields_valid(scene, &planner, &plan);
     // The path crosses the slab inside the window.
     let crossing = plan.route.path.windows(2).find_map(|w| {
         let t = (0.5 - w[0][0]) / (w[1][0] - w[0][0]);
@@ -207,14 +216,15 @@ fn plans_are_byte_identical_across_runs() {
     }
 }
 
-/// The medium SE(3) peg (whose default refinement runs out of cells): with `refinement =
-/// "stuck-face"` it plans, both fields are valid over the whole uneven tree, and the tree
-/// holds under 1 % of the leaves of the uniform tree at its finest level.
+/// The medium SE(3) peg at default settings (the stuck-face refinement): it plans, both
+/// fields are valid over the whole uneven tree, and the tree holds under 1 % of the leaves
+/// of the uniform tree at its finest level.
 #[test]
-fn the_stuck_face_refinement_plans_the_medium_peg_with_valid_fields() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/peg_se3_stuck_face.toml");
+fn the_medium_peg_plans_at_default_settings_with_valid_fields() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
     let scene = Scene::load(&path).unwrap();
     assert_eq!(scene.planner.refinement, Refinement::StuckFace);
+    assert_eq!(scene.planner, PlannerConfig::defaults(scene.dimension));
     let (planner, plan) = solve(&scene, scene.planner.clone());
     assert_fields_valid(&scene, &planner, &plan);
     let tree = planner.tree();

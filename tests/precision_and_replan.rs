@@ -100,14 +100,16 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
             let graph = planner.graph();
             let tree = planner.tree();
             let n = tree.leaf_count();
-            let t: Vec<f64> = (0..n).map(|j| tree.leaf(j).transparency()).collect();
+            // The T the fields were solved with (mixed fine cells leak less than their
+            // samples' T).
+            let t = &plan.transparency;
             let mut low = vec![false; n];
             low[tree.locate(&goal)] = true;
             // A cold direct solve of the same system, by a solver set up afresh.
             let cold_solve = |kind, low: &[bool]| {
                 let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
                 let boundary = scene.planner.boundary;
-                harmonic::solve(kind, graph, &t, low, boundary, fresh.as_mut(), None, None).unwrap()
+                harmonic::solve(kind, graph, t, low, boundary, fresh.as_mut(), None, None).unwrap()
             };
             let cold = cold_solve(FieldKind::Hf1, &low);
             assert!(

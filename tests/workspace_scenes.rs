@@ -191,8 +191,8 @@ fn bend_corridor_3d_plans_a_valid_path() {
 }
 
 #[test]
-fn the_medium_peg_plans_a_valid_path_with_stuck_face_refinement() {
-    check_scene("bench/peg_se3_stuck_face.toml");
+fn the_medium_peg_plans_a_valid_path_at_default_settings() {
+    check_scene("peg_se3.toml");
 }
 
 #[test]

@@ -35,7 +35,7 @@ pub struct PlannerKeys {
     pub min_level: Option<i64>,
     /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
     pub boundary: Option<String>,
-    /// `"rings"` (default) or `"stuck-face"`: how a round the roadmap failed refines
+    /// `"stuck-face"` (default) or `"rings"`: how a round the roadmap failed refines
     /// ([`Refinement`]).
     pub refinement: Option<String>,
 }
@@ -45,7 +45,8 @@ pub struct PlannerKeys {
 pub enum Refinement {
     /// The channel's mixed cells, the pair the roadmap got stuck between and the
     /// inhomogeneous and leaky cells in rings around the channel, the rings widening with
-    /// every few failed rounds.
+    /// every few failed rounds. Few rounds, but in 6-d the rings soon take in much of an
+    /// obstacle's boundary (the medium peg of `scenes/peg_se3.toml` exhausts `max_cells`).
     Rings,
     /// The channel's mixed cells, and the stuck pair split again and again towards their
     /// shared face, down to the finest level, keeping only the children that touch the
@@ -53,7 +54,9 @@ pub enum Refinement {
     /// only with the rounds stuck where an earlier round was stuck. The fields count a
     /// mixed cell finer than the coarse level as leaking a quarter as much per level
     /// finer, so that a refined, partly free passage is not outweighed by coarse cells
-    /// nobody has looked into.
+    /// nobody has looked into. The default: each round adds few cells, so a channel that
+    /// slides along a wall takes more rounds than with [`Refinement::Rings`], but the tree
+    /// stays small.
     StuckFace,
 }
 
@@ -118,10 +121,13 @@ impl PlannerConfig {
             tolerance: 1e-12,
             max_iterations: 1_000_000,
             max_cells: 2_000_000,
-            max_rounds: 200,
+            // Focused rounds are cheap (a few hundred new cells each), and a channel that
+            // slides along a wall, one coarse mixed cell per round, takes a few hundred of
+            // them in 6-d (the 5-d window of `scenes/bench/window_6d_130k.toml`: 225).
+            max_rounds: 1000,
             min_level: default_min_level(d),
             boundary: Boundary::Obstacle,
-            refinement: Refinement::Rings,
+            refinement: Refinement::StuckFace,
         }
     }
 
