@@ -360,19 +360,10 @@ fn an_absurd_motion_resolution_is_bad_input() {
 
 #[test]
 fn relaxation_to_valid_sweeps_on_where_the_ordinary_tolerance_leaves_an_invalid_field() {
-    // zigzag_3d on the tree of the rings refinement: Gauss-Seidel stopped at the ordinary
-    // tolerance leaves HF1 invalid (the precision problem); the paper's stopping rule sweeps
-    // on until the field is valid.
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/scenes/zigzag_3d.toml"
-    ))
-    .unwrap()
-    .replacen("[planner]\n", "[planner]\nrefinement = \"rings\"\n", 1);
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("zigzag_3d_rings.toml");
-    std::fs::write(&scene, text).unwrap();
-    let (_dir, rows) = bench(scene.to_str().unwrap(), "relaxation,relaxation-valid", &[]);
+    // zigzag_3d: Gauss-Seidel stopped at the ordinary tolerance leaves HF1 invalid (the
+    // precision problem); the paper's stopping rule sweeps on until the field is valid.
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/zigzag_3d.toml");
+    let (_dir, rows) = bench(scene, "relaxation,relaxation-valid", &[]);
     let row = |field: &str, solver: &str| {
         rows.iter()
             .find(|r| r["field"] == field && r["solver"] == solver)

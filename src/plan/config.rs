@@ -35,7 +35,8 @@ pub struct PlannerKeys {
     pub min_level: Option<i64>,
     /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
     pub boundary: Option<String>,
-    /// `"stuck-face"` (default) or `"rings"`: how a round the roadmap failed refines
+    /// `"rings"` (default for d ≤ 3) or `"stuck-face"` (default above): how a round the
+    /// roadmap failed refines
     /// ([`Refinement`]).
     pub refinement: Option<String>,
 }
@@ -47,16 +48,18 @@ pub enum Refinement {
     /// inhomogeneous and leaky cells in rings around the channel, the rings widening with
     /// every few failed rounds. Few rounds, but in 6-d the rings soon take in much of an
     /// obstacle's boundary (the medium peg of `scenes/peg_se3.toml` exhausts `max_cells`).
+    /// The default for d ≤ 3.
     Rings,
     /// The channel's mixed cells, and the stuck pair split again and again towards their
     /// shared face, down to the finest level, keeping only the children that touch the
-    /// face, are mixed and whose part of the face is not certified obstacle. Rings widen
-    /// only with the rounds stuck where an earlier round was stuck. The fields count a
+    /// face, are mixed and whose part of the face is not certified obstacle. Only a round
+    /// stuck where an earlier round was stuck searches rings, one more for every three such
+    /// rounds. The fields count a
     /// mixed cell finer than the coarse level as leaking a quarter as much per level
     /// finer, so that a refined, partly free passage is not outweighed by coarse cells
-    /// nobody has looked into. The default: each round adds few cells, so a channel that
-    /// slides along a wall takes more rounds than with [`Refinement::Rings`], but the tree
-    /// stays small.
+    /// nobody has looked into. The default for d > 3: each round adds few cells, so a
+    /// channel that slides along a wall takes more rounds than with [`Refinement::Rings`],
+    /// but the tree stays small.
     StuckFace,
 }
 
@@ -127,7 +130,17 @@ impl PlannerConfig {
             max_rounds: 1000,
             min_level: default_min_level(d),
             boundary: Boundary::Obstacle,
-            refinement: Refinement::StuckFace,
+            // In the plane and in 3-d a split makes at most 7 cells and the rings' breadth
+            // costs less than the rounds it saves (each round factorises HF1 afresh:
+            // `zigzag_3d` plans in 25 rounds, 4.4 s, with the rings and 429 rounds, 89 s,
+            // without); in 6-d a split makes 63 cells of 64 samples each and the rings take
+            // in much of the C-obstacle's boundary (`bend_corridor_3d`: 1.2*10^6 leaves
+            // with them, 9.8*10^4 without; the SE(3) peg exhausts max_cells with them).
+            refinement: if d <= 3 {
+                Refinement::Rings
+            } else {
+                Refinement::StuckFace
+            },
         }
     }
 

@@ -177,6 +177,8 @@ pub struct Planner<'s> {
     failed_rounds: usize,
     /// Failed rounds stuck inside a cell that an earlier round got stuck in.
     repeated_rounds: usize,
+    /// Whether the last failed round was one of them.
+    stuck_again: bool,
     /// The cells (boxes) of the recent stuck pairs.
     stuck_boxes: Vec<([f64; MAX_DIM], [f64; MAX_DIM])>,
     green: Option<Green>,
@@ -208,6 +210,7 @@ impl<'s> Planner<'s> {
             mixed_finest_closed: None,
             failed_rounds: 0,
             repeated_rounds: 0,
+            stuck_again: false,
             stuck_boxes: Vec::new(),
             green: None,
             green_solver: None,
@@ -279,6 +282,7 @@ impl<'s> Planner<'s> {
         self.stats = PlanStats::default();
         self.failed_rounds = 0;
         self.repeated_rounds = 0;
+        self.stuck_again = false;
         self.stuck_boxes.clear();
         let total = Instant::now();
         let make = || {
@@ -825,6 +829,9 @@ impl<'s> Planner<'s> {
         // failed rounds (or until cells are closed at the finest level); from then on the
         // channel is searching for a passage it cannot see, and the rings widen as its
         // failed rounds add up, so that the passage is found in a bounded number of rounds.
+        // With the stuck-face refinement only a round stuck again where an earlier one was
+        // stuck searches rings (as many as such rounds have added up): a round that slid
+        // on to a new place along the obstacle refines that place alone.
         let searching = self.mixed_finest_closed.is_some();
         let stuck_face = self.config.refinement == Refinement::StuckFace;
         // Failed rounds that widen the rings, and the rings to begin with.
@@ -833,7 +840,11 @@ impl<'s> Planner<'s> {
         } else {
             (self.failed_rounds, NEAR_RINGS)
         };
-        let rings = base + failed / WIDEN_EVERY;
+        let rings = if stuck_face && !self.stuck_again {
+            0
+        } else {
+            base + failed / WIDEN_EVERY
+        };
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
         for r in 0..rings {
             let inhomogeneous = searching || r == 0 || failed >= WIDEN_EVERY;
@@ -894,11 +905,11 @@ impl<'s> Planner<'s> {
                         q: &([f64; MAX_DIM], [f64; MAX_DIM])| {
             (0..d).all(|k| p.0[k].max(q.0[k]) < p.1[k].min(q.1[k]))
         };
-        if self
+        self.stuck_again = self
             .stuck_boxes
             .iter()
-            .any(|old| boxes.iter().any(|new| overlaps(old, new)))
-        {
+            .any(|old| boxes.iter().any(|new| overlaps(old, new)));
+        if self.stuck_again {
             self.repeated_rounds += 1;
         }
         self.stuck_boxes.extend(boxes);
