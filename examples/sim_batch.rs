@@ -3,12 +3,12 @@
 //!
 //! ```text
 //! cargo run --release --example sim_batch -- [--seeds 20] [--scenes bend_corridor,peg_in_hole]
-//!     [--styles careful,hurried,drifting] [--device omni] [--no-priority] [--delay-only]
-//!     [--no-delay] [--out out/sim_batch]
+//!     [--styles careful,hurried,drifting] [--guidance none,all] [--device omni]
+//!     [--no-priority] [--delay-only] [--no-delay] [--out out/sim_batch]
 //! ```
-//! Plans each scene once, then runs every operator style × guidance (none, all) × seed in
-//! parallel, and prints success rate, completion time (mean over successes), collision
-//! ticks (mean), mean path deviation and the largest device force. The delay part runs the
+//! Plans each scene once, then runs every operator style × guidance (default none, all) ×
+//! seed in parallel, and prints success rate, completion time (mean and median over
+//! successes), collision ticks (mean), mean path deviation and the largest device force. The delay part runs the
 //! bend corridor (careful operator, no guidance: the bilateral feedback alone) at 50, 100
 //! and 200 ms, naive and wave, and writes energy_compare.png.
 
@@ -49,12 +49,18 @@ fn main() -> Result<(), String> {
             .map(|n| Style::by_name(n).ok_or(format!("--styles: unknown style {n:?}")))
             .collect::<Result<_, _>>()?,
     };
-    let guidance = [GuidanceChoice::None, GuidanceChoice::All];
+    let guidance: Vec<GuidanceChoice> = match arg(&args, "--guidance") {
+        None => vec![GuidanceChoice::None, GuidanceChoice::All],
+        Some(list) => list
+            .split(',')
+            .map(|n| GuidanceChoice::by_name(n).ok_or(format!("--guidance: unknown level {n:?}")))
+            .collect::<Result<_, _>>()?,
+    };
     if !args.iter().any(|a| a == "--delay-only") {
         println!(
-            "| scene | operator | guidance | success | completion s (mean, successes) | collision ticks (mean) | mean path dev | max force N | time above cont. s (mean) |"
+            "| scene | operator | guidance | success | completion s (mean, successes) | collision ticks (mean) | mean path dev | max force N | time above cont. s (mean) | completion s (median, successes) |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
         for name in scenes.split(',') {
             let scene =
                 Scene::load(&root.join(format!("{name}.toml"))).map_err(|e| e.to_string())?;
@@ -76,14 +82,20 @@ fn main() -> Result<(), String> {
                         .collect::<Result<_, _>>()
                         .map_err(|e| e.to_string())?;
                     let n = runs.len() as f64;
-                    let ok: Vec<f64> = runs
+                    let mut ok: Vec<f64> = runs
                         .iter()
                         .filter(|s| s.success)
                         .filter_map(|s| s.completion_s)
                         .collect();
+                    ok.sort_by(f64::total_cmp);
+                    let median = match ok.len() {
+                        0 => "-".to_string(),
+                        n if n % 2 == 1 => format!("{:.2}", ok[n / 2]),
+                        n => format!("{:.2}", 0.5 * (ok[n / 2 - 1] + ok[n / 2])),
+                    };
                     let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
                     println!(
-                        "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} |",
+                        "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} | {median} |",
                         scene.name,
                         style.name(),
                         g.name(),
