@@ -482,9 +482,13 @@ impl Guide {
         }
         // Joint space: path guidance in the goal cell only (see `GuideParams::for_device`).
         if p.levels.path && (!joint_space || cell == field.goal_cell()) {
-            if let Some(s) =
-                path::path_force(field, x, v, p.path_reach, &p.path, &mut out.path[..d])
-            {
+            let (f, reach) = (&mut out.path[..d], p.path_reach);
+            let pulled = if joint_space {
+                path::path_force_in_cell(field, cell, x, v, reach, &p.path, f)
+            } else {
+                path::path_force(field, x, v, reach, &p.path, f)
+            };
+            if let Some(s) = pulled {
                 out.segment = s as u32;
                 out.active |= active::PATH;
             }
