@@ -3,14 +3,18 @@
 //! at a singular wrist, following the rendered force descends the harmonic field (on the
 //! 6-DOF Premium, and on the 3-DOF Omni, whose walk keeps the tool's orientation: cell
 //! guidance asks only for the joints that cross into the next cell), and the link
-//! contacts' joint torques match the depth they come from.
+//! contacts' joint torques match the depth they come from. Path guidance attracts to the
+//! part of the path inside the HIP's cell.
 
 use std::path::Path;
 use std::sync::OnceLock;
 
 use hfguide::field::{FieldBuf, FieldView, CHANNEL};
 use hfguide::guidance::arm::{log, LAMBDA_MAX, SIGMA_DAMPED};
-use hfguide::guidance::{Device, Guide, Levels, Limiter, Mapping, PenetrationModel, SafetyLimits};
+use hfguide::guidance::primitives::nearest_on_segment;
+use hfguide::guidance::{
+    active, path, Device, Guide, Levels, Limiter, Mapping, PenetrationModel, SafetyLimits,
+};
 use hfguide::scene::{Scene, Space};
 use hfguide::sim::RobotPenetration;
 use hfguide::space::MAX_DIM;
@@ -352,4 +356,97 @@ fn joint_space_cell_guidance_moves_only_the_joints_that_cross_into_the_next_cell
         pulled += 1;
     }
     assert!(pulled > 100, "{pulled}");
+}
+
+/// The cosine of the angle between `a` and `b`.
+fn cosine(a: &[f64], b: &[f64]) -> f64 {
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let n = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    dot / (n(a) * n(b))
+}
+
+/// Path guidance in joint space (the fixture's goal cell, the only cell where it acts)
+/// attracts to the nearest point of the path's part inside the HIP's cell: the pull leads
+/// to a point of the cell, so along a straight line that stays in the cell, and the
+/// Premium renders it as it is (the wrench is worth a positive multiple of the pull on
+/// every joint). For some of these HIPs the nearest point of the whole path lies outside
+/// the cell, on the way to the via point the path comes from, which a pull to it would
+/// lead back to.
+#[test]
+fn joint_space_path_guidance_leads_to_the_path_inside_the_goal_cell() {
+    let scene = fixture();
+    let view = field().view().unwrap();
+    let device = Device::premium();
+    let mut guide = Guide::new(device.clone(), mapping(&scene, &device));
+    guide.params.levels = Levels {
+        cspace: false,
+        channel: false,
+        path: true,
+        reaction: false,
+    };
+    let g = view.goal_cell();
+    let mut c = [0.0; MAX_DIM];
+    view.center(g as usize, &mut c);
+    let half = 0.5 * view.side(g as usize);
+    let inside = |p: &[f64]| (0..6).all(|k| (p[k] - c[k]).abs() <= half * (1.0 + 1e-6));
+    let reach = guide.params.path_reach;
+    let gain = guide.params.path.gain;
+    let (d, vertices, whole) = (6, view.path_vertices(), view.path());
+    let mut rng = 13u64;
+    let (mut pulled, mut outside) = (0, 0);
+    for _ in 0..2000 {
+        let u: Vec<f64> = (0..d)
+            .map(|k| c[k] + half * (2.0 * lcg(&mut rng) - 1.0))
+            .collect();
+        let f = guide.probe(&view, &u, None);
+        if f.cell != g || f.active & active::PATH == 0 || f.path[..d].iter().all(|&x| x == 0.0) {
+            continue;
+        }
+        let mut p = [0.0; MAX_DIM];
+        let (_, dist) = path::nearest_in_cell(&view, g, &u, reach, &mut p[..d]).unwrap();
+        assert!(dist <= reach);
+        assert!(
+            inside(&p),
+            "at {u:?}: the pull leads to {p:?}, outside the goal cell"
+        );
+        // At rest the pull is a positive multiple of gain ⊙ (p − u).
+        let spring: Vec<f64> = (0..d).map(|k| gain[k] * (p[k] - u[k])).collect();
+        assert!(
+            cosine(&f.path[..d], &spring) > 1.0 - 1e-9,
+            "at {u:?}: {:?} vs {spring:?}",
+            &f.path[..d]
+        );
+        if f.rendering.damping == 0.0 {
+            let mut worth = [0.0; MAX_DIM];
+            guide
+                .mapping
+                .from_device_at(&f.rendering.wrench, &u, &mut worth);
+            assert!(
+                cosine(&worth[..d], &f.path[..d]) > 1.0 - 1e-9,
+                "at {u:?}: rendered {:?} for {:?}",
+                &worth[..d],
+                &f.path[..d]
+            );
+        }
+        // The nearest point of the whole path.
+        let mut best = (f64::INFINITY, [0.0; MAX_DIM]);
+        for s in 0..vertices - 1 {
+            let mut q = [0.0; MAX_DIM];
+            let a = &whole[s * d..s * d + d];
+            let b = &whole[s * d + d..s * d + 2 * d];
+            let dist = nearest_on_segment(&u, a, b, &mut q[..d]);
+            if dist < best.0 {
+                best = (dist, q);
+            }
+        }
+        if !inside(&best.1) {
+            outside += 1;
+        }
+        pulled += 1;
+    }
+    assert!(pulled > 100, "{pulled} HIPs pulled");
+    assert!(
+        outside > 0,
+        "the whole path's nearest point always lies in the goal cell"
+    );
 }

@@ -119,7 +119,11 @@ pub fn nearest_in_cell(
     let mut best: Option<(usize, f64)> = None;
     let (mut p, mut q, mut near) = ([0.0; MAX_DIM], [0.0; MAX_DIM], [0.0; MAX_DIM]);
     // Segments s–(s+1); a path of one vertex is one point.
-    let segments = if vertices == 0 { 0 } else { (vertices - 1).max(1) };
+    let segments = if vertices == 0 {
+        0
+    } else {
+        (vertices - 1).max(1)
+    };
     for s in 0..segments {
         let a = &path[s * d..s * d + d];
         let b = path.get(s * d + d..s * d + 2 * d).unwrap_or(a);
