@@ -21,7 +21,9 @@
 //! cell across the faces that separate the HIP from it rather than to its centre
 //! ([`cell::into_cell`]: only those joints are asked to move, not all six towards a
 //! configuration the operator's tool orientation never takes), and path guidance acts in
-//! the goal cell only (see [`GuideParams::for_device`]).
+//! the goal cell only (see [`GuideParams::for_device`]), towards the part of the path
+//! inside it ([`path::path_force_in_cell`]: not back to the via point the path comes from
+//! in the cell before).
 //!
 //! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
@@ -124,7 +126,9 @@ impl GuideParams {
     /// sampled route through cells tens of degrees wide (on the TX-90 fixture it turns the
     /// wrist first) that an operator on another free route only fights; inside the goal
     /// cell HF1 is final (no gradient) while the cell may hold the obstacles around the
-    /// goal (the fixture's walls), so the path is the only guidance finer than the cell.
+    /// goal (the fixture's walls), so the path is the only guidance finer than the cell:
+    /// the HIP is attracted to the nearest point of the path's part inside the cell
+    /// (`path::path_force_in_cell`).
     pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
         let ratio2 = mapping.tool_ratio().powi(2);
         let rot_k = device.max_torque / 0.2;
@@ -480,7 +484,8 @@ impl Guide {
         } else {
             tracker.reset();
         }
-        // Joint space: path guidance in the goal cell only (see `GuideParams::for_device`).
+        // Joint space: path guidance in the goal cell only, to the path inside it (see
+        // `GuideParams::for_device`).
         if p.levels.path && (!joint_space || cell == field.goal_cell()) {
             let (f, reach) = (&mut out.path[..d], p.path_reach);
             let pulled = if joint_space {
