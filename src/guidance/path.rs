@@ -155,9 +155,8 @@ pub fn nearest_in_cell(
 /// there, the HIP leaves the cell back across that face, the previous cell's guidance
 /// pulls it in again, and a device that renders torque turns the operator's wrist to and
 /// fro. A point of the cell, a box, is reached along a straight line that stays in the
-/// cell. The pull stays an attraction to the nearest point (no push along the path): in
-/// the goal cell, which holds the obstacles around the goal, a pull ahead along the path
-/// cuts across them.
+/// cell. The pull stays an attraction to the nearest point, with no push along the path:
+/// next to the obstacles the goal cell holds, the operator sets the pace.
 pub fn path_force_in_cell(
     field: &FieldView,
     cell: u32,
