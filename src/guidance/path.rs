@@ -92,9 +92,10 @@ fn clip(a: &[f64], b: &[f64], lo: &[f64], hi: &[f64]) -> Option<(f64, f64)> {
 }
 
 /// The nearest point to `x` of the part of the path inside cell `cell` (its box grown by
-/// [`CLIP_MARGIN`]), within `reach`: written to `point[..d]`, with the index of the segment
-/// it lies on and its distance. `None` where that part is out of reach or the path does
-/// not enter the cell. Every segment is clipped to the box (Liang–Barsky); no allocation.
+/// a relative `CLIP_MARGIN`), within `reach`: written to `point[..d]`, with the index of
+/// the segment it lies on and its distance. `None` where that part is out of reach or the
+/// path does not enter the cell. Every segment is clipped to the box (Liang–Barsky); no
+/// allocation.
 pub fn nearest_in_cell(
     field: &FieldView,
     cell: u32,
