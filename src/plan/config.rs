@@ -126,13 +126,14 @@ impl PlannerConfig {
             max_cells: 2_000_000,
             // Focused rounds are cheap (a few hundred new cells each), and a channel that
             // slides along a wall, one coarse mixed cell per round, takes a few hundred of
-            // them in 6-d (the 5-d window of `scenes/bench/window_6d_130k.toml`: 225).
+            // them in 6-d (the 5-d window of `scenes/bench/window_6d_130k.toml`: 225 rounds
+            // with `refinement = "stuck-face"`).
             max_rounds: 1000,
             min_level: default_min_level(d),
             boundary: Boundary::Obstacle,
             // In the plane and in 3-d a split makes at most 7 cells and the rings' breadth
             // costs less than the rounds it saves (each round factorises HF1 afresh:
-            // `zigzag_3d` plans in 25 rounds, 4.4 s, with the rings and 429 rounds, 89 s,
+            // `zigzag_3d` plans in 25 rounds, 4.4 s, with the rings and 429 rounds, 78 s,
             // without); in 6-d a split makes 63 cells of 64 samples each and the rings take
             // in much of the C-obstacle's boundary (`bend_corridor_3d`: 1.2*10^6 leaves
             // with them, 9.8*10^4 without; the SE(3) peg exhausts max_cells with them).
