@@ -14,7 +14,9 @@
 //! picked up and guidance fades back in. The device and the operator are
 //! `crate::sim`'s models ([`crate::sim::Device`] with its safety, [`crate::sim::Operator`]
 //! of the chosen style), stepped once per tick; fields of more than six dimensions get no
-//! simulated motion (the stylus has six axes): the HIP stays at the start.
+//! simulated motion (the stylus has six axes): the HIP stays at the start. On a joint-space
+//! scene the stylus commands the tool's pose as in the sim (its six task coordinates), and
+//! inverse kinematics seeded by the last HIP gives the HIP's joints.
 //!
 //! With `--trajectory FILE` a scripted HIP takes the place of the operator and the device
 //! ([`trajectory`]): the loop renders along it (the telemetry's wrench is the commanded one),
@@ -33,7 +35,9 @@ use crate::ipc::servo::{Servo, Slot};
 use crate::ipc::stats::TickStats;
 use crate::ipc::{self, Names, Telemetry};
 use crate::scene::Scene;
-use crate::sim::{Device as SimDevice, DeviceParams, Operator, OperatorParams, Style, AXES};
+use crate::sim::{
+    Device as SimDevice, DeviceParams, Operator, OperatorParams, Style, ToolMap, AXES,
+};
 use crate::space::MAX_DIM;
 
 use super::CliError;
@@ -118,6 +122,18 @@ struct Hand {
     op: Operator,
     d: usize,
     goal: [f64; MAX_DIM],
+    /// Joint-space scenes: the stylus commands the tool's pose, as in the sim.
+    tool: Option<ToolSide>,
+}
+
+/// The master side of a joint-space scene, as [`crate::sim`] has it: the stylus on the six
+/// task coordinates of the tool ([`Mapping::task`]), whose pose inverse kinematics, seeded
+/// by the last HIP, turns into the HIP's joints.
+struct ToolSide {
+    master: Mapping,
+    tool_map: ToolMap,
+    /// The last HIP (unit cube): the seed of the next inverse kinematics.
+    last: [f64; MAX_DIM],
 }
 
 impl Hand {
@@ -131,39 +147,94 @@ impl Hand {
         seed: u64,
     ) -> Hand {
         let d = mapping.dimension().min(AXES);
+        let mut g = [0.0; MAX_DIM];
+        g[..d].copy_from_slice(&goal[..d]);
+        // Joint-space scenes: the device and the operator work on the tool's task
+        // coordinates, start and goal those of the tool at the start and goal joints.
+        let tool = mapping.arm().map(|arm| {
+            let tool_map = ToolMap::Robot { task: arm.task };
+            let mut last = [0.0; MAX_DIM];
+            last[..d].copy_from_slice(&start[..d]);
+            (Mapping::task(arm), tool_map, last)
+        });
+        let (mut task_start, mut task_goal) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
+        let mut task_rotation = [false; MAX_DIM];
+        let (master, rotation, start, goal) = match (&tool, mapping.arm()) {
+            (Some((master, tool_map, _)), Some(arm)) => {
+                let mut q = [0.0; MAX_DIM];
+                arm.joints(&start[..d], &mut q);
+                tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut task_start[..AXES]);
+                arm.joints(&goal[..d], &mut q);
+                tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut task_goal[..AXES]);
+                task_rotation[3..AXES].iter_mut().for_each(|r| *r = true);
+                (master, &task_rotation[..], &task_start[..], &task_goal[..])
+            }
+            _ => (mapping, rotation, start, goal),
+        };
+        let md = master.dimension().min(AXES);
         let mut home = [0.0; AXES];
         let mut xw = [0.0; MAX_DIM];
-        mapping.to_workspace(&start[..d], &mut xw);
-        home[..d].copy_from_slice(&xw[..d]);
+        master.to_workspace(&start[..md], &mut xw);
+        home[..md].copy_from_slice(&xw[..md]);
         let dev = SimDevice::new(device.clone(), DeviceParams::for_preset(device), &home);
         let op = Operator::new(
             style,
             OperatorParams::for_style(style),
-            mapping,
-            &rotation[..d],
-            &start[..d],
-            &goal[..d],
+            master,
+            &rotation[..md],
+            &start[..md],
+            &goal[..md],
             seed,
         );
-        let mut g = [0.0; MAX_DIM];
-        g[..d].copy_from_slice(&goal[..d]);
         Hand {
             dev,
             op,
             d,
             goal: g,
+            tool: tool.map(|(master, tool_map, last)| ToolSide {
+                master,
+                tool_map,
+                last,
+            }),
         }
     }
 
-    /// The HIP (C-space) of the stylus.
-    fn hip(&self, mapping: &Mapping) -> Hip {
+    /// The HIP (C-space) of the stylus, `dt` seconds after the last: on joint-space scenes
+    /// the joints that put the tool where the stylus commands it (`mapping` holds the arm).
+    fn hip(&mut self, mapping: &Mapping, dt: f64) -> Hip {
         let d = self.d;
         let mut hip = Hip::at(&[]);
-        mapping.to_cspace(&self.dev.position[..d], &mut hip.position);
-        for k in 0..d {
-            hip.velocity[k] = self.dev.velocity[k] / mapping.scale[k];
+        match (self.tool.as_mut(), mapping.arm()) {
+            (Some(t), Some(arm)) => {
+                let mut cmd = [0.0; MAX_DIM];
+                t.master.to_cspace(&self.dev.position[..AXES], &mut cmd);
+                let target = t.tool_map.tool_pose(&cmd[..AXES]);
+                arm.inverse_kinematics(&target, &t.last[..d], &mut hip.position[..d]);
+                for k in 0..d {
+                    hip.velocity[k] = (hip.position[k] - t.last[k]) / dt;
+                }
+                t.last = hip.position;
+            }
+            _ => {
+                mapping.to_cspace(&self.dev.position[..d], &mut hip.position);
+                for k in 0..d {
+                    hip.velocity[k] = self.dev.velocity[k] / mapping.scale[k];
+                }
+            }
         }
         hip
+    }
+
+    /// Where the HIP was last (joint-space scenes) or is (the others).
+    fn position(&self, mapping: &Mapping) -> [f64; MAX_DIM] {
+        match &self.tool {
+            Some(t) => t.last,
+            None => {
+                let mut x = [0.0; MAX_DIM];
+                mapping.to_cspace(&self.dev.position[..self.d], &mut x);
+                x
+            }
+        }
     }
 }
 
@@ -415,9 +486,7 @@ impl Loop {
             // Start where the stylus is (or at the field's start the first time).
             let mut start = [0.0; MAX_DIM];
             match &self.hand {
-                Some(h) if h.d == d => {
-                    start[..d].copy_from_slice(&h.hip(&guide.mapping).position[..d])
-                }
+                Some(h) if h.d == d => start[..d].copy_from_slice(&h.position(&guide.mapping)[..d]),
                 _ => start[..d].copy_from_slice(&view.start()[..d]),
             }
             let seed = meta.generation ^ (std::process::id() as u64) << 20;
@@ -468,7 +537,7 @@ impl Loop {
         let mut jumped = false;
         let hip = match (
             self.replay.as_mut(),
-            &self.hand,
+            self.hand.as_mut(),
             self.servo.guide(),
             self.servo.generation(),
         ) {
@@ -476,7 +545,7 @@ impl Loop {
                 jumped = j;
                 hip
             }),
-            (None, Some(h), Some(guide), _) => Some(h.hip(&guide.mapping)),
+            (None, Some(h), Some(guide), _) => Some(h.hip(&guide.mapping, dt)),
             (None, None, _, Some(g)) => Some(Hip::at(g.view().start())),
             _ => None,
         };
@@ -751,5 +820,62 @@ impl Exit {
                 }
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On the TX-90 fixture the simulated hand's stylus commands the tool pose, as the
+    /// sim's master does: at every tick of a careful operator's approach, the tool of the
+    /// HIP's joints is where the stylus's task coordinates put it, and the HIP gets going.
+    #[test]
+    fn the_stylus_commands_the_tool_pose_on_a_robot_scene() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/tx90_fixture.toml");
+        let scene = Scene::load(&path).unwrap();
+        let device = Device::omni();
+        let mapping = crate::sim::mapping::for_scene(&scene, &device).unwrap();
+        let arm = mapping.arm().expect("a joint-space mapping");
+        let d = scene.dimension;
+        let rotation = [false; MAX_DIM];
+        let mut hand = Hand::new(
+            &device,
+            Style::Careful,
+            &mapping,
+            &rotation[..d],
+            &scene.start,
+            &scene.goal,
+            7,
+        );
+        let (master, tool_map) = (Mapping::task(arm), ToolMap::Robot { task: arm.task });
+        let dt = 1e-3;
+        let mut q = [0.0; MAX_DIM];
+        let mut moved = 0.0f64;
+        for tick in 0..3000 {
+            let hip = hand.hip(&mapping, dt);
+            let mut cmd = [0.0; MAX_DIM];
+            master.to_cspace(&hand.dev.position[..AXES], &mut cmd);
+            let want = tool_map.tool_pose(&cmd[..AXES]);
+            arm.joints(&hip.position[..d], &mut q);
+            let got = arm.tool_pose(&q[..arm.dof()]);
+            let error = want.inverse() * got;
+            assert!(
+                error.translation.length() < 1e-6
+                    && error.rotation.to_scaled_axis().length() < 1e-6,
+                "tick {tick}: the HIP's tool is {} m, {} rad off the stylus's",
+                error.translation.length(),
+                error.rotation.to_scaled_axis().length()
+            );
+            moved = moved.max(
+                (0..d)
+                    .map(|k| (hip.position[k] - scene.start[k]).abs())
+                    .fold(0.0, f64::max),
+            );
+            let f = hand.op.step(&hand.dev.position, &hand.dev.velocity, dt);
+            hand.dev.step(&[0.0; 6], &f.wrench, f.mass, f.inertia, dt);
+        }
+        assert!(moved > 0.02, "the HIP moved only {moved}");
     }
 }
