@@ -36,8 +36,7 @@ pub struct PlannerKeys {
     /// `"obstacle"` (default) or `"free"`: what lies beyond the cube's faces.
     pub boundary: Option<String>,
     /// `"rings"` (default for d ≤ 3) or `"stuck-face"` (default above): how a round the
-    /// roadmap failed refines
-    /// ([`Refinement`]).
+    /// roadmap failed refines ([`Refinement`]).
     pub refinement: Option<String>,
 }
 

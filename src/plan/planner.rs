@@ -830,7 +830,7 @@ impl<'s> Planner<'s> {
         // channel is searching for a passage it cannot see, and the rings widen as its
         // failed rounds add up, so that the passage is found in a bounded number of rounds.
         // With the stuck-face refinement only a round stuck again where an earlier one was
-        // stuck searches rings (as many as such rounds have added up): a round that slid
+        // stuck searches rings (one more for every three such rounds): a round that slid
         // on to a new place along the obstacle refines that place alone.
         let searching = self.mixed_finest_closed.is_some();
         let stuck_face = self.config.refinement == Refinement::StuckFace;
