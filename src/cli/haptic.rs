@@ -35,9 +35,7 @@ use crate::ipc::servo::{Servo, Slot};
 use crate::ipc::stats::TickStats;
 use crate::ipc::{self, Names, Telemetry};
 use crate::scene::Scene;
-use crate::sim::{
-    Device as SimDevice, DeviceParams, Operator, OperatorParams, Style, ToolMap, AXES,
-};
+use crate::sim::{Device as SimDevice, DeviceParams, Operator, OperatorParams, Style, AXES};
 use crate::space::MAX_DIM;
 
 use super::CliError;
@@ -122,18 +120,10 @@ struct Hand {
     op: Operator,
     d: usize,
     goal: [f64; MAX_DIM],
-    /// Joint-space scenes: the stylus commands the tool's pose, as in the sim.
-    tool: Option<ToolSide>,
-}
-
-/// The master side of a joint-space scene, as [`crate::sim`] has it: the stylus on the six
-/// task coordinates of the tool ([`Mapping::task`]), whose pose inverse kinematics, seeded
-/// by the last HIP, turns into the HIP's joints.
-struct ToolSide {
-    master: Mapping,
-    tool_map: ToolMap,
-    /// The last HIP (unit cube): the seed of the next inverse kinematics.
-    last: [f64; MAX_DIM],
+    /// Joint-space scenes: the stylus on the tool's six task coordinates
+    /// ([`Mapping::task`]), and the last HIP, the seed of the next inverse kinematics
+    /// ([`Hip::from_device`], as the C API's servo has it).
+    tool: Option<(Mapping, Hip)>,
 }
 
 impl Hand {
@@ -151,21 +141,20 @@ impl Hand {
         g[..d].copy_from_slice(&goal[..d]);
         // Joint-space scenes: the device and the operator work on the tool's task
         // coordinates, start and goal those of the tool at the start and goal joints.
-        let tool = mapping.arm().map(|arm| {
-            let tool_map = ToolMap::Robot { task: arm.task };
-            let mut last = [0.0; MAX_DIM];
-            last[..d].copy_from_slice(&start[..d]);
-            (Mapping::task(arm), tool_map, last)
-        });
+        let tool = mapping
+            .arm()
+            .map(|arm| (Mapping::task(arm), Hip::at(&start[..d])));
         let (mut task_start, mut task_goal) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
         let mut task_rotation = [false; MAX_DIM];
         let (master, rotation, start, goal) = match (&tool, mapping.arm()) {
-            (Some((master, tool_map, _)), Some(arm)) => {
+            (Some((master, _)), Some(arm)) => {
                 let mut q = [0.0; MAX_DIM];
                 arm.joints(&start[..d], &mut q);
-                tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut task_start[..AXES]);
+                arm.task
+                    .coords(&arm.tool_pose(&q[..arm.dof()]), &mut task_start[..AXES]);
                 arm.joints(&goal[..d], &mut q);
-                tool_map.config(&arm.tool_pose(&q[..arm.dof()]), &mut task_goal[..AXES]);
+                arm.task
+                    .coords(&arm.tool_pose(&q[..arm.dof()]), &mut task_goal[..AXES]);
                 task_rotation[3..AXES].iter_mut().for_each(|r| *r = true);
                 (master, &task_rotation[..], &task_start[..], &task_goal[..])
             }
@@ -191,44 +180,30 @@ impl Hand {
             op,
             d,
             goal: g,
-            tool: tool.map(|(master, tool_map, last)| ToolSide {
-                master,
-                tool_map,
-                last,
-            }),
+            tool,
         }
     }
 
-    /// The HIP (C-space) of the stylus, `dt` seconds after the last: on joint-space scenes
-    /// the joints that put the tool where the stylus commands it (`mapping` holds the arm).
-    fn hip(&mut self, mapping: &Mapping, dt: f64) -> Hip {
-        let d = self.d;
-        let mut hip = Hip::at(&[]);
-        match (self.tool.as_mut(), mapping.arm()) {
-            (Some(t), Some(arm)) => {
-                let mut cmd = [0.0; MAX_DIM];
-                t.master.to_cspace(&self.dev.position[..AXES], &mut cmd);
-                let target = t.tool_map.tool_pose(&cmd[..AXES]);
-                arm.inverse_kinematics(&target, &t.last[..d], &mut hip.position[..d]);
-                for k in 0..d {
-                    hip.velocity[k] = (hip.position[k] - t.last[k]) / dt;
-                }
-                t.last = hip.position;
+    /// The HIP (C-space) of the stylus: on joint-space scenes the joints that put the tool
+    /// where the stylus commands it, seeded by the last HIP.
+    fn hip(&mut self, mapping: &Mapping) -> Hip {
+        match self.tool.as_mut() {
+            Some((_, last)) => {
+                *last = Hip::from_device(mapping, &self.dev.position, &self.dev.velocity, last).0;
+                *last
             }
-            _ => {
-                mapping.to_cspace(&self.dev.position[..d], &mut hip.position);
-                for k in 0..d {
-                    hip.velocity[k] = self.dev.velocity[k] / mapping.scale[k];
-                }
-            }
+            None => Hip::from_workspace(
+                mapping,
+                &self.dev.position[..self.d],
+                &self.dev.velocity[..self.d],
+            ),
         }
-        hip
     }
 
     /// Where the HIP was last (joint-space scenes) or is (the others).
     fn position(&self, mapping: &Mapping) -> [f64; MAX_DIM] {
         match &self.tool {
-            Some(t) => t.last,
+            Some((_, last)) => last.position,
             None => {
                 let mut x = [0.0; MAX_DIM];
                 mapping.to_cspace(&self.dev.position[..self.d], &mut x);
@@ -545,7 +520,7 @@ impl Loop {
                 jumped = j;
                 hip
             }),
-            (None, Some(h), Some(guide), _) => Some(h.hip(&guide.mapping, dt)),
+            (None, Some(h), Some(guide), _) => Some(h.hip(&guide.mapping)),
             (None, None, _, Some(g)) => Some(Hip::at(g.view().start())),
             _ => None,
         };
@@ -828,8 +803,9 @@ mod tests {
     use super::*;
 
     /// On the TX-90 fixture the simulated hand's stylus commands the tool pose, as the
-    /// sim's master does: at every tick of a careful operator's approach, the tool of the
-    /// HIP's joints is where the stylus's task coordinates put it, and the HIP gets going.
+    /// sim's master does: the device starts at the start's tool pose, at every tick of a
+    /// careful operator's approach the tool of the HIP's joints is where the stylus's task
+    /// coordinates put it, and the HIP gets going.
     #[test]
     fn the_stylus_commands_the_tool_pose_on_a_robot_scene() {
         let path =
@@ -849,15 +825,18 @@ mod tests {
             &scene.goal,
             7,
         );
-        let (master, tool_map) = (Mapping::task(arm), ToolMap::Robot { task: arm.task });
         let dt = 1e-3;
         let mut q = [0.0; MAX_DIM];
         let mut moved = 0.0f64;
         for tick in 0..3000 {
-            let hip = hand.hip(&mapping, dt);
-            let mut cmd = [0.0; MAX_DIM];
-            master.to_cspace(&hand.dev.position[..AXES], &mut cmd);
-            let want = tool_map.tool_pose(&cmd[..AXES]);
+            let hip = hand.hip(&mapping);
+            if tick == 0 {
+                // The device starts where the stylus commands the start's tool pose.
+                for k in 0..d {
+                    assert!((hip.position[k] - scene.start[k]).abs() < 1e-6, "{hip:?}");
+                }
+            }
+            let want = arm.commanded_tool(&hand.dev.position);
             arm.joints(&hip.position[..d], &mut q);
             let got = arm.tool_pose(&q[..arm.dof()]);
             let error = want.inverse() * got;

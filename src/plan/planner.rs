@@ -834,16 +834,20 @@ impl<'s> Planner<'s> {
         // on to a new place along the obstacle refines that place alone.
         let searching = self.mixed_finest_closed.is_some();
         let stuck_face = self.config.refinement == Refinement::StuckFace;
-        // Failed rounds that widen the rings, and the rings to begin with.
-        let (failed, base) = if stuck_face {
-            (self.repeated_rounds, 0)
+        // The failed rounds that widen the rings, and the rings searched this round.
+        let (failed, rings) = if stuck_face {
+            let repeated = self.repeated_rounds;
+            (
+                repeated,
+                if self.stuck_again {
+                    repeated / WIDEN_EVERY
+                } else {
+                    0
+                },
+            )
         } else {
-            (self.failed_rounds, NEAR_RINGS)
-        };
-        let rings = if stuck_face && !self.stuck_again {
-            0
-        } else {
-            base + failed / WIDEN_EVERY
+            let failed = self.failed_rounds;
+            (failed, NEAR_RINGS + failed / WIDEN_EVERY)
         };
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
         for r in 0..rings {
