@@ -10,6 +10,7 @@ use std::time::Instant;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::ldlt::factor::{LdltError, LdltRegularization};
 use faer::linalg::cholesky::llt::factor::LltError;
+use faer::perm::PermRef;
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, LdltRef, LltRef, SymbolicCholesky,
     SymbolicCholeskyRaw, SymmetricOrdering,
@@ -48,7 +49,12 @@ const MAX_REFINEMENT_STEPS: usize = 3;
 ///
 /// [`Solver::setup`] runs the symbolic analysis only when the matrix pattern
 /// (its [`SymCsr::pattern_fingerprint`], dimension and entry count) differs
-/// from the previous one; otherwise it only refactors the values.
+/// from the previous one; otherwise it only refactors the values. The analysis
+/// takes an elimination order offered with [`Solver::suggest_order`] instead of
+/// computing the AMD ordering (which costs about four times the rest of the
+/// analysis) when its factor has at most [`FILL_SLACK`] times the entries per
+/// matrix entry of the reference ordering's (the last AMD ordering, or the first
+/// offer when it came before any); otherwise it orders afresh.
 ///
 /// [`Solver::solve`] ignores the initial `x`. After the triangular solves it
 /// refines `x <- x + A^{-1}(b - A x)` while the scaled residual is above the
@@ -69,8 +75,19 @@ pub struct Cholesky {
     /// The matrix the current numeric factor belongs to.
     factored: Option<SetupKey>,
     symbolic_analyses: usize,
+    /// How many of those computed the AMD ordering.
+    amd_orderings: usize,
+    /// An elimination order offered for the next symbolic analysis.
+    suggested: Option<Vec<usize>>,
+    /// nnz(L) / nnz(A's lower triangle) of the last AMD ordering, or of the first
+    /// offered order when it came before any: the fill that offers are held to.
+    reference_fill: Option<f64>,
     setup_s: f64,
 }
+
+/// How much more fill than the reference ordering's (factor entries per entry of the
+/// matrix's lower triangle) an offered elimination order may cause and still be used.
+pub const FILL_SLACK: f64 = 1.25;
 
 /// A symbolic analysis, the numeric factor stored in its layout, and the
 /// workspaces it needs.
@@ -78,6 +95,8 @@ struct Symbolic {
     kind: Factorization,
     key: SetupKey,
     inner: SymbolicCholesky<usize>,
+    /// Whether the ordering is AMD's (else an offered one).
+    amd: bool,
     /// Stored entries of `L` (diagonal included, structural zeros excluded).
     nnz_l: usize,
     l_values: Vec<f64>,
@@ -105,6 +124,9 @@ impl Cholesky {
             symbolic: None,
             factored: None,
             symbolic_analyses: 0,
+            amd_orderings: 0,
+            suggested: None,
+            reference_fill: None,
             setup_s: 0.0,
         }
     }
@@ -113,6 +135,12 @@ impl Cholesky {
     /// has run; repeated setups with one pattern run only one.
     pub fn symbolic_analyses(&self) -> usize {
         self.symbolic_analyses
+    }
+
+    /// How many of the symbolic analyses computed the AMD ordering (the others used
+    /// an offered order, [`Solver::suggest_order`]).
+    pub fn amd_orderings(&self) -> usize {
+        self.amd_orderings
     }
 
     /// Stored entries of the Cholesky factor `L` (lower triangle with
@@ -150,9 +178,10 @@ impl Solver for Cholesky {
         let name = self.kind.name();
         check_tolerance(name, &self.params)?;
         let key = SetupKey::of(a);
+        let suggested = self.suggested.take();
         if self.symbolic.as_ref().map(|s| s.key) != Some(key) {
             self.symbolic = None; // free the old factor before allocating anew
-            self.symbolic = Some(Symbolic::analyse(a, self.kind)?);
+            self.symbolic = Some(self.analyse(a, suggested)?);
             self.symbolic_analyses += 1;
         }
         if let Some(symbolic) = self.symbolic.as_mut() {
@@ -221,15 +250,72 @@ impl Solver for Cholesky {
     fn describe(&self) -> String {
         match (&self.symbolic, self.factored) {
             (Some(s), Some(_)) => format!(
-                "{}: nnz(L) {} ({:.2} x nnz of A's lower triangle), AMD ordering, {} symbolic analyses",
+                "{}: nnz(L) {} ({:.2} x nnz of A's lower triangle), {} ordering, {} symbolic \
+                 analyses ({} with AMD)",
                 self.kind.name(),
                 s.nnz_l,
-                s.nnz_l as f64 / ((s.key.nnz + s.key.n) / 2).max(1) as f64,
-                self.symbolic_analyses
+                s.fill(),
+                if s.amd { "AMD" } else { "offered" },
+                self.symbolic_analyses,
+                self.amd_orderings
             ),
             _ => String::new(),
         }
     }
+
+    fn elimination_order(&self) -> Option<Vec<usize>> {
+        let s = self.symbolic.as_ref()?;
+        match s.inner.perm() {
+            Some(perm) => Some(perm.arrays().0.to_vec()),
+            None => Some((0..s.key.n).collect()),
+        }
+    }
+
+    fn suggest_order(&mut self, order: Vec<usize>) {
+        self.suggested = Some(order);
+    }
+}
+
+impl Cholesky {
+    /// The symbolic analysis of `a` with the offered elimination order when it is a
+    /// permutation of `a`'s rows whose fill is within [`FILL_SLACK`] of the reference
+    /// fill (the first offer, made before any ordering, sets it), else with AMD (which
+    /// sets it).
+    fn analyse(&mut self, a: &SymCsr, offered: Option<Vec<usize>>) -> Result<Symbolic, SolveError> {
+        if let Some(order) = offered {
+            if let Some(inverse) = inverse_permutation(&order, a.n()) {
+                let perm = PermRef::new_checked(&order, &inverse, a.n());
+                let symbolic = Symbolic::analyse(a, self.kind, SymmetricOrdering::Custom(perm))?;
+                match self.reference_fill {
+                    Some(reference) if symbolic.fill() > reference * FILL_SLACK => {}
+                    Some(_) => return Ok(symbolic),
+                    None => {
+                        self.reference_fill = Some(symbolic.fill());
+                        return Ok(symbolic);
+                    }
+                }
+            }
+        }
+        let symbolic = Symbolic::analyse(a, self.kind, SymmetricOrdering::Amd)?;
+        self.amd_orderings += 1;
+        self.reference_fill = Some(symbolic.fill());
+        Ok(symbolic)
+    }
+}
+
+/// The inverse of `order` when it is a permutation of `0..n`.
+fn inverse_permutation(order: &[usize], n: usize) -> Option<Vec<usize>> {
+    if order.len() != n {
+        return None;
+    }
+    let mut inverse = vec![usize::MAX; n];
+    for (k, &row) in order.iter().enumerate() {
+        if row >= n || inverse[row] != usize::MAX {
+            return None;
+        }
+        inverse[row] = k;
+    }
+    Some(inverse)
 }
 
 /// `a`'s pattern as a faer column-major structure (the same arrays, since `a`
@@ -251,14 +337,24 @@ impl std::fmt::Debug for Symbolic {
 }
 
 impl Symbolic {
-    /// Symbolic analysis (AMD ordering, elimination tree, supernodes) of
+    /// Factor entries per entry of the matrix's lower triangle (diagonal included).
+    fn fill(&self) -> f64 {
+        self.nnz_l as f64 / ((self.key.nnz + self.key.n) / 2).max(1) as f64
+    }
+
+    /// Symbolic analysis (the ordering, elimination tree, supernodes) of
     /// `a`'s pattern, with storage for the factor and workspaces.
-    fn analyse(a: &SymCsr, kind: Factorization) -> Result<Self, SolveError> {
+    fn analyse(
+        a: &SymCsr,
+        kind: Factorization,
+        ordering: SymmetricOrdering<'_, usize>,
+    ) -> Result<Self, SolveError> {
         let name = kind.name();
+        let amd = matches!(ordering, SymmetricOrdering::Amd);
         let inner = factorize_symbolic_cholesky(
             pattern(a),
             Side::Lower,
-            SymmetricOrdering::Amd,
+            ordering,
             CholeskySymbolicParams::default(),
         )
         .map_err(|e| backend(name, format!("symbolic analysis failed: {e:?}")))?;
@@ -282,6 +378,7 @@ impl Symbolic {
         Ok(Self {
             kind,
             key: SetupKey::of(a),
+            amd,
             nnz_l: factor_nnz(&inner),
             inner,
             l_values,

@@ -162,6 +162,22 @@ pub trait Solver: Send {
     fn describe(&self) -> String {
         String::new()
     }
+
+    /// The elimination order of the last successful [`Solver::setup`]: the row of the
+    /// matrix eliminated at each step (direct solvers; `None` for the others, which
+    /// have none).
+    fn elimination_order(&self) -> Option<Vec<usize>> {
+        None
+    }
+
+    /// Offers an elimination order for the next setup that needs a symbolic analysis
+    /// (a matrix with a new pattern): `order[k]` is the row eliminated at step `k`. A
+    /// direct solver uses it instead of computing a fill-reducing ordering when it is a
+    /// permutation of the new matrix's rows and its factor, relative to the matrix, is
+    /// not much larger than the last fill-reducing ordering's (or, before the solver
+    /// has ordered anything, the first offer's); otherwise it orders afresh. The offer
+    /// lasts for the next setup only. Solvers without an ordering ignore it.
+    fn suggest_order(&mut self, _order: Vec<usize>) {}
 }
 
 /// What a solver remembers about the matrix it was last set up for.

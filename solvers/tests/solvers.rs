@@ -197,6 +197,152 @@ fn cholesky_reuses_symbolic_analysis_for_the_same_pattern() {
     ));
 }
 
+/// `a` plus couplings of weight `w` between rows `i` and `i + offset` for every
+/// `step`-th row (the diagonal grows by `w` on both ends, so the matrix stays SPD).
+fn with_extra_couplings(a: &SymCsr, offset: usize, step: usize, w: f64) -> SymCsr {
+    let n = a.n();
+    let (rp, ci, v) = (a.row_ptr(), a.col_idx(), a.values());
+    let mut extra_diag = vec![0.0; n];
+    let mut lower = Vec::new();
+    for i in (0..n - offset).step_by(step) {
+        lower.push((i + offset, i, -w));
+        extra_diag[i] += w;
+        extra_diag[i + offset] += w;
+    }
+    for row in 0..n {
+        for p in rp[row]..rp[row + 1] {
+            let col = ci[p];
+            if col < row {
+                lower.push((row, col, v[p]));
+            } else if col == row {
+                lower.push((row, row, v[p] + extra_diag[row]));
+            }
+        }
+    }
+    symmetric(n, &lower)
+}
+
+/// A pseudo-random permutation of `0..n`.
+fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut rng = Lcg(seed);
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = (rng.next_f64() * (i + 1) as f64) as usize;
+        order.swap(i, j);
+    }
+    order
+}
+
+/// The factor's entries per entry of `a`'s lower triangle.
+fn fill(chol: &Cholesky, a: &SymCsr) -> f64 {
+    chol.factor_nnz().unwrap() as f64 / ((a.nnz() + a.n()) / 2) as f64
+}
+
+#[test]
+fn cholesky_uses_an_offered_order_when_its_fill_is_close_to_amds() {
+    let (a1, b) = grid_system(&[20, 20], 1);
+    let mut chol = Cholesky::new(SolveParams::default());
+    let mut x = vec![0.0; a1.n()];
+    solve_with(&mut chol, &a1, &b, &mut x);
+    assert_eq!((chol.symbolic_analyses(), chol.amd_orderings()), (1, 1));
+    let order = chol
+        .elimination_order()
+        .expect("a direct solver has an order");
+    let mut sorted = order.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, (0..a1.n()).collect::<Vec<_>>());
+    let amd_fill = fill(&chol, &a1);
+
+    // A new pattern (a few more couplings): the offered order of the old one is used,
+    // and the solution is the fresh factorization's.
+    let a2 = with_extra_couplings(&a1, 21, 37, 0.01);
+    assert_ne!(a1.pattern_fingerprint(), a2.pattern_fingerprint());
+    chol.suggest_order(order.clone());
+    solve_with(&mut chol, &a2, &b, &mut x);
+    assert_eq!((chol.symbolic_analyses(), chol.amd_orderings()), (2, 1));
+    assert_eq!(chol.elimination_order().unwrap(), order);
+    assert!(a2.scaled_residual(&b, &x) < 1e-12);
+    assert!(max_abs_diff(&x, &cholesky_solution(&a2, &b)) < 1e-12);
+    assert!(fill(&chol, &a2) <= 1.25 * amd_fill);
+    assert!(
+        chol.describe().contains("offered ordering"),
+        "{}",
+        chol.describe()
+    );
+
+    // The AMD order re-offered for its own pattern's neighbour reproduces its fill
+    // (the order is read and offered in the same convention).
+    let mut fresh = Cholesky::new(SolveParams::default());
+    solve_with(&mut fresh, &a2, &b, &mut x);
+    let mut offered = Cholesky::new(SolveParams::default());
+    solve_with(&mut offered, &a1, &b, &mut x);
+    offered.suggest_order(fresh.elimination_order().unwrap());
+    solve_with(&mut offered, &a2, &b, &mut x);
+    assert_eq!(offered.amd_orderings(), 1);
+    assert_eq!(offered.factor_nnz(), fresh.factor_nnz());
+
+    // Before a solver has ordered anything it takes the first offer as it is (here
+    // the AMD order of another solver on the same pattern), and later offers are held
+    // to that offer's fill.
+    let mut second = Cholesky::new(SolveParams::default());
+    second.suggest_order(fresh.elimination_order().unwrap());
+    solve_with(&mut second, &a2, &b, &mut x);
+    assert_eq!((second.symbolic_analyses(), second.amd_orderings()), (1, 0));
+    assert_eq!(second.factor_nnz(), fresh.factor_nnz());
+    assert!(max_abs_diff(&x, &cholesky_solution(&a2, &b)) < 1e-12);
+    let a3 = with_extra_couplings(&a1, 2, 53, 0.01);
+    second.suggest_order(shuffled(a3.n(), 11));
+    solve_with(&mut second, &a3, &b, &mut x);
+    assert_eq!(second.amd_orderings(), 1, "{}", second.describe());
+}
+
+#[test]
+fn cholesky_orders_afresh_when_an_offer_fills_in_or_is_no_permutation() {
+    let (a1, b) = grid_system(&[8, 8, 8], 2);
+    let a2 = with_extra_couplings(&a1, 9, 31, 0.01);
+    let n = a1.n();
+    let mut chol = Cholesky::new(SolveParams::default());
+    let mut x = vec![0.0; n];
+    solve_with(&mut chol, &a1, &b, &mut x);
+    let amd_fill = fill(&chol, &a1);
+
+    // A shuffled order fills the factor in far beyond AMD's: refused.
+    chol.suggest_order(shuffled(n, 5));
+    solve_with(&mut chol, &a2, &b, &mut x);
+    assert_eq!((chol.symbolic_analyses(), chol.amd_orderings()), (2, 2));
+    assert!(fill(&chol, &a2) <= 1.25 * amd_fill);
+    assert!(a2.scaled_residual(&b, &x) < 1e-12);
+
+    // Wrong length, a repeated row, a row out of range: refused.
+    let a3 = with_extra_couplings(&a1, 17, 29, 0.01);
+    let a4 = with_extra_couplings(&a1, 3, 41, 0.01);
+    let a5 = with_extra_couplings(&a1, 5, 43, 0.01);
+    let order = chol.elimination_order().unwrap();
+    let mut repeated = order.clone();
+    repeated[1] = repeated[0];
+    let mut out_of_range = order.clone();
+    out_of_range[0] = n;
+    for (k, (a, offer)) in [
+        (&a3, order[..n - 1].to_vec()),
+        (&a4, repeated),
+        (&a5, out_of_range),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        chol.suggest_order(offer);
+        solve_with(&mut chol, a, &b, &mut x);
+        assert_eq!(chol.amd_orderings(), 3 + k);
+        assert!(a.scaled_residual(&b, &x) < 1e-12);
+    }
+
+    // Iterative solvers have no order and ignore offers.
+    let mut cg = CgJacobi::new(SolveParams::default());
+    cg.suggest_order((0..n).collect());
+    solve_with(&mut cg, &a1, &b, &mut x);
+    assert!(cg.elimination_order().is_none());
+}
+
 #[test]
 fn relaxation_reports_no_convergence_after_max_iterations() {
     let (a, b) = grid_system(&[20, 20], 1);

@@ -603,6 +603,11 @@ impl<'s> Planner<'s> {
         for &c in &channel {
             in_channel[c as usize] = true;
         }
+        // HF2's matrix has the Green's-function matrix's pattern: its direct solver can
+        // take that elimination order as it is.
+        if let Some(order) = green_solver.elimination_order() {
+            hf2_solver.suggest_order(order);
+        }
         let hf2 = harmonic::solve(
             FieldKind::Hf2,
             &self.graph,
@@ -1260,5 +1265,54 @@ max = [0.6, 0.8, 1.0]
             start_gap > 1e-9,
             "the carried field already solves the new system"
         );
+    }
+
+    #[test]
+    fn hf2s_direct_solver_takes_the_green_matrix_order_and_agrees_with_a_fresh_solve() {
+        let text = BOX_3D.replace("solver = \"cg-dic\"", "solver = \"cholesky\"");
+        let scene = Scene::parse(&text, Path::new("order.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = match planner.plan(&mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{other:?}"),
+        };
+        let described = |s: &Option<Box<dyn Solver>>| s.as_ref().unwrap().describe();
+        let (green, hf2) = (
+            described(&planner.green_solver),
+            described(&planner.hf2_solver),
+        );
+        assert!(green.contains("AMD ordering"), "{green}");
+        assert!(
+            hf2.contains("offered ordering") && hf2.contains("(0 with AMD)"),
+            "{hf2}"
+        );
+        // The same factor size as the Green's-function matrix's AMD factor.
+        let nnz = |d: &str| d.split_whitespace().nth(2).map(str::to_string);
+        assert_eq!(nnz(&green), nnz(&hf2));
+        // And the same field as HF2 solved afresh.
+        let mut in_channel = vec![false; planner.tree.leaf_count()];
+        for &c in &plan.channel {
+            in_channel[c as usize] = true;
+        }
+        let mut fresh =
+            hfguide_solvers::by_name("cholesky", planner.config.solve_params()).unwrap();
+        let cold = harmonic::solve(
+            FieldKind::Hf2,
+            &planner.graph,
+            &planner.transparency,
+            &in_channel,
+            planner.config.boundary,
+            fresh.as_mut(),
+            None,
+            None,
+        )
+        .unwrap();
+        let gap = cold
+            .values
+            .iter()
+            .zip(&plan.hf2.values)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(gap <= 1e-12, "HF2 differs from a fresh solve by {gap:e}");
     }
 }
