@@ -151,7 +151,7 @@ fn certified_cspace_cells_hold() {
 #[test]
 fn certified_rigid_cells_hold() {
     for (k, (file, levels)) in [
-        ("peg_se3.toml", &[3u32, 4, 5, 6][..]),
+        ("peg_se3.toml", &[2u32, 3, 4, 5, 6][..]),
         ("bench/peg_se3_tight.toml", &[4, 5, 6][..]),
         ("peg_in_hole.toml", &[3, 4, 5, 6][..]),
         ("bend_corridor_3d.toml", &[3, 4, 5, 6][..]),
@@ -165,6 +165,43 @@ fn certified_rigid_cells_hold() {
             "{file}: too few certified"
         );
     }
+}
+
+#[test]
+fn a_coarse_cell_whose_positions_are_clear_by_the_part_radius_is_free_at_any_angles() {
+    // The peg's level-2 cell with its centre 0.45 to 0.95 m above the plate (r_max of the
+    // peg: 0.32 m) and roll, pitch and yaw over a quarter, an eighth and a quarter turn:
+    // the part at the cell's centre is nearer to the plate than it can move in the cell,
+    // but at no orientation does it reach below 0.13 m.
+    let (d, space) = rigid("peg_se3.toml");
+    let lo = [0.5, 0.5, 0.75, 0.25, 0.5, 0.5];
+    let hi = lo.map(|x| x + 0.25);
+    let (plo, phi) = (space.axes.physical(&lo), space.axes.physical(&hi));
+    assert!(
+        space.body.reach < plo[2] - 0.05,
+        "the cell is not clear by r_max"
+    );
+    // Even a point at the centre position is nearer to the plate than the bound.
+    let above = 0.5 * (plo[2] + phi[2]) - 0.05;
+    assert!(
+        space.cell_bound(&plo, &phi) > above,
+        "the centre bound alone would do"
+    );
+    assert_eq!(space.classify_cell(&lo, &hi), (CellClass::Free, 2));
+    let mut rng = SplitMix::new(41);
+    for _ in 0..1000 {
+        let x: Vec<f64> = (0..d).map(|k| rng.range(lo[k], hi[k])).collect();
+        assert!(space.is_free(&x), "{x:?} collides");
+    }
+    // The cell below, whose positions reach down to the plate, is not certified.
+    let down = |mut c: [f64; 6]| {
+        c[2] -= 0.25;
+        c
+    };
+    assert_eq!(
+        space.classify_cell(&down(lo), &down(hi)).0,
+        CellClass::Unknown
+    );
 }
 
 #[test]

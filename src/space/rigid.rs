@@ -28,7 +28,9 @@
 //! with |Δp| the cell's position half-diagonal, the Δ angles its half-ranges and the
 //! pitch over the cell's range ([`RigidSpace::cell_bound`]). So the
 //! whole cell is free when the part at c is farther than the bound from every obstacle,
-//! and obstacle when a convex piece at c penetrates a convex obstacle deeper than it, or
+//! or, whatever the cell's angles, when the cell's box of positions is farther than r_max
+//! from every obstacle (no part point leaves the ball of radius r_max around the part's
+//! origin, [`RigidSpace::reach_clear`]); and obstacle when a convex piece at c penetrates a convex obstacle deeper than it, or
 //! when one of the balls inside the part ([`RigidSpace::cores_collide`]) stays nearer to
 //! a convex obstacle than its radius wherever the cell puts it
 //! ([`crate::space::ValidityChecker::classify_cell`]).
@@ -48,6 +50,7 @@
 //! ```
 
 use parry3d_f64::math::{Pose, Vector};
+use parry3d_f64::shape::SharedShape;
 
 use crate::space::workspace::{
     all_in_bisection_order, rotation_rpy, steps_for, Axes, Body, CheckCounter, Clearance,
@@ -133,6 +136,23 @@ impl RigidSpace {
         dp + self.body.reach * turn_bound(h[3], h[4], h[5], lo[4].abs().max(hi[4].abs()))
     }
 
+    /// Whether the box of positions of the physical box `[lo, hi]` is farther than
+    /// r_max from every obstacle: then so is the part in every configuration of it, at
+    /// any orientation, since its points stay within r_max of its origin (one distance
+    /// query of the box against the obstacles).
+    pub fn reach_clear(&self, lo: &[f64], hi: &[f64]) -> bool {
+        let half = |i: usize| 0.5 * (hi[i] - lo[i]).abs();
+        let mid = |i: usize| 0.5 * (lo[i] + hi[i]);
+        let positions = Piece {
+            pose: Pose::IDENTITY,
+            shape: SharedShape::cuboid(half(0), half(1), half(2)),
+            closed_mesh: false,
+            probe: Vector::ZERO,
+        };
+        let at = Pose::from_translation(Vector::new(mid(0), mid(1), mid(2)));
+        self.obstacles.clearance(&positions, &at, self.body.reach) == Clearance::Beyond
+    }
+
     /// Whether every configuration of the physical box `[lo, hi]` certainly collides
     /// because one of the body's inner balls ([`Body::cores`](crate::space::workspace::Body))
     /// always comes nearer to an obstacle than its radius. Across the box the ball's
@@ -203,7 +223,9 @@ impl ValidityChecker for RigidSpace {
 
     /// `Free` when every piece at the centre configuration is farther from every obstacle
     /// than [`RigidSpace::cell_bound`], how far a part point can move in the cell (one distance
-    /// query of the part against the obstacles); otherwise, when the part at the centre
+    /// query of the part against the obstacles), or, when it is clear of them but nearer,
+    /// when the cell's positions are farther than r_max from them
+    /// ([`RigidSpace::reach_clear`], one query more); otherwise, when the part at the centre
     /// overlaps an obstacle, `Obstacle` when an inner ball certainly collides throughout
     /// ([`RigidSpace::cores_collide`], a query per box it tests) or a convex piece penetrates
     /// a convex obstacle deeper than that bound (one contact query more).
@@ -228,8 +250,15 @@ impl ValidityChecker for RigidSpace {
             .unwrap_or(Clearance::Beyond);
         match worst {
             Clearance::Beyond => return (CellClass::Free, 1),
-            // Near an obstacle but clear of it: nothing to certify either way.
-            Clearance::Near => return (CellClass::Unknown, 1),
+            // Near an obstacle but clear of it: free if no turn can bring it there.
+            Clearance::Near => {
+                let class = if self.reach_clear(&plo, &phi) {
+                    CellClass::Free
+                } else {
+                    CellClass::Unknown
+                };
+                return (class, 2);
+            }
             Clearance::Overlap => {}
         }
         let mut queries = 1;
