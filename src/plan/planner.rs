@@ -36,6 +36,10 @@ const NEAR_RINGS: usize = 2;
 /// ... and one more ring for each this many failed rounds.
 const WIDEN_EVERY: usize = 3;
 
+/// With [`Refinement::StuckFace`], the most leaves the rings of one failed round may add,
+/// as a fraction of the leaves already there.
+const RING_GROWTH: f64 = 0.1;
+
 /// With [`Refinement::StuckFace`], the factor on a mixed cell's leak (the (1 − T)/(1 + T)
 /// of eq. 4-6) for each level it is finer than the coarse level.
 const LEAK_PER_LEVEL: f64 = 0.25;
@@ -849,7 +853,17 @@ impl<'s> Planner<'s> {
             let failed = self.failed_rounds;
             (failed, NEAR_RINGS + failed / WIDEN_EVERY)
         };
+        // With the stuck-face refinement the rings are searched outwards from the stuck
+        // pair: each ring lists first the cells nearest the pair along the channel, so
+        // that the budget below keeps those.
         let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
+        if stuck_face {
+            let from_pair = |k: usize| frontier.saturating_sub(k) + k.saturating_sub(frontier + 1);
+            let mut order: Vec<usize> = (0..channel.len()).collect();
+            order.sort_by_key(|&k| (from_pair(k), k));
+            ring = order.iter().map(|&k| channel[k] as usize).collect();
+        }
+        let on_channel = chosen.len();
         for r in 0..rings {
             let inhomogeneous = searching || r == 0 || failed >= WIDEN_EVERY;
             let mut next = Vec::new();
@@ -872,6 +886,18 @@ impl<'s> Planner<'s> {
                 }
             }
             ring = next;
+        }
+        // The rings of a repeated round grow like the d-th power of their radius, but one
+        // stuck pair is evidence for a few cells near it, not for a shell around the whole
+        // channel: the rings add at most RING_GROWTH times the leaves there are, the cells
+        // of the inner rings and nearest the stuck pair first. The tree grows at most
+        // geometrically over the repeated rounds, and the rounds between them, each
+        // stuck somewhere new, refine where they got stuck.
+        if stuck_face {
+            let per_split = (1usize << self.scene.dimension) - 1;
+            let budget =
+                (RING_GROWTH * tree.leaf_count() as f64 / per_split as f64).ceil() as usize;
+            chosen.truncate(on_channel + budget);
         }
         chosen.sort_unstable();
         chosen.dedup();
