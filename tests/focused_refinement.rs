@@ -220,6 +220,26 @@ fn plans_are_byte_identical_across_runs() {
 /// fields are valid over the whole uneven tree, and the tree holds under 1 % of the leaves
 /// of the uniform tree at its finest level.
 #[test]
+fn the_medium_peg_plans_with_fewer_samples_per_cell_within_a_tenth_of_the_budget() {
+    // With 32 or 48 samples per cell the channel gets stuck again and again where earlier
+    // rounds were stuck; the rings searched around such a round add at most a tenth of
+    // the tree, so the tree grows geometrically at most and the peg still plans.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
+    for samples in [32, 48] {
+        let mut scene = Scene::load(&path).unwrap();
+        scene.planner.samples_per_cell = samples;
+        scene.planner.jitter = Some(3);
+        let (planner, plan) = solve(&scene, scene.planner.clone());
+        assert_fields_valid(&scene, &planner, &plan);
+        let leaves = planner.tree().leaf_count();
+        assert!(
+            leaves * 10 < scene.planner.max_cells,
+            "{samples} samples per cell: {leaves} leaves"
+        );
+    }
+}
+
+#[test]
 fn the_medium_peg_plans_at_default_settings_with_valid_fields() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
     let scene = Scene::load(&path).unwrap();
