@@ -54,11 +54,11 @@ pub enum Refinement {
     /// face, are mixed and whose part of the face is not certified obstacle. Only a round
     /// stuck where an earlier round was stuck searches rings, one more for every three such
     /// rounds, and the rings add at most a tenth of the leaves there are, the cells nearest
-    /// the stuck pair first. The fields count a mixed cell finer than the coarse level as leaking a
-    /// quarter as much per level finer, so that a refined, partly free passage is not
-    /// outweighed by coarse cells nobody has looked into. The default for d > 3: each round adds few cells, so a
-    /// channel that slides along a wall takes more rounds than with [`Refinement::Rings`],
-    /// but the tree stays small.
+    /// the stuck pair first. The fields count a mixed cell finer than the coarse level as
+    /// leaking a quarter as much per level finer, so that a refined, partly free passage is
+    /// not outweighed by coarse cells nobody has looked into. The default for d > 3: each
+    /// round adds few cells, so a channel that slides along a wall takes more rounds than
+    /// with [`Refinement::Rings`], but the tree stays small.
     StuckFace,
 }
 

@@ -25,15 +25,15 @@
 //! ## Cells without samples
 //!
 //! Every configuration of a cell is within the same bound of its centre configuration c,
-//! with |Δp| the cell's position half-diagonal, the Δ angles its half-ranges and the
-//! pitch over the cell's range ([`RigidSpace::cell_bound`]). So the
-//! whole cell is free when the part at c is farther than the bound from every obstacle,
-//! or, whatever the cell's angles, when the cell's box of positions is farther than r_max
-//! from every obstacle (no part point leaves the ball of radius r_max around the part's
-//! origin, [`RigidSpace::reach_clear`]); and obstacle when a convex piece at c penetrates a convex obstacle deeper than it, or
-//! when one of the balls inside the part ([`RigidSpace::cores_collide`]) stays nearer to
-//! a convex obstacle than its radius wherever the cell puts it
-//! ([`crate::space::ValidityChecker::classify_cell`]).
+//! with |Δp| the cell's position half-diagonal, the Δ angles its half-ranges and the pitch
+//! over the cell's range ([`RigidSpace::cell_bound`]). So the whole cell is free when the
+//! part at c is farther than the bound from every obstacle, or, whatever the cell's angles,
+//! when the cell's box of positions is farther than r_max from every obstacle (no part
+//! point leaves the ball of radius r_max around the part's origin,
+//! [`RigidSpace::reach_clear`]); and obstacle when a convex piece at c penetrates a convex
+//! obstacle deeper than it, or when one of the balls inside the part
+//! ([`RigidSpace::cores_collide`]) stays nearer to a convex obstacle than its radius
+//! wherever the cell puts it ([`crate::space::ValidityChecker::classify_cell`]).
 //!
 //! ```toml
 //! kind = "rigid"
