@@ -216,14 +216,12 @@ fn plans_are_byte_identical_across_runs() {
     }
 }
 
-/// The medium SE(3) peg at default settings (the stuck-face refinement): it plans, both
-/// fields are valid over the whole uneven tree, and the tree holds under 1 % of the leaves
-/// of the uniform tree at its finest level.
+/// With 32 or 48 samples per cell the medium peg's channel gets stuck again and again
+/// where earlier rounds were stuck; the rings searched around such a round add at most a
+/// tenth of the tree, so the tree grows geometrically at most and the peg still plans,
+/// with valid fields and within a tenth of `max_cells`.
 #[test]
 fn the_medium_peg_plans_with_fewer_samples_per_cell_within_a_tenth_of_the_budget() {
-    // With 32 or 48 samples per cell the channel gets stuck again and again where earlier
-    // rounds were stuck; the rings searched around such a round add at most a tenth of
-    // the tree, so the tree grows geometrically at most and the peg still plans.
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
     for samples in [32, 48] {
         let mut scene = Scene::load(&path).unwrap();
@@ -239,6 +237,9 @@ fn the_medium_peg_plans_with_fewer_samples_per_cell_within_a_tenth_of_the_budget
     }
 }
 
+/// The medium SE(3) peg at default settings (the stuck-face refinement): it plans, both
+/// fields are valid over the whole uneven tree, and the tree holds under 1 % of the leaves
+/// of the uniform tree at its finest level.
 #[test]
 fn the_medium_peg_plans_at_default_settings_with_valid_fields() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");

@@ -861,13 +861,12 @@ impl<'s> Planner<'s> {
         // With the stuck-face refinement the rings are searched outwards from the stuck
         // pair: each ring lists first the cells nearest the pair along the channel, so
         // that the budget below keeps those.
-        let mut ring: Vec<usize> = channel.iter().map(|&c| c as usize).collect();
+        let mut positions: Vec<usize> = (0..channel.len()).collect();
         if stuck_face {
             let from_pair = |k: usize| frontier.saturating_sub(k) + k.saturating_sub(frontier + 1);
-            let mut order: Vec<usize> = (0..channel.len()).collect();
-            order.sort_by_key(|&k| (from_pair(k), k));
-            ring = order.iter().map(|&k| channel[k] as usize).collect();
+            positions.sort_by_key(|&k| (from_pair(k), k));
         }
+        let mut ring: Vec<usize> = positions.iter().map(|&k| channel[k] as usize).collect();
         let on_channel = chosen.len();
         for r in 0..rings {
             let inhomogeneous = searching || r == 0 || failed >= WIDEN_EVERY;
