@@ -138,8 +138,15 @@ pub fn connect(
             .filter(|&&u| u as usize != v)
             .map(|&u| (distance(&vertices[v], &vertices[u as usize]), u))
             .collect();
-        cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        for &(length, u) in cand.iter().take(NEAREST) {
+        // The NEAREST smallest under a total order (length, then id) are one set whichever
+        // way they are found: select them, then sort only those.
+        let order = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if cand.len() > NEAREST {
+            cand.select_nth_unstable_by(NEAREST, order);
+            cand.truncate(NEAREST);
+        }
+        cand.sort_unstable_by(order);
+        for &(length, u) in &cand {
             let key = (v.min(u as usize), v.max(u as usize));
             if seen.insert(key) {
                 edges.push(Edge {
