@@ -6,6 +6,7 @@
 pub mod config;
 pub mod graph;
 pub mod harmonic;
+pub mod nearest;
 pub mod planner;
 pub mod roadmap;
 pub mod rows;

@@ -10,6 +10,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use crate::plan::nearest::{distance, KdTree, Nearest};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::Tree;
 use crate::space::MAX_DIM;
@@ -78,14 +79,6 @@ impl PartialOrd for Entry {
     }
 }
 
-fn distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt()
-}
-
 /// Connects start and goal through the free samples of the channel cells (`per_cell`
 /// samples in each cell certified free).
 pub fn connect(
@@ -121,38 +114,27 @@ pub fn connect(
     for (v, &g) in group.iter().enumerate() {
         members[g].push(v as u32);
     }
-    // Candidate edges: each vertex to its nearest vertices in its own and the next cell.
+    // Candidate edges: each vertex to its nearest vertices in its own and the
+    // neighbouring cells.
+    let trees: Vec<KdTree> = members.iter().map(|m| KdTree::new(&vertices, m)).collect();
     let mut edges: Vec<Edge> = Vec::new();
     let mut seen = std::collections::HashSet::new();
+    let mut near = Nearest::new(NEAREST);
     for v in 0..vertices.len() {
         let g = group[v];
-        let mut cand: Vec<(f64, u32)> = members[g]
-            .iter()
-            .chain(members.get(g + 1).into_iter().flatten())
-            .chain(
-                g.checked_sub(1)
-                    .and_then(|p| members.get(p))
-                    .into_iter()
-                    .flatten(),
-            )
-            .filter(|&&u| u as usize != v)
-            .map(|&u| (distance(&vertices[v], &vertices[u as usize]), u))
-            .collect();
-        // The NEAREST smallest under a total order (length, then id) are one set whichever
-        // way they are found: select them, then sort only those.
-        let order = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        if cand.len() > NEAREST {
-            cand.select_nth_unstable_by(NEAREST, order);
-            cand.truncate(NEAREST);
+        near.clear();
+        for h in [Some(g), Some(g + 1), g.checked_sub(1)].into_iter().flatten() {
+            if let Some(tree) = trees.get(h) {
+                tree.search(&vertices[v], v as u32, &mut near);
+            }
         }
-        cand.sort_unstable_by(order);
-        for &(length, u) in &cand {
-            let key = (v.min(u as usize), v.max(u as usize));
+        for n in near.sorted() {
+            let key = (v.min(n.id as usize), v.max(n.id as usize));
             if seen.insert(key) {
                 edges.push(Edge {
                     a: key.0 as u32,
                     b: key.1 as u32,
-                    length,
+                    length: n.distance,
                     state: EdgeState::Unknown,
                 });
             }
