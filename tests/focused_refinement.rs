@@ -1,7 +1,8 @@
 //! Refinement that follows the channel: the tree is fine only where a channel needed it,
 //! the fields on that uneven tree are valid, a window that only free finest cells cross
-//! is found, the cell budget stops the planner before a split would exceed it, and plans
-//! are reproducible to the byte.
+//! is found, the cell budget stops the planner before a split would exceed it, a stuck
+//! coarse cell is sampled densely before it is split, and plans are reproducible to the
+//! byte.
 
 mod common;
 
@@ -13,6 +14,7 @@ use hfguide::plan::planner::{coarse_level, Outcome, Plan, Planner};
 use hfguide::plan::system::{equation_residual, Role};
 use hfguide::report::plan_json::PlanRecord;
 use hfguide::scene::Scene;
+use hfguide::space::MAX_DIM;
 
 type Boxes = Vec<(Vec<f64>, Vec<f64>)>;
 
@@ -259,4 +261,51 @@ fn the_medium_peg_plans_at_default_settings_with_valid_fields() {
         "{} leaves, the uniform level-{finest} tree has {uniform}",
         tree.leaf_count()
     );
+}
+
+/// The medium peg's roadmap gets stuck between coarse cells whose free parts are wide but
+/// thinly sampled: at default settings those cells draw more samples before anything is
+/// split, and the peg plans with under 10^6 geometric checks and a few thousand leaves
+/// beyond the coarse tree. Every leaf's recorded colours are the checker's verdicts at
+/// the samples its subsequence regenerates, densified cells and the children that inherit
+/// from them included.
+#[test]
+fn stuck_coarse_cells_draw_more_samples_before_they_are_split() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
+    let scene = Scene::load(&path).unwrap();
+    let (planner, plan) = solve(&scene, scene.planner.clone());
+    assert_fields_valid(&scene, &planner, &plan);
+    let stats = &plan.stats;
+    assert!(stats.densified > 0, "nothing was densified");
+    assert!(stats.checks <= 1_000_000, "{} checks", stats.checks);
+    let tree = planner.tree();
+    let per_cell = scene.planner.samples_per_cell;
+    let d = scene.dimension;
+    let dense: Vec<usize> = (0..tree.leaf_count())
+        .filter(|&j| tree.leaf(j).drawn > per_cell)
+        .collect();
+    assert!(
+        !dense.is_empty(),
+        "no leaf holds more than {per_cell} samples"
+    );
+    let (mut q, mut x) = ([0u32; MAX_DIM], vec![0.0; d]);
+    for &j in &dense {
+        let leaf = tree.leaf(j);
+        assert!(
+            leaf.drawn <= per_cell << d,
+            "leaf {j}: {} samples",
+            leaf.drawn
+        );
+        assert_eq!(u64::from(leaf.free + leaf.obstacle), leaf.drawn);
+        for k in 0..leaf.drawn {
+            assert!(planner
+                .sequence()
+                .sample_in_cell(leaf.level, &leaf.coords, k, &mut q, &mut x));
+            assert_eq!(
+                leaf.sample_is_free(k),
+                scene.checker().is_free(&x),
+                "leaf {j}, sample {k}"
+            );
+        }
+    }
 }

@@ -19,8 +19,10 @@ max_level = 7
 min_level = 1
 samples_per_cell = 4
 jitter = false
-# Never split for inhomogeneity: only the roadmap's failures drive the refinement.
+# Never split for inhomogeneity, nor densify the stuck cells: only the roadmap's failures
+# drive the refinement.
 split_transparency = 0.0
+densify = false
 
 [[obstacle]]
 min = [0.48, 0.0]
@@ -35,20 +37,9 @@ fn inside_wall(q: &[f64]) -> bool {
     hit([0.48, 0.0], [0.52, 0.7]) || hit([0.48, 0.74], [0.52, 1.0])
 }
 
-#[test]
-fn roadmap_failures_refine_the_channel_until_the_slot_is_found() {
-    let scene = Scene::parse(WALL, Path::new("wall.toml")).unwrap();
-    let mut planner = Planner::new(&scene, scene.planner.clone());
-    let plan = match planner.plan(&mut |_| {}).unwrap() {
-        Outcome::Solved(plan) => plan,
-        other => panic!("{other:?}"),
-    };
-    assert!(
-        plan.stats.rounds > 1,
-        "solved without refinement: {} rounds",
-        plan.stats.rounds
-    );
-    let path = &plan.route.path;
+/// The path runs from start to goal, no point of it lies in the wall, and it crosses the
+/// wall through the slot.
+fn assert_through_the_slot(scene: &Scene, path: &[Vec<f64>]) {
     assert_eq!(path[0], scene.start);
     assert_eq!(path[path.len() - 1], scene.goal);
     for w in path.windows(2) {
@@ -61,7 +52,6 @@ fn roadmap_failures_refine_the_channel_until_the_slot_is_found() {
             assert!(!inside_wall(&q), "path point {q:?} inside the wall");
         }
     }
-    // The path goes through the slot.
     assert!(
         path.iter().any(|q| q[1] > 0.7 && q[1] < 0.74)
             || path.windows(2).any(|w| {
@@ -72,6 +62,40 @@ fn roadmap_failures_refine_the_channel_until_the_slot_is_found() {
                 }
             })
     );
+}
+
+fn solve(scene: &Scene) -> Box<hfguide::plan::Plan> {
+    let mut planner = Planner::new(scene, scene.planner.clone());
+    match planner.plan(&mut |_| {}).unwrap() {
+        Outcome::Solved(plan) => plan,
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn roadmap_failures_refine_the_channel_until_the_slot_is_found() {
+    let scene = Scene::parse(WALL, Path::new("wall.toml")).unwrap();
+    let plan = solve(&scene);
+    assert!(
+        plan.stats.rounds > 1,
+        "solved without refinement: {} rounds",
+        plan.stats.rounds
+    );
+    assert_eq!(plan.stats.densified, 0);
+    assert_through_the_slot(&scene, &plan.route.path);
+}
+
+/// With densifying (the default), the two coarse cells the first roadmap gets stuck
+/// between draw more samples, and one of them lands in the slot: the same channel then
+/// connects, in the first round, without a split.
+#[test]
+fn stuck_cells_that_draw_more_samples_find_the_slot_without_a_split() {
+    let scene = Scene::parse(&WALL.replace("densify = false", ""), Path::new("wall.toml")).unwrap();
+    let plan = solve(&scene);
+    assert_eq!(plan.stats.rounds, 1);
+    assert!(plan.stats.densified > 0);
+    assert_eq!(plan.stats.cells, 4, "the tree was split");
+    assert_through_the_slot(&scene, &plan.route.path);
 }
 
 #[test]

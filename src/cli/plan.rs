@@ -157,8 +157,14 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
     );
     println!(
         "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks, {} \
-         geometric checks ({} cell certifications)",
-        s.cells, s.samples, s.rounds, s.motion_checks, s.checks, s.certification_queries
+         geometric checks ({} cell certifications), {} stuck cells densified",
+        s.cells,
+        s.samples,
+        s.rounds,
+        s.motion_checks,
+        s.checks,
+        s.certification_queries,
+        s.densified
     );
     for (name, f) in [("HF1", &plan.hf1), ("HF2", &plan.hf2)] {
         println!(

@@ -38,6 +38,9 @@ pub struct PlannerKeys {
     /// `"rings"` (default for d ≤ 3) or `"stuck-face"` (default above): how a round the
     /// roadmap failed refines ([`Refinement`]).
     pub refinement: Option<String>,
+    /// Whether the cells the roadmap got stuck between draw more samples before a failed
+    /// round refines (default true).
+    pub densify: Option<bool>,
 }
 
 /// How a round whose roadmap could not follow the channel refines.
@@ -94,6 +97,9 @@ pub struct PlannerConfig {
     pub boundary: Boundary,
     /// How failed rounds refine.
     pub refinement: Refinement,
+    /// Whether the pair of cells the roadmap got stuck between first draws more samples
+    /// and the roadmap tries the same channel again, before a failed round refines.
+    pub densify: bool,
 }
 
 /// Default minimum level: a few dozen cells to start from in the plane, the 2^d children
@@ -141,6 +147,7 @@ impl PlannerConfig {
             } else {
                 Refinement::StuckFace
             },
+            densify: true,
         }
     }
 
@@ -232,6 +239,9 @@ impl PlannerConfig {
                     )
                 }
             };
+        }
+        if let Some(b) = keys.densify {
+            c.densify = b;
         }
         Ok(c)
     }

@@ -258,12 +258,23 @@ mod tests {
             h = splitmix64(h);
             (h >> 11) as f64 / (1u64 << 53) as f64
         };
-        for (d, n, grid) in [(2, 300, false), (6, 2000, false), (6, 500, true), (3, 5, false)] {
+        for (d, n, grid) in [
+            (2, 300, false),
+            (6, 2000, false),
+            (6, 500, true),
+            (3, 5, false),
+        ] {
             // On a coarse grid many distances tie exactly.
             let points: Vec<Vec<f64>> = (0..n)
                 .map(|_| {
                     (0..d)
-                        .map(|_| if grid { (next() * 4.0).floor() / 4.0 } else { next() })
+                        .map(|_| {
+                            if grid {
+                                (next() * 4.0).floor() / 4.0
+                            } else {
+                                next()
+                            }
+                        })
                         .collect()
                 })
                 .collect();
@@ -287,7 +298,11 @@ mod tests {
         let points: Vec<Vec<f64>> = (0..400)
             .map(|i| {
                 let x = splitmix64(i as u64);
-                vec![(x & 0xffff) as f64, ((x >> 16) & 0xffff) as f64, (i % 5) as f64]
+                vec![
+                    (x & 0xffff) as f64,
+                    ((x >> 16) & 0xffff) as f64,
+                    (i % 5) as f64,
+                ]
             })
             .collect();
         let a: Vec<u32> = (0..200).collect();
@@ -299,7 +314,10 @@ mod tests {
             near.clear();
             ta.search(&points[v as usize], v, &mut near);
             tb.search(&points[v as usize], v, &mut near);
-            assert_eq!(near.sorted(), brute(&points, &all, &points[v as usize], v, 10));
+            assert_eq!(
+                near.sorted(),
+                brute(&points, &all, &points[v as usize], v, 10)
+            );
         }
     }
 }

@@ -44,6 +44,12 @@ const RING_GROWTH: f64 = 0.1;
 /// of eq. 4-6) for each level it is finer than the coarse level.
 const LEAK_PER_LEVEL: f64 = 0.25;
 
+/// A cell the roadmap is stuck in draws this many times its samples at a time...
+const DENSIFY_STEP: u64 = 8;
+/// ... while the rounds in which that did not get the roadmap past the stuck pair are fewer
+/// than this many per round in which it did (plus one).
+const DENSIFY_TRIES: usize = 4;
+
 /// Seconds spent per stage, summed over the refinement rounds.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct StageSeconds {
@@ -85,6 +91,8 @@ pub struct PlanStats {
     pub certification_queries: u64,
     /// Samples checked (certified cells take none).
     pub sample_checks: u64,
+    /// Stuck cells sampled more densely ([`Planner::densify`]), counted once per time.
+    pub densified: usize,
     /// Seconds per stage.
     pub seconds: StageSeconds,
     /// Approximate memory of the tree and samples.
@@ -185,6 +193,10 @@ pub struct Planner<'s> {
     stuck_again: bool,
     /// The cells (boxes) of the recent stuck pairs.
     stuck_boxes: Vec<([f64; MAX_DIM], [f64; MAX_DIM])>,
+    /// Rounds of this plan in which densifying the stuck pair got the roadmap past it, and
+    /// in which it did not.
+    densify_paid: usize,
+    densify_wasted: usize,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
@@ -216,6 +228,8 @@ impl<'s> Planner<'s> {
             repeated_rounds: 0,
             stuck_again: false,
             stuck_boxes: Vec::new(),
+            densify_paid: 0,
+            densify_wasted: 0,
             green: None,
             green_solver: None,
             hf2_solver: None,
@@ -288,6 +302,8 @@ impl<'s> Planner<'s> {
         self.repeated_rounds = 0;
         self.stuck_again = false;
         self.stuck_boxes.clear();
+        self.densify_paid = 0;
+        self.densify_wasted = 0;
         let total = Instant::now();
         let make = || {
             hfguide_solvers::by_name(&self.config.solver, self.config.solve_params())
@@ -542,34 +558,60 @@ impl<'s> Planner<'s> {
         self.finish(hf1, channel, route, green_solver, hf2_solver)
     }
 
-    /// The roadmap in the channel, re-checked finely for physical scenes. `Err(step)`:
-    /// no path this round, and what was refined or closed instead.
+    /// The roadmap in the channel, re-checked finely for physical scenes; where it gets
+    /// stuck, the stuck pair is sampled more densely and the roadmap tried again
+    /// ([`Planner::densify`]) before anything is refined. `Err(step)`: no path this round,
+    /// and what was refined or closed instead.
     fn route(&mut self, channel: &[u32]) -> Result<Result<ChannelPath, Step>, PlanError> {
-        let t = Instant::now();
-        let route = roadmap::connect(
-            &self.tree,
-            &self.sequence,
-            self.config.samples_per_cell,
-            channel,
-            &self.scene.start,
-            &self.goal,
-            self.scene.checker(),
-        );
-        self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
-        let (frontier, why) = match route {
-            Ok(route) => {
-                self.stats.motion_checks += route.checks;
-                // Paths of physical scenes are re-checked at a finer resolution than the
-                // planner's before anything uses them.
-                match self.scene.recheck_path(&route.path) {
-                    Ok(()) => return Ok(Ok(route)),
-                    Err(why) => (0, Some(why)),
+        // Where the roadmap first got stuck this round, whether a stuck pair has been
+        // densified since, and whether that got the roadmap past where it first got stuck.
+        let mut first_stuck: Option<usize> = None;
+        let mut tried = false;
+        let mut paid = false;
+        let outcome = loop {
+            let t = Instant::now();
+            let route = roadmap::connect(
+                &self.tree,
+                &self.sequence,
+                self.config.samples_per_cell,
+                channel,
+                &self.scene.start,
+                &self.goal,
+                self.scene.checker(),
+            );
+            self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
+            match route {
+                Ok(route) => {
+                    self.stats.motion_checks += route.checks;
+                    paid |= tried;
+                    // Paths of physical scenes are re-checked at a finer resolution than
+                    // the planner's before anything uses them.
+                    break match self.scene.recheck_path(&route.path) {
+                        Ok(()) => Ok(route),
+                        Err(why) => Err((0, Some(why))),
+                    };
+                }
+                Err(failure) => {
+                    self.stats.motion_checks += failure.checks;
+                    let first = *first_stuck.get_or_insert(failure.frontier);
+                    paid |= tried && failure.frontier > first;
+                    if !self.densify(channel, failure.frontier) {
+                        break Err((failure.frontier, None));
+                    }
+                    tried = true;
                 }
             }
-            Err(failure) => {
-                self.stats.motion_checks += failure.checks;
-                (failure.frontier, None)
+        };
+        if tried {
+            if paid {
+                self.densify_paid += 1;
+            } else {
+                self.densify_wasted += 1;
             }
+        }
+        let (frontier, why) = match outcome {
+            Ok(route) => return Ok(Ok(route)),
+            Err(stuck) => stuck,
         };
         self.note_stuck(channel, frontier);
         match self.refine_channel(channel, frontier) {
@@ -917,6 +959,76 @@ impl<'s> Planner<'s> {
             self.deepen(pair.0, pair.1)?;
         }
         Ok(true)
+    }
+
+    /// Draws more samples in the channel cells between which the roadmap got stuck
+    /// (`frontier`), [`DENSIFY_STEP`] times what each holds, up to what splitting it
+    /// would draw (2^d children of `samples_per_cell` each); the roadmap then gets another
+    /// try with the same channel. A stuck coarse cell is often one whose free part is
+    /// connected but too wide for its few samples to join up, and a few thousand samples
+    /// cost less than the thousands of cells its split would bring on. Not when the face
+    /// between the two is certified obstacle (nothing crosses it), nor once densifying has
+    /// failed [`DENSIFY_TRIES`] times as often as it has paid in this plan (in a narrow
+    /// passage, more samples do not join up where the cells are too coarse to follow it).
+    /// The fields of this round keep the transparencies they were solved with; the new
+    /// samples count from the next. Returns whether any sample was drawn (never with
+    /// `densify = false`).
+    fn densify(&mut self, channel: &[u32], frontier: usize) -> bool {
+        if !self.config.densify || self.densify_wasted >= DENSIFY_TRIES * (self.densify_paid + 1) {
+            return false;
+        }
+        let d = self.scene.dimension;
+        let (a, b) = self.stuck_pair(channel, frontier);
+        let ((alo, ahi), (blo, bhi)) = (self.node_box(a), self.node_box(b));
+        let mut flo = [0.0; MAX_DIM];
+        let mut fhi = [0.0; MAX_DIM];
+        for k in 0..d {
+            flo[k] = alo[k].max(blo[k]);
+            fhi[k] = ahi[k].min(bhi[k]);
+        }
+        let (class, queries) = self.scene.checker().classify_cell(&flo[..d], &fhi[..d]);
+        self.stats.certification_queries += queries;
+        if class == CellClass::Obstacle {
+            return false;
+        }
+        let limit = (self.config.samples_per_cell << d).max(1);
+        let mut q = [0u32; MAX_DIM];
+        let mut x = [0.0; MAX_DIM];
+        let mut any = false;
+        let pair = if a == b { vec![a] } else { vec![a, b] };
+        for v in pair {
+            let node = &self.tree.nodes()[v as usize];
+            if node.certified != CellClass::Unknown || node.closed || node.drawn >= limit {
+                continue;
+            }
+            let (level, coords, from) = (node.level, node.coords, node.drawn);
+            let to = (from.max(1) * DENSIFY_STEP).min(limit);
+            let mut colours = Vec::new();
+            let mut j = from;
+            while j < to
+                && self
+                    .sequence
+                    .sample_in_cell(level, &coords, j, &mut q, &mut x[..d])
+            {
+                colours.push(self.scene.checker().is_free(&x[..d]));
+                j += 1;
+            }
+            if colours.is_empty() {
+                continue;
+            }
+            self.stats.sample_checks += colours.len() as u64;
+            self.stats.samples += colours.len();
+            self.stats.densified += 1;
+            let node = self.tree.node_mut(v);
+            for free in colours {
+                node.push_sample(free);
+            }
+            any = true;
+        }
+        if any {
+            self.values_version += 1;
+        }
+        any
     }
 
     /// The channel cells, as tree nodes, between which the roadmap got stuck (`frontier`:

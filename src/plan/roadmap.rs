@@ -123,7 +123,10 @@ pub fn connect(
     for v in 0..vertices.len() {
         let g = group[v];
         near.clear();
-        for h in [Some(g), Some(g + 1), g.checked_sub(1)].into_iter().flatten() {
+        for h in [Some(g), Some(g + 1), g.checked_sub(1)]
+            .into_iter()
+            .flatten()
+        {
             if let Some(tree) = trees.get(h) {
                 tree.search(&vertices[v], v as u32, &mut near);
             }

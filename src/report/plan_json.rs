@@ -68,6 +68,9 @@ pub struct StatsRecord {
     /// checked motions, the path's fine re-check) and cell certifications.
     #[serde(default)]
     pub checks: u64,
+    /// Times a cell the roadmap was stuck in drew more samples before anything was refined.
+    #[serde(default)]
+    pub densified: usize,
     /// Euclidean length of the path (unit-cube units).
     pub path_length: f64,
     /// HF1 solve report.
@@ -178,6 +181,7 @@ impl PlanRecord {
                 rounds: plan.stats.rounds,
                 motion_checks: plan.stats.motion_checks,
                 checks: plan.stats.checks,
+                densified: plan.stats.densified,
                 path_length: path_length(&plan.route.path),
                 hf1: report(&plan.hf1),
                 hf2: report(&plan.hf2),
