@@ -91,7 +91,7 @@ pub struct PlanStats {
     pub certification_queries: u64,
     /// Samples checked (certified cells take none).
     pub sample_checks: u64,
-    /// Stuck cells sampled more densely ([`Planner::densify`]), counted once per time.
+    /// Times a cell the roadmap was stuck in drew more samples before the round refined.
     pub densified: usize,
     /// Seconds per stage.
     pub seconds: StageSeconds,
@@ -966,7 +966,11 @@ impl<'s> Planner<'s> {
     /// would draw (2^d children of `samples_per_cell` each); the roadmap then gets another
     /// try with the same channel. A stuck coarse cell is often one whose free part is
     /// connected but too wide for its few samples to join up, and a few thousand samples
-    /// cost less than the thousands of cells its split would bring on. Not when the face
+    /// cost less than the thousands of cells its split would bring on. When the cell is
+    /// split after all, its children inherit prefixes of their own subsequences, which they
+    /// would have drawn anyway: densifying then leaves the tree as it would have been, and
+    /// costs only the roadmap's second try and the samples of children that geometry
+    /// certifies (which draw none). Not when the face
     /// between the two is certified obstacle (nothing crosses it), nor once densifying has
     /// failed [`DENSIFY_TRIES`] times as often as it has paid in this plan (in a narrow
     /// passage, more samples do not join up where the cells are too coarse to follow it).
