@@ -265,10 +265,10 @@ fn the_medium_peg_plans_at_default_settings_with_valid_fields() {
 
 /// The medium peg's roadmap gets stuck between coarse cells whose free parts are wide but
 /// thinly sampled: at default settings those cells draw more samples before anything is
-/// split, and the peg plans with under 10^6 geometric checks and a few thousand leaves
-/// beyond the coarse tree. Every leaf's recorded colours are the checker's verdicts at
-/// the samples its subsequence regenerates, densified cells and the children that inherit
-/// from them included.
+/// split, and the peg plans with under 10^6 geometric checks. Every leaf holding more
+/// samples than `samples_per_cell` holds at most what its split would draw, and its
+/// recorded colours are the checker's verdicts at the samples its subsequence
+/// regenerates.
 #[test]
 fn stuck_coarse_cells_draw_more_samples_before_they_are_split() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
