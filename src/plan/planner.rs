@@ -21,7 +21,7 @@ use crate::plan::graph::CellGraph;
 use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError};
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
-use crate::plan::tree::Tree;
+use crate::plan::tree::{Node, Tree};
 use crate::scene::Scene;
 use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
 
@@ -970,10 +970,10 @@ impl<'s> Planner<'s> {
     /// split after all, its children inherit prefixes of their own subsequences, which they
     /// would have drawn anyway: densifying then leaves the tree as it would have been, and
     /// costs only the roadmap's second try and the samples of children that geometry
-    /// certifies (which draw none). Not when the face
-    /// between the two is certified obstacle (nothing crosses it), nor once densifying has
-    /// failed [`DENSIFY_TRIES`] times as often as it has paid in this plan (in a narrow
-    /// passage, more samples do not join up where the cells are too coarse to follow it).
+    /// certifies (which draw none). Not when the face between the two is certified obstacle
+    /// (nothing crosses it), nor once densifying has failed [`DENSIFY_TRIES`] times as often
+    /// as it has paid in this plan (in a narrow passage, more samples do not join up where
+    /// the cells are too coarse to follow it).
     /// The fields of this round keep the transparencies they were solved with; the new
     /// samples count from the next. Returns whether any sample was drawn (never with
     /// `densify = false`).
@@ -983,21 +983,13 @@ impl<'s> Planner<'s> {
         }
         let d = self.scene.dimension;
         let (a, b) = self.stuck_pair(channel, frontier);
-        let ((alo, ahi), (blo, bhi)) = (self.node_box(a), self.node_box(b));
-        let mut flo = [0.0; MAX_DIM];
-        let mut fhi = [0.0; MAX_DIM];
-        for k in 0..d {
-            flo[k] = alo[k].max(blo[k]);
-            fhi[k] = ahi[k].min(bhi[k]);
-        }
+        let (flo, fhi) = self.shared_face(a, b);
         let (class, queries) = self.scene.checker().classify_cell(&flo[..d], &fhi[..d]);
         self.stats.certification_queries += queries;
         if class == CellClass::Obstacle {
             return false;
         }
         let limit = (self.config.samples_per_cell << d).max(1);
-        let mut q = [0u32; MAX_DIM];
-        let mut x = [0.0; MAX_DIM];
         let mut any = false;
         let pair = if a == b { vec![a] } else { vec![a, b] };
         for v in pair {
@@ -1005,18 +997,16 @@ impl<'s> Planner<'s> {
             if node.certified != CellClass::Unknown || node.closed || node.drawn >= limit {
                 continue;
             }
-            let (level, coords, from) = (node.level, node.coords, node.drawn);
-            let to = (from.max(1) * DENSIFY_STEP).min(limit);
+            let to = (node.drawn.max(1) * DENSIFY_STEP).min(limit);
             let mut colours = Vec::new();
-            let mut j = from;
-            while j < to
-                && self
-                    .sequence
-                    .sample_in_cell(level, &coords, j, &mut q, &mut x[..d])
-            {
-                colours.push(self.scene.checker().is_free(&x[..d]));
-                j += 1;
-            }
+            draw(
+                &self.sequence,
+                self.scene.checker(),
+                d,
+                node,
+                to,
+                &mut colours,
+            );
             if colours.is_empty() {
                 continue;
             }
@@ -1082,6 +1072,19 @@ impl<'s> Planner<'s> {
         (lo, hi)
     }
 
+    /// The box that the boxes of tree nodes `a` and `b` share (their common face, for face
+    /// neighbours).
+    fn shared_face(&self, a: u32, b: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
+        let ((alo, ahi), (blo, bhi)) = (self.node_box(a), self.node_box(b));
+        let mut lo = [0.0; MAX_DIM];
+        let mut hi = [0.0; MAX_DIM];
+        for k in 0..self.scene.dimension {
+            lo[k] = alo[k].max(blo[k]);
+            hi[k] = ahi[k].min(bhi[k]);
+        }
+        (lo, hi)
+    }
+
     /// [`Refinement::StuckFace`]: splits the stuck pair `a`, `b` (face neighbours), then
     /// those of their children that touch the shared face, are mixed after sampling and
     /// whose part of the face the checker does not certify obstacle (no free path can cross
@@ -1090,14 +1093,7 @@ impl<'s> Planner<'s> {
     fn deepen(&mut self, a: u32, b: u32) -> Result<(), String> {
         let d = self.scene.dimension;
         let max_level = self.config.max_level;
-        let (alo, ahi) = self.node_box(a);
-        let (blo, bhi) = self.node_box(b);
-        let mut flo = [0.0; MAX_DIM];
-        let mut fhi = [0.0; MAX_DIM];
-        for k in 0..d {
-            flo[k] = alo[k].max(blo[k]);
-            fhi[k] = ahi[k].min(bhi[k]);
-        }
+        let (flo, fhi) = self.shared_face(a, b);
         let mut front = vec![a, b];
         loop {
             front.retain(|&v| {
@@ -1289,8 +1285,6 @@ fn sample_job(
         drawn: Vec::new(),
         colours: Vec::new(),
     };
-    let mut q = [0u32; MAX_DIM];
-    let mut x = [0.0; MAX_DIM];
     let (mut lo, mut hi) = ([0.0; MAX_DIM], [0.0; MAX_DIM]);
     for &v in job {
         let node = &tree.nodes()[v as usize];
@@ -1311,18 +1305,31 @@ fn sample_job(
             }
         }
         let before = out.colours.len();
-        let mut j = node.drawn;
-        while j < target
-            && sequence.sample_in_cell(node.level, &node.coords, j, &mut q, &mut x[..d])
-        {
-            out.colours.push(checker.is_free(&x[..d]));
-            j += 1;
-        }
+        draw(sequence, checker, d, node, target, &mut out.colours);
         if out.colours.len() > before {
             out.drawn.push((v, (out.colours.len() - before) as u32));
         }
     }
     out
+}
+
+/// Checks the samples of `node`'s subsequence after those it holds, up to the `to`-th (or
+/// the end of the subsequence), and appends their colours (true: free) to `colours`.
+fn draw(
+    sequence: &Sequence,
+    checker: &dyn ValidityChecker,
+    d: usize,
+    node: &Node,
+    to: u64,
+    colours: &mut Vec<bool>,
+) {
+    let mut q = [0u32; MAX_DIM];
+    let mut x = [0.0; MAX_DIM];
+    let mut j = node.drawn;
+    while j < to && sequence.sample_in_cell(node.level, &node.coords, j, &mut q, &mut x[..d]) {
+        colours.push(checker.is_free(&x[..d]));
+        j += 1;
+    }
 }
 
 /// The level up to which inhomogeneous cells are split everywhere before any channel is
