@@ -157,14 +157,15 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
     );
     println!(
         "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks, {} \
-         geometric checks ({} cell certifications), {} stuck cells densified",
+         geometric checks ({} cell certifications), {} stuck cells densified, {} walls",
         s.cells,
         s.samples,
         s.rounds,
         s.motion_checks,
         s.checks,
         s.certification_queries,
-        s.densified
+        s.densified,
+        s.walls
     );
     for (name, f) in [("HF1", &plan.hf1), ("HF2", &plan.hf2)] {
         println!(

@@ -443,7 +443,9 @@ impl FieldBuf {
     /// [`FieldBuf::from_plan`] with the face neighbours taken from the planner's cell graph
     /// of the same tree ([`crate::plan::planner::Planner::graph`]) instead of searched for from
     /// the corners: the same block (tested), without the search that dominates building a
-    /// large field (on a 6-d tree of 1.3·10^5 leaves, 140 ms of the 150).
+    /// large field (on a 6-d tree of 1.3·10^5 leaves, 140 ms of the 150). The field lists
+    /// every face neighbour, so a graph with faces cut as walls ([`CellGraph::cut`]) is
+    /// not used: the neighbours are then searched for as by [`FieldBuf::from_plan`].
     pub fn from_plan_with_graph(
         start: &[f64],
         goal: &[f64],
@@ -451,6 +453,9 @@ impl FieldBuf {
         graph: &CellGraph,
         plan: &Plan,
     ) -> Result<FieldBuf, FieldError> {
+        if graph.has_walls() {
+            return FieldBuf::from_plan(start, goal, tree, plan);
+        }
         let parts = parts_of_plan(start, goal, tree, plan);
         check_parts(&parts)?;
         let n = parts.levels.len();

@@ -41,6 +41,9 @@ pub struct PlannerKeys {
     /// Whether the cells the roadmap got stuck between draw more samples before a failed
     /// round refines (default true).
     pub densify: Option<bool>,
+    /// Whether faces between coarse cells that geometry certifies in collision are cut
+    /// from the cell graph (default true).
+    pub walls: Option<bool>,
 }
 
 /// How a round whose roadmap could not follow the channel refines.
@@ -100,6 +103,10 @@ pub struct PlannerConfig {
     /// Whether the pair of cells the roadmap got stuck between first draws more samples
     /// and the roadmap tries the same channel again, before a failed round refines.
     pub densify: bool,
+    /// Whether faces between two cells coarser than the finest level that geometry
+    /// certifies in collision are cut from the cell graph, so that the fields do not
+    /// conduct through them ([`crate::plan::graph::CellGraph::cut`]).
+    pub walls: bool,
 }
 
 /// Default minimum level: a few dozen cells to start from in the plane, the 2^d children
@@ -148,6 +155,7 @@ impl PlannerConfig {
                 Refinement::StuckFace
             },
             densify: true,
+            walls: true,
         }
     }
 
@@ -242,6 +250,9 @@ impl PlannerConfig {
         }
         if let Some(b) = keys.densify {
             c.densify = b;
+        }
+        if let Some(b) = keys.walls {
+            c.walls = b;
         }
         Ok(c)
     }

@@ -21,6 +21,8 @@ pub struct CellGraph {
     weights: Vec<f64>,
     /// Per cell: summed eq. 5 weight of its faces on the boundary of the unit cube.
     boundary: Vec<f64>,
+    /// Per cell: summed eq. 5 weight of its faces cut as walls ([`CellGraph::cut`]).
+    walls: Vec<f64>,
 }
 
 impl CellGraph {
@@ -66,7 +68,7 @@ impl CellGraph {
                 }
             }
         });
-        let boundary = boundary_faces
+        let boundary: Vec<f64> = boundary_faces
             .par_iter()
             .enumerate()
             .map(|(i, &count)| count as f64 * border_weight(d, m_max, level(i)))
@@ -75,6 +77,7 @@ impl CellGraph {
             offsets,
             neighbours,
             weights,
+            walls: vec![0.0; boundary.len()],
             boundary,
         }
     }
@@ -85,7 +88,8 @@ impl CellGraph {
     /// again ([`full_row`]); every other row is the old one renumbered: depth-first
     /// numbering keeps the surviving leaves in order, so those rows stay sorted, and a cell
     /// none of whose neighbours split has the same neighbours as before. Equals
-    /// [`CellGraph::build`] (tested). Also returns, per new cell, the old cell it lies in.
+    /// [`CellGraph::build`] (tested). The rows of cells with walls are searched again, so
+    /// the updated graph has none: cut them again. Also returns, per new cell, the old cell it lies in.
     pub fn update(&self, old_leaves: &[u32], tree: &Tree) -> (CellGraph, Vec<u32>) {
         let n = tree.leaf_count();
         let new_of_old: Vec<u32> = old_leaves
@@ -96,9 +100,11 @@ impl CellGraph {
             })
             .collect();
         let origin = origins(old_leaves, tree);
+        // A cell with walls is searched again too: its row no longer lists the cells it
+        // was cut from, which may have split.
         let mut fresh: Vec<bool> = origin
             .iter()
-            .map(|&o| new_of_old[o as usize] == u32::MAX)
+            .map(|&o| new_of_old[o as usize] == u32::MAX || self.walls[o as usize] > 0.0)
             .collect();
         for (o, _) in new_of_old
             .iter()
@@ -160,6 +166,7 @@ impl CellGraph {
             offsets,
             neighbours,
             weights,
+            walls: vec![0.0; n],
             boundary,
         };
         (graph, origin)
@@ -189,6 +196,58 @@ impl CellGraph {
     /// Summed eq. 5 weight of the faces of cell `i` that lie on the cube's boundary.
     pub fn boundary_weight(&self, i: usize) -> f64 {
         self.boundary[i]
+    }
+
+    /// Summed eq. 5 weight of the faces of cell `i` cut as walls.
+    pub fn wall_weight(&self, i: usize) -> f64 {
+        self.walls[i]
+    }
+
+    /// Whether any face was cut as a wall: the rows then lack those face neighbours.
+    pub fn has_walls(&self) -> bool {
+        self.walls.iter().any(|&w| w > 0.0)
+    }
+
+    /// Cuts the faces between neighbours `i`, `j` for which `is_wall(i, j)` holds (it must
+    /// be symmetric): each leaves both rows, and its weight counts from then on as a face
+    /// of each cell fixed at U_H, as a neighbouring obstacle cell's would. A face every
+    /// configuration of which collides is crossed by no free path, so the field must not
+    /// conduct through it, however large the cells on either side are. Each row is
+    /// decided on its own, so a row that lost a face earlier is left as it is.
+    pub fn cut(&mut self, is_wall: impl Fn(usize, usize) -> bool + Sync) {
+        let n = self.len();
+        let cut: Vec<f64> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let (nb, w) = self.neighbours(i);
+                nb.iter()
+                    .zip(w)
+                    .filter(|(&j, _)| is_wall(i, j as usize))
+                    .map(|(_, &wj)| wj)
+                    .sum()
+            })
+            .collect();
+        if cut.iter().all(|&c| c == 0.0) {
+            return;
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        offsets.push(0);
+        let mut neighbours = Vec::with_capacity(self.neighbours.len());
+        let mut weights = Vec::with_capacity(self.neighbours.len());
+        for (i, &c) in cut.iter().enumerate() {
+            let (nb, w) = self.neighbours(i);
+            for (&j, &wj) in nb.iter().zip(w) {
+                if c == 0.0 || !is_wall(i, j as usize) {
+                    neighbours.push(j);
+                    weights.push(wj);
+                }
+            }
+            offsets.push(neighbours.len());
+            self.walls[i] += c;
+        }
+        self.offsets = offsets;
+        self.neighbours = neighbours;
+        self.weights = weights;
     }
 
     /// Row offsets (CSR), neighbour ids and weights as flat arrays.
@@ -470,6 +529,66 @@ mod tests {
                     assert!((0..d).all(|a| cell.coords[a] >> shift == old.coords[a]));
                 }
                 graph = updated;
+            }
+        }
+    }
+
+    /// A symmetric choice of faces to cut, fixed per pair of tree nodes (as the planner's
+    /// classification of a face is), so that it survives renumbering.
+    fn cut_some(tree: &Tree) -> impl Fn(usize, usize) -> bool + Sync + '_ {
+        move |i, j| {
+            let (a, b) = (tree.leaf_nodes()[i], tree.leaf_nodes()[j]);
+            let key = (a.min(b) as u64) << 32 | a.max(b) as u64;
+            key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 62 == 0
+        }
+    }
+
+    #[test]
+    fn cut_faces_leave_both_rows_and_count_as_walls_also_after_updates() {
+        let mut rng = crate::rng::SplitMix::new(5);
+        for d in [2, 3, 6] {
+            let m = if d == 6 { 3 } else { 5 };
+            let seq = Sequence::new(d, m, None);
+            let mut tree = Tree::new(d, m);
+            split_random(&mut tree, &seq, &mut rng, 6);
+            let mut graph = CellGraph::build(&tree);
+            graph.cut(cut_some(&tree));
+            for round in 0..5 {
+                let full = CellGraph::build(&tree);
+                let is_wall = cut_some(&tree);
+                let mut cut = 0;
+                for i in 0..full.len() {
+                    let (nb, w) = full.neighbours(i);
+                    let kept: Vec<(u32, f64)> = nb
+                        .iter()
+                        .zip(w)
+                        .filter(|&(&j, _)| !is_wall(i, j as usize))
+                        .map(|(&j, &wj)| (j, wj))
+                        .collect();
+                    let walls: f64 = nb
+                        .iter()
+                        .zip(w)
+                        .filter(|&(&j, _)| is_wall(i, j as usize))
+                        .map(|(_, &wj)| wj)
+                        .sum();
+                    cut += nb.len() - kept.len();
+                    let (gn, gw) = graph.neighbours(i);
+                    let ours: Vec<(u32, f64)> = gn.iter().copied().zip(gw.iter().copied()).collect();
+                    assert_eq!(ours, kept, "d = {d}, round {round}, cell {i}");
+                    assert_eq!(graph.wall_weight(i), walls, "d = {d}, cell {i}");
+                    assert_eq!(graph.boundary_weight(i), full.boundary_weight(i));
+                    for &j in gn {
+                        assert!(graph.neighbours(j as usize).0.contains(&(i as u32)));
+                    }
+                }
+                drop(is_wall);
+                assert!(cut > 0, "d = {d}: the test cuts nothing");
+                assert_eq!(graph.has_walls(), cut > 0);
+                let old_leaves = tree.leaf_nodes().to_vec();
+                split_random(&mut tree, &seq, &mut rng, 2);
+                let (updated, _) = graph.update(&old_leaves, &tree);
+                graph = updated;
+                graph.cut(cut_some(&tree));
             }
         }
     }

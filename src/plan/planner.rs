@@ -10,6 +10,7 @@
 //! }
 //! ```
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -93,6 +94,9 @@ pub struct PlanStats {
     pub sample_checks: u64,
     /// Times a cell the roadmap was stuck in drew more samples before the round refined.
     pub densified: usize,
+    /// Faces between coarse cells that geometry certified in collision, cut from the
+    /// cell graph ([`CellGraph::cut`]), in the final graph.
+    pub walls: usize,
     /// Seconds per stage.
     pub seconds: StageSeconds,
     /// Approximate memory of the tree and samples.
@@ -197,6 +201,9 @@ pub struct Planner<'s> {
     /// in which it did not.
     densify_paid: usize,
     densify_wasted: usize,
+    /// Per pair of tree nodes whose shared face [`Planner::cut_walls`] classified: whether
+    /// geometry certified every configuration of the face in collision.
+    face_walls: HashMap<(u32, u32), bool>,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
@@ -230,6 +237,7 @@ impl<'s> Planner<'s> {
             stuck_boxes: Vec::new(),
             densify_paid: 0,
             densify_wasted: 0,
+            face_walls: HashMap::new(),
             green: None,
             green_solver: None,
             hf2_solver: None,
@@ -1215,10 +1223,83 @@ impl<'s> Planner<'s> {
             }
             self.graph_leaves = self.tree.leaf_nodes().to_vec();
         }
+        self.cut_walls();
         self.transparency = self.transparencies();
         self.green = None;
         self.graph_version = Some((self.structure_version, self.values_version));
         self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
+    }
+
+    /// Cuts from the cell graph the faces between two cells coarser than the finest level
+    /// that geometry certifies in collision ([`CellGraph::cut`]): a coarse cell's eq. 5
+    /// weight is large, and where a thin obstacle runs along the face between two mixed
+    /// coarse cells (a plate on a cell boundary), HF1 would otherwise send its channel
+    /// across the face, the roadmap find no way, and the next round try the next such
+    /// pair. Only faces between two mixed cells are classified (next to a cell all of
+    /// whose samples collide, the face is fixed at U_H already; next to one all of whose
+    /// samples are free, a wall is rare and the query seldom pays), each once per pair of
+    /// tree nodes, and finest faces, the many, never. Not with `walls = false`.
+    fn cut_walls(&mut self) {
+        if !self.config.walls {
+            return;
+        }
+        let d = self.scene.dimension;
+        let max_level = self.config.max_level;
+        let tree = &self.tree;
+        let graph = &self.graph;
+        let leaf = |i: usize| tree.leaf_nodes()[i];
+        let open = |v: u32| {
+            let n = &tree.nodes()[v as usize];
+            let t = n.transparency();
+            n.level < max_level && n.certified == CellClass::Unknown && t > -1.0 && t < 1.0
+        };
+        let key = |i: usize, j: usize| {
+            let (a, b) = (leaf(i), leaf(j));
+            (a.min(b), a.max(b))
+        };
+        let faces: Vec<(u32, u32)> = (0..graph.len())
+            .into_par_iter()
+            .flat_map_iter(|i| {
+                let cells = graph.neighbours(i).0;
+                let own = open(leaf(i));
+                cells
+                    .iter()
+                    .filter(move |&&j| own && (j as usize) > i && open(leaf(j as usize)))
+                    .map(move |&j| key(i, j as usize))
+            })
+            .filter(|k| !self.face_walls.contains_key(k))
+            .collect();
+        let checker = self.scene.checker();
+        let classified: Vec<((u32, u32), bool, u64)> = faces
+            .into_par_iter()
+            .map(|(a, b)| {
+                let (na, nb) = (&tree.nodes()[a as usize], &tree.nodes()[b as usize]);
+                let (sa, sb) = (side(na.level), side(nb.level));
+                let mut lo = [0.0; MAX_DIM];
+                let mut hi = [0.0; MAX_DIM];
+                for k in 0..d {
+                    let (alo, blo) = (na.coords[k] as f64 * sa, nb.coords[k] as f64 * sb);
+                    lo[k] = alo.max(blo);
+                    hi[k] = (alo + sa).min(blo + sb);
+                }
+                let (class, queries) = checker.classify_cell(&lo[..d], &hi[..d]);
+                ((a, b), class == CellClass::Obstacle, queries)
+            })
+            .collect();
+        for (k, wall, queries) in classified {
+            self.stats.certification_queries += queries;
+            self.face_walls.insert(k, wall);
+        }
+        let walls = &self.face_walls;
+        let coarse = |i: usize| tree.nodes()[leaf(i) as usize].level < max_level;
+        self.graph.cut(|i, j| {
+            coarse(i) && coarse(j) && walls.get(&key(i, j)).copied().unwrap_or(false)
+        });
+        let is_leaf = |v: u32| self.tree.nodes()[v as usize].is_leaf();
+        self.stats.walls = walls
+            .iter()
+            .filter(|(&(a, b), &wall)| wall && is_leaf(a) && is_leaf(b))
+            .count();
     }
 
     /// Transparency per leaf; while mixed finest cells count as obstacle, theirs is -1
@@ -1462,5 +1543,58 @@ max = [0.6, 0.8, 1.0]
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         assert!(gap <= 1e-12, "HF2 differs from a fresh solve by {gap:e}");
+    }
+
+    /// A thin wall on the level-1 face x = 0.5, open only near the top.
+    const WALL_2D: &str = r#"
+kind = "cspace"
+dimension = 2
+start = [0.25, 0.25]
+goal = [0.75, 0.25]
+
+[planner]
+max_level = 8
+
+[[obstacle]]
+min = [0.49, 0.0]
+max = [0.51, 0.9]
+"#;
+
+    #[test]
+    fn faces_cut_as_walls_collide_everywhere_and_spare_the_rounds_across_them() {
+        let scene = Scene::parse(WALL_2D, Path::new("wall.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = match planner.plan(&mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{other:?}"),
+        };
+        assert!(plan.stats.walls > 0);
+        let mut faces = 0;
+        for (&(a, b), &wall) in &planner.face_walls {
+            let (n, m) = (&planner.tree.nodes()[a as usize], &planner.tree.nodes()[b as usize]);
+            if !(wall && n.is_leaf() && m.is_leaf()) {
+                continue;
+            }
+            faces += 1;
+            let (lo, hi) = planner.shared_face(a, b);
+            for k in 0..=8 {
+                let t = k as f64 / 8.0;
+                let p: Vec<f64> = (0..2).map(|i| lo[i] + t * (hi[i] - lo[i])).collect();
+                assert!(!scene.checker().is_free(&p), "wall face point {p:?} is free");
+            }
+            let (ia, ib) = (planner.tree.leaf_id_of_node(a), planner.tree.leaf_id_of_node(b));
+            assert!(!planner.graph.neighbours(ia as usize).0.contains(&ib));
+            assert!(planner.graph.wall_weight(ia as usize) > 0.0);
+        }
+        assert_eq!(faces, plan.stats.walls);
+        // The first channel goes round the wall; without walls HF1 first leads it across.
+        assert_eq!(plan.stats.rounds, 1);
+        let mut config = scene.planner.clone();
+        config.walls = false;
+        let mut without = Planner::new(&scene, config);
+        let Outcome::Solved(other) = without.plan(&mut |_| {}).unwrap() else {
+            panic!("no plan without walls");
+        };
+        assert!(other.stats.rounds > 1 && other.stats.walls == 0);
     }
 }

@@ -43,11 +43,13 @@ pub enum Boundary {
 }
 
 impl Boundary {
-    /// Weight of cell `j`'s boundary faces in its average.
+    /// Weight of cell `j`'s faces fixed at U_H in its average: those on the cube's
+    /// boundary (with [`Boundary::Obstacle`]) and those cut as walls.
     pub fn weight(self, graph: &CellGraph, j: usize) -> f64 {
+        let walls = graph.wall_weight(j);
         match self {
-            Boundary::Obstacle => graph.boundary_weight(j),
-            Boundary::Free => 0.0,
+            Boundary::Obstacle => graph.boundary_weight(j) + walls,
+            Boundary::Free => walls,
         }
     }
 }

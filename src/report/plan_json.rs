@@ -71,6 +71,9 @@ pub struct StatsRecord {
     /// Times a cell the roadmap was stuck in drew more samples before anything was refined.
     #[serde(default)]
     pub densified: usize,
+    /// Faces between coarse cells certified in collision and cut from the cell graph.
+    #[serde(default)]
+    pub walls: usize,
     /// Euclidean length of the path (unit-cube units).
     pub path_length: f64,
     /// HF1 solve report.
@@ -182,6 +185,7 @@ impl PlanRecord {
                 motion_checks: plan.stats.motion_checks,
                 checks: plan.stats.checks,
                 densified: plan.stats.densified,
+                walls: plan.stats.walls,
                 path_length: path_length(&plan.route.path),
                 hf1: report(&plan.hf1),
                 hf2: report(&plan.hf2),
