@@ -179,7 +179,10 @@ fn the_cell_budget_stops_the_planner_before_a_split_exceeds_it() {
     let boxes = slab_window();
     let start = [0.1, 0.25, 0.25, 0.25, 0.25, 0.25];
     let goal = [0.9, 0.25, 0.25, 0.25, 0.25, 0.25];
-    let text = scene_text(6, &start, &goal, "max_level = 3\nmax_cells = 20000", &boxes);
+    // Without walls the channel slides along the slab towards the window one cell a round
+    // (with them, the first channel goes straight to the window and no budget runs out).
+    let options = "max_level = 3\nmax_cells = 20000\nwalls = false";
+    let text = scene_text(6, &start, &goal, options, &boxes);
     let scene = Scene::parse(&text, Path::new("budget.toml")).unwrap();
     let mut planner = Planner::new(&scene, scene.planner.clone());
     match planner.plan(&mut |_| {}).unwrap() {

@@ -139,15 +139,33 @@ fn containing(record: &PlanRecord, q: &[f64]) -> usize {
         .expect("a point of the cube lies in no cell")
 }
 
-/// Eq. 4-6 with U_H = 0: H = (1 + T)/2 · Σ w h / (Σ w + boundary).
+/// Eq. 4-6 with U_H = 0: H = (1 + T)/2 · Σ w h / (Σ w + boundary), where a neighbour
+/// across a face the record lists as a wall counts at U_H.
 fn check_equations(record: &PlanRecord, nb: &Neighbours, field: &[f64], low: &[bool], name: &str) {
+    let walls: std::collections::HashSet<(usize, usize)> = record
+        .walls
+        .iter()
+        .map(|&[i, j]| (i as usize, j as usize))
+        .collect();
+    for &(i, j) in &walls {
+        assert!(
+            i < j && nb.lists[i].iter().any(|&(k, _)| k == j),
+            "{}: wall ({i}, {j}) is not a pair of face neighbours",
+            record.scene
+        );
+    }
+    let across = |i: usize, j: usize| walls.contains(&(i.min(j), i.max(j)));
     for c in &record.cells {
         let expected = if low[c.id] {
             -1.0
         } else if c.transparency <= -1.0 {
             0.0
         } else {
-            let num: f64 = nb.lists[c.id].iter().map(|&(j, w)| w * field[j]).sum();
+            let num: f64 = nb.lists[c.id]
+                .iter()
+                .filter(|&&(j, _)| !across(c.id, j))
+                .map(|&(j, w)| w * field[j])
+                .sum();
             let den: f64 = nb.lists[c.id].iter().map(|&(_, w)| w).sum::<f64>() + nb.boundary[c.id];
             0.5 * (1.0 + c.transparency) * num / den
         };

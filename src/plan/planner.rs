@@ -114,6 +114,10 @@ pub struct Plan {
     pub hf2: Field,
     /// Cell ids from the start's cell to the goal's cell.
     pub channel: Vec<u32>,
+    /// The pairs of face neighbours (cell ids, the smaller first, sorted) whose face was
+    /// cut from the cell graph as a wall: in eq. 4 each counts for the other as a
+    /// neighbour at U_H.
+    pub walls: Vec<[u32; 2]>,
     /// The path and the roadmap it came from.
     pub route: ChannelPath,
     /// Transparency per cell.
@@ -688,10 +692,12 @@ impl<'s> Planner<'s> {
             }
         };
         self.last_hf2 = Some(hf2.values.clone());
+        let walls = self.wall_pairs();
         Ok(Step::Done(Outcome::Solved(Box::new(Plan {
             hf1,
             hf2,
             channel,
+            walls,
             route,
             transparency: self.transparency.clone(),
             solver: hf2_solver.name().to_string(),
@@ -1069,28 +1075,13 @@ impl<'s> Planner<'s> {
 
     /// The closed box of tree node `v` in the unit cube (the first d entries).
     fn node_box(&self, v: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
-        let n = &self.tree.nodes()[v as usize];
-        let s = side(n.level);
-        let mut lo = [0.0; MAX_DIM];
-        let mut hi = [0.0; MAX_DIM];
-        for k in 0..self.scene.dimension {
-            lo[k] = n.coords[k] as f64 * s;
-            hi[k] = lo[k] + s;
-        }
-        (lo, hi)
+        node_box(&self.tree, self.scene.dimension, v)
     }
 
     /// The box that the boxes of tree nodes `a` and `b` share (their common face, for face
     /// neighbours).
     fn shared_face(&self, a: u32, b: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
-        let ((alo, ahi), (blo, bhi)) = (self.node_box(a), self.node_box(b));
-        let mut lo = [0.0; MAX_DIM];
-        let mut hi = [0.0; MAX_DIM];
-        for k in 0..self.scene.dimension {
-            lo[k] = alo[k].max(blo[k]);
-            hi[k] = ahi[k].min(bhi[k]);
-        }
-        (lo, hi)
+        shared_face(&self.tree, self.scene.dimension, a, b)
     }
 
     /// [`Refinement::StuckFace`]: splits the stuck pair `a`, `b` (face neighbours), then
@@ -1273,15 +1264,7 @@ impl<'s> Planner<'s> {
         let classified: Vec<((u32, u32), bool, u64)> = faces
             .into_par_iter()
             .map(|(a, b)| {
-                let (na, nb) = (&tree.nodes()[a as usize], &tree.nodes()[b as usize]);
-                let (sa, sb) = (side(na.level), side(nb.level));
-                let mut lo = [0.0; MAX_DIM];
-                let mut hi = [0.0; MAX_DIM];
-                for k in 0..d {
-                    let (alo, blo) = (na.coords[k] as f64 * sa, nb.coords[k] as f64 * sb);
-                    lo[k] = alo.max(blo);
-                    hi[k] = (alo + sa).min(blo + sb);
-                }
+                let (lo, hi) = shared_face(tree, d, a, b);
                 let (class, queries) = checker.classify_cell(&lo[..d], &hi[..d]);
                 ((a, b), class == CellClass::Obstacle, queries)
             })
@@ -1295,11 +1278,24 @@ impl<'s> Planner<'s> {
         self.graph.cut(|i, j| {
             coarse(i) && coarse(j) && walls.get(&key(i, j)).copied().unwrap_or(false)
         });
-        let is_leaf = |v: u32| self.tree.nodes()[v as usize].is_leaf();
-        self.stats.walls = walls
+        self.stats.walls = self.wall_pairs().len();
+    }
+
+    /// The faces of the current tree cut as walls, as pairs of cell ids.
+    fn wall_pairs(&self) -> Vec<[u32; 2]> {
+        let tree = &self.tree;
+        let is_leaf = |v: u32| tree.nodes()[v as usize].is_leaf();
+        let mut pairs: Vec<[u32; 2]> = self
+            .face_walls
             .iter()
             .filter(|(&(a, b), &wall)| wall && is_leaf(a) && is_leaf(b))
-            .count();
+            .map(|(&(a, b), _)| {
+                let (i, j) = (tree.leaf_id_of_node(a), tree.leaf_id_of_node(b));
+                [i.min(j), i.max(j)]
+            })
+            .collect();
+        pairs.sort_unstable();
+        pairs
     }
 
     /// Transparency per leaf; while mixed finest cells count as obstacle, theirs is -1
@@ -1411,6 +1407,32 @@ fn draw(
         colours.push(checker.is_free(&x[..d]));
         j += 1;
     }
+}
+
+/// The closed box of node `v` of `tree` in the unit cube (the first `d` entries).
+fn node_box(tree: &Tree, d: usize, v: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
+    let n = &tree.nodes()[v as usize];
+    let s = side(n.level);
+    let mut lo = [0.0; MAX_DIM];
+    let mut hi = [0.0; MAX_DIM];
+    for k in 0..d {
+        lo[k] = n.coords[k] as f64 * s;
+        hi[k] = lo[k] + s;
+    }
+    (lo, hi)
+}
+
+/// The box that the boxes of nodes `a` and `b` of `tree` share (their common face, for
+/// face neighbours).
+fn shared_face(tree: &Tree, d: usize, a: u32, b: u32) -> ([f64; MAX_DIM], [f64; MAX_DIM]) {
+    let ((alo, ahi), (blo, bhi)) = (node_box(tree, d, a), node_box(tree, d, b));
+    let mut lo = [0.0; MAX_DIM];
+    let mut hi = [0.0; MAX_DIM];
+    for k in 0..d {
+        lo[k] = alo[k].max(blo[k]);
+        hi[k] = ahi[k].min(bhi[k]);
+    }
+    (lo, hi)
 }
 
 /// The level up to which inhomogeneous cells are split everywhere before any channel is

@@ -105,6 +105,10 @@ pub struct PlanRecord {
     pub cells: Vec<CellRecord>,
     /// Cell ids from the start's cell to the goal's cell.
     pub channel: Vec<u32>,
+    /// Face neighbours (cell ids, the smaller first) whose face was cut as a wall: in
+    /// eq. 4 each counts for the other as a neighbour at U_H.
+    #[serde(default)]
+    pub walls: Vec<[u32; 2]>,
     /// Path from start to goal exactly.
     pub path: Vec<Vec<f64>>,
     /// Workspace kinds (`rigid`, `robot`): the path in scene units — x, y, z (m), roll,
@@ -164,6 +168,7 @@ impl PlanRecord {
             goal: plan.goal.clone(),
             cells,
             channel: plan.channel.clone(),
+            walls: plan.walls.clone(),
             path: plan.route.path.clone(),
             path_physical: scene
                 .workspace()
