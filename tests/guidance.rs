@@ -76,6 +76,34 @@ fn contacts(scene: &Scene) -> BoxPenetration {
     }
 }
 
+/// Where faces were cut as walls, the field still lists every face neighbour (the planner's
+/// rows lack the cut ones), and descent over it still walks the channel.
+#[test]
+fn a_field_of_a_plan_with_walls_lists_every_face_neighbour() {
+    let p = shipped("window_4d.toml");
+    assert!(!p.record.walls.is_empty(), "window_4d plans without walls");
+    let from_record = FieldBuf::from_record(&p.record).unwrap();
+    assert_eq!(from_record.as_bytes(), p.from_plan.as_bytes());
+    assert_eq!(p.from_graph.as_bytes(), p.from_plan.as_bytes());
+    let view = p.from_plan.view().unwrap();
+    view.validate().unwrap();
+    for (i, row) in p.graph_rows.iter().enumerate() {
+        let all = view.neighbours(i);
+        assert!(row.iter().all(|j| all.contains(j)), "cell {i}");
+    }
+    for &[i, j] in &p.record.walls {
+        assert!(view.neighbours(i as usize).contains(&j));
+        assert!(!p.graph_rows[i as usize].contains(&j));
+    }
+    let mut c = view.start_cell();
+    let mut walk = vec![c];
+    while view.next_hf1()[c as usize] != NONE {
+        c = view.next_hf1()[c as usize];
+        walk.push(c);
+    }
+    assert_eq!(walk, p.record.channel);
+}
+
 #[test]
 fn field_view_matches_the_planner() {
     for name in [
