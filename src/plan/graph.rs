@@ -89,7 +89,8 @@ impl CellGraph {
     /// numbering keeps the surviving leaves in order, so those rows stay sorted, and a cell
     /// none of whose neighbours split has the same neighbours as before. Equals
     /// [`CellGraph::build`] (tested). The rows of cells with walls are searched again, so
-    /// the updated graph has none: cut them again. Also returns, per new cell, the old cell it lies in.
+    /// the updated graph has none: cut them again. Also returns, per new cell, the old
+    /// cell it lies in.
     pub fn update(&self, old_leaves: &[u32], tree: &Tree) -> (CellGraph, Vec<u32>) {
         let n = tree.leaf_count();
         let new_of_old: Vec<u32> = old_leaves
@@ -573,7 +574,8 @@ mod tests {
                         .sum();
                     cut += nb.len() - kept.len();
                     let (gn, gw) = graph.neighbours(i);
-                    let ours: Vec<(u32, f64)> = gn.iter().copied().zip(gw.iter().copied()).collect();
+                    let ours: Vec<(u32, f64)> =
+                        gn.iter().copied().zip(gw.iter().copied()).collect();
                     assert_eq!(ours, kept, "d = {d}, round {round}, cell {i}");
                     assert_eq!(graph.wall_weight(i), walls, "d = {d}, cell {i}");
                     assert_eq!(graph.boundary_weight(i), full.boundary_weight(i));

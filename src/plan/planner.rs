@@ -1275,9 +1275,8 @@ impl<'s> Planner<'s> {
         }
         let walls = &self.face_walls;
         let coarse = |i: usize| tree.nodes()[leaf(i) as usize].level < max_level;
-        self.graph.cut(|i, j| {
-            coarse(i) && coarse(j) && walls.get(&key(i, j)).copied().unwrap_or(false)
-        });
+        self.graph
+            .cut(|i, j| coarse(i) && coarse(j) && walls.get(&key(i, j)).copied().unwrap_or(false));
         self.stats.walls = self.wall_pairs().len();
     }
 
@@ -1593,7 +1592,10 @@ max = [0.51, 0.9]
         assert!(plan.stats.walls > 0);
         let mut faces = 0;
         for (&(a, b), &wall) in &planner.face_walls {
-            let (n, m) = (&planner.tree.nodes()[a as usize], &planner.tree.nodes()[b as usize]);
+            let (n, m) = (
+                &planner.tree.nodes()[a as usize],
+                &planner.tree.nodes()[b as usize],
+            );
             if !(wall && n.is_leaf() && m.is_leaf()) {
                 continue;
             }
@@ -1602,9 +1604,15 @@ max = [0.51, 0.9]
             for k in 0..=8 {
                 let t = k as f64 / 8.0;
                 let p: Vec<f64> = (0..2).map(|i| lo[i] + t * (hi[i] - lo[i])).collect();
-                assert!(!scene.checker().is_free(&p), "wall face point {p:?} is free");
+                assert!(
+                    !scene.checker().is_free(&p),
+                    "wall face point {p:?} is free"
+                );
             }
-            let (ia, ib) = (planner.tree.leaf_id_of_node(a), planner.tree.leaf_id_of_node(b));
+            let (ia, ib) = (
+                planner.tree.leaf_id_of_node(a),
+                planner.tree.leaf_id_of_node(b),
+            );
             assert!(!planner.graph.neighbours(ia as usize).0.contains(&ib));
             assert!(planner.graph.wall_weight(ia as usize) > 0.0);
         }
