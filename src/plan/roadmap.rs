@@ -161,13 +161,7 @@ pub fn connect(
         let route = match astar(&vertices, &edges, &incident, 0, 1) {
             Ok(route) => route,
             Err(reached) => {
-                let frontier = reached
-                    .iter()
-                    .zip(&group)
-                    .filter(|(&r, _)| r)
-                    .map(|(_, &g)| g)
-                    .max()
-                    .unwrap_or(0);
+                let frontier = farthest(&reached, &group);
                 return Err(NoConnection { checks, frontier });
             }
         };
@@ -206,10 +200,42 @@ pub fn connect(
             });
         }
     }
-    Err(NoConnection {
-        checks,
-        frontier: 0,
-    })
+    // Out of rounds: the roadmap got as far as the edges it has shown free.
+    let frontier = farthest(&proven_reach(&edges, &incident, 0), &group);
+    Err(NoConnection { checks, frontier })
+}
+
+/// The farthest channel position (`group` of each vertex) among the vertices `reached`
+/// marks (0 when it marks none).
+fn farthest(reached: &[bool], group: &[usize]) -> usize {
+    reached
+        .iter()
+        .zip(group)
+        .filter(|(&r, _)| r)
+        .map(|(_, &g)| g)
+        .max()
+        .unwrap_or(0)
+}
+
+/// The vertices that edges checked free join to `from`.
+fn proven_reach(edges: &[Edge], incident: &[Vec<u32>], from: usize) -> Vec<bool> {
+    let mut reached = vec![false; incident.len()];
+    reached[from] = true;
+    let mut stack = vec![from];
+    while let Some(v) = stack.pop() {
+        for &e in &incident[v] {
+            let edge = &edges[e as usize];
+            if edge.state != EdgeState::Free {
+                continue;
+            }
+            let u = if edge.a as usize == v { edge.b } else { edge.a } as usize;
+            if !reached[u] {
+                reached[u] = true;
+                stack.push(u);
+            }
+        }
+    }
+    reached
 }
 
 /// A* over the edges not known to be blocked; returns the edge ids of the route, or the
@@ -293,4 +319,36 @@ pub fn shortcut(path: Vec<Vec<f64>>, checker: &dyn ValidityChecker) -> (Vec<Vec<
 /// Total Euclidean length of a path.
 pub fn path_length(path: &[Vec<f64>]) -> f64 {
     path.windows(2).map(|w| distance(&w[0], &w[1])).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_frontier_after_the_last_round_is_as_far_as_free_edges_reach() {
+        let edge = |a: u32, b: u32, state: EdgeState| Edge {
+            a,
+            b,
+            length: 1.0,
+            state,
+        };
+        // 0 -free- 1 -blocked- 2 -free- 4, and 1 -unchecked- 3.
+        let edges = vec![
+            edge(0, 1, EdgeState::Free),
+            edge(1, 2, EdgeState::Blocked),
+            edge(1, 3, EdgeState::Unknown),
+            edge(2, 4, EdgeState::Free),
+        ];
+        let mut incident = vec![Vec::new(); 5];
+        for (e, edge) in edges.iter().enumerate() {
+            incident[edge.a as usize].push(e as u32);
+            incident[edge.b as usize].push(e as u32);
+        }
+        let reached = proven_reach(&edges, &incident, 0);
+        assert_eq!(reached, [true, true, false, false, false]);
+        let group = [0, 1, 2, 2, 3];
+        assert_eq!(farthest(&reached, &group), 1);
+        assert_eq!(farthest(&[false; 5], &group), 0);
+    }
 }
