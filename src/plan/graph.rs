@@ -6,6 +6,9 @@
 //! (the leaf containing the first finest cell beyond the face); smaller neighbours find it
 //! from their side. Every pair is thus found exactly once, without a hash map
 //! ([`face_neighbours`], which the field layout uses too).
+//!
+//! A face that geometry certified in collision can be cut ([`CellGraph::cut`]): it leaves
+//! both rows and counts, like the cube's boundary, as a neighbour fixed at U_H.
 
 use rayon::prelude::*;
 
