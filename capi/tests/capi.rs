@@ -229,9 +229,11 @@ fn killing_serve_fades_guidance_out_and_a_new_serve_fades_it_back_in() {
             assert_eq!(f, [0.0; 3]);
         })
     });
-    // Guidance stayed full while the last heartbeat was younger than the timeout.
+    // Guidance stayed full while the last heartbeat was younger than the timeout (0.3 s):
+    // the kill comes at most one heartbeat period (50 ms) and the serve loop's scheduling
+    // delay on a loaded machine after the last heartbeat, so allow 100 ms for both.
     assert!(
-        first_drop.unwrap() >= Duration::from_millis(250),
+        first_drop.unwrap() >= Duration::from_millis(200),
         "{first_drop:?}"
     );
     // The last field stays in use.
