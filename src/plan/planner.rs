@@ -1447,6 +1447,14 @@ mod tests {
     use super::*;
     use std::path::Path;
 
+    /// Plans, expecting a path.
+    fn solved(planner: &mut Planner) -> Box<Plan> {
+        match planner.plan(&mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{other:?}"),
+        }
+    }
+
     const BOX_3D: &str = r#"
 kind = "cspace"
 dimension = 3
@@ -1466,10 +1474,7 @@ max = [0.6, 0.8, 1.0]
     fn a_warm_started_hf1_equals_a_cold_solve_after_a_round_of_splits() {
         let scene = Scene::parse(BOX_3D, Path::new("warm.toml")).unwrap();
         let mut planner = Planner::new(&scene, scene.planner.clone());
-        let plan = match planner.plan(&mut |_| {}).unwrap() {
-            Outcome::Solved(plan) => plan,
-            other => panic!("{other:?}"),
-        };
+        let plan = solved(&mut planner);
         // Split the channel's cells as a round does; the last HF1 is carried to the
         // children of the split cells.
         let max_level = planner.config.max_level;
@@ -1522,10 +1527,7 @@ max = [0.6, 0.8, 1.0]
         let text = BOX_3D.replace("solver = \"cg-dic\"", "solver = \"cholesky\"");
         let scene = Scene::parse(&text, Path::new("order.toml")).unwrap();
         let mut planner = Planner::new(&scene, scene.planner.clone());
-        let plan = match planner.plan(&mut |_| {}).unwrap() {
-            Outcome::Solved(plan) => plan,
-            other => panic!("{other:?}"),
-        };
+        let plan = solved(&mut planner);
         let described = |s: &Option<Box<dyn Solver>>| s.as_ref().unwrap().describe();
         let (green, hf2) = (
             described(&planner.green_solver),
@@ -1585,10 +1587,7 @@ max = [0.51, 0.9]
     fn faces_cut_as_walls_collide_everywhere_and_spare_the_rounds_across_them() {
         let scene = Scene::parse(WALL_2D, Path::new("wall.toml")).unwrap();
         let mut planner = Planner::new(&scene, scene.planner.clone());
-        let plan = match planner.plan(&mut |_| {}).unwrap() {
-            Outcome::Solved(plan) => plan,
-            other => panic!("{other:?}"),
-        };
+        let plan = solved(&mut planner);
         assert!(plan.stats.walls > 0);
         let mut faces = 0;
         for (&(a, b), &wall) in &planner.face_walls {
@@ -1622,9 +1621,7 @@ max = [0.51, 0.9]
         let mut config = scene.planner.clone();
         config.walls = false;
         let mut without = Planner::new(&scene, config);
-        let Outcome::Solved(other) = without.plan(&mut |_| {}).unwrap() else {
-            panic!("no plan without walls");
-        };
+        let other = solved(&mut without);
         assert!(other.stats.rounds > 1 && other.stats.walls == 0);
     }
 }
