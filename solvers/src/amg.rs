@@ -205,6 +205,10 @@ impl Solver for CgAmg {
         NAME
     }
 
+    fn params(&self) -> &SolveParams {
+        &self.params
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let previous = self.set_up.key;
         let old = self.hierarchy.take();

@@ -64,6 +64,10 @@ impl Solver for CgJacobi {
         NAME
     }
 
+    fn params(&self) -> &SolveParams {
+        &self.params
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let (pre, pcg) = (&mut self.pre, &mut self.pcg);
         self.set_up.run(NAME, &self.params, a, || {

@@ -39,6 +39,10 @@ impl Solver for CgDic {
         NAME
     }
 
+    fn params(&self) -> &SolveParams {
+        self.cg.params()
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         self.cg.setup(NAME, a, Diagonal::Dic, Ok(()), |e| {
             breakdown(NAME, "diagonal incomplete Cholesky", e)

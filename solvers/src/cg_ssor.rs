@@ -57,6 +57,10 @@ impl Solver for CgSsor {
         NAME
     }
 
+    fn params(&self) -> &SolveParams {
+        self.cg.params()
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let omega = self.omega;
         let parameters = if omega > 0.0 && omega < 2.0 {

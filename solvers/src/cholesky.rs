@@ -172,6 +172,14 @@ impl Solver for Cholesky {
         self.kind.name()
     }
 
+    fn params(&self) -> &SolveParams {
+        &self.params
+    }
+
+    fn is_direct(&self) -> bool {
+        true
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let start = Instant::now();
         self.factored = None;

@@ -381,6 +381,63 @@ impl SymCsr {
         }
     }
 
+    /// The principal submatrix on `rows` (strictly increasing row indices), and the
+    /// coupling of those rows to the others applied to `x`: returns `(A_RR, c)` with
+    /// `c_k = Σ_{j ∉ R} a_{r_k j} x_j`, so that `A_RR x_R = b_R - c` is what `A x = b`
+    /// says about the rows `R` with every other unknown held at its value in `x`. A
+    /// principal submatrix of a symmetric matrix with positive diagonal is one too; of a
+    /// positive definite one, positive definite.
+    ///
+    /// # Panics
+    /// Panics if `rows` is not strictly increasing, or holds an index `>= n`, or if
+    /// `x.len()` differs from [`Self::n`].
+    pub fn principal(&self, rows: &[usize], x: &[f64]) -> (SymCsr, Vec<f64>) {
+        let p = &*self.pattern;
+        assert_eq!(x.len(), p.n, "SymCsr::principal: x has the wrong length");
+        assert!(
+            rows.windows(2).all(|w| w[0] < w[1]) && rows.last().is_none_or(|&r| r < p.n),
+            "SymCsr::principal: rows must be strictly increasing and below n"
+        );
+        let mut index = vec![usize::MAX; p.n];
+        for (k, &r) in rows.iter().enumerate() {
+            index[r] = k;
+        }
+        let mut row_ptr = Vec::with_capacity(rows.len() + 1);
+        let mut col_idx = Vec::new();
+        let mut values = Vec::new();
+        let mut diag_pos = Vec::with_capacity(rows.len());
+        let mut coupling = vec![0.0; rows.len()];
+        row_ptr.push(0);
+        for (k, &r) in rows.iter().enumerate() {
+            for e in p.row_ptr[r]..p.row_ptr[r + 1] {
+                let j = p.col_idx[e];
+                match index[j] {
+                    usize::MAX => coupling[k] += self.values[e] * x[j],
+                    kj => {
+                        if kj == k {
+                            diag_pos.push(col_idx.len());
+                        }
+                        col_idx.push(kj);
+                        values.push(self.values[e]);
+                    }
+                }
+            }
+            row_ptr.push(col_idx.len());
+        }
+        let fingerprint = fingerprint(rows.len(), &row_ptr, &col_idx);
+        let sub = SymCsr {
+            pattern: Arc::new(Pattern {
+                n: rows.len(),
+                row_ptr,
+                col_idx,
+                diag_pos,
+                fingerprint,
+            }),
+            values,
+        };
+        (sub, coupling)
+    }
+
     /// A cheap 64-bit fingerprint of the sparsity pattern (`n`, `row_ptr`,
     /// `col_idx`), used to decide whether a symbolic analysis can be reused.
     ///
@@ -574,6 +631,34 @@ mod tests {
             vec![0, 1, 0, 1, 2, 1, 2],
             vec![2.0, -1.0, -1.0, 3.0, -1.0, -1.0, 2.0],
         )
+    }
+
+    #[test]
+    fn a_principal_submatrix_keeps_its_rows_entries_and_moves_the_rest_to_the_coupling() {
+        let (rp, ci, v) = path3();
+        let a = SymCsr::try_new(3, rp, ci, v).unwrap();
+        let x = [5.0, 7.0, 11.0];
+        let (sub, coupling) = a.principal(&[0, 2], &x);
+        // Rows 0 and 2 are not linked: two diagonal entries, each row coupled to x_1.
+        let direct = SymCsr::try_new(2, vec![0, 1, 2], vec![0, 1], vec![2.0, 2.0]).unwrap();
+        assert_eq!(sub, direct);
+        assert_eq!(coupling, vec![-7.0, -7.0]);
+        let (sub, coupling) = a.principal(&[1, 2], &x);
+        let direct = SymCsr::try_new(
+            2,
+            vec![0, 2, 4],
+            vec![0, 1, 0, 1],
+            vec![3.0, -1.0, -1.0, 2.0],
+        )
+        .unwrap();
+        assert_eq!(sub, direct);
+        assert_eq!(coupling, vec![-5.0, 0.0]);
+        // What A x = b says about the rows, with the others held: A_RR x_R = b_R - c.
+        let mut ax = vec![0.0; 3];
+        a.matvec(&x, &mut ax);
+        let mut sx = vec![0.0; 2];
+        sub.matvec(&[7.0, 11.0], &mut sx);
+        assert_eq!([sx[0] + coupling[0], sx[1] + coupling[1]], [ax[1], ax[2]]);
     }
 
     #[test]

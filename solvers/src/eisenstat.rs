@@ -56,6 +56,11 @@ impl SplitCg {
         }
     }
 
+    /// The parameters.
+    pub fn params(&self) -> &SolveParams {
+        &self.params
+    }
+
     /// The setup of solver `name` for `a` with `diagonal`, after the check
     /// `parameters` of its own parameters; `bad_entry` names a non-positive
     /// `D̃` entry `(row, value)`.

@@ -98,6 +98,10 @@ impl Solver for Relaxation {
         self.name
     }
 
+    fn params(&self) -> &SolveParams {
+        &self.params
+    }
+
     fn setup(&mut self, a: &SymCsr) -> Result<f64, SolveError> {
         let start = Instant::now();
         self.setup = None;

@@ -142,6 +142,18 @@ pub trait Solver: Send {
     /// The solver's name, as accepted by [`crate::by_name`].
     fn name(&self) -> &str;
 
+    /// The parameters it was made with ([`crate::by_name`] with this name and these
+    /// parameters makes a solver that behaves the same, not set up).
+    fn params(&self) -> &SolveParams;
+
+    /// Whether it solves by a factorisation's triangular solves (and not by iterating to
+    /// an absolute residual). On the planner's M-matrices, whose factors have off-diagonal
+    /// entries of one sign, those solves add terms of one sign and so resolve even the
+    /// exponentially small entries of a solution to their own relative precision.
+    fn is_direct(&self) -> bool {
+        false
+    }
+
     /// Analyse + factor (or build preconditioner) for `a`. Returns seconds
     /// spent. Reuses the symbolic analysis when `a.pattern_fingerprint()`
     /// equals the previous one (only numeric work is redone).

@@ -182,7 +182,127 @@ fn run_solver(
     if setup {
         solver.setup(a).map_err(err)?;
     }
-    solver.solve(a, b, x).map_err(err)
+    let mut info = solver.solve(a, b, x).map_err(err)?;
+    if !solver.is_direct() {
+        resolve_decay(a, b, x, solver, &mut info).map_err(err)?;
+    }
+    Ok(info)
+}
+
+/// Ratio of the largest value of one stage of [`resolve_decay`] to the largest value of
+/// the stage before: the values a stage fixes are at least this fraction of its largest,
+/// which a solve to the tolerance resolves to many digits.
+const DECAY_STAGE: f64 = 1e-6;
+
+/// Values below this multiple of the tolerance times the largest value of their stage are
+/// not resolved by the stage's solve (its residual, and so its error, is absolute).
+const RESOLVED: f64 = 1e3;
+
+/// Most stages of [`resolve_decay`]: 48 stages of 10^-6 span more than f64's range.
+const MAX_DECAY_STAGES: usize = 48;
+
+/// Re-solves the exponentially small part of an iterative solver's solution until every
+/// value is resolved.
+///
+/// Iterative solvers stop at an absolute residual, so values far below
+/// `tolerance × max|x|` are noise (direct ones do not need this: [`Solver::is_direct`]). The planner's matrices are M-matrices whose solutions decay away from their
+/// sources, and the small values are what steepest descent follows far from the goal. So,
+/// while some unknown is below what its stage resolved: the unknowns under
+/// [`DECAY_STAGE`] of the stage's largest value are solved again on their own (the
+/// principal submatrix, every larger unknown held at its value, right-hand side scaled to
+/// order one), with a fresh solver of the same kind and parameters. The larger unknowns
+/// keep their values: what the small ones contribute to their equations is below their own
+/// resolution. Unknowns of a small region that touches no larger nonzero unknown and no
+/// nonzero right-hand side are exactly zero and are set so. Adds each stage's iterations,
+/// seconds and matrix-vector products (scaled by its share of the entries) to `info`, and
+/// recomputes `info.residual` when a stage ran.
+fn resolve_decay(
+    a: &SymCsr,
+    b: &[f64],
+    x: &mut [f64],
+    solver: &dyn Solver,
+    info: &mut SolveInfo,
+) -> Result<(), SolveError> {
+    let n = a.n();
+    let tolerance = solver.params().tolerance;
+    let (row_ptr, col_idx) = (a.row_ptr(), a.col_idx());
+    let mut active: Vec<usize> = (0..n).collect();
+    let mut ran = false;
+    for _ in 0..MAX_DECAY_STAGES {
+        let scale = active.iter().map(|&i| x[i].abs()).fold(0.0, f64::max);
+        if !(scale > 0.0 && scale.is_finite()) {
+            break;
+        }
+        let resolved = RESOLVED * tolerance * scale;
+        if active.iter().all(|&i| x[i].abs() >= resolved) {
+            break;
+        }
+        let floor = DECAY_STAGE * scale;
+        let mut small = vec![false; n];
+        for &i in &active {
+            small[i] = x[i].abs() < floor;
+        }
+        // The small unknowns reached from a source: a nonzero right-hand side or a larger
+        // nonzero neighbour.
+        let mut reached = vec![false; n];
+        let mut queue: VecDeque<usize> = active
+            .iter()
+            .copied()
+            .filter(|&i| {
+                small[i]
+                    && (b[i] != 0.0
+                        || col_idx[row_ptr[i]..row_ptr[i + 1]]
+                            .iter()
+                            .any(|&j| !small[j] && x[j] != 0.0))
+            })
+            .collect();
+        for &i in &queue {
+            reached[i] = true;
+        }
+        while let Some(i) = queue.pop_front() {
+            for &j in &col_idx[row_ptr[i]..row_ptr[i + 1]] {
+                if small[j] && !reached[j] {
+                    reached[j] = true;
+                    queue.push_back(j);
+                }
+            }
+        }
+        let rows: Vec<usize> = active.iter().copied().filter(|&i| reached[i]).collect();
+        if !rows.iter().any(|&i| x[i].abs() < resolved) {
+            break;
+        }
+        for &i in &active {
+            if small[i] && !reached[i] {
+                x[i] = 0.0;
+            }
+        }
+        let (sub, coupling) = a.principal(&rows, x);
+        let rhs: Vec<f64> = rows
+            .iter()
+            .zip(&coupling)
+            .map(|(&i, &c)| (b[i] - c) / floor)
+            .collect();
+        let mut y: Vec<f64> = rows.iter().map(|&i| x[i] / floor).collect();
+        let mut stage = hfguide_solvers::by_name(solver.name(), solver.params().clone())
+            .ok_or_else(|| SolveError::InvalidParameter {
+                solver: solver.name().to_string(),
+                detail: "no solver of this name for the small values".to_string(),
+            })?;
+        stage.setup(&sub)?;
+        let done = stage.solve(&sub, &rhs, &mut y)?;
+        info.iterations += done.iterations;
+        info.solve_s += done.setup_s + done.solve_s;
+        info.matvecs += done.matvecs * sub.nnz() as f64 / a.nnz() as f64;
+        for (&i, &v) in rows.iter().zip(&y) {
+            x[i] = v * floor;
+        }
+        ran = true;
+        active = rows;
+    }
+    if ran {
+        info.residual = a.scaled_residual(b, x);
+    }
+    Ok(())
 }
 
 /// Builds the field from a solution and checks eq. 4-6 at every cell.
@@ -447,5 +567,79 @@ pub fn flat(kind: FieldKind, solver: &str, stall: Stall) -> HarmonicError {
         cell: stall.cell,
         value: stall.value,
         lowest: stall.lowest,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hfguide_solvers::SolveParams;
+
+    /// A ladder of `n` rungs (2n unknowns, each leaking to a fixed neighbour at 0), the
+    /// source at one end: its solution decays by about 0.3 per rung.
+    fn ladder(n: usize) -> (SymCsr, Vec<f64>) {
+        let id = |r: usize, s: usize| 2 * r + s;
+        let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); 2 * n];
+        for r in 0..n {
+            for s in 0..2 {
+                let i = id(r, s);
+                let mut links = vec![id(r, 1 - s)];
+                if r > 0 {
+                    links.push(id(r - 1, s));
+                }
+                if r + 1 < n {
+                    links.push(id(r + 1, s));
+                }
+                rows[i].push((i, 4.0));
+                rows[i].extend(links.into_iter().map(|j| (j, -1.0)));
+                rows[i].sort_by_key(|e| e.0);
+            }
+        }
+        let mut row_ptr = vec![0];
+        let (mut col, mut val) = (Vec::new(), Vec::new());
+        for row in rows {
+            for (j, v) in row {
+                col.push(j);
+                val.push(v);
+            }
+            row_ptr.push(col.len());
+        }
+        let a = SymCsr::try_new(2 * n, row_ptr, col, val).unwrap();
+        let mut b = vec![0.0; 2 * n];
+        b[0] = 1.0;
+        (a, b)
+    }
+
+    #[test]
+    fn iterative_solves_resolve_values_far_below_their_tolerance() {
+        let (a, b) = ladder(60);
+        let params = SolveParams::default();
+        let mut direct = hfguide_solvers::by_name("cholesky", params.clone()).unwrap();
+        let mut exact = vec![0.0; a.n()];
+        direct.setup(&a).unwrap();
+        direct.solve(&a, &b, &mut exact).unwrap();
+        let smallest = exact.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(
+            smallest > 0.0 && smallest < 1e-25,
+            "smallest value {smallest:e}"
+        );
+        for name in ["cg-jacobi", "cg-dic", "cg-amg"] {
+            let mut solver = hfguide_solvers::by_name(name, params.clone()).unwrap();
+            // Alone, the solve leaves the far end at noise.
+            let mut plain = vec![0.0; a.n()];
+            solver.setup(&a).unwrap();
+            solver.solve(&a, &b, &mut plain).unwrap();
+            let worst = |x: &[f64]| {
+                x.iter()
+                    .zip(&exact)
+                    .map(|(v, e)| ((v - e) / e).abs())
+                    .fold(0.0, f64::max)
+            };
+            assert!(worst(&plain) > 1e-2, "{name}: the test needs no stages");
+            let mut x = vec![0.0; a.n()];
+            let info = run_solver(FieldKind::Hf1, &a, &b, solver.as_mut(), &mut x, true).unwrap();
+            assert!(worst(&x) < 1e-6, "{name}: relative error {:e}", worst(&x));
+            assert!(info.residual <= params.tolerance, "{name}: {info:?}");
+        }
     }
 }
