@@ -91,10 +91,17 @@ impl CellGraph {
     /// again ([`full_row`]); every other row is the old one renumbered: depth-first
     /// numbering keeps the surviving leaves in order, so those rows stay sorted, and a cell
     /// none of whose neighbours split has the same neighbours as before. Equals
-    /// [`CellGraph::build`] (tested). The rows of cells with walls are searched again, so
-    /// the updated graph has none: cut them again. Also returns, per new cell, the old
-    /// cell it lies in.
-    pub fn update(&self, old_leaves: &[u32], tree: &Tree) -> (CellGraph, Vec<u32>) {
+    /// [`CellGraph::build`] (tested) but for the walls: `walls` lists the pairs of tree
+    /// nodes (smaller first, sorted) whose faces have been cut ([`CellGraph::cut`]); the
+    /// face between two leaves listed there stays cut, and a cell whose wall partner split
+    /// is searched again (the partner's children are its neighbours now). Also returns,
+    /// per new cell, the old cell it lies in.
+    pub fn update(
+        &self,
+        old_leaves: &[u32],
+        tree: &Tree,
+        walls: &[(u32, u32)],
+    ) -> (CellGraph, Vec<u32>) {
         let n = tree.leaf_count();
         let new_of_old: Vec<u32> = old_leaves
             .iter()
@@ -104,12 +111,20 @@ impl CellGraph {
             })
             .collect();
         let origin = origins(old_leaves, tree);
-        // A cell with walls is searched again too: its row no longer lists the cells it
-        // was cut from, which may have split.
         let mut fresh: Vec<bool> = origin
             .iter()
-            .map(|&o| new_of_old[o as usize] == u32::MAX || self.walls[o as usize] > 0.0)
+            .map(|&o| new_of_old[o as usize] == u32::MAX)
             .collect();
+        let is_leaf = |v: u32| tree.nodes()[v as usize].is_leaf();
+        let mut walled = vec![false; tree.nodes().len()];
+        for &(a, b) in walls {
+            match (is_leaf(a), is_leaf(b)) {
+                (true, true) => (walled[a as usize], walled[b as usize]) = (true, true),
+                (true, false) => fresh[tree.leaf_id_of_node(a) as usize] = true,
+                (false, true) => fresh[tree.leaf_id_of_node(b) as usize] = true,
+                (false, false) => {}
+            }
+        }
         for (o, _) in new_of_old
             .iter()
             .enumerate()
@@ -122,8 +137,28 @@ impl CellGraph {
             }
         }
         let fresh_ids: Vec<usize> = (0..n).filter(|&j| fresh[j]).collect();
-        let rows: Vec<(Vec<(u32, f64)>, f64)> =
-            fresh_ids.par_iter().map(|&j| full_row(tree, j)).collect();
+        // The fresh rows without the faces that stay cut, and the weight those take.
+        let leaves = tree.leaf_nodes();
+        let rows: Vec<(Vec<(u32, f64)>, f64, f64)> = fresh_ids
+            .par_iter()
+            .map(|&j| {
+                let (mut row, b) = full_row(tree, j);
+                let mut cut = 0.0;
+                let a = leaves[j];
+                if walled[a as usize] {
+                    row.retain(|&(k, wk)| {
+                        let c = leaves[k as usize];
+                        let wall = walled[c as usize]
+                            && walls.binary_search(&(a.min(c), a.max(c))).is_ok();
+                        if wall {
+                            cut += wk;
+                        }
+                        !wall
+                    });
+                }
+                (row, b, cut)
+            })
+            .collect();
         let mut slot = vec![u32::MAX; n];
         for (k, &j) in fresh_ids.iter().enumerate() {
             slot[j] = k as u32;
@@ -131,14 +166,17 @@ impl CellGraph {
         let mut offsets = Vec::with_capacity(n + 1);
         offsets.push(0);
         let mut boundary = Vec::with_capacity(n);
+        let mut wall_weight = Vec::with_capacity(n);
         for j in 0..n {
             let len = if fresh[j] {
-                let (row, b) = &rows[slot[j] as usize];
+                let (row, b, cut) = &rows[slot[j] as usize];
                 boundary.push(*b);
+                wall_weight.push(*cut);
                 row.len()
             } else {
                 let o = origin[j] as usize;
                 boundary.push(self.boundary[o]);
+                wall_weight.push(self.walls[o]);
                 self.offsets[o + 1] - self.offsets[o]
             };
             offsets.push(offsets[j] + len);
@@ -170,7 +208,7 @@ impl CellGraph {
             offsets,
             neighbours,
             weights,
-            walls: vec![0.0; n],
+            walls: wall_weight,
             boundary,
         };
         (graph, origin)
@@ -212,17 +250,20 @@ impl CellGraph {
         self.walls.iter().any(|&w| w > 0.0)
     }
 
-    /// Cuts the faces between neighbours `i`, `j` for which `is_wall(i, j)` holds (it must
-    /// be symmetric): each leaves both rows, and its weight counts from then on as a face
-    /// of each cell fixed at U_H, as a neighbouring obstacle cell's would. A face every
-    /// configuration of which collides is crossed by no free path, so the field must not
-    /// conduct through it, however large the cells on either side are. Each row is
-    /// decided on its own, so a row that lost a face earlier is left as it is.
-    pub fn cut(&mut self, is_wall: impl Fn(usize, usize) -> bool + Sync) {
+    /// Cuts the faces between neighbours `i`, `j` of the cells `rows` (sorted) for which
+    /// `is_wall(i, j)` holds (it must be symmetric, and both cells of a wall must be in
+    /// `rows`; the other rows are not looked at): each leaves both rows, and its weight
+    /// counts from then on as a face of each cell fixed at U_H, as a neighbouring obstacle
+    /// cell's would. A face every configuration of which collides is crossed by no free
+    /// path, so the field must not conduct through it, however large the cells on either
+    /// side are. Each row is decided on its own, so a row that lost a face earlier is left
+    /// as it is.
+    pub fn cut(&mut self, rows: &[u32], is_wall: impl Fn(usize, usize) -> bool + Sync) {
         let n = self.len();
-        let cut: Vec<f64> = (0..n)
-            .into_par_iter()
-            .map(|i| {
+        let cut: Vec<f64> = rows
+            .par_iter()
+            .map(|&i| {
+                let i = i as usize;
                 let (nb, w) = self.neighbours(i);
                 nb.iter()
                     .zip(w)
@@ -231,27 +272,56 @@ impl CellGraph {
                     .sum()
             })
             .collect();
-        if cut.iter().all(|&c| c == 0.0) {
-            return;
-        }
-        let mut offsets = Vec::with_capacity(n + 1);
-        offsets.push(0);
-        let mut neighbours = Vec::with_capacity(self.neighbours.len());
-        let mut weights = Vec::with_capacity(self.neighbours.len());
-        for (i, &c) in cut.iter().enumerate() {
-            let (nb, w) = self.neighbours(i);
-            for (&j, &wj) in nb.iter().zip(w) {
-                if c == 0.0 || !is_wall(i, j as usize) {
-                    neighbours.push(j);
-                    weights.push(wj);
+        // In place: each row's kept entries move left by what the rows before lost, the
+        // runs of rows between the cut ones in one move each.
+        let old = self.offsets.clone();
+        let mut shift = 0;
+        let mut moved_to = 0;
+        let mut shifts: Vec<(usize, usize)> = Vec::new();
+        for (&r, &c) in rows.iter().zip(&cut) {
+            let r = r as usize;
+            if c == 0.0 {
+                continue;
+            }
+            if shift > 0 {
+                self.neighbours
+                    .copy_within(old[moved_to]..old[r], old[moved_to] - shift);
+                self.weights
+                    .copy_within(old[moved_to]..old[r], old[moved_to] - shift);
+            }
+            let mut at = old[r] - shift;
+            for e in old[r]..old[r + 1] {
+                let j = self.neighbours[e];
+                if !is_wall(r, j as usize) {
+                    self.neighbours[at] = j;
+                    self.weights[at] = self.weights[e];
+                    at += 1;
                 }
             }
-            offsets.push(neighbours.len());
-            self.walls[i] += c;
+            shift = old[r + 1] - at;
+            shifts.push((r + 1, shift));
+            moved_to = r + 1;
+            self.walls[r] += c;
         }
-        self.offsets = offsets;
-        self.neighbours = neighbours;
-        self.weights = weights;
+        self.neighbours
+            .copy_within(old[moved_to]..old[n], old[moved_to] - shift);
+        self.weights
+            .copy_within(old[moved_to]..old[n], old[moved_to] - shift);
+        self.neighbours.truncate(old[n] - shift);
+        self.weights.truncate(old[n] - shift);
+        // offsets[k] loses the entries cut from rows before k.
+        let mut by = 0;
+        let mut next = shifts.iter().peekable();
+        for (k, o) in self.offsets.iter_mut().enumerate() {
+            while let Some(&&(from, s)) = next.peek() {
+                if from > k {
+                    break;
+                }
+                by = s;
+                next.next();
+            }
+            *o -= by;
+        }
     }
 
     /// Row offsets (CSR), neighbour ids and weights as flat arrays.
@@ -520,7 +590,7 @@ mod tests {
             for round in 0..6 {
                 let old_leaves = tree.leaf_nodes().to_vec();
                 split_random(&mut tree, &seq, &mut rng, 1 + round % 3);
-                let (updated, origin) = graph.update(&old_leaves, &tree);
+                let (updated, origin) = graph.update(&old_leaves, &tree, &[]);
                 let rebuilt = CellGraph::build(&tree);
                 assert_eq!(updated.offsets, rebuilt.offsets, "d = {d}, round {round}");
                 assert_eq!(updated.neighbours, rebuilt.neighbours, "d = {d}");
@@ -547,6 +617,23 @@ mod tests {
         }
     }
 
+    /// Cuts the faces of [`cut_some`], passing [`CellGraph::cut`] only the rows that hold
+    /// one (as the planner passes the cells of its walls).
+    fn cut_listed(graph: &mut CellGraph, tree: &Tree) {
+        let is_wall = cut_some(tree);
+        let rows: Vec<u32> = (0..graph.len())
+            .filter(|&i| {
+                graph
+                    .neighbours(i)
+                    .0
+                    .iter()
+                    .any(|&j| is_wall(i, j as usize))
+            })
+            .map(|i| i as u32)
+            .collect();
+        graph.cut(&rows, is_wall);
+    }
+
     #[test]
     fn cut_faces_leave_both_rows_and_count_as_walls_also_after_updates() {
         let mut rng = crate::rng::SplitMix::new(5);
@@ -556,7 +643,7 @@ mod tests {
             let mut tree = Tree::new(d, m);
             split_random(&mut tree, &seq, &mut rng, 6);
             let mut graph = CellGraph::build(&tree);
-            graph.cut(cut_some(&tree));
+            cut_listed(&mut graph, &tree);
             for round in 0..5 {
                 let full = CellGraph::build(&tree);
                 let is_wall = cut_some(&tree);
@@ -586,14 +673,21 @@ mod tests {
                         assert!(graph.neighbours(j as usize).0.contains(&(i as u32)));
                     }
                 }
+                let leaves = tree.leaf_nodes();
+                let mut walls: Vec<(u32, u32)> = (0..full.len())
+                    .flat_map(|i| full.neighbours(i).0.iter().map(move |&j| (i, j as usize)))
+                    .filter(|&(i, j)| i < j && is_wall(i, j))
+                    .map(|(i, j)| (leaves[i].min(leaves[j]), leaves[i].max(leaves[j])))
+                    .collect();
+                walls.sort_unstable();
                 drop(is_wall);
                 assert!(cut > 0, "d = {d}: the test cuts nothing");
                 assert_eq!(graph.has_walls(), cut > 0);
                 let old_leaves = tree.leaf_nodes().to_vec();
                 split_random(&mut tree, &seq, &mut rng, 2);
-                let (updated, _) = graph.update(&old_leaves, &tree);
+                let (updated, _) = graph.update(&old_leaves, &tree, &walls);
                 graph = updated;
-                graph.cut(cut_some(&tree));
+                cut_listed(&mut graph, &tree);
             }
         }
     }

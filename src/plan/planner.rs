@@ -208,6 +208,11 @@ pub struct Planner<'s> {
     /// Per pair of tree nodes whose shared face [`Planner::cut_walls`] classified: whether
     /// geometry certified every configuration of the face in collision.
     face_walls: HashMap<(u32, u32), bool>,
+    /// The pairs of `face_walls` certified in collision.
+    wall_nodes: Vec<(u32, u32)>,
+    /// Per tree node: whether [`Planner::cut_walls`] has classified its faces to the open
+    /// cells next to it (it was open then).
+    walls_scanned: Vec<bool>,
     green: Option<Green>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
@@ -242,6 +247,8 @@ impl<'s> Planner<'s> {
             densify_paid: 0,
             densify_wasted: 0,
             face_walls: HashMap::new(),
+            wall_nodes: Vec::new(),
+            walls_scanned: Vec::new(),
             green: None,
             green_solver: None,
             hf2_solver: None,
@@ -1203,7 +1210,9 @@ impl<'s> Planner<'s> {
                 self.last_hf1 = None;
                 self.last_hf2 = None;
             } else {
-                let (graph, origin) = self.graph.update(&self.graph_leaves, &self.tree);
+                let (graph, origin) =
+                    self.graph
+                        .update(&self.graph_leaves, &self.tree, &self.wall_nodes);
                 self.graph = graph;
                 let carry = |h: &Option<Vec<f64>>| {
                     h.as_ref()
@@ -1248,18 +1257,29 @@ impl<'s> Planner<'s> {
             let (a, b) = (leaf(i), leaf(j));
             (a.min(b), a.max(b))
         };
-        let faces: Vec<(u32, u32)> = (0..graph.len())
+        // A face is classified when the later of its two cells to be open (a new leaf, or
+        // an old one that more samples made mixed) is scanned: once open a leaf stays open
+        // (more samples leave a mixed cell mixed) and two leaves stay face neighbours, so
+        // the faces between cells scanned before were all classified then.
+        let scanned = &self.walls_scanned;
+        let rows: Vec<usize> = (0..graph.len())
             .into_par_iter()
-            .flat_map_iter(|i| {
-                let cells = graph.neighbours(i).0;
-                let own = open(leaf(i));
-                cells
+            .filter(|&i| open(leaf(i)) && !scanned.get(leaf(i) as usize).copied().unwrap_or(false))
+            .collect();
+        let mut faces: Vec<(u32, u32)> = rows
+            .par_iter()
+            .flat_map_iter(|&i| {
+                graph
+                    .neighbours(i)
+                    .0
                     .iter()
-                    .filter(move |&&j| own && (j as usize) > i && open(leaf(j as usize)))
+                    .filter(|&&j| open(leaf(j as usize)))
                     .map(move |&j| key(i, j as usize))
             })
             .filter(|k| !self.face_walls.contains_key(k))
             .collect();
+        faces.sort_unstable();
+        faces.dedup();
         let checker = self.scene.checker();
         let classified: Vec<((u32, u32), bool, u64)> = faces
             .into_par_iter()
@@ -1269,15 +1289,37 @@ impl<'s> Planner<'s> {
                 ((a, b), class == CellClass::Obstacle, queries)
             })
             .collect();
+        let nodes = tree.nodes().len();
+        self.walls_scanned.resize(nodes, false);
+        for i in rows {
+            self.walls_scanned[self.tree.leaf_nodes()[i] as usize] = true;
+        }
+        // The walls of split cells are gone (the graph update searched their partners'
+        // rows again); the others stay cut, and only the new ones are cut now.
+        let tree = &self.tree;
+        let is_leaf = |v: u32| tree.nodes()[v as usize].is_leaf();
+        self.wall_nodes.retain(|&(a, b)| is_leaf(a) && is_leaf(b));
+        let mut cells = Vec::new();
         for (k, wall, queries) in classified {
             self.stats.certification_queries += queries;
             self.face_walls.insert(k, wall);
+            if wall {
+                self.wall_nodes.push(k);
+                cells.extend([tree.leaf_id_of_node(k.0), tree.leaf_id_of_node(k.1)]);
+            }
         }
+        self.wall_nodes.sort_unstable();
+        cells.sort_unstable();
+        cells.dedup();
         let walls = &self.face_walls;
-        let coarse = |i: usize| tree.nodes()[leaf(i) as usize].level < max_level;
-        self.graph
-            .cut(|i, j| coarse(i) && coarse(j) && walls.get(&key(i, j)).copied().unwrap_or(false));
-        self.stats.walls = self.wall_pairs().len();
+        let key = |i: usize, j: usize| {
+            let (a, b) = (tree.leaf_nodes()[i], tree.leaf_nodes()[j]);
+            (a.min(b), a.max(b))
+        };
+        self.graph.cut(&cells, |i, j| {
+            walls.get(&key(i, j)).copied().unwrap_or(false)
+        });
+        self.stats.walls = self.wall_nodes.len();
     }
 
     /// The faces of the current tree cut as walls, as pairs of cell ids.
@@ -1285,10 +1327,10 @@ impl<'s> Planner<'s> {
         let tree = &self.tree;
         let is_leaf = |v: u32| tree.nodes()[v as usize].is_leaf();
         let mut pairs: Vec<[u32; 2]> = self
-            .face_walls
+            .wall_nodes
             .iter()
-            .filter(|(&(a, b), &wall)| wall && is_leaf(a) && is_leaf(b))
-            .map(|(&(a, b), _)| {
+            .filter(|&&(a, b)| is_leaf(a) && is_leaf(b))
+            .map(|&(a, b)| {
                 let (i, j) = (tree.leaf_id_of_node(a), tree.leaf_id_of_node(b));
                 [i.min(j), i.max(j)]
             })
