@@ -139,7 +139,7 @@ impl CellGraph {
         let fresh_ids: Vec<usize> = (0..n).filter(|&j| fresh[j]).collect();
         // The fresh rows without the faces that stay cut, and the weight those take.
         let leaves = tree.leaf_nodes();
-        let rows: Vec<(Vec<(u32, f64)>, f64, f64)> = fresh_ids
+        let rows: Vec<FreshRow> = fresh_ids
             .par_iter()
             .map(|&j| {
                 let (mut row, b) = full_row(tree, j);
@@ -329,6 +329,10 @@ impl CellGraph {
         (&self.offsets, &self.neighbours, &self.weights)
     }
 }
+
+/// A row searched again by [`CellGraph::update`]: its neighbours and weights, its
+/// boundary weight and its wall weight.
+type FreshRow = (Vec<(u32, f64)>, f64, f64);
 
 /// Rows per parallel job when the graph's arrays are written.
 const ROWS_PER_JOB: usize = 4096;

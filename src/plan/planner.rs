@@ -1666,4 +1666,53 @@ max = [0.51, 0.9]
         let other = solved(&mut without);
         assert!(other.stats.rounds > 1 && other.stats.walls == 0);
     }
+
+    /// A corridor one finest cell wide and 60 long: HF1 falls by about 0.27 per cell
+    /// along it, to below 1e-30 at the start.
+    const CORRIDOR_2D: &str = r#"
+kind = "cspace"
+dimension = 2
+start = [0.01, 0.25]
+goal = [0.99, 0.25]
+
+[planner]
+max_level = 6
+solver = "cg-jacobi"
+
+[[obstacle]]
+min = [0.03125, 0.0]
+max = [0.96875, 0.5]
+
+[[obstacle]]
+min = [0.03125, 0.515625]
+max = [0.96875, 1.0]
+"#;
+
+    #[test]
+    fn an_iterative_hf1_decaying_below_1e_30_is_valid_and_agrees_with_the_direct_solve() {
+        let scene = Scene::parse(CORRIDOR_2D, Path::new("corridor.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = solved(&mut planner);
+        assert_eq!(plan.stats.remedy, None, "the iterative field was not valid");
+        assert_eq!(plan.solver, "cg-jacobi");
+        let start = planner.tree.locate(&scene.start);
+        assert!(plan.hf1.values[start] < 0.0 && plan.hf1.values[start] > -1e-30);
+        let mut config = scene.planner.clone();
+        config.solver = "cholesky".to_string();
+        let mut direct = Planner::new(&scene, config);
+        let reference = solved(&mut direct);
+        assert_eq!(reference.transparency, plan.transparency);
+        for (c, (&h, &r)) in plan
+            .hf1
+            .values
+            .iter()
+            .zip(&reference.hf1.values)
+            .enumerate()
+        {
+            assert!(
+                (h - r).abs() <= 1e-6 * r.abs(),
+                "cell {c}: HF1 {h:e}, direct {r:e}"
+            );
+        }
+    }
 }
