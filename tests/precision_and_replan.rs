@@ -41,16 +41,67 @@ fn an_ordinary_tolerance_leaves_the_zigzag_field_flat_and_the_direct_solve_does_
     }
 }
 
+fn solved(planner: &mut Planner) -> Box<hfguide::plan::planner::Plan> {
+    match planner.plan(&mut |_| {}).unwrap() {
+        Outcome::Solved(plan) => plan,
+        other => panic!("{other:?}"),
+    }
+}
+
 #[test]
-fn the_planner_remedies_a_flat_iterative_field_with_the_direct_solver() {
+fn the_planners_iterative_field_resolves_the_zigzag_values_and_agrees_with_the_direct_one() {
     let scene = scene("zigzag_2d.toml");
     let mut config = scene.planner.clone();
     config.solver = "cg-jacobi".into();
     let mut planner = Planner::new(&scene, config);
-    let plan = match planner.plan(&mut |_| {}).unwrap() {
-        Outcome::Solved(plan) => plan,
-        other => panic!("{other:?}"),
-    };
+    let plan = solved(&mut planner);
+    assert_eq!(plan.stats.remedy, None);
+    assert_eq!(plan.solver, "cg-jacobi");
+    let graph = planner.graph();
+    let start = planner.tree().locate(&scene.start);
+    assert!(
+        plan.hf1.values[start] > -1e-30,
+        "{:e}",
+        plan.hf1.values[start]
+    );
+    let channel = harmonic::descend(graph, &plan.hf1.values, &plan.hf1.roles, start).unwrap();
+    assert_eq!(channel, plan.channel);
+    harmonic::check_descent_everywhere(graph, &plan.hf2.values, &plan.hf2.roles).unwrap();
+    let mut direct = Planner::new(&scene, scene.planner.clone());
+    let reference = solved(&mut direct);
+    assert_eq!(reference.solver, "cholesky");
+    assert_eq!(reference.transparency, plan.transparency);
+    for (field, ours, theirs) in [
+        ("HF1", &plan.hf1.values, &reference.hf1.values),
+        ("HF2", &plan.hf2.values, &reference.hf2.values),
+    ] {
+        // Each stage adds its solve's relative error (~1e-7) to the values below it.
+        let (worst, cell) = ours
+            .iter()
+            .zip(theirs)
+            .map(|(&h, &r)| if h == r { 0.0 } else { ((h - r) / r).abs() })
+            .zip(0..)
+            .fold(
+                (0.0, 0),
+                |best, (e, c)| if e > best.0 { (e, c) } else { best },
+            );
+        assert!(
+            worst <= 1e-4,
+            "{field} cell {cell}: {:e} vs {:e}",
+            ours[cell],
+            theirs[cell]
+        );
+    }
+}
+
+#[test]
+fn the_planner_remedies_a_failed_iterative_solve_with_the_direct_solver() {
+    let scene = scene("zigzag_2d.toml");
+    let mut config = scene.planner.clone();
+    config.solver = "cg-jacobi".into();
+    config.max_iterations = 3;
+    let mut planner = Planner::new(&scene, config);
+    let plan = solved(&mut planner);
     let remedy = plan.stats.remedy.as_deref().expect("a remedy was needed");
     assert!(
         remedy.contains("cg-jacobi") && remedy.contains("cholesky"),
