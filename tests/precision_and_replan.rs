@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use hfguide::plan::harmonic::{self, FieldKind};
+use hfguide::plan::harmonic::{self, FieldKind, SmallValues};
 use hfguide::plan::planner::{Outcome, Planner};
 use hfguide::report::bench::{run, BenchScene};
 use hfguide::scene::Scene;
@@ -160,7 +160,18 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
             let cold_solve = |kind, low: &[bool]| {
                 let mut fresh = by_name("cholesky", scene.planner.solve_params()).unwrap();
                 let boundary = scene.planner.boundary;
-                harmonic::solve(kind, graph, t, low, boundary, fresh.as_mut(), None, None).unwrap()
+                harmonic::solve(
+                    kind,
+                    graph,
+                    t,
+                    low,
+                    boundary,
+                    fresh.as_mut(),
+                    None,
+                    None,
+                    SmallValues::AsSolved,
+                )
+                .unwrap()
             };
             let cold = cold_solve(FieldKind::Hf1, &low);
             assert!(

@@ -37,6 +37,16 @@ impl fmt::Display for FieldKind {
     }
 }
 
+/// What a solve does with the exponentially small part of an iterative solution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SmallValues {
+    /// Left as the solver left them: below `tolerance × max|x|` they are noise, which is
+    /// harmless wherever descent does not need them.
+    AsSolved,
+    /// Resolved stage by stage ([`resolve_decay`]; direct solvers need no stages).
+    Resolved,
+}
+
 /// A solved and validated field.
 #[derive(Clone, Debug)]
 pub struct Field {
@@ -113,7 +123,8 @@ pub enum HarmonicError {
 /// (the shared-pattern system without low cells of the same tree, e.g. [`Green::system`]),
 /// derived from it by [`System::with_low_cells`] where that applies, which skips the
 /// assembly's walk over the graph. `warm_start` (a field over all cells, e.g. the previous
-/// one) is the initial guess of iterative solvers.
+/// one) is the initial guess of iterative solvers; `small` says whether their exponentially
+/// small values are resolved.
 #[allow(clippy::too_many_arguments)]
 pub fn solve(
     kind: FieldKind,
@@ -124,6 +135,7 @@ pub fn solve(
     solver: &mut dyn Solver,
     warm_start: Option<&[f64]>,
     base: Option<&System>,
+    small: SmallValues,
 ) -> Result<Field, HarmonicError> {
     let roles = roles(transparency, low);
     let derived = base.and_then(|base| base.with_low_cells(&roles));
@@ -143,7 +155,15 @@ pub fn solve(
             _ => warm_start.map_or(0.0, |h| h[c as usize]),
         })
         .collect();
-    let info = run_solver(kind, &system.matrix, &system.rhs, solver, &mut x, true)?;
+    let info = run_solver(
+        kind,
+        &system.matrix,
+        &system.rhs,
+        solver,
+        &mut x,
+        true,
+        small,
+    )?;
     finish(
         kind,
         graph,
@@ -165,6 +185,7 @@ fn run_solver(
     solver: &mut dyn Solver,
     x: &mut [f64],
     setup: bool,
+    small: SmallValues,
 ) -> Result<SolveInfo, HarmonicError> {
     if a.n() == 0 {
         return Ok(SolveInfo {
@@ -183,7 +204,7 @@ fn run_solver(
         solver.setup(a).map_err(err)?;
     }
     let mut info = solver.solve(a, b, x).map_err(err)?;
-    if !solver.is_direct() {
+    if small == SmallValues::Resolved && !solver.is_direct() {
         resolve_decay(a, b, x, solver, &mut info).map_err(err)?;
     }
     Ok(info)
@@ -205,8 +226,9 @@ const MAX_DECAY_STAGES: usize = 48;
 /// value is resolved.
 ///
 /// Iterative solvers stop at an absolute residual, so values far below
-/// `tolerance × max|x|` are noise (direct ones do not need this: [`Solver::is_direct`]). The planner's matrices are M-matrices whose solutions decay away from their
-/// sources, and the small values are what steepest descent follows far from the goal. So,
+/// `tolerance × max|x|` are noise (direct ones do not need this: [`Solver::is_direct`]).
+/// The planner's matrices are M-matrices whose solutions decay away from their sources,
+/// and the small values are what steepest descent follows far from the goal. So,
 /// while some unknown is below what its stage resolved: the unknowns under
 /// [`DECAY_STAGE`] of the stage's largest value are solved again on their own (the
 /// principal submatrix, every larger unknown held at its value, right-hand side scaled to
@@ -386,7 +408,8 @@ impl Green {
         Ok((Green { system, index }, setup_s))
     }
 
-    /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]).
+    /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]; `small` as
+    /// for [`solve`]).
     pub fn hf1(
         &self,
         graph: &CellGraph,
@@ -395,6 +418,7 @@ impl Green {
         goal: usize,
         solver: &mut dyn Solver,
         warm_start: Option<&[f64]>,
+        small: SmallValues,
     ) -> Result<Field, HarmonicError> {
         let kind = FieldKind::Hf1;
         let g = self.index[goal];
@@ -410,7 +434,7 @@ impl Green {
         if let Some(h) = warm_start {
             self.warm_start(graph, goal, h, &mut y);
         }
-        let mut info = run_solver(kind, a, &b, solver, &mut y, false)?;
+        let mut info = run_solver(kind, a, &b, solver, &mut y, false, small)?;
         let yg = y[g];
         if !(yg > 0.0) || !yg.is_finite() {
             return Err(HarmonicError::Solve {
@@ -637,7 +661,16 @@ mod tests {
             };
             assert!(worst(&plain) > 1e-2, "{name}: the test needs no stages");
             let mut x = vec![0.0; a.n()];
-            let info = run_solver(FieldKind::Hf1, &a, &b, solver.as_mut(), &mut x, true).unwrap();
+            let info = run_solver(
+                FieldKind::Hf1,
+                &a,
+                &b,
+                solver.as_mut(),
+                &mut x,
+                true,
+                SmallValues::Resolved,
+            )
+            .unwrap();
             assert!(worst(&x) < 1e-6, "{name}: relative error {:e}", worst(&x));
             assert!(info.residual <= params.tolerance, "{name}: {info:?}");
         }

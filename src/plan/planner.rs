@@ -19,7 +19,7 @@ use hfguide_solvers::{Solver, SOLVER_NAMES};
 
 use crate::plan::config::{PlannerConfig, Refinement};
 use crate::plan::graph::CellGraph;
-use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError};
+use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError, SmallValues};
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::{Node, Tree};
@@ -416,13 +416,31 @@ impl<'s> Planner<'s> {
     }
 
     /// HF1 by the Green's-function identity (set up once per tree) and the channel by
-    /// steepest descent from the start cell. `Ok(None)`: the start is not connected to the
-    /// goal through non-opaque cells at all.
+    /// steepest descent from the start cell. An iterative solver's exponentially small
+    /// values are resolved ([`SmallValues::Resolved`]) only when descent stalls without:
+    /// the solve is then repeated from its own result, at the cost of the stages alone.
+    /// `Ok(None)`: the start is not connected to the goal through non-opaque cells at all.
     fn hf1_and_channel(
         &mut self,
         solver: &mut dyn Solver,
         start_cell: usize,
         goal_cell: usize,
+    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+        match self.hf1_once(solver, start_cell, goal_cell, SmallValues::AsSolved) {
+            Err(HarmonicError::Flat { .. }) if !solver.is_direct() => {
+                self.hf1_once(solver, start_cell, goal_cell, SmallValues::Resolved)
+            }
+            other => other,
+        }
+    }
+
+    /// One try of [`Planner::hf1_and_channel`], warm-started from the last HF1.
+    fn hf1_once(
+        &mut self,
+        solver: &mut dyn Solver,
+        start_cell: usize,
+        goal_cell: usize,
+        small: SmallValues,
     ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
         let t = Instant::now();
         let boundary = self.config.boundary;
@@ -441,6 +459,7 @@ impl<'s> Planner<'s> {
             goal_cell,
             solver,
             warm,
+            small,
         )?;
         self.last_hf1 = Some(hf1.values.clone());
         hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
@@ -673,21 +692,11 @@ impl<'s> Planner<'s> {
         if let Some(order) = green_solver.elimination_order() {
             hf2_solver.suggest_order(order);
         }
-        let hf2 = harmonic::solve(
-            FieldKind::Hf2,
-            &self.graph,
-            &self.transparency,
-            &in_channel,
-            self.config.boundary,
-            hf2_solver.as_mut(),
-            self.last_hf2.as_deref(),
-            self.green.as_ref().map(|g| g.system()),
-        )
-        .and_then(|hf2| {
-            harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
-                .map_err(|stall| harmonic::flat(FieldKind::Hf2, hf2_solver.name(), stall))?;
-            Ok(hf2)
-        });
+        // As for HF1, the small values are resolved only when descent needs them.
+        let mut hf2 = self.hf2_once(hf2_solver.as_mut(), &in_channel, SmallValues::AsSolved);
+        if matches!(hf2, Err(HarmonicError::Flat { .. })) && !hf2_solver.is_direct() {
+            hf2 = self.hf2_once(hf2_solver.as_mut(), &in_channel, SmallValues::Resolved);
+        }
         self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
         let hf2 = match hf2 {
             Ok(hf2) => hf2,
@@ -698,7 +707,6 @@ impl<'s> Planner<'s> {
                 return Err(e.into());
             }
         };
-        self.last_hf2 = Some(hf2.values.clone());
         let walls = self.wall_pairs();
         Ok(Step::Done(Outcome::Solved(Box::new(Plan {
             hf1,
@@ -711,6 +719,31 @@ impl<'s> Planner<'s> {
             goal: self.goal.clone(),
             stats: PlanStats::default(),
         }))))
+    }
+
+    /// HF2 with the channel cells `in_channel` fixed low, warm-started from the last HF2,
+    /// and its check that descent works from every cell connected to the channel.
+    fn hf2_once(
+        &mut self,
+        solver: &mut dyn Solver,
+        in_channel: &[bool],
+        small: SmallValues,
+    ) -> Result<Field, HarmonicError> {
+        let hf2 = harmonic::solve(
+            FieldKind::Hf2,
+            &self.graph,
+            &self.transparency,
+            in_channel,
+            self.config.boundary,
+            solver,
+            self.last_hf2.as_deref(),
+            self.green.as_ref().map(|g| g.system()),
+            small,
+        )?;
+        self.last_hf2 = Some(hf2.values.clone());
+        harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
+            .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
+        Ok(hf2)
     }
 
     /// Start and goal lie in parts of C-space that opaque cells separate. When the mixed
@@ -1539,10 +1572,26 @@ max = [0.6, 0.8, 1.0]
         let (green, _) = Green::new(graph, t, boundary, solver.as_mut()).unwrap();
         let goal = planner.tree.locate(&scene.goal);
         let cold = green
-            .hf1(graph, t, boundary, goal, solver.as_mut(), None)
+            .hf1(
+                graph,
+                t,
+                boundary,
+                goal,
+                solver.as_mut(),
+                None,
+                SmallValues::AsSolved,
+            )
             .unwrap();
         let warmed = green
-            .hf1(graph, t, boundary, goal, solver.as_mut(), Some(&warm))
+            .hf1(
+                graph,
+                t,
+                boundary,
+                goal,
+                solver.as_mut(),
+                Some(&warm),
+                SmallValues::AsSolved,
+            )
             .unwrap();
         let gap = cold
             .values
@@ -1599,6 +1648,7 @@ max = [0.6, 0.8, 1.0]
             fresh.as_mut(),
             None,
             None,
+            SmallValues::AsSolved,
         )
         .unwrap();
         let gap = cold
