@@ -410,6 +410,7 @@ impl Green {
 
     /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]; `small` as
     /// for [`solve`]).
+    #[allow(clippy::too_many_arguments)]
     pub fn hf1(
         &self,
         graph: &CellGraph,
