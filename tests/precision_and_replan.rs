@@ -240,7 +240,7 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
             let assembled =
                 System::assemble_on_shared_pattern(&p.graph, &p.transparency, &r, p.boundary)
                     .unwrap();
-            let derived = base.with_low_cells(&r).expect("applies").unwrap();
+            let derived = base.with_low_cells(&r).expect("applies");
             assert!(derived.matrix.shares_pattern_with(&base.matrix));
             assert_eq!(derived.unknowns, assembled.unknowns, "{name}");
             assert_eq!(
@@ -271,7 +271,6 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
         // A base that already has low cells is not a Green's-function matrix.
         let derived = base
             .with_low_cells(&roles(&p.transparency, &sets[0]))
-            .unwrap()
             .unwrap();
         assert!(derived
             .with_low_cells(&roles(&p.transparency, &sets[1]))

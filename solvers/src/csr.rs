@@ -381,6 +381,48 @@ impl SymCsr {
         }
     }
 
+    /// The same equations with the unknowns `fixed` held at `value`, on the same pattern:
+    /// a fixed row becomes the identity's (its other entries explicit zeros), every
+    /// coupling to a fixed unknown an explicit zero, and what it contributed moves to the
+    /// right-hand side. Returns the matrix (sharing `self`'s pattern) and that right-hand
+    /// side: `value` in a fixed row, `Σ_{j fixed} -a_ij value` (summed in row order) in
+    /// the others. Symmetric with a positive finite diagonal and finite entries as `self`
+    /// is, so, unlike [`Self::with_values`], nothing is checked again.
+    ///
+    /// # Panics
+    /// Panics if `fixed.len()` differs from [`Self::n`].
+    pub fn with_fixed(&self, fixed: &[bool], value: f64) -> (SymCsr, Vec<f64>) {
+        let p = &*self.pattern;
+        assert_eq!(
+            fixed.len(),
+            p.n,
+            "SymCsr::with_fixed: fixed has the wrong length"
+        );
+        let mut values = self.values.clone();
+        let mut rhs = vec![0.0; p.n];
+        for (row, b) in rhs.iter_mut().enumerate() {
+            let entries = p.row_ptr[row]..p.row_ptr[row + 1];
+            if fixed[row] {
+                for q in entries {
+                    values[q] = if q == p.diag_pos[row] { 1.0 } else { 0.0 };
+                }
+                *b = value;
+                continue;
+            }
+            for q in entries {
+                if fixed[p.col_idx[q]] {
+                    *b += -values[q] * value;
+                    values[q] = 0.0;
+                }
+            }
+        }
+        let matrix = SymCsr {
+            pattern: Arc::clone(&self.pattern),
+            values,
+        };
+        (matrix, rhs)
+    }
+
     /// The principal submatrix on `rows` (strictly increasing row indices), and the
     /// coupling of those rows to the others applied to `x`: returns `(A_RR, c)` with
     /// `c_k = Σ_{j ∉ R} a_{r_k j} x_j`, so that `A_RR x_R = b_R - c` is what `A x = b`
@@ -631,6 +673,27 @@ mod tests {
             vec![0, 1, 0, 1, 2, 1, 2],
             vec![2.0, -1.0, -1.0, 3.0, -1.0, -1.0, 2.0],
         )
+    }
+
+    #[test]
+    fn fixed_unknowns_become_identity_rows_and_move_to_the_right_hand_side() {
+        let (rp, ci, v) = path3();
+        let a = SymCsr::try_new(3, rp, ci, v).unwrap();
+        let (fixed, rhs) = a.with_fixed(&[false, true, false], -1.0);
+        assert!(fixed.shares_pattern_with(&a));
+        // The same values through the checked constructor: symmetric, positive diagonal.
+        let checked = a.with_values(fixed.values().to_vec()).unwrap();
+        assert_eq!(checked, fixed);
+        assert_eq!(fixed.values(), &[2.0, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0]);
+        assert_eq!(rhs, vec![-1.0, -1.0, -1.0]);
+        // Solving it gives the fixed value and, elsewhere, A x = 0 with x_1 = -1.
+        let x = [-0.5, -1.0, -0.5];
+        let mut ax = vec![0.0; 3];
+        fixed.matvec(&x, &mut ax);
+        assert_eq!(ax, rhs);
+        let mut full = vec![0.0; 3];
+        a.matvec(&x, &mut full);
+        assert_eq!([full[0], full[2]], [0.0, 0.0]);
     }
 
     #[test]

@@ -138,15 +138,15 @@ pub fn solve(
     small: SmallValues,
 ) -> Result<Field, HarmonicError> {
     let roles = roles(transparency, low);
-    let derived = base.and_then(|base| base.with_low_cells(&roles));
-    let system = derived
-        .unwrap_or_else(|| {
-            System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
-        })
-        .map_err(|source| HarmonicError::Matrix {
-            field: kind,
-            source,
-        })?;
+    let system = match base.and_then(|base| base.with_low_cells(&roles)) {
+        Some(derived) => derived,
+        None => System::assemble_on_shared_pattern(graph, transparency, &roles, boundary).map_err(
+            |source| HarmonicError::Matrix {
+                field: kind,
+                source,
+            },
+        )?,
+    };
     let mut x: Vec<f64> = system
         .unknowns
         .iter()

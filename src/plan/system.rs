@@ -126,12 +126,10 @@ impl System {
     /// Green's-function matrix): the rows of low cells become the identity, their
     /// couplings explicit zeros, and what they contributed moves to the right-hand side.
     /// The result equals [`System::assemble_on_shared_pattern`] for `roles` (tested), is
-    /// made in parallel without walking the graph again, and shares `self`'s pattern
-    /// ([`SymCsr::with_values`]). `None` when `self` has low cells or `roles` makes
+    /// made without walking the graph again, and shares `self`'s pattern
+    /// ([`SymCsr::with_fixed`]). `None` when `self` has low cells or `roles` makes
     /// another set of cells unknown (an opaque cell low, a cell's opacity changed).
-    pub fn with_low_cells(&self, roles: &[Role]) -> Option<Result<System, MatrixError>> {
-        let a = &self.matrix;
-        let (rp, ci, base) = (a.row_ptr(), a.col_idx(), a.values());
+    pub fn with_low_cells(&self, roles: &[Role]) -> Option<System> {
         let n = self.unknowns.len();
         if self.rhs.iter().any(|&b| b != 0.0) {
             return None;
@@ -148,45 +146,12 @@ impl System {
         if unknown_count != n {
             return None;
         }
-        let mut values = base.to_vec();
-        let mut rhs = vec![0.0; n];
-        // Rows in chunks, each chunk's values and right-hand side a disjoint slice.
-        let chunks = row_chunks(n, ROWS_PER_JOB);
-        let (vs, bs) = (
-            split_entries(&mut values, rp, &chunks),
-            split_rows(&mut rhs, &chunks),
-        );
-        chunks
-            .par_iter()
-            .zip(vs)
-            .zip(bs)
-            .for_each(|((rows, v), b)| {
-                let first = rows.start;
-                let offset = rp[first];
-                for (k, bi) in b.iter_mut().enumerate() {
-                    let row = first + k;
-                    let entries = rp[row] - offset..rp[row + 1] - offset;
-                    if low[row] {
-                        for (q, value) in entries.clone().zip(&mut v[entries]) {
-                            *value = if ci[q + offset] == row { 1.0 } else { 0.0 };
-                        }
-                        *bi = LOW;
-                        continue;
-                    }
-                    for q in entries {
-                        if low[ci[q + offset]] {
-                            // The coupling -w_ij to a low cell: w_ij U_L on the right.
-                            *bi += -v[q] * LOW;
-                            v[q] = 0.0;
-                        }
-                    }
-                }
-            });
-        Some(a.with_values(values).map(|matrix| System {
+        let (matrix, rhs) = self.matrix.with_fixed(&low, LOW);
+        Some(System {
             matrix,
             rhs,
             unknowns: self.unknowns.clone(),
-        }))
+        })
     }
 
     /// Both forms: `keep_low` keeps the low cells as identity rows (shared pattern).
