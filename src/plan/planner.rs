@@ -416,22 +416,19 @@ impl<'s> Planner<'s> {
     }
 
     /// HF1 by the Green's-function identity (set up once per tree) and the channel by
-    /// steepest descent from the start cell. An iterative solver's exponentially small
-    /// values are resolved ([`SmallValues::Resolved`]) only when descent stalls without:
-    /// the solve is then repeated from its own result, at the cost of the stages alone.
-    /// `Ok(None)`: the start is not connected to the goal through non-opaque cells at all.
+    /// steepest descent from the start cell, its small values resolved where descent
+    /// needs them ([`resolved_on_stall`]). `Ok(None)`: the start is not connected to the
+    /// goal through non-opaque cells at all.
     fn hf1_and_channel(
         &mut self,
         solver: &mut dyn Solver,
         start_cell: usize,
         goal_cell: usize,
     ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
-        match self.hf1_once(solver, start_cell, goal_cell, SmallValues::AsSolved) {
-            Err(HarmonicError::Flat { .. }) if !solver.is_direct() => {
-                self.hf1_once(solver, start_cell, goal_cell, SmallValues::Resolved)
-            }
-            other => other,
-        }
+        let direct = solver.is_direct();
+        resolved_on_stall(direct, |small| {
+            self.hf1_once(solver, start_cell, goal_cell, small)
+        })
     }
 
     /// One try of [`Planner::hf1_and_channel`], warm-started from the last HF1.
@@ -692,11 +689,10 @@ impl<'s> Planner<'s> {
         if let Some(order) = green_solver.elimination_order() {
             hf2_solver.suggest_order(order);
         }
-        // As for HF1, the small values are resolved only when descent needs them.
-        let mut hf2 = self.hf2_once(hf2_solver.as_mut(), &in_channel, SmallValues::AsSolved);
-        if matches!(hf2, Err(HarmonicError::Flat { .. })) && !hf2_solver.is_direct() {
-            hf2 = self.hf2_once(hf2_solver.as_mut(), &in_channel, SmallValues::Resolved);
-        }
+        let direct = hf2_solver.is_direct();
+        let hf2 = resolved_on_stall(direct, |small| {
+            self.hf2_once(hf2_solver.as_mut(), &in_channel, small)
+        });
         self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
         let hf2 = match hf2 {
             Ok(hf2) => hf2,
@@ -1286,10 +1282,7 @@ impl<'s> Planner<'s> {
             let t = n.transparency();
             n.level < max_level && n.certified == CellClass::Unknown && t > -1.0 && t < 1.0
         };
-        let key = |i: usize, j: usize| {
-            let (a, b) = (leaf(i), leaf(j));
-            (a.min(b), a.max(b))
-        };
+        let key = |i: usize, j: usize| node_pair(tree, i, j);
         // A face is classified when the later of its two cells to be open (a new leaf, or
         // an old one that more samples made mixed) is scanned: once open a leaf stays open
         // (more samples leave a mixed cell mixed) and two leaves stay face neighbours, so
@@ -1345,12 +1338,8 @@ impl<'s> Planner<'s> {
         cells.sort_unstable();
         cells.dedup();
         let walls = &self.face_walls;
-        let key = |i: usize, j: usize| {
-            let (a, b) = (tree.leaf_nodes()[i], tree.leaf_nodes()[j]);
-            (a.min(b), a.max(b))
-        };
         self.graph.cut(&cells, |i, j| {
-            walls.get(&key(i, j)).copied().unwrap_or(false)
+            walls.get(&node_pair(tree, i, j)).copied().unwrap_or(false)
         });
         self.stats.walls = self.wall_nodes.len();
     }
@@ -1421,6 +1410,20 @@ struct Job {
     colours: Vec<bool>,
 }
 
+/// A field solved by `attempt`, first with an iterative solver's exponentially small
+/// values as solved, and, when descent stalls on that, again with them resolved
+/// ([`SmallValues::Resolved`]): `attempt` warm-starts from its last result, so the second
+/// try costs little more than the stages. Direct solvers (`direct`) resolve them anyway.
+fn resolved_on_stall<T>(
+    direct: bool,
+    mut attempt: impl FnMut(SmallValues) -> Result<T, HarmonicError>,
+) -> Result<T, HarmonicError> {
+    match attempt(SmallValues::AsSolved) {
+        Err(HarmonicError::Flat { .. }) if !direct => attempt(SmallValues::Resolved),
+        other => other,
+    }
+}
+
 /// Certifies or samples the leaves `job` (see [`Job`]).
 fn sample_job(
     tree: &Tree,
@@ -1481,6 +1484,12 @@ fn draw(
         colours.push(checker.is_free(&x[..d]));
         j += 1;
     }
+}
+
+/// The tree nodes of cells `i` and `j`, the smaller first (the key of their face).
+fn node_pair(tree: &Tree, i: usize, j: usize) -> (u32, u32) {
+    let (a, b) = (tree.leaf_nodes()[i], tree.leaf_nodes()[j]);
+    (a.min(b), a.max(b))
 }
 
 /// The closed box of node `v` of `tree` in the unit cube (the first `d` entries).
