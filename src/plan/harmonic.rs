@@ -12,9 +12,12 @@ use std::collections::VecDeque;
 use std::fmt;
 
 use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
+use rayon::prelude::*;
 
 use crate::plan::graph::CellGraph;
-use crate::plan::system::{equation_residual, roles, Boundary, Role, System, HIGH, LOW};
+use crate::plan::system::{
+    equation_residual, roles, Boundary, Role, System, CHECK_CHUNK, HIGH, LOW,
+};
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
 pub const EQUATION_TOLERANCE: f64 = 1e-9;
@@ -565,23 +568,28 @@ pub fn connected_to_low(graph: &CellGraph, roles: &[Role]) -> Vec<bool> {
 
 /// Checks that steepest descent works from every free cell connected to the low cells:
 /// each has a neighbour with a strictly lower value (then descent falls strictly and ends
-/// in a low cell). Returns the first cell where it does not.
+/// in a low cell). Returns the first cell where it does not (the cells are checked in
+/// parallel chunks; the first in cell order is reported, however many threads run).
 pub fn check_descent_everywhere(graph: &CellGraph, h: &[f64], roles: &[Role]) -> Result<(), Stall> {
     let connected = connected_to_low(graph, roles);
-    for j in 0..roles.len() {
-        if roles[j] != Role::Free || !connected[j] {
-            continue;
-        }
-        let lowest = lowest_neighbour(graph, h, j).map_or(f64::INFINITY, |(_, v)| v);
-        if !(lowest < h[j]) {
-            return Err(Stall {
+    let stall = (0..roles.len())
+        .into_par_iter()
+        .with_min_len(CHECK_CHUNK)
+        .find_map_first(|j| {
+            if roles[j] != Role::Free || !connected[j] {
+                return None;
+            }
+            let lowest = lowest_neighbour(graph, h, j).map_or(f64::INFINITY, |(_, v)| v);
+            (!(lowest < h[j])).then_some(Stall {
                 cell: j,
                 value: h[j],
                 lowest,
-            });
-        }
+            })
+        });
+    match stall {
+        Some(stall) => Err(stall),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// Turns a stall into the error that names field, solver and cell.
@@ -675,5 +683,100 @@ mod tests {
             assert!(worst(&x) < 1e-6, "{name}: relative error {:e}", worst(&x));
             assert!(info.residual <= params.tolerance, "{name}: {info:?}");
         }
+    }
+
+    /// The cell graph of a 2-d tree split evenly to level 7: 16,384 cells, four chunks of
+    /// the parallel checks.
+    fn even_grid() -> CellGraph {
+        use crate::plan::sampling::Sequence;
+        use crate::plan::tree::Tree;
+        let seq = Sequence::new(2, 7, None);
+        let mut tree = Tree::new(2, 7);
+        while tree.leaf_count() < 1 << 14 {
+            for v in tree.leaf_nodes().to_vec() {
+                tree.split(v, &seq, &[]);
+            }
+            tree.renumber();
+        }
+        CellGraph::build(&tree)
+    }
+
+    #[test]
+    fn the_parallel_equation_check_reports_what_a_scan_in_cell_order_reports() {
+        use crate::plan::system::equation_violation;
+        let graph = even_grid();
+        let n = graph.len();
+        assert!(n > 3 * CHECK_CHUNK);
+        let t = vec![1.0; n];
+        let mut roles = vec![Role::Free; n];
+        roles[0] = Role::Low;
+        roles[n - 1] = Role::High;
+        let boundary = Boundary::Obstacle;
+        let scan = |h: &[f64]| {
+            let mut worst = (0.0, None);
+            for j in 0..n {
+                let v = equation_violation(&graph, &t, &roles, boundary, h, j);
+                if v > worst.0 || v.is_nan() {
+                    worst = (v, Some(j));
+                }
+            }
+            worst
+        };
+        // Equal spikes in three chunks, each violating eq. 6 by exactly 1 (its neighbours
+        // by less): the first is reported.
+        let mut h = vec![0.0; n];
+        h[0] = LOW;
+        h[n - 1] = HIGH;
+        let spikes = [
+            CHECK_CHUNK + 100,
+            2 * CHECK_CHUNK + 200,
+            3 * CHECK_CHUNK + 300,
+        ];
+        for j in spikes {
+            h[j] = 1.0;
+        }
+        assert_eq!(scan(&h), (1.0, Some(spikes[0])));
+        assert_eq!(
+            equation_residual(&graph, &t, &roles, boundary, &h),
+            scan(&h)
+        );
+        // The largest violation in a later chunk only: that cell.
+        h[3 * CHECK_CHUNK + 5] = 10.0;
+        let worst = scan(&h);
+        assert_eq!(worst.1, Some(3 * CHECK_CHUNK + 5));
+        assert_eq!(equation_residual(&graph, &t, &roles, boundary, &h), worst);
+        // NaN in two chunks: the last.
+        h[CHECK_CHUNK + 1] = f64::NAN;
+        h[2 * CHECK_CHUNK + 9] = f64::NAN;
+        let (v, cell) = equation_residual(&graph, &t, &roles, boundary, &h);
+        assert!(v.is_nan());
+        assert_eq!(cell, scan(&h).1);
+    }
+
+    #[test]
+    fn the_parallel_descent_check_reports_the_first_stall_in_cell_order() {
+        let graph = even_grid();
+        let n = graph.len();
+        let mut roles = vec![Role::Free; n];
+        roles[0] = Role::Low;
+        // Falls towards cell 0 along the tree's order: every free cell has a lower
+        // neighbour, except where flattened below.
+        let mut h: Vec<f64> = (0..n).map(|j| -1.0 + j as f64 / n as f64).collect();
+        h[0] = LOW;
+        assert_eq!(check_descent_everywhere(&graph, &h, &roles), Ok(()));
+        // Pits (cells below all their neighbours) in the last chunks and in the second:
+        // the second's is reported.
+        for j in [3 * CHECK_CHUNK + 11, 2 * CHECK_CHUNK + 3, CHECK_CHUNK + 7] {
+            h[j] = -2.0;
+        }
+        let stall = check_descent_everywhere(&graph, &h, &roles).unwrap_err();
+        let first = (0..n)
+            .find(|&j| {
+                roles[j] == Role::Free
+                    && !(lowest_neighbour(&graph, &h, j).map_or(f64::INFINITY, |(_, v)| v) < h[j])
+            })
+            .unwrap();
+        assert_eq!(stall.cell, first);
+        assert!((CHECK_CHUNK..2 * CHECK_CHUNK).contains(&stall.cell));
     }
 }

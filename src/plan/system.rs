@@ -264,8 +264,13 @@ impl System {
     }
 }
 
+/// Cells per rayon task in the checks over every cell of a field.
+pub(crate) const CHECK_CHUNK: usize = 4096;
+
 /// Largest violation of eq. 4-6 over the free cells, computed from the equations
-/// themselves (not from the matrix), with the cell where it occurs.
+/// themselves (not from the matrix), with the cell where it occurs: the first cell of the
+/// largest violation, or the last cell whose violation is NaN. The cells are checked in
+/// parallel chunks; the result does not depend on how many threads run them.
 pub fn equation_residual(
     graph: &CellGraph,
     transparency: &[f64],
@@ -273,24 +278,51 @@ pub fn equation_residual(
     boundary: Boundary,
     h: &[f64],
 ) -> (f64, Option<usize>) {
-    let mut worst = (0.0, None);
-    for j in 0..graph.len() {
-        let expected = match roles[j] {
-            Role::Low => LOW,
-            Role::High => HIGH,
-            Role::Free => {
-                let (nb, w) = graph.neighbours(j);
-                let num: f64 = nb.iter().zip(w).map(|(&i, &wij)| wij * h[i as usize]).sum();
-                // Boundary faces are neighbours at U_H = 0: they add weight, not value.
-                let den: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
-                let u = num / den;
-                0.5 * (u * (1.0 + transparency[j]) + (1.0 - transparency[j]) * HIGH)
-            }
-        };
-        let violation = (h[j] - expected).abs();
-        if violation > worst.0 || violation.is_nan() {
-            worst = (violation, Some(j));
+    let chunks: Vec<(f64, Option<usize>)> = (0..graph.len().div_ceil(CHECK_CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let cells = c * CHECK_CHUNK..((c + 1) * CHECK_CHUNK).min(graph.len());
+            cells.fold((0.0, None), |worst, j| {
+                let v = equation_violation(graph, transparency, roles, boundary, h, j);
+                worse_of(worst, (v, Some(j)))
+            })
+        })
+        .collect();
+    chunks.into_iter().fold((0.0, None), worse_of)
+}
+
+/// The violation of eq. 4-6 at cell `j`: `|h_j - expected|`, where a fixed cell expects its
+/// fixed value and a free cell eq. 6 of its neighbours' values.
+pub(crate) fn equation_violation(
+    graph: &CellGraph,
+    transparency: &[f64],
+    roles: &[Role],
+    boundary: Boundary,
+    h: &[f64],
+    j: usize,
+) -> f64 {
+    let expected = match roles[j] {
+        Role::Low => LOW,
+        Role::High => HIGH,
+        Role::Free => {
+            let (nb, w) = graph.neighbours(j);
+            let num: f64 = nb.iter().zip(w).map(|(&i, &wij)| wij * h[i as usize]).sum();
+            // Boundary faces are neighbours at U_H = 0: they add weight, not value.
+            let den: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
+            let u = num / den;
+            0.5 * (u * (1.0 + transparency[j]) + (1.0 - transparency[j]) * HIGH)
         }
+    };
+    (h[j] - expected).abs()
+}
+
+/// Of two (violation, cell) results in cell order, the later when it is strictly larger
+/// or NaN, else the earlier: a scan's rule for the first largest value (or the last NaN),
+/// associative, so that chunks scanned apart combine in order to the scan's answer.
+fn worse_of(earlier: (f64, Option<usize>), later: (f64, Option<usize>)) -> (f64, Option<usize>) {
+    if later.1.is_some() && (later.0 > earlier.0 || later.0.is_nan()) {
+        later
+    } else {
+        earlier
     }
-    worst
 }
