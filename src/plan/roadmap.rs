@@ -10,7 +10,9 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use crate::plan::nearest::{distance, KdTree, Nearest};
+use rayon::prelude::*;
+
+use crate::plan::nearest::{distance, KdTree, Nearest, Neighbour};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::Tree;
 use crate::space::MAX_DIM;
@@ -117,33 +119,46 @@ pub fn connect(
     // Candidate edges: each vertex to its nearest vertices in its own and the
     // neighbouring cells.
     let trees: Vec<KdTree> = members.iter().map(|m| KdTree::new(&vertices, m)).collect();
+    let nearest: Vec<Vec<Neighbour>> = (0..vertices.len())
+        .into_par_iter()
+        .with_min_len(64)
+        .map_init(
+            || Nearest::new(NEAREST),
+            |near, v| {
+                let g = group[v];
+                near.clear();
+                for h in [Some(g), Some(g + 1), g.checked_sub(1)]
+                    .into_iter()
+                    .flatten()
+                {
+                    if let Some(tree) = trees.get(h) {
+                        tree.search(&vertices[v], v as u32, near);
+                    }
+                }
+                near.sorted()
+            },
+        )
+        .collect();
     let mut edges: Vec<Edge> = Vec::new();
-    let mut seen = std::collections::HashSet::new();
-    let mut near = Nearest::new(NEAREST);
-    for v in 0..vertices.len() {
-        let g = group[v];
-        near.clear();
-        for h in [Some(g), Some(g + 1), g.checked_sub(1)]
-            .into_iter()
-            .flatten()
-        {
-            if let Some(tree) = trees.get(h) {
-                tree.search(&vertices[v], v as u32, &mut near);
-            }
-        }
-        for n in near.sorted() {
-            let key = (v.min(n.id as usize), v.max(n.id as usize));
-            if seen.insert(key) {
+    // The other ends of each vertex's candidate edges so far: an edge is listed once,
+    // when the first of its two vertices finds the other among its nearest.
+    let mut joined: Vec<Vec<u32>> = vec![Vec::new(); vertices.len()];
+    for (v, near) in nearest.into_iter().enumerate() {
+        for n in near {
+            let (a, b) = (v.min(n.id as usize), v.max(n.id as usize));
+            if !joined[a].contains(&(b as u32)) {
+                joined[a].push(b as u32);
+                joined[b].push(a as u32);
                 edges.push(Edge {
-                    a: key.0 as u32,
-                    b: key.1 as u32,
+                    a: a as u32,
+                    b: b as u32,
                     length: n.distance,
                     state: EdgeState::Unknown,
                 });
             }
         }
     }
-    if seen.insert((0, 1)) {
+    if !joined[0].contains(&1) {
         edges.push(Edge {
             a: 0,
             b: 1,
@@ -156,9 +171,11 @@ pub fn connect(
         incident[edge.a as usize].push(e as u32);
         incident[edge.b as usize].push(e as u32);
     }
+    // A*'s heuristic: the distance of each vertex to the goal vertex.
+    let to_goal: Vec<f64> = vertices.iter().map(|v| distance(v, &vertices[1])).collect();
     let mut checks = 0;
     for _ in 0..MAX_ROUNDS {
-        let route = match astar(&vertices, &edges, &incident, 0, 1) {
+        let route = match astar(&to_goal, &edges, &incident, 0, 1) {
             Ok(route) => route,
             Err(reached) => {
                 let frontier = farthest(&reached, &group);
@@ -238,23 +255,24 @@ fn proven_reach(edges: &[Edge], incident: &[Vec<u32>], from: usize) -> Vec<bool>
     reached
 }
 
-/// A* over the edges not known to be blocked; returns the edge ids of the route, or the
-/// vertices reached from `from` when there is none.
+/// A* over the edges not known to be blocked, with `to_goal[v]` the straight-line
+/// distance from vertex `v` to `to` as its heuristic; returns the edge ids of the route,
+/// or the vertices reached from `from` when there is none.
 fn astar(
-    vertices: &[Vec<f64>],
+    to_goal: &[f64],
     edges: &[Edge],
     incident: &[Vec<u32>],
     from: u32,
     to: u32,
 ) -> Result<Vec<u32>, Vec<bool>> {
-    let n = vertices.len();
+    let n = to_goal.len();
     let mut cost = vec![f64::INFINITY; n];
     let mut via = vec![u32::MAX; n];
     let mut done = vec![false; n];
     let mut heap = BinaryHeap::new();
     cost[from as usize] = 0.0;
     heap.push(Entry {
-        f: distance(&vertices[from as usize], &vertices[to as usize]),
+        f: to_goal[from as usize],
         vertex: from,
     });
     while let Some(Entry { vertex, .. }) = heap.pop() {
@@ -286,7 +304,7 @@ fn astar(
                 cost[u] = c;
                 via[u] = e;
                 heap.push(Entry {
-                    f: c + distance(&vertices[u], &vertices[to as usize]),
+                    f: c + to_goal[u],
                     vertex: u as u32,
                 });
             }
