@@ -188,9 +188,10 @@ impl Eisenstat {
     fn forward(&self, out: &mut [f64], rhs: impl Fn(usize) -> f64) {
         let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
         for i in 0..out.len() {
+            let row = lp[i]..lp[i + 1];
             let mut s = rhs(i);
-            for p in lp[i]..lp[i + 1] {
-                s -= lv[p] * out[lc[p] as usize];
+            for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
+                s -= l * out[j as usize];
             }
             out[i] = s * self.inv_dt[i];
         }
@@ -206,8 +207,9 @@ impl Eisenstat {
         for i in (0..out.len()).rev() {
             let ti = out[i] * self.inv_dt[i];
             out[i] = ti;
-            for p in lp[i]..lp[i + 1] {
-                out[lc[p] as usize] -= lv[p] * ti;
+            let row = lp[i]..lp[i + 1];
+            for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
+                out[j as usize] -= l * ti;
             }
         }
     }
