@@ -566,12 +566,81 @@ pub fn connected_to_low(graph: &CellGraph, roles: &[Role]) -> Vec<bool> {
     seen
 }
 
+/// The connected parts of the cell graph without its opaque cells (`T <= -1`), which
+/// the fields' roles do not change: a free cell is connected to the low cells
+/// ([`connected_to_low`]) exactly when its part holds a low cell. Computed once per graph
+/// and transparencies, it answers that for every field on them without a search.
+#[derive(Clone, Debug)]
+pub struct Parts {
+    /// Per cell, its part; `u32::MAX` for opaque cells.
+    part: Vec<u32>,
+    count: usize,
+}
+
+impl Parts {
+    /// The parts of `graph` without the cells whose `transparency` is `<= -1`.
+    pub fn of(graph: &CellGraph, transparency: &[f64]) -> Parts {
+        let mut part = vec![u32::MAX; graph.len()];
+        let mut count = 0;
+        let mut stack = Vec::new();
+        for first in 0..graph.len() {
+            if part[first] != u32::MAX || transparency[first] <= -1.0 {
+                continue;
+            }
+            part[first] = count as u32;
+            stack.push(first);
+            while let Some(j) = stack.pop() {
+                for &i in graph.neighbours(j).0 {
+                    let i = i as usize;
+                    if part[i] == u32::MAX && transparency[i] > -1.0 {
+                        part[i] = count as u32;
+                        stack.push(i);
+                    }
+                }
+            }
+            count += 1;
+        }
+        Parts { part, count }
+    }
+
+    /// [`connected_to_low`] for `roles` on the graph and transparencies of these parts;
+    /// `None` when a low cell is opaque (no part holds it: search instead).
+    pub fn connected_to_low(&self, roles: &[Role]) -> Option<Vec<bool>> {
+        let mut has_low = vec![false; self.count];
+        for (&p, r) in self.part.iter().zip(roles) {
+            if *r == Role::Low {
+                *has_low.get_mut(p as usize)? = true;
+            }
+        }
+        Some(
+            self.part
+                .iter()
+                .zip(roles)
+                .map(|(&p, r)| match r {
+                    Role::Low => true,
+                    Role::Free => has_low[p as usize],
+                    Role::High => false,
+                })
+                .collect(),
+        )
+    }
+}
+
 /// Checks that steepest descent works from every free cell connected to the low cells:
 /// each has a neighbour with a strictly lower value (then descent falls strictly and ends
 /// in a low cell). Returns the first cell where it does not (the cells are checked in
 /// parallel chunks; the first in cell order is reported, however many threads run).
 pub fn check_descent_everywhere(graph: &CellGraph, h: &[f64], roles: &[Role]) -> Result<(), Stall> {
-    let connected = connected_to_low(graph, roles);
+    check_descent_where(graph, h, roles, &connected_to_low(graph, roles))
+}
+
+/// [`check_descent_everywhere`] with the cells connected to the low cells given.
+pub fn check_descent_where(
+    graph: &CellGraph,
+    h: &[f64],
+    roles: &[Role],
+    connected: &[bool],
+) -> Result<(), Stall> {
     let stall = (0..roles.len())
         .into_par_iter()
         .with_min_len(CHECK_CHUNK)
@@ -778,5 +847,49 @@ mod tests {
             .unwrap();
         assert_eq!(stall.cell, first);
         assert!((CHECK_CHUNK..2 * CHECK_CHUNK).contains(&stall.cell));
+    }
+
+    #[test]
+    fn parts_answer_which_cells_connect_to_the_low_ones_as_the_search_does() {
+        let graph = even_grid();
+        let n = graph.len();
+        let mut rng = crate::rng::SplitMix::new(5);
+        // A third of the cells opaque: many parts, some without a low cell.
+        let t: Vec<f64> = (0..n)
+            .map(|_| match rng.next_u64() % 3 {
+                0 => -1.0,
+                1 => 0.25,
+                _ => 1.0,
+            })
+            .collect();
+        let parts = Parts::of(&graph, &t);
+        assert!(parts.count > 10, "{} parts", parts.count);
+        for trial in 0..20 {
+            // 1 to 20 low cells, none opaque.
+            let mut low = vec![false; n];
+            for _ in 0..=trial {
+                let j = (0..)
+                    .map(|_| (rng.next_u64() % n as u64) as usize)
+                    .find(|&j| t[j] > -1.0)
+                    .unwrap();
+                low[j] = true;
+            }
+            let roles = roles(&t, &low);
+            let searched = connected_to_low(&graph, &roles);
+            assert!(searched
+                .iter()
+                .zip(&roles)
+                .any(|(&c, r)| c && *r == Role::Free));
+            assert!(searched
+                .iter()
+                .zip(&roles)
+                .any(|(&c, r)| !c && *r == Role::Free));
+            assert_eq!(parts.connected_to_low(&roles), Some(searched));
+        }
+        // A low cell that is opaque belongs to no part: the parts cannot answer.
+        let opaque = (0..n).find(|&j| t[j] <= -1.0).unwrap();
+        let mut low = vec![false; n];
+        low[opaque] = true;
+        assert_eq!(parts.connected_to_low(&roles(&t, &low)), None);
     }
 }

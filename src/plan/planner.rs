@@ -19,7 +19,7 @@ use hfguide_solvers::{Solver, SOLVER_NAMES};
 
 use crate::plan::config::{PlannerConfig, Refinement};
 use crate::plan::graph::CellGraph;
-use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError, SmallValues};
+use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError, Parts, SmallValues};
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::{Node, Tree};
@@ -214,6 +214,8 @@ pub struct Planner<'s> {
     /// cells next to it (it was open then).
     walls_scanned: Vec<bool>,
     green: Option<Green>,
+    /// The parts of the graph without its opaque cells, for HF2's descent check.
+    parts: Option<Parts>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
     /// The last fields, over the graph's cells: warm starts of the next solves.
@@ -250,6 +252,7 @@ impl<'s> Planner<'s> {
             wall_nodes: Vec::new(),
             walls_scanned: Vec::new(),
             green: None,
+            parts: None,
             green_solver: None,
             hf2_solver: None,
             last_hf1: None,
@@ -737,7 +740,14 @@ impl<'s> Planner<'s> {
             small,
         )?;
         self.last_hf2 = Some(hf2.values.clone());
-        harmonic::check_descent_everywhere(&self.graph, &hf2.values, &hf2.roles)
+        let (graph, transparency) = (&self.graph, &self.transparency);
+        let parts = self
+            .parts
+            .get_or_insert_with(|| Parts::of(graph, transparency));
+        let connected = parts
+            .connected_to_low(&hf2.roles)
+            .unwrap_or_else(|| harmonic::connected_to_low(graph, &hf2.roles));
+        harmonic::check_descent_where(graph, &hf2.values, &hf2.roles, &connected)
             .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
         Ok(hf2)
     }
@@ -1255,6 +1265,7 @@ impl<'s> Planner<'s> {
         self.cut_walls();
         self.transparency = self.transparencies();
         self.green = None;
+        self.parts = None;
         self.graph_version = Some((self.structure_version, self.values_version));
         self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
     }
