@@ -829,7 +829,7 @@ mod tests {
         let mut roles = vec![Role::Free; n];
         roles[0] = Role::Low;
         // Falls towards cell 0 along the tree's order: every free cell has a lower
-        // neighbour, except where flattened below.
+        // neighbour, but at the pits made below.
         let mut h: Vec<f64> = (0..n).map(|j| -1.0 + j as f64 / n as f64).collect();
         h[0] = LOW;
         assert_eq!(check_descent_everywhere(&graph, &h, &roles), Ok(()));
