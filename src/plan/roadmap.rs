@@ -140,15 +140,15 @@ pub fn connect(
         )
         .collect();
     let mut edges: Vec<Edge> = Vec::new();
-    // The other ends of each vertex's candidate edges so far: an edge is listed once,
-    // when the first of its two vertices finds the other among its nearest.
+    // Per vertex, the larger ends of the candidate edges listed so far from it: an edge
+    // is listed once, when the first of its two vertices finds the other among its
+    // nearest.
     let mut joined: Vec<Vec<u32>> = vec![Vec::new(); vertices.len()];
     for (v, near) in nearest.into_iter().enumerate() {
         for n in near {
             let (a, b) = (v.min(n.id as usize), v.max(n.id as usize));
             if !joined[a].contains(&(b as u32)) {
                 joined[a].push(b as u32);
-                joined[b].push(a as u32);
                 edges.push(Edge {
                     a: a as u32,
                     b: b as u32,
