@@ -400,18 +400,26 @@ impl SymCsr {
         );
         let mut values = self.values.clone();
         let mut rhs = vec![0.0; p.n];
-        for (row, b) in rhs.iter_mut().enumerate() {
+        // The pattern is symmetric, so only the fixed rows and their neighbours' rows
+        // change: the walk costs what is fixed, not the whole matrix.
+        let mut changed: Vec<usize> = Vec::new();
+        for row in (0..p.n).filter(|&row| fixed[row]) {
+            changed.extend_from_slice(&p.col_idx[p.row_ptr[row]..p.row_ptr[row + 1]]);
+        }
+        changed.sort_unstable();
+        changed.dedup();
+        for row in changed {
             let entries = p.row_ptr[row]..p.row_ptr[row + 1];
             if fixed[row] {
                 for q in entries {
                     values[q] = if q == p.diag_pos[row] { 1.0 } else { 0.0 };
                 }
-                *b = value;
+                rhs[row] = value;
                 continue;
             }
             for q in entries {
                 if fixed[p.col_idx[q]] {
-                    *b += -values[q] * value;
+                    rhs[row] += -values[q] * value;
                     values[q] = 0.0;
                 }
             }

@@ -577,3 +577,50 @@ fn solvers_are_send() {
     assert_send::<Box<dyn Solver>>();
     assert_send::<Cholesky>();
 }
+
+/// `with_fixed` by its definition, over every entry: fixed rows become the identity's,
+/// couplings to fixed unknowns zeros, and their contributions (in row order) the
+/// right-hand side.
+fn with_fixed_by_definition(a: &SymCsr, fixed: &[bool], value: f64) -> (Vec<f64>, Vec<f64>) {
+    let (rp, ci, dp) = (a.row_ptr(), a.col_idx(), a.diag_positions());
+    let mut values = a.values().to_vec();
+    let mut rhs = vec![0.0; a.n()];
+    for row in 0..a.n() {
+        for q in rp[row]..rp[row + 1] {
+            if fixed[row] {
+                values[q] = if q == dp[row] { 1.0 } else { 0.0 };
+            } else if fixed[ci[q]] {
+                rhs[row] += -values[q] * value;
+                values[q] = 0.0;
+            }
+        }
+        if fixed[row] {
+            rhs[row] = value;
+        }
+    }
+    (values, rhs)
+}
+
+#[test]
+fn fixing_unknowns_changes_exactly_what_the_definition_changes() {
+    let (a, _) = grid_system(&[9, 8, 7], 23);
+    let mut rng = Lcg(5);
+    for (share, value) in [
+        (0.0, -1.0),
+        (0.01, -1.0),
+        (0.1, 0.5),
+        (0.5, -1.0),
+        (1.0, -1.0),
+    ] {
+        let mut fixed: Vec<bool> = (0..a.n()).map(|_| rng.next_f64() < share).collect();
+        // A block of consecutive fixed rows too, as a channel of cells gives.
+        for f in &mut fixed[100..140] {
+            *f |= share > 0.0;
+        }
+        let (matrix, rhs) = a.with_fixed(&fixed, value);
+        let (values, expected) = with_fixed_by_definition(&a, &fixed, value);
+        assert!(matrix.shares_pattern_with(&a));
+        assert_eq!(matrix.values(), &values[..], "share {share}");
+        assert_eq!(rhs, expected, "share {share}");
+    }
+}
