@@ -648,8 +648,13 @@ pub fn check_descent_where(
             if roles[j] != Role::Free || !connected[j] {
                 return None;
             }
+            // Any strictly lower neighbour will do (a NaN value has none, and a NaN
+            // neighbour is never lower); the lowest is needed only for the report.
+            if graph.neighbours(j).0.iter().any(|&i| h[i as usize] < h[j]) {
+                return None;
+            }
             let lowest = lowest_neighbour(graph, h, j).map_or(f64::INFINITY, |(_, v)| v);
-            (!(lowest < h[j])).then_some(Stall {
+            Some(Stall {
                 cell: j,
                 value: h[j],
                 lowest,
@@ -838,15 +843,26 @@ mod tests {
         for j in [3 * CHECK_CHUNK + 11, 2 * CHECK_CHUNK + 3, CHECK_CHUNK + 7] {
             h[j] = -2.0;
         }
+        // The first free cell in cell order whose lowest neighbour is not lower.
+        let first = |h: &[f64]| {
+            (0..n)
+                .find(|&j| {
+                    roles[j] == Role::Free
+                        && !(lowest_neighbour(&graph, h, j).map_or(f64::INFINITY, |(_, v)| v)
+                            < h[j])
+                })
+                .unwrap()
+        };
         let stall = check_descent_everywhere(&graph, &h, &roles).unwrap_err();
-        let first = (0..n)
-            .find(|&j| {
-                roles[j] == Role::Free
-                    && !(lowest_neighbour(&graph, &h, j).map_or(f64::INFINITY, |(_, v)| v) < h[j])
-            })
-            .unwrap();
-        assert_eq!(stall.cell, first);
+        assert_eq!(stall.cell, first(&h));
         assert!((CHECK_CHUNK..2 * CHECK_CHUNK).contains(&stall.cell));
+        // A NaN value has no lower neighbour, and a NaN neighbour is never the lower one.
+        h[5] = f64::NAN;
+        let stall = check_descent_everywhere(&graph, &h, &roles).unwrap_err();
+        assert_eq!(stall.cell, first(&h));
+        assert!(stall.cell <= 5);
+        let lowest = lowest_neighbour(&graph, &h, stall.cell).map_or(f64::INFINITY, |(_, v)| v);
+        assert_eq!(stall.lowest, lowest);
     }
 
     #[test]
