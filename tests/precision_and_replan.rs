@@ -198,6 +198,58 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
 }
 
 #[test]
+fn a_goal_moved_within_its_cell_replans_from_the_last_fields_without_iterations() {
+    // cg-dic and cholesky (the defaults above and up to 3-d).
+    for file in ["window_4d.toml", "bend_corridor.toml"] {
+        let scene = scene(file);
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let first = solved(&mut planner);
+        let moved: Vec<f64> = scene.goal.iter().map(|&x| x + 1e-4).collect();
+        let cell = planner.tree().locate(&scene.goal);
+        assert_eq!(
+            planner.tree().locate(&moved),
+            cell,
+            "{file}: the test needs one cell"
+        );
+        let plan = match planner.replan(&moved, &mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{file}: {other:?}"),
+        };
+        // Same cells, same goal cell, same channel: the last fields solve the new systems.
+        assert_eq!(plan.stats.rounds, 1, "{file}");
+        assert_eq!(plan.channel, first.channel, "{file}");
+        // A direct solver's HF1 is its triangular solves whatever the guess (1 iteration).
+        let solver = by_name(&scene.planner.solver, scene.planner.solve_params()).unwrap();
+        let hf1_iterations = usize::from(solver.is_direct());
+        assert_eq!(
+            plan.hf1.info.iterations, hf1_iterations,
+            "{file}: {:?}",
+            plan.hf1.info
+        );
+        assert_eq!(plan.hf2.info.iterations, 0, "{file}: {:?}", plan.hf2.info);
+        assert!(plan.hf1.info.residual <= scene.planner.tolerance, "{file}");
+        assert!(plan.hf2.info.residual <= scene.planner.tolerance, "{file}");
+        assert!(
+            close(&plan.hf1.values, &first.hf1.values),
+            "{file}: HF1 differs"
+        );
+        assert_eq!(plan.hf2.values, first.hf2.values, "{file}: HF2 differs");
+        assert_eq!(plan.route.path.last().unwrap(), &moved, "{file}");
+        // A goal elsewhere gets a new channel, and HF2 is solved again (from zero).
+        let far = match file {
+            "window_4d.toml" => vec![0.2, 0.9, 0.1, 0.5],
+            _ => vec![0.85, 0.3],
+        };
+        let plan = match planner.replan(&far, &mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plan,
+            other => panic!("{file}: {other:?}"),
+        };
+        assert_ne!(plan.channel, first.channel, "{file}");
+        assert!(plan.hf2.info.iterations > 0, "{file}: {:?}", plan.hf2.info);
+    }
+}
+
+#[test]
 fn replanning_to_a_bad_goal_is_an_outcome_not_an_error() {
     let scene = scene("bend_corridor.toml");
     let mut planner = Planner::new(&scene, scene.planner.clone());

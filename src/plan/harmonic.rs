@@ -10,6 +10,7 @@
 
 use std::collections::VecDeque;
 use std::fmt;
+use std::time::Instant;
 
 use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
 use rayon::prelude::*;
@@ -158,13 +159,17 @@ pub fn solve(
             _ => warm_start.map_or(0.0, |h| h[c as usize]),
         })
         .collect();
+    let prepare = match warm_start {
+        Some(_) => Prepare::SetupUnlessSolved,
+        None => Prepare::Setup,
+    };
     let info = run_solver(
         kind,
         &system.matrix,
         &system.rhs,
         solver,
         &mut x,
-        true,
+        prepare,
         small,
     )?;
     finish(
@@ -180,14 +185,28 @@ pub fn solve(
     )
 }
 
-/// Runs `solver` on `a x = b` (with set-up when asked), mapping errors to `kind`.
+/// What [`run_solver`] does before its solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Prepare {
+    /// Nothing: the solver is set up for this matrix.
+    Nothing,
+    /// Sets the solver up for it.
+    Setup,
+    /// Sets it up, unless the initial guess meets the solver's tolerance already (the last
+    /// solution of the same system, say): then that is the solution, and neither set-up
+    /// nor solve runs.
+    SetupUnlessSolved,
+}
+
+/// Runs `solver` on `a x = b` from the guess in `x` (prepared as `prepare` says), its
+/// small values resolved as `small` says, mapping errors to `kind`.
 fn run_solver(
     kind: FieldKind,
     a: &SymCsr,
     b: &[f64],
     solver: &mut dyn Solver,
     x: &mut [f64],
-    setup: bool,
+    prepare: Prepare,
     small: SmallValues,
 ) -> Result<SolveInfo, HarmonicError> {
     if a.n() == 0 {
@@ -203,10 +222,26 @@ fn run_solver(
         field: kind,
         source,
     };
-    if setup {
-        solver.setup(a).map_err(err)?;
-    }
-    let mut info = solver.solve(a, b, x).map_err(err)?;
+    let start = Instant::now();
+    let guess = match prepare {
+        Prepare::SetupUnlessSolved => Some(a.scaled_residual(b, x)),
+        Prepare::Nothing | Prepare::Setup => None,
+    };
+    let mut info = match guess {
+        Some(residual) if residual <= solver.params().tolerance => SolveInfo {
+            iterations: 0,
+            residual,
+            setup_s: 0.0,
+            solve_s: start.elapsed().as_secs_f64(),
+            matvecs: 1.0,
+        },
+        _ => {
+            if prepare != Prepare::Nothing {
+                solver.setup(a).map_err(err)?;
+            }
+            solver.solve(a, b, x).map_err(err)?
+        }
+    };
     if small == SmallValues::Resolved && !solver.is_direct() {
         resolve_decay(a, b, x, solver, &mut info).map_err(err)?;
     }
@@ -438,7 +473,7 @@ impl Green {
         if let Some(h) = warm_start {
             self.warm_start(graph, goal, h, &mut y);
         }
-        let mut info = run_solver(kind, a, &b, solver, &mut y, false, small)?;
+        let mut info = run_solver(kind, a, &b, solver, &mut y, Prepare::Nothing, small)?;
         let yg = y[g];
         if !(yg > 0.0) || !yg.is_finite() {
             return Err(HarmonicError::Solve {
@@ -750,7 +785,7 @@ mod tests {
                 &b,
                 solver.as_mut(),
                 &mut x,
-                true,
+                Prepare::Setup,
                 SmallValues::Resolved,
             )
             .unwrap();

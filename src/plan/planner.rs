@@ -169,7 +169,8 @@ pub enum PlanError {
 /// The planner over one scene. Keeps its tree, samples and cell graph, so that the caller
 /// can locate points and draw the result after [`Planner::plan`], and everything that does
 /// not depend on the goal (tree, samples, graph, the Green's-function set-up for HF1, the
-/// HF2 solver's symbolic analysis, the last HF2 as a warm start) for [`Planner::replan`].
+/// HF2 solver's symbolic analysis, the last HF2 for a replan with the same channel) for
+/// [`Planner::replan`].
 pub struct Planner<'s> {
     scene: &'s Scene,
     config: PlannerConfig,
@@ -218,9 +219,15 @@ pub struct Planner<'s> {
     parts: Option<Parts>,
     green_solver: Option<Box<dyn Solver>>,
     hf2_solver: Option<Box<dyn Solver>>,
-    /// The last fields, over the graph's cells: warm starts of the next solves.
+    /// The last HF1, over the graph's cells (carried to the children of split cells): the
+    /// initial guess of the next one.
     last_hf1: Option<Vec<f64>>,
-    last_hf2: Option<Vec<f64>>,
+    /// The last HF2 and its channel (low cells), over the graph's cells, kept while the
+    /// graph and transparencies stay: the initial guess of the next HF2 with the same
+    /// channel, which it solves. For another channel it is no better a guess than zero
+    /// (the old channel's cells, free now, start as far from their equations as zero's
+    /// do from the new channel's neighbours), so that HF2 starts from zero.
+    last_hf2: Option<(Vec<bool>, Vec<f64>)>,
     stats: PlanStats,
 }
 
@@ -366,9 +373,10 @@ impl<'s> Planner<'s> {
 
     /// Plans again for a new goal, reusing everything that does not depend on it: the
     /// tree and samples, the cell graph, the Green's-function set-up (HF1 costs one solve),
-    /// the HF2 solver's symbolic analysis and the previous HF2 as a warm start. The tree
-    /// is refined only where needed (an opaque goal cell, a channel the roadmap cannot
-    /// follow), incrementally.
+    /// the HF2 solver's symbolic analysis, and the previous fields as initial guesses
+    /// (HF2's only for the same channel: then a goal moved within its cell costs an
+    /// iterative solver no iterations). The tree is refined only where needed (an opaque
+    /// goal cell, a channel the roadmap cannot follow), incrementally.
     pub fn replan(
         &mut self,
         goal: &[f64],
@@ -720,14 +728,20 @@ impl<'s> Planner<'s> {
         }))))
     }
 
-    /// HF2 with the channel cells `in_channel` fixed low, warm-started from the last HF2,
-    /// and its check that descent works from every cell connected to the channel.
+    /// HF2 with the channel cells `in_channel` fixed low (from the last HF2 when that had
+    /// the same channel, else from zero), and its check that descent works from every
+    /// cell connected to the channel.
     fn hf2_once(
         &mut self,
         solver: &mut dyn Solver,
         in_channel: &[bool],
         small: SmallValues,
     ) -> Result<Field, HarmonicError> {
+        let warm = self
+            .last_hf2
+            .as_ref()
+            .filter(|(channel, _)| channel.as_slice() == in_channel)
+            .map(|(_, h)| h.as_slice());
         let hf2 = harmonic::solve(
             FieldKind::Hf2,
             &self.graph,
@@ -735,11 +749,11 @@ impl<'s> Planner<'s> {
             in_channel,
             self.config.boundary,
             solver,
-            self.last_hf2.as_deref(),
+            warm,
             self.green.as_ref().map(|g| g.system()),
             small,
         )?;
-        self.last_hf2 = Some(hf2.values.clone());
+        self.last_hf2 = Some((in_channel.to_vec(), hf2.values.clone()));
         let (graph, transparency) = (&self.graph, &self.transparency);
         let parts = self
             .parts
@@ -1247,7 +1261,6 @@ impl<'s> Planner<'s> {
             if self.graph.is_empty() {
                 self.graph = CellGraph::build(&self.tree);
                 self.last_hf1 = None;
-                self.last_hf2 = None;
             } else {
                 let (graph, origin) =
                     self.graph
@@ -1258,7 +1271,6 @@ impl<'s> Planner<'s> {
                         .map(|h| origin.iter().map(|&o| h[o as usize]).collect())
                 };
                 self.last_hf1 = carry(&self.last_hf1);
-                self.last_hf2 = carry(&self.last_hf2);
             }
             self.graph_leaves = self.tree.leaf_nodes().to_vec();
         }
@@ -1266,6 +1278,7 @@ impl<'s> Planner<'s> {
         self.transparency = self.transparencies();
         self.green = None;
         self.parts = None;
+        self.last_hf2 = None;
         self.graph_version = Some((self.structure_version, self.values_version));
         self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
     }
