@@ -1266,11 +1266,11 @@ impl<'s> Planner<'s> {
                     self.graph
                         .update(&self.graph_leaves, &self.tree, &self.wall_nodes);
                 self.graph = graph;
-                let carry = |h: &Option<Vec<f64>>| {
-                    h.as_ref()
-                        .map(|h| origin.iter().map(|&o| h[o as usize]).collect())
-                };
-                self.last_hf1 = carry(&self.last_hf1);
+                // Children of split cells start from their parent's value.
+                self.last_hf1 = self
+                    .last_hf1
+                    .as_ref()
+                    .map(|h| origin.iter().map(|&o| h[o as usize]).collect());
             }
             self.graph_leaves = self.tree.leaf_nodes().to_vec();
         }
