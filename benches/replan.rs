@@ -4,8 +4,10 @@
 //! On `scenes/bench/window_6d_130k.toml`: `cold` plans the scene from scratch at its own
 //! settings; `replan` times one goal change on a planner that has planned it, alternating
 //! between two goals of `scenes/bench/window_6d_130k_goals.txt` whose channels the roadmap
-//! follows at once (one round each: HF1 by one Green's-function solve, the roadmap, HF2).
-//! Both goals are checked to plan in one round before timing starts.
+//! follows at once (one round each: HF1 by one Green's-function solve, the roadmap, HF2);
+//! `replan-within-cell` alternates between the scene's goal and that goal moved within its
+//! cell (the same channel: the last fields solve both systems, and only the roadmap and the
+//! fields' checks run). The goals are checked to plan in one round before timing starts.
 //!
 //! Run: `cargo bench --bench replan`.
 
@@ -21,6 +23,11 @@ const SCENE: &str = "scenes/bench/window_6d_130k.toml";
 const GOALS: [[f64; 6]; 2] = [
     [0.9, 0.25, 0.25, 0.25, 0.25, 0.25],
     [0.8, 0.3, 0.7, 0.3, 0.6, 0.3],
+];
+/// The scene's own goal and that goal moved within its cell.
+const WITHIN_CELL: [[f64; 6]; 2] = [
+    [0.9, 0.25, 0.25, 0.25, 0.25, 0.25],
+    [0.905, 0.252, 0.251, 0.251, 0.251, 0.251],
 ];
 
 /// The rounds of a plan that must have succeeded.
@@ -44,17 +51,19 @@ fn replan(c: &mut Criterion) {
     });
     let mut planner = Planner::new(&scene, scene.planner.clone());
     solved(planner.plan(&mut |_| {}).expect("plans"));
-    for goal in GOALS.iter().chain(&GOALS) {
-        let rounds = solved(planner.replan(goal, &mut |_| {}).expect("replans"));
-        assert_eq!(rounds, 1, "goal {goal:?} needs refinement");
+    for (name, goals) in [("replan", GOALS), ("replan-within-cell", WITHIN_CELL)] {
+        for goal in goals.iter().chain(&goals) {
+            let rounds = solved(planner.replan(goal, &mut |_| {}).expect("replans"));
+            assert_eq!(rounds, 1, "goal {goal:?} needs refinement");
+        }
+        let mut next = 0;
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                next = 1 - next;
+                solved(planner.replan(&goals[next], &mut |_| {}).expect("replans"))
+            })
+        });
     }
-    let mut next = 0;
-    group.bench_function("replan", |b| {
-        b.iter(|| {
-            next = 1 - next;
-            solved(planner.replan(&GOALS[next], &mut |_| {}).expect("replans"))
-        })
-    });
     group.finish();
 }
 
