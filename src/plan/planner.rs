@@ -225,8 +225,8 @@ pub struct Planner<'s> {
     /// The last HF2 and its channel (low cells), over the graph's cells, kept while the
     /// graph and transparencies stay: the initial guess of the next HF2 with the same
     /// channel, which it solves. For another channel it is no better a guess than zero
-    /// (the old channel's cells, free now, start as far from their equations as zero's
-    /// do from the new channel's neighbours), so that HF2 starts from zero.
+    /// (its residual at the old channel's cells, free now, is as large as zero's next to
+    /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
     stats: PlanStats,
 }
