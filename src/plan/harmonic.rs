@@ -127,8 +127,10 @@ pub enum HarmonicError {
 /// (the shared-pattern system without low cells of the same tree, e.g. [`Green::system`]),
 /// derived from it by [`System::with_low_cells`] where that applies, which skips the
 /// assembly's walk over the graph. `warm_start` (a field over all cells, e.g. the previous
-/// one) is the initial guess of iterative solvers; `small` says whether their exponentially
-/// small values are resolved.
+/// one of the same system) is the initial guess of iterative solvers; when it meets the
+/// solver's tolerance already it is taken as the solution, for any solver, without set-up
+/// or solve (checking it costs one product with the matrix). `small` says whether the
+/// iterative solvers' exponentially small values are resolved.
 #[allow(clippy::too_many_arguments)]
 pub fn solve(
     kind: FieldKind,
