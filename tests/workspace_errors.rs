@@ -209,3 +209,70 @@ fn unreachable_tool_goal() {
         &["goal_tool", "inverse-kinematics"],
     );
 }
+
+#[test]
+fn absurd_or_non_finite_geometry() {
+    // Beyond about 1e154 m squared distances overflow and parry's penetration query fails.
+    expect(
+        &with_obstacle("shape = \"box\"\nhalf_extents = [0.1, 1e300, 0.1]"),
+        &[],
+        &["obstacle[1].half_extents", "1e300", "beyond"],
+    );
+    expect(
+        &with_obstacle("shape = \"sphere\"\nradius = 1e300"),
+        &[],
+        &["obstacle[1].radius", "1e300", "at most"],
+    );
+    expect(
+        &with_obstacle("shape = \"sphere\"\nradius = 0.1\nposition = [0.0, -1e200, 0.0]"),
+        &[],
+        &["obstacle[1].position", "-1e200"],
+    );
+    expect(
+        &with_obstacle("shape = \"mesh\"\nfile = \"cube.obj\"\nscale = 1e300"),
+        &[("cube.obj", CUBE_OBJ)],
+        &["obstacle[1].file", "cube.obj", "scaled by"],
+    );
+}
+
+/// The TX-90's URDF with `from` replaced by `to` (exactly once), written as `tx90.urdf`.
+fn tx90_with(from: &str, to: &str) -> (String, String) {
+    let urdf = include_str!("../scenes/robots/tx90.urdf");
+    assert_eq!(urdf.matches(from).count(), 1, "{from:?} must occur once");
+    (
+        "kind = \"robot\"\nurdf = \"tx90.urdf\"\nstart_deg = [0.0, 0.0, 90.0, 0.0, 45.0, 0.0]\n\
+         goal_deg = [0.0, 0.0, 90.0, 0.0, 0.0, 0.0]\n"
+            .to_string(),
+        urdf.replacen(from, to, 1),
+    )
+}
+
+#[test]
+fn urdf_with_non_finite_or_absurd_numbers() {
+    // A NaN origin made every pose NaN and every collision query "free": a plan of garbage.
+    for (from, to, needles) in [
+        (
+            "<origin xyz=\"0 0 0.478\"",
+            "<origin xyz=\"0 0 nan\"",
+            &["urdf", "tx90.urdf", "joint_1", "origin xyz", "non-finite"][..],
+        ),
+        (
+            "<origin xyz=\"0 0 0.478\" rpy=\"0 0 0\"",
+            "<origin xyz=\"0 0 0.478\" rpy=\"0 inf 0\"",
+            &["joint_1", "origin rpy", "non-finite"][..],
+        ),
+        (
+            "<origin xyz=\"0 0 0.478\"",
+            "<origin xyz=\"0 0 1e300\"",
+            &["joint_1", "origin xyz", "beyond"][..],
+        ),
+        (
+            "radius=\"0.12\" length=\"0.30\"",
+            "radius=\"1e300\" length=\"0.30\"",
+            &["link \"base_link\"", "radius", "at most"][..],
+        ),
+    ] {
+        let (scene, urdf) = tx90_with(from, to);
+        expect(&scene, &[("tx90.urdf", &urdf)], needles);
+    }
+}

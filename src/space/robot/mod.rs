@@ -47,16 +47,26 @@ pub struct Chain {
     pub flange: Pose,
 }
 
-/// A URDF origin (metres, roll-pitch-yaw in radians) as a pose.
-fn urdf_pose(p: &urdf_rs::Pose) -> Pose {
-    Pose::from_parts(
+/// A URDF origin (metres, roll-pitch-yaw in radians) as a pose; `what` names the element
+/// it belongs to in the error of a non-finite or absurd value
+/// ([`shape::bad_coordinate`]).
+fn urdf_pose(p: &urdf_rs::Pose, what: &str) -> Result<Pose, String> {
+    for (key, v) in [("xyz", &p.xyz), ("rpy", &p.rpy)] {
+        if let Some(why) = v.iter().find_map(|&x| shape::bad_coordinate(x)) {
+            return Err(format!(
+                "{what} origin {key} = [{} {} {}] {why}",
+                v[0], v[1], v[2]
+            ));
+        }
+    }
+    Ok(Pose::from_parts(
         Vector::new(p.xyz[0], p.xyz[1], p.xyz[2]),
         rotation_rpy(p.rpy[0], p.rpy[1], p.rpy[2]),
-    )
+    ))
 }
 
 fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
-    let origin = urdf_pose(&c.origin);
+    let origin = urdf_pose(&c.origin, "collision")?;
     let y_to_z = shape::y_to_z();
     let ok = |shape: SharedShape, local: Pose| Piece {
         pose: origin * local,
@@ -64,12 +74,9 @@ fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
         closed_mesh: false,
         probe: Vector::ZERO,
     };
-    let pos = |x: f64, what: &str| {
-        if x.is_finite() && x > 0.0 {
-            Ok(x)
-        } else {
-            Err(format!("{what} = {x} must be positive"))
-        }
+    let pos = |x: f64, what: &str| match shape::bad_length(x) {
+        None => Ok(x),
+        Some(why) => Err(format!("{what} {why}")),
     };
     Ok(match &c.geometry {
         urdf_rs::Geometry::Box { size } => ok(
@@ -98,7 +105,14 @@ fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
             ok(SharedShape::ball(pos(*radius, "radius")?), Pose::IDENTITY)
         }
         urdf_rs::Geometry::Mesh { filename, scale } => {
-            let s = scale.as_ref().map(|s| s[0]).unwrap_or(1.0);
+            let s = match scale.as_ref() {
+                None => 1.0,
+                Some(v) if v[0] == v[1] && v[1] == v[2] && v[0].is_finite() && v[0] > 0.0 => v[0],
+                Some(v) => return Err(format!(
+                    "mesh {filename:?} has scale [{} {} {}]: a uniform positive scale is needed",
+                    v[0], v[1], v[2]
+                )),
+            };
             let m = mesh::load(&dir.join(filename), s)?;
             let mut piece = mesh::solid(&m, false)?;
             piece.pose = origin;
@@ -185,7 +199,7 @@ impl Chain {
             let child = link(&j.child.link).ok_or_else(|| {
                 format!("joint {:?} names a missing link {:?}", j.name, j.child.link)
             })?;
-            let origin = acc * urdf_pose(&j.origin);
+            let origin = acc * urdf_pose(&j.origin, &format!("joint {:?}", j.name))?;
             match j.joint_type {
                 urdf_rs::JointType::Fixed => {
                     acc = origin;
@@ -196,8 +210,11 @@ impl Chain {
                 }
                 urdf_rs::JointType::Revolute => {
                     let a = Vector::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
-                    if !(a.length() > 1e-9) {
-                        return Err(format!("joint {:?} has a zero axis", j.name));
+                    if !(a.is_finite() && a.length() > 1e-9) {
+                        return Err(format!(
+                            "joint {:?} has axis [{} {} {}]: a finite nonzero axis is needed",
+                            j.name, a.x, a.y, a.z
+                        ));
                     }
                     let (lower, upper) = (j.limit.lower, j.limit.upper);
                     if !(lower.is_finite() && upper.is_finite() && lower < upper) {

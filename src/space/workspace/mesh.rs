@@ -50,8 +50,20 @@ pub fn load(path: &Path, scale: f64) -> Result<Mesh, String> {
             path.display()
         ));
     }
+    let vertices: Vec<Vector> = mesh.vertices.iter().map(|v| *v * scale).collect();
+    if let Some((v, why)) = vertices.iter().find_map(|v| {
+        [v.x, v.y, v.z]
+            .into_iter()
+            .find_map(super::shape::bad_coordinate)
+            .map(|why| (v, why))
+    }) {
+        return Err(format!(
+            "mesh file {}, scaled by {scale}, has a vertex {v:?} that {why} m",
+            path.display()
+        ));
+    }
     Ok(Mesh {
-        vertices: mesh.vertices.iter().map(|v| *v * scale).collect(),
+        vertices,
         triangles: mesh.triangles,
     })
 }

@@ -53,21 +53,55 @@ pub const SHAPES: &[&str] = &["box", "sphere", "cylinder", "capsule", "convex", 
 /// A bad shape table: the key (relative to the table) and what is wrong.
 pub type ShapeError = (String, String);
 
-fn positive(key: &str, v: Option<f64>) -> Result<f64, ShapeError> {
-    match v {
-        None => Err((key.into(), "is missing".into())),
-        Some(x) if x.is_finite() && x > 0.0 => Ok(x),
-        Some(x) => Err((key.into(), format!("= {x} must be a positive length (m)"))),
+/// The largest magnitude of a length or coordinate in a scene's geometry (m, and degrees
+/// for angles): far beyond any workspace, and far below where the collision queries'
+/// squared distances overflow (beyond about 1e154 they do, and parry's penetration
+/// queries then fail).
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
+/// Why `x` is not a coordinate of a scene's geometry, if it is not: non-finite, or beyond
+/// ±[`MAX_MAGNITUDE`].
+pub fn bad_coordinate(x: f64) -> Option<String> {
+    if !x.is_finite() {
+        Some(format!("holds a non-finite value {x}"))
+    } else if x.abs() > MAX_MAGNITUDE {
+        Some(format!("holds {x:e}, beyond ±{MAX_MAGNITUDE:e}"))
+    } else {
+        None
     }
 }
 
-/// Three finite numbers.
+/// Why `x` is not a length of a scene's geometry, if it is not: positive, finite and at
+/// most [`MAX_MAGNITUDE`] are.
+pub fn bad_length(x: f64) -> Option<String> {
+    if x.is_finite() && x > 0.0 && x <= MAX_MAGNITUDE {
+        None
+    } else if x > MAX_MAGNITUDE {
+        Some(format!(
+            "= {x:e} must be a positive length (m) of at most {MAX_MAGNITUDE:e}"
+        ))
+    } else {
+        Some(format!("= {x} must be a positive length (m)"))
+    }
+}
+
+fn positive(key: &str, v: Option<f64>) -> Result<f64, ShapeError> {
+    match v {
+        None => Err((key.into(), "is missing".into())),
+        Some(x) => match bad_length(x) {
+            None => Ok(x),
+            Some(why) => Err((key.into(), why)),
+        },
+    }
+}
+
+/// Three finite numbers, none beyond ±[`MAX_MAGNITUDE`].
 pub fn vec3(key: &str, v: &[f64]) -> Result<Vector, ShapeError> {
     if v.len() != 3 {
         return Err((key.into(), format!("has {} values, expected 3", v.len())));
     }
-    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-        return Err((key.into(), format!("holds a non-finite value {x}")));
+    if let Some(why) = v.iter().find_map(|&x| bad_coordinate(x)) {
+        return Err((key.into(), why));
     }
     Ok(Vector::new(v[0], v[1], v[2]))
 }
@@ -173,6 +207,7 @@ impl ShapeKeys {
                     Some(s) if s.is_finite() && s > 0.0 => s,
                     Some(s) => return Err(("scale".into(), format!("= {s} must be positive"))),
                 };
+                // The scaled vertices are checked against MAX_MAGNITUDE by `mesh::load`.
                 let path = base.join(file);
                 let m = mesh::load(&path, scale)
                     .map_err(|e| ("file".to_string(), format!("= {file:?}: {e}")))?;
