@@ -215,6 +215,21 @@ fn a_plan_of_an_edited_scene_of_the_same_name_is_refused() {
         ]),
         "no scene_hash",
     );
+    // A path vertex outside the unit cube would pull the device out of C-space.
+    let mut astray = record.clone();
+    astray["path"][1] = serde_json::json!([5.0, 0.5]);
+    let astray_path = dir.path().join("astray.json");
+    std::fs::write(&astray_path, astray.to_string()).unwrap();
+    fails(
+        &guide(&[
+            copy.to_str().unwrap(),
+            "--plan",
+            astray_path.to_str().unwrap(),
+            "--at",
+            "0.9,0.15",
+        ]),
+        "outside the unit cube",
+    );
 }
 
 #[test]

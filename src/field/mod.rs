@@ -605,7 +605,8 @@ impl<'a> FieldView<'a> {
     }
 
     /// Checks the contents: cells tile the cube in Morton order, levels and ids in range,
-    /// values finite, neighbour lists symmetric, next cells strictly lower. O(n + a).
+    /// values finite, neighbour lists symmetric, next cells strictly lower, path and endpoints
+    /// finite and in the unit cube. O(n + a).
     pub fn validate(&self) -> Result<(), FieldError> {
         let n = self.len();
         let d = self.dimension();
@@ -695,6 +696,19 @@ impl<'a> FieldView<'a> {
             .find(|x| !x.is_finite())
         {
             return bad(0, format!("path or endpoint coordinate {x} is not finite"));
+        }
+        // Path guidance pulls towards the path: a vertex outside the cube would pull the
+        // device out of C-space.
+        if let Some(x) = self
+            .path
+            .iter()
+            .chain(self.endpoints)
+            .find(|x| !(0.0..=1.0).contains(*x))
+        {
+            return bad(
+                0,
+                format!("path or endpoint coordinate {x} lies outside the unit cube [0, 1]"),
+            );
         }
         Ok(())
     }
