@@ -117,9 +117,9 @@ fn replan_round_trip_and_failed_replan_keeps_the_field() {
     let t = watch.poll().unwrap();
     assert_eq!(t.generation, 2);
 
-    // Goal in collision: exit 1 with the reason, generation 2 stays in use.
+    // Goal in collision: bad input (exit 2) with the reason, generation 2 stays in use.
     let out = run(&["replan", "--name", &name, "--goal", "0.9,0.9", "--json"]);
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("collision"), "{err}");
     let v = json(&out);

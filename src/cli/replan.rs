@@ -298,7 +298,8 @@ fn print_table(rows: &[Row]) {
 /// planner, waits for its reply and then until the haptic loop reports using the new
 /// generation; prints the end-to-end latency (from sending to the haptic loop's first
 /// tick on the new field). A failed replan leaves the current field in use; the reason is
-/// printed and the exit code is 1.
+/// printed and the exit code is 1, or 2 when the planner refused the goal as invalid (in
+/// collision, say), as for a bad goal in a goals file.
 fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
     use crate::ipc::{self, Names};
 
@@ -352,10 +353,15 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
                 })
             );
         }
-        return Err(CliError::failed(format!(
+        let message = format!(
             "replan to {goal:?} failed: {why}; generation {} stays in use",
             reply.generation
-        )));
+        );
+        return Err(if reply.code == ipc::REPLY_INVALID {
+            CliError::input(message)
+        } else {
+            CliError::failed(message)
+        });
     }
     let (used_ms, haptic_seen) = wait_for_haptic(&tel_sub, &reply, t0, args.haptic_timeout);
     print_live(args, name, &goal, &reply, reply_ms, used_ms, haptic_seen);
