@@ -108,10 +108,11 @@ fn piece_of(c: &urdf_rs::Collision, dir: &Path) -> Result<Piece, String> {
             let s = match scale.as_ref() {
                 None => 1.0,
                 Some(v) if v[0] == v[1] && v[1] == v[2] && v[0].is_finite() && v[0] > 0.0 => v[0],
-                Some(v) => return Err(format!(
-                    "mesh {filename:?} has scale [{} {} {}]: a uniform positive scale is needed",
-                    v[0], v[1], v[2]
-                )),
+                Some(v) => {
+                    let (a, b, c) = (v[0], v[1], v[2]);
+                    let why = "a uniform positive scale is needed";
+                    return Err(format!("mesh {filename:?} has scale [{a} {b} {c}]: {why}"));
+                }
             };
             let m = mesh::load(&dir.join(filename), s)?;
             let mut piece = mesh::solid(&m, false)?;
