@@ -117,6 +117,11 @@ fn json_probe_and_plan_round_trip() {
     assert!(text.status.success());
     let s = String::from_utf8_lossy(&text.stdout);
     assert!(s.contains("channel guidance") && s.contains("total"), "{s}");
+    assert!(s.contains("towards the centre of cell"), "{s}");
+    // Next to the goal's cell, channel guidance pulls to the goal itself and says so.
+    let text = guide(&[bend, "--plan", plan, "--at", "0.15,0.64"]);
+    let s = String::from_utf8_lossy(&text.stdout);
+    assert!(s.contains("towards the goal (in cell"), "{s}");
 
     // Errors: wrong count, non-number, outside, unknown device, unreadable and
     // mismatched plans.
