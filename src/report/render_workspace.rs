@@ -207,7 +207,8 @@ fn text(img: &mut RgbImage, x: u32, y: u32, s: &str) {
 }
 
 /// Two views (oblique, front) of the workspace with the body drawn at `configs` (unit-cube
-/// coordinates; coloured blue at the first to red at the last), side by side.
+/// coordinates; coloured from green at the first to blue at the last, the colours of the
+/// start and goal markers of the HF pictures), side by side.
 pub fn render_workspace(ws: &dyn Workspace, configs: &[Vec<f64>]) -> RgbImage {
     let mut items: Vec<(Pose, SharedShape, [f64; 3])> = ws
         .obstacles()
@@ -217,11 +218,8 @@ pub fn render_workspace(ws: &dyn Workspace, configs: &[Vec<f64>]) -> RgbImage {
     let last = configs.len().saturating_sub(1).max(1) as f64;
     for (k, u) in configs.iter().enumerate() {
         let t = k as f64 / last;
-        let colour = [
-            0.1 + 0.85 * t,
-            0.25 + 0.3 * (1.0 - (2.0 * t - 1.0).abs()),
-            0.95 - 0.85 * t,
-        ];
+        // From render.rs's START_GREEN (0, 190, 0) to GOAL_BLUE (20, 60, 255).
+        let colour = [0.08 * t, 0.75 - 0.51 * t, t];
         for (pose, piece) in ws.body_at(u) {
             items.push((pose, piece.shape.clone(), colour));
         }
