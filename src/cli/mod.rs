@@ -41,7 +41,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Write the HF1/HF2 systems of a scene in Matrix Market (A, b, x).
     Export(export::ExportArgs),
-    /// Plan once, then replan for each goal of a file, reusing what does not depend on it.
+    /// Plan once, then replan for each goal of a file, reusing what does not depend on it;
+    /// or (--name) send a new goal to a running `hfguide serve`.
     Replan(replan::ReplanArgs),
     /// Simulate the teleoperation loop at 1 kHz: device, operator, TX-90, channel; trace, plots, summary.
     Sim(sim::SimArgs),

@@ -14,6 +14,10 @@ use super::{default_out_dir, load_scene, prepare_out_dir, CliError, PlannerOverr
 /// Arguments of `hfguide replan`: the file mode (SCENE --goals FILE) or, with `--name`,
 /// a goal change sent to a running `hfguide serve`.
 #[derive(clap::Args, Debug)]
+#[command(
+    override_usage = "hfguide replan [OPTIONS] <SCENE> --goals <GOALS>\n       \
+    hfguide replan --name <NAME> --goal <GOAL> [--json] [--timeout <S>] [--haptic-timeout <S>]"
+)]
 pub struct ReplanArgs {
     /// Scene file (TOML); file mode.
     #[arg(required_unless_present = "name")]
