@@ -156,11 +156,12 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         plan.channel.len()
     );
     println!(
-        "  {} cells (levels {lo}..{hi}), {} samples, {} rounds, {} local-planner checks, {} \
+        "  {} cells (levels {lo}..{hi}), {} samples, {} round{}, {} local-planner checks, {} \
          geometric checks ({} cell certifications), {} stuck cells densified, {} walls",
         s.cells,
         s.samples,
         s.rounds,
+        if s.rounds == 1 { "" } else { "s" },
         s.motion_checks,
         s.checks,
         s.certification_queries,

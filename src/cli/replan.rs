@@ -275,10 +275,12 @@ fn row(
     }
 }
 
+/// The timing table; "tree s" is the tree's part: sampling, partition and the cell graph's
+/// neighbours.
 fn print_table(rows: &[Row]) {
     println!(
         "{:<9} {:>9} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7}  status",
-        "plan", "cells", "rounds", "sample s", "hf1 s", "roadmap s", "hf2 s", "total s", "/cold"
+        "plan", "cells", "rounds", "tree s", "hf1 s", "roadmap s", "hf2 s", "total s", "/cold"
     );
     for r in rows {
         let get = |k: &str| r.seconds.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
