@@ -18,7 +18,7 @@ pub struct MonitorArgs {
     /// Print one snapshot and exit (waits up to --wait seconds for data).
     #[arg(long)]
     pub once: bool,
-    /// Seconds to wait for data with --once.
+    /// Seconds to wait for data before the first snapshot (with --once, the only one).
     #[arg(long, default_value_t = 2.0)]
     pub wait: f64,
     /// Seconds between lines.
@@ -136,6 +136,7 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
     let mut tel: Option<Telemetry> = None;
     let started = Instant::now();
     let mut last_print = Instant::now() - Duration::from_secs(3600);
+    let mut printed = false;
     loop {
         if let Some(s) = ipc::newest(&status_sub) {
             status = Some(*s.payload());
@@ -144,12 +145,12 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
             tel = Some(*t.payload());
         }
         let elapsed = started.elapsed().as_secs_f64();
-        let print_now = if args.once {
-            (status.is_some() && tel.is_some()) || elapsed >= args.wait
-        } else {
-            last_print.elapsed().as_secs_f64() >= args.interval
-        };
+        // The first snapshot waits for both sides (or --wait): a planner and a haptic loop
+        // that are running are not shown as absent just because no sample has come yet.
+        let ready = printed || (status.is_some() && tel.is_some()) || elapsed >= args.wait;
+        let print_now = ready && (args.once || last_print.elapsed().as_secs_f64() >= args.interval);
         if print_now {
+            printed = true;
             last_print = Instant::now();
             if args.json {
                 let nodes = ipc::list_nodes(&names).unwrap_or_default();
