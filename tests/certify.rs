@@ -86,7 +86,7 @@ fn verify(file: &str, levels: &[u32], budget: usize, cap: usize, seed: u64) -> T
         t.tried += 1;
         let level = levels[t.tried % levels.len()];
         let mut q = point(&mut rng, d);
-        if t.tried % 2 == 0 {
+        if t.tried.is_multiple_of(2) {
             // Around a colliding configuration, when one turns up.
             for _ in 0..2000 {
                 if !checker.is_free(&q) {

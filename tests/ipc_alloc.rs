@@ -38,7 +38,7 @@ fn the_loops_ipc_per_tick_allocates_nothing() {
     let mut seen = 0u64;
     let mut tick = |tel: &mut Telemetry| {
         tel.tick += 1;
-        if tel.tick % 50 == 0 {
+        if tel.tick.is_multiple_of(50) {
             // serve's heartbeat (another process in real life: not counted).
             let counting = alloc::set_counting(false);
             status_pub
@@ -56,7 +56,7 @@ fn the_loops_ipc_per_tick_allocates_nothing() {
         assert!(telemetry.push(tel));
         // The loop's pace, roughly (1 kHz with the work): the port's thread keeps up.
         std::thread::sleep(Duration::from_micros(200));
-        if tel.tick % 50 == 0 {
+        if tel.tick.is_multiple_of(50) {
             assert!(node.wait(Duration::ZERO).is_ok());
         }
     };

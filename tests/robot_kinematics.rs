@@ -25,7 +25,7 @@ fn reference_flange(q: &[f64]) -> Isometry3<f64> {
     ];
     let mut t = Isometry3::identity();
     for ((o, axis), &qi) in table.iter().zip(q) {
-        t = t * Isometry3::from_parts(
+        t *= Isometry3::from_parts(
             Translation3::new(o[0], o[1], o[2]),
             UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(*axis), qi),
         );

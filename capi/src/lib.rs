@@ -174,7 +174,7 @@ unsafe fn client<'a>(c: *mut hfg_client) -> Result<&'a mut hfg_client, c_int> {
     if c.is_null() {
         return Err(HFG_ENULL);
     }
-    if (c as usize) % std::mem::align_of::<hfg_client>() != 0 {
+    if !(c as usize).is_multiple_of(std::mem::align_of::<hfg_client>()) {
         return Err(HFG_ECLIENT);
     }
     // SAFETY: the caller passes a pointer from `hfg_open`; its first word, the magic, tells
@@ -252,7 +252,7 @@ pub unsafe extern "C" fn hfg_dimension(c: *const hfg_client) -> usize {
 fn aligned<T>(p: *const T) -> Result<(), c_int> {
     if p.is_null() {
         Err(HFG_ENULL)
-    } else if (p as usize) % std::mem::align_of::<f64>() != 0 {
+    } else if !(p as usize).is_multiple_of(std::mem::align_of::<f64>()) {
         Err(HFG_EALIGN)
     } else {
         Ok(())
@@ -489,7 +489,7 @@ pub unsafe extern "C" fn hfg_refused(
 pub unsafe extern "C" fn hfg_close(c: *mut hfg_client) {
     let _ = catch_unwind(AssertUnwindSafe(|| {
         // SAFETY: as `client`; a poisoned client is closed as well.
-        if c.is_null() || (c as usize) % std::mem::align_of::<hfg_client>() != 0 {
+        if c.is_null() || !(c as usize).is_multiple_of(std::mem::align_of::<hfg_client>()) {
             return;
         }
         unsafe {

@@ -182,9 +182,7 @@ fn header_functions(text: &str) -> BTreeMap<String, (String, Vec<String>)> {
         if decl.contains("typedef") || decl.starts_with('#') {
             continue;
         }
-        let start = decl[..open]
-            .rfind(|c: char| c == '}' || c == '{')
-            .map_or(0, |i| i + 1);
+        let start = decl[..open].rfind(['}', '{']).map_or(0, |i| i + 1);
         let decl = decl[start..].trim();
         let paren = decl.find('(').unwrap();
         let head = &decl[..paren];

@@ -318,7 +318,7 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
     // Where cell guidance pulls (as `Guide::query` chooses it).
     let target = if f.target == NONE {
         "no B_next (final cell)".to_string()
-    } else if in_channel && f.target == view.goal_cell() as u32 {
+    } else if in_channel && f.target == view.goal_cell() {
         format!("towards the goal (in cell {})", f.target)
     } else if guide.mapping.arm().is_some() {
         format!("into cell {} across the faces between", f.target)

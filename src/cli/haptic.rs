@@ -568,12 +568,12 @@ impl Loop {
         tel.refused = self.servo.follower.refused();
         tel.refused_generation = self.servo.follower.last_refused_generation();
         tel.lateness_max_ns = self.stats.max_ns();
-        if tick % 100 == 0 {
+        if tick.is_multiple_of(100) {
             let el = self.rate_mark.0.elapsed().as_secs_f64();
             tel.tick_rate_hz = (tick - self.rate_mark.1) as f64 / el.max(1e-9);
             self.rate_mark = (Instant::now(), tick);
         }
-        if tick % 1000 == 0 {
+        if tick.is_multiple_of(1000) {
             tel.lateness_p50_ns = self.stats.quantile_ns(0.5);
             tel.lateness_p99_ns = self.stats.quantile_ns(0.99);
         }
@@ -593,7 +593,7 @@ impl Loop {
                 self.switched(tick);
             }
             self.tick(tick);
-            if tick % 50 == 0 && self.node.wait(Duration::ZERO).is_err() {
+            if tick.is_multiple_of(50) && self.node.wait(Duration::ZERO).is_err() {
                 break;
             }
             if let Some(limit) = args.duration {

@@ -156,7 +156,7 @@ fn check_parts(parts: &FieldParts) -> Result<(), FieldError> {
             ));
         }
     }
-    if parts.path.len() % d != 0 {
+    if !parts.path.len().is_multiple_of(d) {
         return Err(content(0, "path length is not a multiple of the dimension"));
     }
     if let Some(i) = (0..n).find(|&i| parts.levels[i] as u32 > m) {

@@ -188,7 +188,7 @@ pub fn morton_le(a: &[u32], b: &[u32]) -> bool {
 /// not after `q`. `corners` must be Morton-sorted with the first corner at the origin.
 #[inline]
 pub fn search_sorted(corners: &[u32], d: usize, q: &[u32]) -> u32 {
-    let n = if d == 0 { 0 } else { corners.len() / d };
+    let n = corners.len().checked_div(d).unwrap_or(0);
     let (mut lo, mut hi) = (0usize, n);
     while hi - lo > 1 {
         let mid = lo + (hi - lo) / 2;
@@ -243,7 +243,7 @@ fn cast<T: Plain>(bytes: &[u8], s: Section, index: usize) -> Result<&[T], FieldE
         section: index,
         message,
     };
-    if s.offset % 8 != 0 {
+    if !s.offset.is_multiple_of(8) {
         return Err(bad(format!("offset {} is not a multiple of 8", s.offset)));
     }
     let end = s
@@ -259,7 +259,7 @@ fn cast<T: Plain>(bytes: &[u8], s: Section, index: usize) -> Result<&[T], FieldE
         )));
     }
     let start = &bytes[s.offset as usize..end as usize];
-    if (start.as_ptr() as usize) % std::mem::align_of::<T>() != 0 {
+    if !(start.as_ptr() as usize).is_multiple_of(std::mem::align_of::<T>()) {
         return Err(bad("misaligned".into()));
     }
     // SAFETY: the range lies inside `bytes` (checked above), is aligned for T (checked),
@@ -280,7 +280,7 @@ impl<'a> FieldView<'a> {
                 bytes.len()
             )));
         }
-        if (bytes.as_ptr() as usize) % 8 != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(8) {
             return Err(head("the block is not 8-byte aligned".into()));
         }
         // SAFETY: at least HEADER_BYTES bytes are readable; FieldHeader is repr(C) plain
@@ -623,7 +623,7 @@ impl<'a> FieldView<'a> {
             }
             let span = 1u64 << (m - level);
             for &c in self.corner(i) {
-                if c as u64 % span != 0 || c as u64 + span > 1u64 << m {
+                if !(c as u64).is_multiple_of(span) || c as u64 + span > 1u64 << m {
                     return bad(i, format!("corner {c} is not aligned to level {level}"));
                 }
             }

@@ -217,6 +217,7 @@ impl Arm {
     /// The rendering of `chain` at `base` with tool point `tcp` (flange frame), over joint
     /// ranges `lo`..`hi` (rad, every joint; a joint whose range is one value is fixed and
     /// no C-space axis), for a task from C-space point `start` to `goal`, on `device`.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         chain: Chain,
         base: Pose,
@@ -325,9 +326,7 @@ impl Arm {
 
     /// Joint angles (rad, every joint) of C-space point `u`.
     pub fn joints(&self, u: &[f64], q: &mut [f64; MAX_DIM]) {
-        for j in 0..self.dof {
-            q[j] = self.lo[j];
-        }
+        q[..self.dof].copy_from_slice(&self.lo[..self.dof]);
         for k in 0..self.dimension.min(u.len()) {
             let j = self.free[k];
             q[j] = self.lo[j] + u[k] * (self.hi[j] - self.lo[j]);

@@ -225,7 +225,8 @@ pub fn settle(field: &FieldView, cell: u32, x: &[f64]) -> u32 {
             continue;
         }
         let k = key(j as usize);
-        if k.0 < best.1 .0 || (k.0 == best.1 .0 && k.1 < best.1 .1) {
+        // Lexicographic: a channel cell first, then the lower value (NaN never wins).
+        if k < best.1 {
             best = (j, k);
         }
     }

@@ -234,8 +234,11 @@ struct Reader<'s> {
     field: iceoryx2::port::subscriber::Subscriber<Svc, [u64], FieldMeta>,
     status: iceoryx2::port::subscriber::Subscriber<Svc, super::Status, ()>,
     /// Every generation made and not yet freed, with its sample.
-    held: Vec<(*mut Generation, Sample<Svc, [u64], FieldMeta>)>,
+    held: Vec<(*mut Generation, FieldSample)>,
 }
+
+/// A received field sample (held while a generation reads it in place).
+type FieldSample = Sample<Svc, [u64], FieldMeta>;
 
 impl<'s> Reader<'s> {
     fn new(

@@ -630,12 +630,12 @@ pub fn telemetry_service(
         .map_err(|e| err("cannot open the telemetry service", e))
 }
 
+/// The status and the telemetry subscribers of [`watch`].
+pub type Watchers = (Subscriber<Svc, Status, ()>, Subscriber<Svc, Telemetry, ()>);
+
 /// Subscribers to the status and telemetry services: what a client (`monitor`,
 /// `replan --name`) watches.
-pub fn watch(
-    node: &Node<Svc>,
-    names: &Names,
-) -> Result<(Subscriber<Svc, Status, ()>, Subscriber<Svc, Telemetry, ()>)> {
+pub fn watch(node: &Node<Svc>, names: &Names) -> Result<Watchers> {
     let status = status_service(node, names)?
         .subscriber_builder()
         .create()

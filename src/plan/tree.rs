@@ -51,7 +51,7 @@ impl Node {
     /// Records the colour of the next sample of the subsequence.
     pub fn push_sample(&mut self, free: bool) {
         let j = self.drawn;
-        if j % 64 == 0 {
+        if j.is_multiple_of(64) {
             self.colours.push(0);
         }
         if free {

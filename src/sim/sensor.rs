@@ -39,8 +39,10 @@ pub struct Contact {
     pub torque: Vector,
 }
 
-/// What the slave's tool or part touches.
+/// What the slave's tool or part touches. One per simulation run: the size of the largest
+/// variant does not matter.
 #[derive(Clone, Debug)]
+#[allow(clippy::large_enum_variant)]
 pub enum ContactModel {
     /// Boxes in C-space, the tool moving over a [`ToolMap::Plane`].
     Boxes {
@@ -202,7 +204,7 @@ impl WristSensor {
             torque_noise: 0.001,
             cutoff_hz: 200.0,
             state: [0.0; 6],
-            rng: SplitMix::new(seed ^ 0x5e45_0a),
+            rng: SplitMix::new(seed ^ 0x5e450a),
         }
     }
 

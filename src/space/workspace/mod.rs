@@ -562,7 +562,10 @@ mod tests {
         let mut out = vec![centre];
         for i in 0..12 {
             for j in 0..7 {
-                let (a, b) = (i as f64 * 0.5236, j as f64 * 0.4488);
+                let (a, b) = (
+                    i as f64 * std::f64::consts::FRAC_PI_6,
+                    j as f64 * std::f64::consts::PI / 7.0,
+                );
                 for f in [0.5, 0.999] {
                     let dir = Vector::new(b.sin() * a.cos(), b.sin() * a.sin(), b.cos());
                     out.push(centre + dir * (r * f));
