@@ -255,6 +255,55 @@ fn killing_serve_fades_guidance_out_and_a_new_serve_fades_it_back_in() {
     assert!(seen_between, "the gain jumped back instead of fading in");
 }
 
+#[test]
+fn a_planner_of_another_scene_under_the_same_name_does_not_revive_the_dead_ones_field() {
+    let name = unique("other");
+    let scene = root().join("scenes/bend_corridor.toml");
+    let mut kids = Children::new();
+    let serve = kids.serve("serve", "scenes/bend_corridor.toml", &name, &[]);
+    let client = Client::open(&name, Some(&scene), "omni").unwrap();
+    assert_eq!(client.set_timeout(0.3), c::HFG_OK);
+    assert_eq!(client.set_fade(0.1), c::HFG_OK);
+    client.wait_for(1, Duration::from_secs(60));
+    let pos = [0.01, -0.01, 0.0];
+    let v = [0.0; 3];
+    kids.kill(serve);
+    until(Duration::from_secs(10), "the fade to zero", || {
+        client.update();
+        client.device(&pos, None, &v, None);
+        std::thread::sleep(Duration::from_millis(1));
+        (client.gain() == 0.0).then_some(())
+    });
+    // A live planner under the name, of another scene: its heartbeats say nothing about
+    // the dead planner's field, and its own fields are refused.
+    kids.serve("serve2", "scenes/zigzag_2d.toml", &name, &[]);
+    until(
+        Duration::from_secs(60),
+        "the other scene's field refused",
+        || {
+            client.update();
+            (client.refused().0 > 0).then_some(())
+        },
+    );
+    let watch = Instant::now();
+    while watch.elapsed() < Duration::from_secs(1) {
+        client.update();
+        let (rc, f, _) = client.device(&pos, None, &v, None);
+        assert_eq!(
+            client.gain(),
+            0.0,
+            "guidance came back on the dead planner's field"
+        );
+        assert_eq!((rc, f), (c::HFG_IDLE, [0.0; 3]));
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert_eq!(
+        client.update(),
+        1,
+        "the dead planner's field stays in use, faded out"
+    );
+}
+
 /// Flips `n` bytes of `bytes[lo..hi]`.
 fn flip(bytes: &mut [u8], lo: usize, hi: usize, n: usize, rng: &mut Lcg) {
     for _ in 0..n {

@@ -14,7 +14,14 @@
 //!
 //! The same thread reads the planner's status (its heartbeat): [`Follower::planner_alive`]
 //! says whether the planner was heard from within a timeout, and [`Fade`] turns that into
-//! the smooth gain that guidance is scaled with.
+//! the smooth gain that guidance is scaled with. Only the heartbeat of the planner whose
+//! field was accepted last counts: another planner under the same name (a restart, or one
+//! of another scene whose fields are refused) says nothing about the field in use, until a
+//! field of its own is accepted.
+//!
+//! A panic in the reader thread (a bug) must not free the field the loop reads: the thread
+//! then leaks everything it holds, and [`Follower::planner_alive`] turns false for good, so
+//! that guidance fades out on the last field.
 //!
 //! # Hand-over
 //!
@@ -27,6 +34,7 @@
 //! checked; when a newer sample arrives while an offer is still untaken, the untaken offer
 //! is withdrawn first.
 
+use std::io::Write;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -80,8 +88,12 @@ struct Shared {
     offer: AtomicPtr<Generation>,
     retired: AtomicPtr<Generation>,
     stop: AtomicBool,
-    /// Unix ns of the last status sample (0: none yet).
+    /// Unix ns of the last status sample (0: none yet) of the planner of `field_serve_id`.
     status_unix_ns: AtomicU64,
+    /// Serve id of the planner whose field was accepted last (0: none yet).
+    field_serve_id: AtomicU64,
+    /// The reader thread stopped on a panic.
+    reader_failed: AtomicBool,
     /// Planner state of the last status sample.
     status_state: AtomicU32,
     refused: AtomicU64,
@@ -120,6 +132,8 @@ impl Follower {
             retired: AtomicPtr::new(std::ptr::null_mut()),
             stop: AtomicBool::new(false),
             status_unix_ns: AtomicU64::new(0),
+            field_serve_id: AtomicU64::new(0),
+            reader_failed: AtomicBool::new(false),
             status_state: AtomicU32::new(0),
             refused: AtomicU64::new(0),
             refused_generation: AtomicU64::new(0),
@@ -146,7 +160,23 @@ impl Follower {
                         return;
                     }
                 };
-                reader.run();
+                // On a panic the reader is not dropped: the loop may still read the
+                // generation in use, whose sample it holds (see the module docs).
+                let mut reader = std::mem::ManuallyDrop::new(reader);
+                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.run()));
+                match ran {
+                    // SAFETY: `run` returned, so it freed every generation it made and
+                    // nothing refers to the reader any more.
+                    Ok(()) => unsafe { std::mem::ManuallyDrop::drop(&mut reader) },
+                    Err(_) => {
+                        thread_shared.reader_failed.store(true, Ordering::Release);
+                        if let Ok(mut last) = thread_shared.last_refusal.lock() {
+                            *last = "the field reader thread failed (a bug); guidance fades \
+                                     out on the field in use"
+                                .to_string();
+                        }
+                    }
+                }
             })
             .map_err(|e| IpcError(format!("cannot start the field reader thread: {e}")))?;
         let thread = super::when_ready(thread, &ready_rx, "field reader")?;
@@ -185,12 +215,14 @@ impl Follower {
         unsafe { self.current.as_ref() }
     }
 
-    /// Whether the planner's last heartbeat is younger than `timeout_ns` at `now_unix_ns`
-    /// and it did not announce that it stopped.
+    /// Whether the last heartbeat of the planner whose field was accepted last is younger
+    /// than `timeout_ns` at `now_unix_ns`, it did not announce that it stopped, and the
+    /// reader thread runs.
     pub fn planner_alive(&self, now_unix_ns: u64, timeout_ns: u64) -> bool {
         let last = self.shared.status_unix_ns.load(Ordering::Acquire);
         let stopped = self.shared.status_state.load(Ordering::Acquire) == STATE_STOPPED;
-        last != 0 && !stopped && now_unix_ns.saturating_sub(last) < timeout_ns
+        let failed = self.shared.reader_failed.load(Ordering::Acquire);
+        last != 0 && !stopped && !failed && now_unix_ns.saturating_sub(last) < timeout_ns
     }
 
     /// Field samples refused so far.
@@ -268,12 +300,13 @@ impl<'s> Reader<'s> {
         })
     }
 
-    fn run(mut self) {
+    fn run(&mut self) {
         while !self.shared.stop.load(Ordering::Acquire) {
             self.collect_retired();
             if let Some(st) = super::newest(&self.status) {
                 let st = *st.payload();
-                if st.magic == MAGIC {
+                let owner = self.shared.field_serve_id.load(Ordering::Acquire);
+                if st.magic == MAGIC && (owner == 0 || st.serve_id == owner) {
                     self.shared.status_state.store(st.state, Ordering::Release);
                     self.shared
                         .status_unix_ns
@@ -347,6 +380,13 @@ impl<'s> Reader<'s> {
         });
         match checked {
             Ok(view) => {
+                if meta.serve_id != self.shared.field_serve_id.load(Ordering::Acquire) {
+                    // Another planner's field: its own heartbeat counts from now on.
+                    self.shared
+                        .field_serve_id
+                        .store(meta.serve_id, Ordering::Release);
+                    self.shared.status_unix_ns.store(0, Ordering::Release);
+                }
                 let g = Box::into_raw(Box::new(Generation { meta, view }));
                 self.held.push((g, sample));
                 let old = self.shared.offer.swap(g, Ordering::AcqRel);
@@ -364,7 +404,11 @@ impl<'s> Reader<'s> {
                     meta.generation, meta.serve_id
                 );
                 if let Some(prefix) = &self.log {
-                    eprintln!("{prefix}: {text} ({n} refused so far; the field in use stays)");
+                    // Not eprintln!, which panics when stderr is a closed pipe.
+                    let _ = writeln!(
+                        std::io::stderr(),
+                        "{prefix}: {text} ({n} refused so far; the field in use stays)"
+                    );
                 }
                 if let Ok(mut last) = self.shared.last_refusal.lock() {
                     *last = text;
