@@ -19,7 +19,10 @@
  * be called from any thread, but not while another thread uses the same client.
  *
  * Errors: no call crashes on a NULL pointer, a pointer misaligned for double, or a closed
- * client (while its memory has not been reused); each returns a negative code.
+ * client (while its memory has not been reused). The int-returning calls then return a
+ * negative code; hfg_update, hfg_dimension, hfg_gain and hfg_refused return 0 (so does
+ * hfg_update on a client that met HFG_EINTERNAL: check the int-returning calls), and
+ * hfg_close does nothing.
  */
 #ifndef HFGUIDE_H
 #define HFGUIDE_H
@@ -62,7 +65,8 @@ size_t hfg_dimension(const hfg_client *c);
 /* C-space guidance force at q (unit-cube coordinates, d values) moving at dq.
    Writes d values to out.
    Returns 0 when guidance is active, 1 when there is nothing to render (no field,
-   faded out), < 0 on bad input (NULL, d != dimension, non-finite q).
+   faded out), < 0 on bad input (NULL, d != dimension or, before the first field, d > 8,
+   non-finite q or dq).
    The force is the generalised force per C-space axis (the sum of the guidance levels,
    before the device mapping), times the fade gain. */
 int hfg_cspace_force(hfg_client *c, const double *q, const double *dq, size_t d,
@@ -76,7 +80,8 @@ int hfg_cspace_force(hfg_client *c, const double *q, const double *dq, size_t d,
    `scene`; else a point mapping): translations from pos/vel, rotations from roll, pitch,
    yaw of rot9 (R = Rz(yaw) Ry(pitch) Rx(roll)) and their rates from angvel3. Axes the
    state does not give stay at the field's start. Joint-space (robot) scenes run inverse
-   kinematics here (without allocating). */
+   kinematics here (without allocating), seeded with the last call's solution (the
+   field's start at the first call). force and torque may share memory with the inputs. */
 int hfg_device_force(hfg_client *c, const double pos[3], const double *rot9,
                      const double vel[3], const double *angvel3,
                      double force[3], double torque[3]);

@@ -55,8 +55,9 @@ pub struct hfg_client {
     servo: Servo,
     contacts: Option<Box<dyn PenetrationModel>>,
     last_advance: Option<Instant>,
-    /// The last device HIP (the inverse kinematics' seed of a joint-space scene).
-    last_hip: Hip,
+    /// The last device HIP (the inverse kinematics' seed of a joint-space scene; before
+    /// the first, the field's start, as `hfguide haptic` seeds it).
+    last_hip: Option<Hip>,
 }
 
 impl hfg_client {
@@ -80,7 +81,11 @@ fn write_err(err: *mut c_char, len: usize, text: &str) {
     if err.is_null() || len == 0 {
         return;
     }
-    let n = text.len().min(len - 1);
+    // Cut at a character boundary, so that the message stays UTF-8.
+    let mut n = text.len().min(len - 1);
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
     // SAFETY: the caller gives `len` writable bytes at `err`.
     unsafe {
         std::ptr::copy_nonoverlapping(text.as_ptr(), err as *mut u8, n);
@@ -133,7 +138,7 @@ fn open(
         servo: Servo::new(follower, device, mapping),
         contacts,
         last_advance: None,
-        last_hip: Hip::at(&[]),
+        last_hip: None,
     })
 }
 
@@ -297,10 +302,19 @@ pub unsafe extern "C" fn hfg_cspace_force(
                     aligned(out)?;
                     let dim = cl.servo.generation().map_or(0, |g| g.view().dimension());
                     if dim == 0 {
-                        // No field: nothing to render; `d` cannot be checked yet.
-                        if d <= MAX_DIM {
-                            std::ptr::write_bytes(out, 0, d);
+                        // No field: nothing to render. `d` cannot be checked against a
+                        // dimension yet, only against the largest one.
+                        if d > MAX_DIM {
+                            return Err(HFG_EDIM);
                         }
+                        let (q, dq) = (
+                            std::slice::from_raw_parts(q, d),
+                            std::slice::from_raw_parts(dq, d),
+                        );
+                        if q.iter().chain(dq).any(|x| !x.is_finite()) {
+                            return Err(HFG_ENONFINITE);
+                        }
+                        std::ptr::write_bytes(out, 0, d);
                         return Ok(HFG_IDLE);
                     }
                     if d != dim {
@@ -363,12 +377,16 @@ pub unsafe extern "C" fn hfg_device_force(
                             aligned(p)?;
                         }
                     }
+                    // The state is copied before the outputs are written: they may share
+                    // memory with it.
+                    let (pos, vel) = (*(pos as *const [f64; 3]), *(vel as *const [f64; 3]));
+                    let (pos, vel) = (&pos, &vel);
+                    let rot = (!rot9.is_null()).then(|| *(rot9 as *const [f64; 9]));
+                    let angvel = (!angvel3.is_null()).then(|| *(angvel3 as *const [f64; 3]));
+                    let rot = rot.as_ref();
+                    let angvel = angvel.as_ref();
                     std::ptr::write_bytes(force, 0, 3);
                     std::ptr::write_bytes(torque, 0, 3);
-                    let pos = &*(pos as *const [f64; 3]);
-                    let vel = &*(vel as *const [f64; 3]);
-                    let rot = (!rot9.is_null()).then(|| &*(rot9 as *const [f64; 9]));
-                    let angvel = (!angvel3.is_null()).then(|| &*(angvel3 as *const [f64; 3]));
                     let finite = pos.iter().chain(vel).all(|x| x.is_finite())
                         && rot.is_none_or(|r| r.iter().all(|x| x.is_finite()))
                         && angvel.is_none_or(|w| w.iter().all(|x| x.is_finite()));
@@ -380,7 +398,7 @@ pub unsafe extern "C" fn hfg_device_force(
                         (Some(g), Some(guide)) => device_hip(
                             &guide.mapping,
                             g.view().start(),
-                            &cl.last_hip,
+                            &cl.last_hip.unwrap_or_else(|| Hip::at(g.view().start())),
                             pos,
                             vel,
                             rot,
@@ -388,7 +406,7 @@ pub unsafe extern "C" fn hfg_device_force(
                         ),
                         _ => return Ok(HFG_IDLE),
                     };
-                    cl.last_hip = hip;
+                    cl.last_hip = Some(hip);
                     let mut forces = Forces::default();
                     let queried =
                         cl.servo

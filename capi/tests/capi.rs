@@ -408,6 +408,13 @@ fn bad_arguments_give_negative_codes() {
         let mut err = [0i8; 4];
         assert!(c::hfg_open(null(), null(), null(), err.as_mut_ptr(), err.len()).is_null());
         assert_eq!(err[3], 0, "err is NUL-terminated");
+        // A message cut short stays UTF-8: "device \"é\" is not ..." cut inside the é.
+        let dev = std::ffi::CString::new("é").unwrap();
+        let name = std::ffi::CString::new("ok").unwrap();
+        let mut err = [0 as std::os::raw::c_char; 10];
+        assert!(c::hfg_open(name.as_ptr(), null(), dev.as_ptr(), err.as_mut_ptr(), 10).is_null());
+        let cut = std::ffi::CStr::from_ptr(err.as_ptr());
+        assert_eq!(cut.to_str(), Ok("device \""), "{cut:?}");
         assert!(c::hfg_open(null(), null(), null(), null_mut(), 0).is_null());
         let (q, mut out) = ([0.5; 2], [0.0; 2]);
         assert_eq!(c::hfg_update(null_mut()), 0);
@@ -438,11 +445,22 @@ fn bad_arguments_on_a_live_client_give_negative_codes() {
     let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));
     let mut publisher = TestPublisher::new(&names);
     let client = Client::open(&name, None, "omni").unwrap();
-    // No field yet: nothing to render, not an error.
+    // No field yet: nothing to render, not an error; but bad input is bad already.
     let mut out = [1.0; 2];
     assert_eq!(
         client.cspace(&[0.5, 0.5], &[0.0, 0.0], &mut out),
         c::HFG_IDLE
+    );
+    assert_eq!(out, [0.0; 2]);
+    assert_eq!(
+        client.cspace(&[f64::NAN, 0.5], &[0.0, 0.0], &mut out),
+        c::HFG_ENONFINITE
+    );
+    let (wide, mut out9) = ([0.5; 9], [1.0; 9]);
+    assert_eq!(
+        client.cspace(&wide, &[0.0; 9], &mut out9),
+        c::HFG_EDIM,
+        "no field has 9 dimensions"
     );
     publisher.publish(&field, 1, 0);
     until(Duration::from_secs(10), "generation 1", || {
@@ -549,4 +567,23 @@ fn bad_arguments_on_a_live_client_give_negative_codes() {
         // The client still works after all of it.
         assert!(c::hfg_cspace_force(p, q.as_ptr(), dq.as_ptr(), 2, out.as_mut_ptr()) >= 0);
     }
+    // The outputs may be the inputs' memory: the force at pos, written over pos. The safety
+    // chain's slew limit changes the force from tick to tick until it settles.
+    let (pos, v) = ([0.01, -0.02, 0.0], [0.0; 3]);
+    let mut last = [f64::NAN; 3];
+    let f = until(Duration::from_secs(10), "a settled force", || {
+        publisher.beat();
+        client.update();
+        let (rc, f, _) = client.device(&pos, None, &v, None);
+        let settled = rc == c::HFG_OK && client.gain() == 1.0 && f == last;
+        last = f;
+        settled.then_some(f)
+    });
+    assert!(f.iter().any(|&x| x != 0.0), "{f:?}");
+    let (mut shared, mut t) = (pos, [0.0; 3]);
+    let at = shared.as_mut_ptr();
+    // SAFETY: a live client; `at` points to 3 doubles, read as pos and written as force.
+    let rc = unsafe { c::hfg_device_force(p, at, null(), v.as_ptr(), null(), at, t.as_mut_ptr()) };
+    assert_eq!(rc, c::HFG_OK);
+    assert_eq!(shared, f, "the force at pos, not at the origin");
 }

@@ -2,7 +2,7 @@
  * servo_loop.c: a 1 kHz servo loop on the hfguide C API with a simulated position source.
  *
  *   cc -std=c99 -O2 -I include examples/c/servo_loop.c -L target/release -lhfguide_capi \
- *      -Wl,-rpath,$PWD/target/release -o servo_loop
+ *      -Wl,-rpath,$PWD/target/release -lm -o servo_loop
  *   hfguide serve scenes/bend_corridor.toml --name demo &
  *   ./servo_loop demo omni 3
  *
