@@ -38,7 +38,8 @@ fn device_forces_of_a_served_robot_field_equal_the_in_process_guidance() {
         let mapping = hfguide::sim::mapping::for_scene(&scene, &preset).unwrap();
         let guide = Guide::new(preset, mapping);
         let mut state = guide.state();
-        let mut last = Hip::at(&[]);
+        // The inverse kinematics' first seed: the field's start, as the C API's.
+        let mut last = Hip::at(view.start());
         let torque = device == "premium";
         // Around the start (the operator's first seconds, the ramp included), then over
         // the whole joint box (other cells, the channel, links in contact).
