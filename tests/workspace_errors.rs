@@ -249,7 +249,8 @@ fn tx90_with(from: &str, to: &str) -> (String, String) {
 
 #[test]
 fn urdf_with_non_finite_or_absurd_numbers() {
-    // A NaN origin made every pose NaN and every collision query "free": a plan of garbage.
+    // A NaN origin would make every pose NaN and every collision query "free": a plan of
+    // garbage.
     for (from, to, needles) in [
         (
             "<origin xyz=\"0 0 0.478\"",
