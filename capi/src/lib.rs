@@ -301,23 +301,9 @@ pub unsafe extern "C" fn hfg_cspace_force(
                     aligned(dq)?;
                     aligned(out)?;
                     let dim = cl.servo.generation().map_or(0, |g| g.view().dimension());
-                    if dim == 0 {
-                        // No field: nothing to render. `d` cannot be checked against a
-                        // dimension yet, only against the largest one.
-                        if d > MAX_DIM {
-                            return Err(HFG_EDIM);
-                        }
-                        let (q, dq) = (
-                            std::slice::from_raw_parts(q, d),
-                            std::slice::from_raw_parts(dq, d),
-                        );
-                        if q.iter().chain(dq).any(|x| !x.is_finite()) {
-                            return Err(HFG_ENONFINITE);
-                        }
-                        std::ptr::write_bytes(out, 0, d);
-                        return Ok(HFG_IDLE);
-                    }
-                    if d != dim {
+                    // Without a field `d` cannot be checked against a dimension yet, only
+                    // against the largest one.
+                    if (dim == 0 && d > MAX_DIM) || (dim != 0 && d != dim) {
                         return Err(HFG_EDIM);
                     }
                     let (q, dq) = (
@@ -326,6 +312,11 @@ pub unsafe extern "C" fn hfg_cspace_force(
                     );
                     if q.iter().chain(dq).any(|x| !x.is_finite()) {
                         return Err(HFG_ENONFINITE);
+                    }
+                    if dim == 0 {
+                        // No field: nothing to render.
+                        std::ptr::write_bytes(out, 0, d);
+                        return Ok(HFG_IDLE);
                     }
                     let mut hip = Hip::at(q);
                     hip.velocity[..d].copy_from_slice(dq);
