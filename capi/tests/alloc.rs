@@ -62,10 +62,20 @@ fn tick_calls_allocate_nothing() {
     let mut publisher = TestPublisher::new(&names);
     let client = Client::open(&name, None, "premium").unwrap();
     client.set_fade(0.1);
+    // The loop below sends no heartbeats (they allocate on this thread): a loaded machine
+    // must not take it for a dead planner.
+    client.set_timeout(60.0);
     publisher.publish(&field, 1, 0);
     common::until(Duration::from_secs(10), "generation 1", || {
         publisher.beat();
         (client.update() == 1).then_some(())
+    });
+    // Liveness counts only heartbeats the client's reader sees after it took the field.
+    common::until(Duration::from_secs(10), "live guidance", || {
+        publisher.beat();
+        client.update();
+        let (rc, _, _) = client.device(&[0.0, -0.01, 0.0], None, &[0.01, 0.0, 0.0], None);
+        (rc == c::HFG_OK).then_some(())
     });
     // The counting allocator works on this thread.
     let (_, n) = counted(|| std::hint::black_box(vec![1u8; 10]));
