@@ -1,7 +1,9 @@
 //! The rigid reaction's rotation part is the generalised force of roll/pitch/yaw (Jᵀ τ of
 //! the parametrisation), checked against finite differences of the penetration depth at
 //! orientations far from the identity (60° on each angle), for the guidance's
-//! `RigidPenetration` and the sensor's `ToolMap::generalised` alike.
+//! `RigidPenetration` and the sensor's `ToolMap::generalised` alike; and with several
+//! contacts, the reaction of a peg turned in a tight hole turns it back, separates it, and
+//! changes continuously as the peg crosses the hole's centre line.
 
 use hfguide::guidance::PenetrationModel;
 use hfguide::scene::{Scene, Space};
@@ -166,4 +168,119 @@ fn the_sensor_torque_does_the_work_of_the_rotation_at_60_degrees() {
         (work - generalised).abs() < 1e-8 * work.abs().max(1e-3),
         "G·u̇ = {generalised}, F·v + τ·ω = {work}"
     );
+}
+
+/// A 0.16 × 0.16 × 0.60 peg through a 0.005-clearance square hole (half-width 0.085) in a
+/// 0.1-thick plate of four boxes; the peg's centre within ±0.01 of the plate's, yaw in
+/// [-20°, 20°], roll and pitch in [-5°, 5°].
+fn tight_hole(dir: &std::path::Path) -> Scene {
+    let h = 0.085;
+    let (wide, at) = ((1.5 - h) / 2.0, h + (1.5 - h) / 2.0);
+    let text = format!(
+        r#"kind = "rigid"
+name = "turned-peg"
+position_min = [-0.01, -0.01, -0.01]
+position_max = [0.01, 0.01, 0.01]
+roll_deg = [-5.0, 5.0]
+pitch_deg = [-5.0, 5.0]
+yaw_deg = [-20.0, 20.0]
+motion_resolution = 0.001
+start = {{ position = [0.0, 0.0, 0.005], rpy_deg = [0.0, 0.0, 0.0] }}
+goal = {{ position = [0.0, 0.0, -0.005], rpy_deg = [0.0, 0.0, 0.0] }}
+
+[[part]]
+shape = "box"
+half_extents = [0.08, 0.08, 0.30]
+
+[[obstacle]]
+shape = "box"
+half_extents = [{wide}, 1.5, 0.05]
+position = [-{at}, 0.0, 0.0]
+[[obstacle]]
+shape = "box"
+half_extents = [{wide}, 1.5, 0.05]
+position = [{at}, 0.0, 0.0]
+[[obstacle]]
+shape = "box"
+half_extents = [{h}, {wide}, 0.05]
+position = [0.0, -{at}, 0.0]
+[[obstacle]]
+shape = "box"
+half_extents = [{h}, {wide}, 0.05]
+position = [0.0, {at}, 0.0]
+"#
+    );
+    let path = dir.join("turned.toml");
+    std::fs::write(&path, text).unwrap();
+    Scene::load(&path).unwrap()
+}
+
+/// Unit point of the turned-peg scene: centre offset (m) and yaw (degrees).
+fn turned(x: f64, y: f64, yaw_deg: f64) -> [f64; 6] {
+    [
+        0.5 + x / 0.02,
+        0.5 + y / 0.02,
+        0.5,
+        0.5,
+        0.5,
+        0.5 + yaw_deg / 40.0,
+    ]
+}
+
+#[test]
+fn a_peg_turned_in_a_tight_hole_is_turned_back_and_separated() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = tight_hole(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    for yaw in [6.0, -6.0, 12.0] {
+        // Every corner of the peg is in a wall: four contacts of equal depth.
+        let u = turned(0.0, 0.0, yaw);
+        let d0 = depth(space, &u);
+        assert!(d0 > 1e-3, "yaw {yaw}: not in contact ({d0})");
+        let p = pen.penetration(&u).unwrap();
+        // The way out is to turn back, not to push the peg into one wall.
+        assert!(
+            p.direction[5] * yaw < 0.0 && p.direction[5].abs() > 0.999,
+            "yaw {yaw}: direction {:?}",
+            &p.direction[..6]
+        );
+        // The first-order step separates the peg up to second-order terms.
+        let mut v = u;
+        for k in 0..6 {
+            v[k] += p.depth * p.direction[k];
+        }
+        let d1 = depth(space, &v);
+        assert!(d1 < 0.05 * d0, "yaw {yaw}: depth {d0} -> {d1} after the step");
+    }
+}
+
+#[test]
+fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = tight_hole(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    // The deepest contact moves from one side of the hole to the other as the peg crosses
+    // the centre line; the combined step must not jump with it.
+    let steps = 200;
+    let mut last: Option<[f64; 6]> = None;
+    for i in 0..=steps {
+        let x = -0.002 + 0.004 * i as f64 / steps as f64;
+        let p = pen.penetration(&turned(x, 0.0, 8.0)).unwrap();
+        let step: [f64; 6] = std::array::from_fn(|k| p.depth * p.direction[k]);
+        if let Some(prev) = last {
+            let jump = (0..6).map(|k| (step[k] - prev[k]).powi(2)).sum::<f64>().sqrt();
+            assert!(
+                jump < 0.05 * p.depth,
+                "x = {x}: the step jumps by {jump} (its length {})",
+                p.depth
+            );
+        }
+        last = Some(step);
+    }
 }

@@ -10,7 +10,8 @@ use std::time::{Duration, Instant};
 
 use common::{root, unique, until, Children, Client, FieldReader, TestPublisher};
 use hfguide::guidance::{AxisRole, Device, Forces, Guide, Hip};
-use hfguide::ipc::{self, servo::field_mapping, Names};
+use hfguide::ipc::servo::{device_hip, field_mapping};
+use hfguide::ipc::{self, Names};
 use hfguide_capi as c;
 
 /// A small deterministic generator of test states.
@@ -75,6 +76,7 @@ fn forces_match(scene: &str, device: &str) {
     let m = &guide.mapping;
     let mut rng = Lcg(0x5eed ^ d as u64);
     let mut active = 0;
+    let mut last_hip = Hip::at(view.start());
     for step in 0..400 {
         // A device state inside the workspace: position, orientation and their rates.
         let pos: [f64; 3] = std::array::from_fn(|_| 0.06 * (rng.next() - 0.5));
@@ -97,11 +99,32 @@ fn forces_match(scene: &str, device: &str) {
             hip.velocity[k] = rate / m.scale[k];
         }
         let (rot, angvel) = (Some(rot), Some(angvel));
+        // The HIP the C API computes from the device state agrees with the one built here
+        // from the roles; the guidance is compared at the C API's, bit for bit the same
+        // input (the reaction of a face-to-face contact is not continuous in the last
+        // bits of the pose: which point of the face parry reports may change).
+        let served = device_hip(
+            m,
+            view.start(),
+            &last_hip,
+            &pos,
+            &vel,
+            rot.as_ref(),
+            angvel.as_ref(),
+        );
+        last_hip = served;
+        assert!(
+            close(&served.position[..d], &hip.position[..d])
+                && close(&served.velocity[..d], &hip.velocity[..d]),
+            "step {step}: device_hip {:?} vs {:?}",
+            &served.position[..d],
+            &hip.position[..d]
+        );
         let mut want = Forces::default();
         guide.query(
             &view,
             &mut device_state,
-            &hip,
+            &served,
             contacts.as_deref(),
             &mut want,
         );

@@ -4,10 +4,11 @@
 //! A [`PenetrationModel`] says how deep a configuration lies inside an obstacle and in
 //! which C-space direction it gets out fastest; the guidance turns that into a spring
 //! force (plus damping of the inward velocity). Point scenes use [`BoxPenetration`] over
-//! the scene's boxes; a 6-dof scene can implement the trait with parry contacts (depth and
-//! normal of the part in the world, turned into a generalised direction whose translation
-//! part is the normal and whose rotation part is the lever arm × normal): force and torque
-//! then come out of the same code. A joint-space scene's links give joint torques
+//! the scene's boxes; a 6-dof scene implements the trait with parry contacts (depth and
+//! normal of each contact of the part in the world, turned into a generalised gradient
+//! whose translation part is the normal and whose rotation part is the lever arm × normal,
+//! and combined into the shortest C-space step that separates them all,
+//! `crate::sim::RigidPenetration`): force and torque then come out of the same code. A joint-space scene's links give joint torques
 //! directly ([`PenetrationModel::joint_torques`]), rendered at the tool like the guidance.
 
 use crate::space::boxes::AaBox;
@@ -25,7 +26,7 @@ pub struct Penetration {
 /// Penetration of a configuration into the obstacles. Implementations must not allocate
 /// (they run in the 1 kHz loop) and must answer `None` for non-finite input.
 pub trait PenetrationModel: Sync {
-    /// The deepest penetration at `q` (unit-cube C-space coordinates), or `None` when free.
+    /// The penetration at `q` (unit-cube C-space coordinates), or `None` when free.
     fn penetration(&self, q: &[f64]) -> Option<Penetration>;
 
     /// A joint-space model's reaction as joint torques: `τ = Σ_c J_cᵀ f_c` over the

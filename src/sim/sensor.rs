@@ -224,13 +224,26 @@ impl WristSensor {
     }
 }
 
-/// The virtual-reaction model of a rigid-part scene for [`crate::guidance`]: the deepest
-/// parry contact of the part at C-space point q, as a C-space depth and direction. The
-/// direction is the gradient of the separation along the contact normal with respect to
-/// q: `g_k = n · ∂x/∂q_k` at the contact point x — `span_k n_a` on a translation, and on
-/// a rotation `span_k (r × n) · e_a` with r the lever arm and e_a the world axis that
-/// roll, pitch or yaw turns about at q ([`rpy_axes`]: the generalised torque `Jᵀ τ` of the
-/// roll/pitch/yaw parametrisation) — and the depth `depth / |g|` in C-space units.
+/// The virtual-reaction model of a rigid-part scene for [`crate::guidance`]: the C-space
+/// penetration vector of the part at C-space point q, the shortest C-space step that
+/// separates every contact to first order.
+///
+/// Each parry contact c of a part piece with an obstacle piece has a depth d_c (m) and a
+/// gradient of its separation with respect to q, `g_c,k = n_c · ∂x/∂q_k` at the contact
+/// point x (m per C-space unit) — `span_k n_a` on a translation, and on a rotation
+/// `span_k (r × n) · e_a` with r the lever arm and e_a the world axis that roll, pitch or
+/// yaw turns about at q ([`rpy_axes`]: the generalised torque `Jᵀ τ` of the roll/pitch/yaw
+/// parametrisation). The step δ solves `min |δ|²` subject to `g_c · δ ≥ d_c` for every
+/// contact: one contact gives `δ = d g / |g|²` (depth `d / |g|` along the steepest
+/// separation); a part wedged between walls, such as a peg turned in its hole, is turned
+/// back rather than pushed into the opposite wall; and a contact that appears at depth 0
+/// changes δ only if δ would push into it. [`Penetration`]'s depth is `|δ|` and its
+/// direction `δ / |δ|`.
+///
+/// The quadratic programme is solved in its dual, `max Σ λ_c d_c − ½ |Σ λ_c g_c|²` over
+/// λ ≥ 0, by projected Gauss–Seidel sweeps from λ = 0 (at most [`REACTION_SWEEPS`]; they
+/// stop early only once a sweep changes nothing), so δ is a continuous function of the
+/// contacts. At most [`MAX_REACTION_CONTACTS`] contacts take part, the deepest.
 /// Allocation-free.
 #[derive(Debug)]
 pub struct RigidPenetration {
@@ -268,7 +281,8 @@ impl PenetrationModel for RigidPenetration {
         let mut x = [0.0; 6];
         physical(axes, q, &mut x);
         let pose = RigidSpace::pose(&x);
-        let mut best: Option<(f64, Vector, Vector)> = None;
+        let e = rpy_axes(x[3], x[4], x[5]);
+        let mut contacts = Contacts::default();
         for pc in &self.space.body.pieces {
             let pp: Pose = pose * pc.pose;
             for ob in self.space.obstacles.pieces() {
@@ -278,35 +292,121 @@ impl PenetrationModel for RigidPenetration {
                 else {
                     continue;
                 };
-                if hit.dist < 0.0 && best.is_none_or(|b| -hit.dist > b.0) {
-                    let at = (hit.point1 + hit.point2) * 0.5;
-                    best = Some((-hit.dist, -hit.normal1, at - pose.translation));
+                if !(hit.dist < 0.0) {
+                    continue;
                 }
+                let n = -hit.normal1;
+                let rn = ((hit.point1 + hit.point2) * 0.5 - pose.translation).cross(n);
+                let mut g = [0.0; 6];
+                for (k, &a) in axes.free.iter().enumerate() {
+                    let span = axes.hi[a] - axes.lo[a];
+                    g[k] = if a < 3 {
+                        span * n[a]
+                    } else {
+                        span * rn.dot(e[a - 3])
+                    };
+                }
+                contacts.push(-hit.dist, g);
             }
         }
-        let (depth, n, r) = best?;
-        let rn = r.cross(n);
-        let e = rpy_axes(x[3], x[4], x[5]);
-        let mut g = [0.0; MAX_DIM];
-        for (k, &a) in axes.free.iter().enumerate() {
-            let span = axes.hi[a] - axes.lo[a];
-            g[k] = if a < 3 {
-                span * n[a]
-            } else {
-                span * rn.dot(e[a - 3])
-            };
-        }
-        let len = g[..d].iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(len > 1e-12) || !depth.is_finite() {
+        let delta = contacts.separating_step(d)?;
+        let len = delta[..d].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(len > 0.0 && len.is_finite()) {
             return None;
         }
-        for v in &mut g[..d] {
-            *v /= len;
+        let mut direction = [0.0; MAX_DIM];
+        for (o, v) in direction.iter_mut().zip(&delta[..d]) {
+            *o = v / len;
         }
         Some(Penetration {
-            depth: depth / len,
-            direction: g,
+            depth: len,
+            direction,
         })
+    }
+}
+
+/// The most contacts [`RigidPenetration`] combines (the deepest ones).
+pub const MAX_REACTION_CONTACTS: usize = 16;
+
+/// The most projected Gauss–Seidel sweeps of [`RigidPenetration`]'s separating step.
+pub const REACTION_SWEEPS: usize = 64;
+
+/// The contacts of one query: depth (m) and separation gradient (m per C-space unit).
+#[derive(Clone, Copy)]
+struct Contacts {
+    depth: [f64; MAX_REACTION_CONTACTS],
+    gradient: [[f64; 6]; MAX_REACTION_CONTACTS],
+    len: usize,
+}
+
+impl Default for Contacts {
+    fn default() -> Self {
+        Contacts {
+            depth: [0.0; MAX_REACTION_CONTACTS],
+            gradient: [[0.0; 6]; MAX_REACTION_CONTACTS],
+            len: 0,
+        }
+    }
+}
+
+impl Contacts {
+    /// Adds a contact; when full, it replaces the shallowest if deeper. Contacts with a
+    /// non-finite depth or gradient, or a gradient too small to separate them, are left
+    /// out.
+    fn push(&mut self, depth: f64, gradient: [f64; 6]) {
+        let gg: f64 = gradient.iter().map(|v| v * v).sum();
+        if !(depth.is_finite() && gg > 1e-24 && gg.is_finite()) {
+            return;
+        }
+        let slot = if self.len < MAX_REACTION_CONTACTS {
+            self.len += 1;
+            self.len - 1
+        } else {
+            let (shallowest, &least) = self
+                .depth
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .unwrap_or((0, &f64::INFINITY));
+            if depth <= least {
+                return;
+            }
+            shallowest
+        };
+        self.depth[slot] = depth;
+        self.gradient[slot] = gradient;
+    }
+
+    /// The shortest step δ (first `d` axes) with `g_c · δ ≥ d_c` for every contact, by
+    /// projected Gauss–Seidel on the dual; `None` without contacts.
+    fn separating_step(&self, d: usize) -> Option<[f64; 6]> {
+        let m = self.len;
+        if m == 0 {
+            return None;
+        }
+        let (g, depth) = (&self.gradient, &self.depth);
+        let dot = |a: &[f64; 6], b: &[f64; 6]| (0..d).map(|k| a[k] * b[k]).sum::<f64>();
+        let mut lambda = [0.0; MAX_REACTION_CONTACTS];
+        let mut delta = [0.0; 6];
+        for _ in 0..REACTION_SWEEPS {
+            let mut changed = false;
+            for c in 0..m {
+                let next = (lambda[c] + (depth[c] - dot(&g[c], &delta)) / dot(&g[c], &g[c]))
+                    .max(0.0);
+                let step = next - lambda[c];
+                if step != 0.0 {
+                    changed = true;
+                    lambda[c] = next;
+                    for k in 0..d {
+                        delta[k] += step * g[c][k];
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        Some(delta)
     }
 }
 
