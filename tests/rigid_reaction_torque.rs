@@ -253,7 +253,10 @@ fn a_peg_turned_in_a_tight_hole_is_turned_back_and_separated() {
             v[k] += p.depth * p.direction[k];
         }
         let d1 = depth(space, &v);
-        assert!(d1 < 0.05 * d0, "yaw {yaw}: depth {d0} -> {d1} after the step");
+        assert!(
+            d1 < 0.05 * d0,
+            "yaw {yaw}: depth {d0} -> {d1} after the step"
+        );
     }
 }
 
@@ -274,7 +277,10 @@ fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
         let p = pen.penetration(&turned(x, 0.0, 8.0)).unwrap();
         let step: [f64; 6] = std::array::from_fn(|k| p.depth * p.direction[k]);
         if let Some(prev) = last {
-            let jump = (0..6).map(|k| (step[k] - prev[k]).powi(2)).sum::<f64>().sqrt();
+            let jump = (0..6)
+                .map(|k| (step[k] - prev[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
             assert!(
                 jump < 0.05 * p.depth,
                 "x = {x}: the step jumps by {jump} (its length {})",

@@ -8,8 +8,9 @@
 //! normal of each contact of the part in the world, turned into a generalised gradient
 //! whose translation part is the normal and whose rotation part is the lever arm × normal,
 //! and combined into the shortest C-space step that separates them all,
-//! `crate::sim::RigidPenetration`): force and torque then come out of the same code. A joint-space scene's links give joint torques
-//! directly ([`PenetrationModel::joint_torques`]), rendered at the tool like the guidance.
+//! `crate::sim::RigidPenetration`): force and torque then come out of the same code. A
+//! joint-space scene's links give joint torques directly
+//! ([`PenetrationModel::joint_torques`]), rendered at the tool like the guidance.
 
 use crate::space::boxes::AaBox;
 use crate::space::MAX_DIM;

@@ -243,8 +243,10 @@ impl WristSensor {
 /// The quadratic programme is solved in its dual, `max Σ λ_c d_c − ½ |Σ λ_c g_c|²` over
 /// λ ≥ 0, by projected Gauss–Seidel sweeps from λ = 0 (at most [`REACTION_SWEEPS`]; they
 /// stop early only once a sweep changes nothing), so δ is a continuous function of the
-/// contacts. At most [`MAX_REACTION_CONTACTS`] contacts take part, the deepest.
-/// Allocation-free.
+/// contacts. The contacts are parry's, one per pair of pieces: where two faces lie flat on
+/// each other the reported point may move between their corners with the last bits of the
+/// pose, and δ's rotation with it. At most [`MAX_REACTION_CONTACTS`] contacts take part,
+/// the deepest. Allocation-free.
 #[derive(Debug)]
 pub struct RigidPenetration {
     space: RigidSpace,
@@ -391,8 +393,8 @@ impl Contacts {
         for _ in 0..REACTION_SWEEPS {
             let mut changed = false;
             for c in 0..m {
-                let next = (lambda[c] + (depth[c] - dot(&g[c], &delta)) / dot(&g[c], &g[c]))
-                    .max(0.0);
+                let next =
+                    (lambda[c] + (depth[c] - dot(&g[c], &delta)) / dot(&g[c], &g[c])).max(0.0);
                 let step = next - lambda[c];
                 if step != 0.0 {
                     changed = true;
