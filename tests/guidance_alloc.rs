@@ -161,3 +161,59 @@ fn a_robot_scene_tick_with_its_inverse_kinematics_allocates_nothing() {
         );
     }
 }
+
+/// A rigid scene's reaction (every overlapping point of the part's boxes with the plate's,
+/// the faces' corners included, and the separating step) over configurations of which a
+/// third or more are in contact, on a model that has answered once.
+#[test]
+fn a_rigid_scenes_reaction_allocates_nothing() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
+    let scene = Scene::load(&path).unwrap();
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
+    let mut rng = SplitMix(33);
+    let points: Vec<[f64; 6]> = (0..5000)
+        .map(|k| {
+            let mut u = [0.0; 6];
+            for (i, x) in u.iter_mut().enumerate() {
+                *x = rng.unit();
+                if i == 2 {
+                    // Centre heights within the part's half-length of the plate.
+                    *x = 0.35 + 0.3 * *x;
+                }
+            }
+            if k % 5 == 0 {
+                // Lying flat on the plate, a few millimetres in: face to face.
+                u = [
+                    rng.unit(),
+                    0.2 + 0.6 * rng.unit(),
+                    0.5 + (0.06 + 0.003) / 2.0,
+                    0.5,
+                    0.75,
+                    0.5,
+                ];
+            }
+            u
+        })
+        .collect();
+    assert!(pen.penetration(&points[0]).is_some() || pen.penetration(&points[5]).is_some());
+    let (hits, allocations, _) = alloc::counted(|| {
+        points
+            .iter()
+            .filter(|u| pen.penetration(&u[..]).is_some())
+            .count()
+    });
+    assert!(
+        hits * 3 >= points.len(),
+        "only {hits} of {} in contact",
+        points.len()
+    );
+    assert_eq!(
+        allocations,
+        0,
+        "{allocations} allocations in {} queries",
+        points.len()
+    );
+}

@@ -290,3 +290,31 @@ fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
         last = Some(step);
     }
 }
+
+#[test]
+fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = tight_hole(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    // The peg's side face 3 mm into the hole's +x wall, parallel to it (x = 0.008 of the
+    // ±0.01 range puts the face at 0.088 against the wall at 0.085), then turned by a
+    // rounding error either way: which corner is the deepest flips, the step must not.
+    let level = pen.penetration(&turned(0.008, 0.0, 0.0)).unwrap().direction;
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let p = pen.penetration(&turned(0.008, 0.0, tiny)).unwrap();
+        assert!(
+            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
+            "yaw {tiny:e}°: the flat contact turns the peg: {:?}",
+            &p.direction[..6]
+        );
+        assert!(
+            (0..6).all(|k| (p.direction[k] - level[k]).abs() < 1e-4),
+            "yaw {tiny:e}°: {:?} against {:?} level",
+            &p.direction[..6],
+            &level[..6]
+        );
+    }
+}

@@ -8,8 +8,13 @@
 //! iteration limit. The other pairs (a ball, a half-space, a composite shape) go to
 //! parry's query, which does not allocate for balls and half-spaces.
 //!
-//! The workspace is taken with an atomic flag, never a lock: a caller that finds it taken
-//! (another thread querying the same model at that moment) uses a fresh EPA instead.
+//! [`ContactQuery::overlaps`] adds, for two shapes with flat faces (boxes, convex
+//! polyhedra), the other points of the contact: the corners of the pair of faces or edges
+//! that touch, clipped against each other as parry's contact manifolds clip them, into a
+//! manifold the query keeps.
+//!
+//! Each workspace is taken with an atomic flag, never a lock: a caller that finds it taken
+//! (another thread querying the same model at that moment) uses a fresh one instead.
 
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,13 +22,21 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use parry3d_f64::math::{Pose, Vector};
 use parry3d_f64::query::epa::EPA;
 use parry3d_f64::query::gjk::{self, CsoPoint, GJKResult, VoronoiSimplex};
-use parry3d_f64::query::{self, Contact};
-use parry3d_f64::shape::{Ball, Capsule, Cuboid, Cylinder, HalfSpace, Shape, SupportMap};
+use parry3d_f64::query::{self, Contact, ContactManifold};
+use parry3d_f64::shape::{
+    Ball, Capsule, ConvexPolyhedron, Cuboid, Cylinder, HalfSpace, PolygonalFeature, Shape,
+    SupportMap, Triangle,
+};
 
-/// Contact queries with a reusable EPA workspace (see the module docs).
+/// Manifold points reserved up front: two clipped quadrilaterals meet in at most eight.
+const MANIFOLD_POINTS: usize = 16;
+
+/// Contact queries with reusable EPA and manifold workspaces (see the module docs).
 pub struct ContactQuery {
     busy: AtomicBool,
     epa: UnsafeCell<EPA>,
+    manifold_busy: AtomicBool,
+    manifold: UnsafeCell<ContactManifold<(), ()>>,
 }
 
 // SAFETY: the EPA in the cell is only reached by the caller that set `busy` from false to
@@ -39,7 +52,7 @@ impl Default for ContactQuery {
 }
 
 impl Clone for ContactQuery {
-    /// A workspace of its own, sized as [`ContactQuery::new`] sizes it (not by the
+    /// Workspaces of its own, sized as [`ContactQuery::new`] sizes them (not by the
     /// original's [`ContactQuery::warm`] calls).
     fn clone(&self) -> Self {
         ContactQuery::new()
@@ -68,6 +81,8 @@ impl ContactQuery {
         let q = ContactQuery {
             busy: AtomicBool::new(false),
             epa: UnsafeCell::new(EPA::new()),
+            manifold_busy: AtomicBool::new(false),
+            manifold: UnsafeCell::new(manifold()),
         };
         let shapes: [&dyn Shape; 4] = [
             &Cylinder::new(0.5, 0.4),
@@ -162,6 +177,82 @@ impl ContactQuery {
         Some(Contact::new(p1, point2, n1, normal2, dist))
     }
 
+    /// Every overlapping point of `g1` at `pos1` with `g2` at `pos2`, each passed to `each`
+    /// as a contact (world frame, `dist < 0`): the deepest point of [`ContactQuery::contact`]
+    /// and, when both shapes have flat faces (boxes, convex polyhedra, triangles), the
+    /// corners of their touching faces or edges clipped against each other, those that
+    /// overlap. A box lying flat on another gives its four corners, so which corner is the
+    /// deepest by a rounding error does not decide where the contact is. Other shapes give
+    /// the deepest point alone.
+    pub fn overlaps(
+        &self,
+        pos1: &Pose,
+        g1: &dyn Shape,
+        pos2: &Pose,
+        g2: &dyn Shape,
+        mut each: impl FnMut(&Contact),
+    ) {
+        let Some(deepest) = self.contact(pos1, g1, pos2, g2, 0.0) else {
+            return;
+        };
+        if !(deepest.dist < 0.0) {
+            return;
+        }
+        each(&deepest);
+        let flat = |g: &dyn Shape| {
+            g.as_shape::<Cuboid>().is_some()
+                || g.as_shape::<ConvexPolyhedron>().is_some()
+                || g.as_shape::<Triangle>().is_some()
+        };
+        let (Some((pfm1, 0.0)), Some((pfm2, 0.0)), true) = (
+            g1.as_polygonal_feature_map(),
+            g2.as_polygonal_feature_map(),
+            flat(g1) && flat(g2),
+        ) else {
+            return;
+        };
+        let pos12 = pos1.inv_mul(pos2);
+        let n1 = pos1.rotation.inverse() * deepest.normal1;
+        let n2 = pos12.rotation.inverse() * -n1;
+        let (mut f1, mut f2) = (PolygonalFeature::default(), PolygonalFeature::default());
+        pfm1.local_support_feature_toward(
+            n1,
+            pos1.inverse_transform_point(deepest.point1),
+            &mut f1,
+        );
+        pfm2.local_support_feature_toward(
+            n2,
+            pos2.inverse_transform_point(deepest.point2),
+            &mut f2,
+        );
+        self.with_manifold(|m| {
+            m.clear();
+            PolygonalFeature::contacts(&pos12, &pos12.inverse(), n1, n2, &f1, &f2, m, false);
+            for pt in &m.points {
+                if pt.dist < 0.0 {
+                    let mut c = Contact::new(pt.local_p1, pt.local_p2, n1, n2, pt.dist);
+                    c.transform_by_mut(pos1, pos2);
+                    each(&c);
+                }
+            }
+        });
+    }
+
+    fn with_manifold<R>(&self, f: impl FnOnce(&mut ContactManifold<(), ()>) -> R) -> R {
+        if self
+            .manifold_busy
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .is_ok()
+        {
+            let _held = Held(&self.manifold_busy);
+            // SAFETY: this caller set `manifold_busy`; nobody else reaches the cell until
+            // `_held` clears it.
+            f(unsafe { &mut *self.manifold.get() })
+        } else {
+            f(&mut manifold())
+        }
+    }
+
     fn with_epa<R>(&self, f: impl FnOnce(&mut EPA) -> R) -> R {
         if self
             .busy
@@ -176,6 +267,13 @@ impl ContactQuery {
             f(&mut EPA::new())
         }
     }
+}
+
+/// An empty manifold with room for [`MANIFOLD_POINTS`].
+fn manifold() -> ContactManifold<(), ()> {
+    let mut m = ContactManifold::new();
+    m.points.reserve(MANIFOLD_POINTS);
+    m
 }
 
 #[cfg(test)]

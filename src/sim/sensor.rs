@@ -228,7 +228,9 @@ impl WristSensor {
 /// penetration vector of the part at C-space point q, the shortest C-space step that
 /// separates every contact to first order.
 ///
-/// Each parry contact c of a part piece with an obstacle piece has a depth d_c (m) and a
+/// Each overlapping point c of a part piece with an obstacle piece
+/// ([`ContactQuery::overlaps`]: the deepest point of the pair and, between boxes and other
+/// flat-faced shapes, the corners of the touching faces) has a depth d_c (m) and a
 /// gradient of its separation with respect to q, `g_c,k = n_c · ∂x/∂q_k` at the contact
 /// point x (m per C-space unit) — `span_k n_a` on a translation, and on a rotation
 /// `span_k (r × n) · e_a` with r the lever arm and e_a the world axis that roll, pitch or
@@ -243,10 +245,10 @@ impl WristSensor {
 /// The quadratic programme is solved in its dual, `max Σ λ_c d_c − ½ |Σ λ_c g_c|²` over
 /// λ ≥ 0, by projected Gauss–Seidel sweeps from λ = 0 (at most [`REACTION_SWEEPS`]; they
 /// stop early only once a sweep changes nothing), so δ is a continuous function of the
-/// contacts. The contacts are parry's, one per pair of pieces: where two faces lie flat on
-/// each other the reported point may move between their corners with the last bits of the
-/// pose, and δ's rotation with it. At most [`MAX_REACTION_CONTACTS`] contacts take part,
-/// the deepest. Allocation-free.
+/// contacts. A box lying flat on another is pushed straight out: its four corners balance.
+/// Between round shapes (cylinders, capsules) the pair's one deepest point may move along a
+/// flat face with the last bits of the pose, and δ's rotation with it. At most
+/// [`MAX_REACTION_CONTACTS`] contacts take part, the deepest. Allocation-free.
 #[derive(Debug)]
 pub struct RigidPenetration {
     space: RigidSpace,
@@ -288,27 +290,21 @@ impl PenetrationModel for RigidPenetration {
         for pc in &self.space.body.pieces {
             let pp: Pose = pose * pc.pose;
             for ob in self.space.obstacles.pieces() {
-                let Some(hit) = self
-                    .query
-                    .contact(&pp, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
-                else {
-                    continue;
-                };
-                if !(hit.dist < 0.0) {
-                    continue;
-                }
-                let n = -hit.normal1;
-                let rn = ((hit.point1 + hit.point2) * 0.5 - pose.translation).cross(n);
-                let mut g = [0.0; 6];
-                for (k, &a) in axes.free.iter().enumerate() {
-                    let span = axes.hi[a] - axes.lo[a];
-                    g[k] = if a < 3 {
-                        span * n[a]
-                    } else {
-                        span * rn.dot(e[a - 3])
-                    };
-                }
-                contacts.push(-hit.dist, g);
+                self.query
+                    .overlaps(&pp, &*pc.shape, &ob.pose, &*ob.shape, |hit| {
+                        let n = -hit.normal1;
+                        let rn = ((hit.point1 + hit.point2) * 0.5 - pose.translation).cross(n);
+                        let mut g = [0.0; 6];
+                        for (k, &a) in axes.free.iter().enumerate() {
+                            let span = axes.hi[a] - axes.lo[a];
+                            g[k] = if a < 3 {
+                                span * n[a]
+                            } else {
+                                span * rn.dot(e[a - 3])
+                            };
+                        }
+                        contacts.push(-hit.dist, g);
+                    });
             }
         }
         let delta = contacts.separating_step(d)?;
