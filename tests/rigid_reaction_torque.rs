@@ -3,12 +3,13 @@
 //! orientations far from the identity (60° on each angle), for the guidance's
 //! `RigidPenetration` and the sensor's `ToolMap::generalised` alike; and with several
 //! contacts, the reaction of a peg turned in a tight hole turns it back, separates it, and
-//! changes continuously as the peg crosses the hole's centre line.
+//! changes continuously as the peg crosses the hole's centre line; a face lying flat in a
+//! wall is pushed straight out, and the slave's contact force acts at the face's middle.
 
 use hfguide::guidance::PenetrationModel;
 use hfguide::scene::{Scene, Space};
 use hfguide::sim::robot::physical;
-use hfguide::sim::{RigidPenetration, ToolMap};
+use hfguide::sim::{ContactModel, RigidPenetration, ToolMap};
 use hfguide::space::rigid::RigidSpace;
 use hfguide::space::workspace::rotation_rpy;
 use parry3d_f64::math::{Pose, Vector};
@@ -315,6 +316,29 @@ fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
             "yaw {tiny:e}°: {:?} against {:?} level",
             &p.direction[..6],
             &level[..6]
+        );
+    }
+}
+
+#[test]
+fn the_slave_feels_a_flat_contact_at_the_face_not_at_a_corner() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = tight_hole(dir.path());
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
+    let map = ToolMap::rigid(space.axes.clone(), 0.03);
+    // The side face 3 mm into the +x wall, over the plate's thickness: the force is −x and
+    // acts at the middle of the touching patch, level with the part's centre.
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let c = model.contact(&map, &turned(0.008, 0.0, tiny), &[0.0; 6]);
+        assert!(c.depth > 2e-3 && c.force.x < 0.0, "yaw {tiny:e}°: {c:?}");
+        assert!(
+            c.torque.length() < 1e-6 * c.force.length(),
+            "yaw {tiny:e}°: torque {:?} for force {:?}",
+            c.torque,
+            c.force
         );
     }
 }

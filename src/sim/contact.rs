@@ -178,10 +178,10 @@ impl ContactQuery {
     }
 
     /// Every overlapping point of `g1` at `pos1` with `g2` at `pos2`, each passed to `each`
-    /// as a contact (world frame, `dist < 0`): the deepest point of [`ContactQuery::contact`]
-    /// and, when both shapes have flat faces (boxes, convex polyhedra, triangles), the
-    /// corners of their touching faces or edges clipped against each other, those that
-    /// overlap. A box lying flat on another gives its four corners, so which corner is the
+    /// as a contact (world frame, `dist < 0`, all with the deepest point's normal): first
+    /// the deepest point of [`ContactQuery::contact`], then, when both shapes have flat
+    /// faces (boxes, convex polyhedra, triangles), the corners of their touching faces or
+    /// edges clipped against each other, those that overlap. A box lying flat on another gives its four corners, so which corner is the
     /// deepest by a rounding error does not decide where the contact is. Other shapes give
     /// the deepest point alone.
     pub fn overlaps(

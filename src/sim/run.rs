@@ -500,11 +500,7 @@ fn setup_rigid(
         md: d,
         rotation,
         tool_map,
-        contact: ContactModel::Rigid {
-            space: Box::new(space.clone()),
-            stiffness: RIGID_STIFFNESS,
-            damping: 10.0,
-        },
+        contact: ContactModel::rigid(space.clone(), RIGID_STIFFNESS, 10.0),
         master_contacts: Box::new(RigidPenetration::new(space.clone())),
         robot,
         tolerance: 0.06,

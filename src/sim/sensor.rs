@@ -10,14 +10,14 @@
 //! - `cspace` scenes: the tool point's C-space position against the scene's boxes (and
 //!   the cube's faces), depth and normal from [`BoxPenetration`] scaled to metres.
 //! - `rigid` scenes: every part piece against every obstacle piece, depth and normal from
-//!   parry's contact query (f64).
+//!   parry's contact query (f64), the force at the depth-weighted centroid of the
+//!   overlapping corners where flat faces touch ([`ContactQuery::overlaps`]).
 //! - `robot` scenes: every link piece against every obstacle piece; the contact forces
 //!   give joint torques `τ = Σ J_cᵀ f_c`, and the sensor reads the tool wrench that does
 //!   the same work (`J⁻ᵀ τ`, [`crate::guidance::arm`]): what a joint-torque-sensing arm
 //!   would report at its tool.
 
 use parry3d_f64::math::{Pose, Vector};
-use parry3d_f64::query;
 
 use super::contact::ContactQuery;
 use super::robot::{physical, rpy_axes, ToolMap};
@@ -55,10 +55,12 @@ pub enum ContactModel {
         /// Environment damping (N·s/m).
         damping: f64,
     },
-    /// A rigid part among obstacles.
+    /// A rigid part among obstacles ([`ContactModel::rigid`]).
     Rigid {
         /// Part and obstacles.
         space: Box<RigidSpace>,
+        /// The contact workspace, warmed for the pairs of part and obstacle pieces.
+        query: ContactQuery,
         /// Environment stiffness (N/m).
         stiffness: f64,
         /// Environment damping (N·s/m).
@@ -78,6 +80,23 @@ pub enum ContactModel {
 }
 
 impl ContactModel {
+    /// The contact of the part of `space` with its obstacles, stiffness (N/m) and damping
+    /// (N·s/m).
+    pub fn rigid(space: RigidSpace, stiffness: f64, damping: f64) -> ContactModel {
+        let query = ContactQuery::new();
+        for pc in &space.body.pieces {
+            for ob in space.obstacles.pieces() {
+                query.warm(&*pc.shape, &*ob.shape);
+            }
+        }
+        ContactModel::Rigid {
+            space: Box::new(space),
+            query,
+            stiffness,
+            damping,
+        }
+    }
+
     /// The environment stiffness (N/m).
     pub fn stiffness(&self) -> f64 {
         match self {
@@ -116,6 +135,7 @@ impl ContactModel {
             }
             ContactModel::Rigid {
                 space,
+                query,
                 stiffness,
                 damping,
             } => {
@@ -134,20 +154,26 @@ impl ContactModel {
                 for pc in &space.body.pieces {
                     let pp = pose * pc.pose;
                     for ob in space.obstacles.pieces() {
-                        let Ok(Some(hit)) =
-                            query::contact(&pp, &*pc.shape, &ob.pose, &*ob.shape, 0.0)
-                        else {
+                        // The pair's deepest point, then the corners of flat faces in
+                        // contact: the force acts at the corners' centroid weighted by
+                        // depth (a box lying flat feels no torque about its face's centre).
+                        let (mut deepest, mut weight, mut moment) = (None, 0.0, Vector::ZERO);
+                        query.overlaps(&pp, &*pc.shape, &ob.pose, &*ob.shape, |hit| {
+                            let at = (hit.point1 + hit.point2) * 0.5;
+                            if deepest.is_none() {
+                                deepest = Some((-hit.dist, -hit.normal1, at));
+                            } else {
+                                weight += -hit.dist;
+                                moment += at * -hit.dist;
+                            }
+                        });
+                        let Some((depth, n, point)) = deepest else {
                             continue;
                         };
-                        if hit.dist >= 0.0 {
-                            continue;
-                        }
-                        let depth = -hit.dist;
-                        let n = -hit.normal1;
+                        let at = if weight > 0.0 { moment / weight } else { point };
                         let vn = v.dot(n);
                         let mag = (stiffness * depth - damping * vn.min(0.0)).max(0.0);
                         let f = n * mag;
-                        let at = (hit.point1 + hit.point2) * 0.5;
                         c.force += f;
                         c.torque += (at - pose.translation).cross(f);
                         c.depth = c.depth.max(depth);
