@@ -174,7 +174,8 @@ fn the_sensor_torque_does_the_work_of_the_rotation_at_60_degrees() {
 /// A 0.16 × 0.16 × 0.60 peg through a 0.005-clearance square hole (half-width 0.085) in a
 /// 0.1-thick plate of four boxes; the peg's centre within ±0.01 of the plate's, yaw in
 /// [-20°, 20°], roll and pitch in [-5°, 5°].
-fn tight_hole(dir: &std::path::Path) -> Scene {
+fn tight_hole() -> RigidSpace {
+    let dir = tempfile::tempdir().unwrap();
     let h = 0.085;
     let (wide, at) = ((1.5 - h) / 2.0, h + (1.5 - h) / 2.0);
     let text = format!(
@@ -211,9 +212,12 @@ half_extents = [{h}, {wide}, 0.05]
 position = [0.0, {at}, 0.0]
 "#
     );
-    let path = dir.join("turned.toml");
+    let path = dir.path().join("turned.toml");
     std::fs::write(&path, text).unwrap();
-    Scene::load(&path).unwrap()
+    let Space::Rigid(space) = Scene::load(&path).unwrap().space else {
+        panic!("a rigid scene");
+    };
+    space.as_ref().clone()
 }
 
 /// Unit point of the turned-peg scene: centre offset (m) and yaw (degrees).
@@ -230,12 +234,8 @@ fn turned(x: f64, y: f64, yaw_deg: f64) -> [f64; 6] {
 
 #[test]
 fn a_peg_turned_in_a_tight_hole_is_turned_back_and_separated() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = tight_hole(dir.path());
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = RigidPenetration::new(space.as_ref().clone());
+    let space = &tight_hole();
+    let pen = RigidPenetration::new(space.clone());
     for yaw in [6.0, -6.0, 12.0] {
         // Every corner of the peg is in a wall: four contacts of equal depth.
         let u = turned(0.0, 0.0, yaw);
@@ -263,12 +263,8 @@ fn a_peg_turned_in_a_tight_hole_is_turned_back_and_separated() {
 
 #[test]
 fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = tight_hole(dir.path());
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = RigidPenetration::new(space.as_ref().clone());
+    let space = &tight_hole();
+    let pen = RigidPenetration::new(space.clone());
     // The deepest contact moves from one side of the hole to the other as the peg crosses
     // the centre line; the combined step must not jump with it.
     let steps = 200;
@@ -294,12 +290,8 @@ fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
 
 #[test]
 fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = tight_hole(dir.path());
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = RigidPenetration::new(space.as_ref().clone());
+    let space = &tight_hole();
+    let pen = RigidPenetration::new(space.clone());
     // The peg's side face 3 mm into the hole's +x wall, parallel to it (x = 0.008 of the
     // ±0.01 range puts the face at 0.088 against the wall at 0.085), then turned by a
     // rounding error either way: which corner is the deepest flips, the step must not.
@@ -322,12 +314,8 @@ fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
 
 #[test]
 fn the_slave_feels_a_flat_contact_at_the_face_not_at_a_corner() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = tight_hole(dir.path());
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
+    let space = &tight_hole();
+    let model = ContactModel::rigid(space.clone(), 2000.0, 0.0);
     let map = ToolMap::rigid(space.axes.clone(), 0.03);
     // The side face 3 mm into the +x wall, over the plate's thickness: the force is −x and
     // acts at the middle of the touching patch, level with the part's centre.

@@ -39,10 +39,11 @@ pub struct ContactQuery {
     manifold: UnsafeCell<ContactManifold<(), ()>>,
 }
 
-// SAFETY: the EPA in the cell is only reached by the caller that set `busy` from false to
-// true (an acquire exchange), and released with a release store; no two callers hold it.
+// SAFETY: the EPA (the manifold) in its cell is only reached by the caller that set `busy`
+// (`manifold_busy`) from false to true (an acquire exchange), and released with a release
+// store; no two callers hold it.
 unsafe impl Sync for ContactQuery {}
-// SAFETY: the EPA is plain owned data.
+// SAFETY: the EPA and the manifold are plain owned data.
 unsafe impl Send for ContactQuery {}
 
 impl Default for ContactQuery {
@@ -239,33 +240,31 @@ impl ContactQuery {
     }
 
     fn with_manifold<R>(&self, f: impl FnOnce(&mut ContactManifold<(), ()>) -> R) -> R {
-        if self
-            .manifold_busy
-            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
-            .is_ok()
-        {
-            let _held = Held(&self.manifold_busy);
-            // SAFETY: this caller set `manifold_busy`; nobody else reaches the cell until
-            // `_held` clears it.
-            f(unsafe { &mut *self.manifold.get() })
-        } else {
-            f(&mut manifold())
-        }
+        with_workspace(&self.manifold_busy, &self.manifold, manifold, f)
     }
 
     fn with_epa<R>(&self, f: impl FnOnce(&mut EPA) -> R) -> R {
-        if self
-            .busy
-            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
-            .is_ok()
-        {
-            let _held = Held(&self.busy);
-            // SAFETY: this caller set `busy`; nobody else reaches the cell until `_held`
-            // clears it.
-            f(unsafe { &mut *self.epa.get() })
-        } else {
-            f(&mut EPA::new())
-        }
+        with_workspace(&self.busy, &self.epa, EPA::new, f)
+    }
+}
+
+/// `f` on the workspace in `cell` when `busy` can be taken, else on a `fresh` one.
+fn with_workspace<T, R>(
+    busy: &AtomicBool,
+    cell: &UnsafeCell<T>,
+    fresh: impl FnOnce() -> T,
+    f: impl FnOnce(&mut T) -> R,
+) -> R {
+    if busy
+        .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+        .is_ok()
+    {
+        let _held = Held(busy);
+        // SAFETY: this caller set `busy`; nobody else reaches the cell until `_held`
+        // clears it.
+        f(unsafe { &mut *cell.get() })
+    } else {
+        f(&mut fresh())
     }
 }
 
