@@ -9,9 +9,9 @@
 //! parry's query, which does not allocate for balls and half-spaces.
 //!
 //! [`ContactQuery::overlaps`] adds, for two shapes with flat faces (boxes, convex
-//! polyhedra), the other points of the contact: the corners of the pair of faces or edges
-//! that touch, clipped against each other as parry's contact manifolds clip them, into a
-//! manifold the query keeps.
+//! polyhedra, triangles), the other points of the contact: the corners of the pair of
+//! faces or edges that touch, clipped against each other as parry's contact manifolds clip
+//! them, into a manifold the query keeps.
 //!
 //! Each workspace is taken with an atomic flag, never a lock: a caller that finds it taken
 //! (another thread querying the same model at that moment) uses a fresh one instead.
@@ -182,9 +182,9 @@ impl ContactQuery {
     /// as a contact (world frame, `dist < 0`, all with the deepest point's normal): first
     /// the deepest point of [`ContactQuery::contact`], then, when both shapes have flat
     /// faces (boxes, convex polyhedra, triangles), the corners of their touching faces or
-    /// edges clipped against each other, those that overlap. A box lying flat on another gives its four corners, so which corner is the
-    /// deepest by a rounding error does not decide where the contact is. Other shapes give
-    /// the deepest point alone.
+    /// edges clipped against each other, those that overlap. A box lying flat on another
+    /// gives its four corners, so which corner is the deepest by a rounding error does not
+    /// decide where the contact is. Other shapes give the deepest point alone.
     pub fn overlaps(
         &self,
         pos1: &Pose,
