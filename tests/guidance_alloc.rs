@@ -185,20 +185,24 @@ fn a_rigid_scenes_reaction_allocates_nothing() {
                 }
             }
             if k % 5 == 0 {
-                // Lying flat on the plate, a few millimetres in: face to face.
+                // Lying flat on the plate (pitch 90°), its side face 3 mm below the plate's
+                // top (z = 0.05 + 0.08 - 0.003): face to face, away from the hole.
                 u = [
-                    rng.unit(),
+                    0.6 + 0.2 * rng.unit(),
                     0.2 + 0.6 * rng.unit(),
-                    0.5 + (0.06 + 0.003) / 2.0,
+                    0.5 + (0.05 + 0.08 - 0.003) / 2.0,
                     0.5,
-                    0.75,
+                    1.0,
                     0.5,
                 ];
             }
             u
         })
         .collect();
-    assert!(pen.penetration(&points[0]).is_some() || pen.penetration(&points[5]).is_some());
+    // Every flat one is in contact (and the model has answered before it is counted).
+    for u in points.iter().step_by(5) {
+        assert!(pen.penetration(u).is_some(), "{u:?} lies flat but is free");
+    }
     let (hits, allocations, _) = alloc::counted(|| {
         points
             .iter()
