@@ -87,7 +87,9 @@ int hfg_device_force(hfg_client *c, const double pos[3], const double *rot9,
                      double force[3], double torque[3]);
 
 /* Seconds without a planner heartbeat after which guidance fades out (default 1, as
-   `hfguide haptic --planner-timeout`). Returns HFG_OK or a negative code. */
+   `hfguide haptic --planner-timeout`). At least 0.1, two of the planner's heartbeat
+   periods (50 ms): HFG_ERANGE below that, or for a non-finite value.
+   Returns HFG_OK or a negative code. */
 int hfg_set_planner_timeout(hfg_client *c, double seconds);
 
 /* Seconds of the fade out and back in (default 0.5, as `hfguide haptic --fade`; 0: at

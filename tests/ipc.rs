@@ -284,3 +284,18 @@ fn realtime_haptic_runs_and_reports_what_was_granted() {
     assert_eq!(v["realtime"]["sched_fifo"], false, "{v}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("outside SCHED_FIFO"));
 }
+
+#[test]
+fn a_planner_timeout_shorter_than_two_heartbeats_is_refused() {
+    let name = unique("timeout");
+    for bad in ["0", "0.05", "-1", "nan"] {
+        let flag = format!("--planner-timeout={bad}");
+        let out = run(&["haptic", "--name", &name, &flag, "--duration", "1"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "--planner-timeout {bad}: {err}");
+        assert!(
+            err.contains("--planner-timeout") && err.contains(">= 0.1"),
+            "--planner-timeout {bad}: {err}"
+        );
+    }
+}

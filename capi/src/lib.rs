@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use hfguide::guidance::{Device, Forces, Hip, PenetrationModel, DEVICE_NAMES};
 use hfguide::ipc::follow::{Accept, Follower};
-use hfguide::ipc::servo::{device_hip, Servo, Slot};
+use hfguide::ipc::servo::{device_hip, Servo, Slot, MIN_PLANNER_TIMEOUT_S};
 use hfguide::ipc::{self, Names};
 use hfguide::space::MAX_DIM;
 
@@ -413,15 +413,24 @@ pub unsafe extern "C" fn hfg_device_force(
     }
 }
 
-/// Sets the planner timeout (seconds, finite, >= 0): after this long without a heartbeat
-/// guidance fades out. Default 1 s, as `hfguide haptic`.
+/// Sets the planner timeout (seconds, finite, at least
+/// [`MIN_PLANNER_TIMEOUT_S`] = 0.1, two of serve's heartbeat periods):
+/// after this long without a heartbeat guidance fades out. Default 1 s, as `hfguide
+/// haptic`.
 ///
 /// # Safety
 /// `c` is NULL or a pointer from `hfg_open`.
 #[no_mangle]
 pub unsafe extern "C" fn hfg_set_planner_timeout(c: *mut hfg_client, seconds: f64) -> c_int {
     // SAFETY: forwarded.
-    unsafe { set_seconds(c, seconds, Servo::set_planner_timeout) }
+    unsafe {
+        set_seconds(
+            c,
+            seconds,
+            MIN_PLANNER_TIMEOUT_S,
+            Servo::set_planner_timeout,
+        )
+    }
 }
 
 /// Sets the fade time (seconds, finite, >= 0; 0: at once). Default 0.5 s.
@@ -431,21 +440,26 @@ pub unsafe extern "C" fn hfg_set_planner_timeout(c: *mut hfg_client, seconds: f6
 #[no_mangle]
 pub unsafe extern "C" fn hfg_set_fade(c: *mut hfg_client, seconds: f64) -> c_int {
     // SAFETY: forwarded.
-    unsafe { set_seconds(c, seconds, Servo::set_fade) }
+    unsafe { set_seconds(c, seconds, 0.0, Servo::set_fade) }
 }
 
-/// Sets a duration of the client's servo: `seconds` must be finite and >= 0.
+/// Sets a duration of the client's servo: `seconds` must be finite and >= `min`.
 ///
 /// # Safety
 /// `c` is NULL or a pointer from `hfg_open`.
-unsafe fn set_seconds(c: *mut hfg_client, seconds: f64, set: fn(&mut Servo, f64)) -> c_int {
+unsafe fn set_seconds(
+    c: *mut hfg_client,
+    seconds: f64,
+    min: f64,
+    set: fn(&mut Servo, f64),
+) -> c_int {
     // SAFETY: forwarded.
     unsafe {
         with_client(
             c,
             |e| e,
             |cl| {
-                if !seconds.is_finite() || seconds < 0.0 {
+                if !seconds.is_finite() || seconds < min {
                     return HFG_ERANGE;
                 }
                 set(&mut cl.servo, seconds);

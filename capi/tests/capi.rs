@@ -586,6 +586,14 @@ fn bad_arguments_on_a_live_client_give_negative_codes() {
             c::HFG_EALIGN
         );
         assert_eq!(c::hfg_set_planner_timeout(p, -1.0), c::HFG_ERANGE);
+        // Shorter than two heartbeat periods, guidance would fade out between heartbeats
+        // (at 0, never come on).
+        assert_eq!(c::hfg_set_planner_timeout(p, 0.0), c::HFG_ERANGE);
+        assert_eq!(c::hfg_set_planner_timeout(p, 0.099), c::HFG_ERANGE);
+        assert_eq!(c::hfg_set_planner_timeout(p, 0.1), c::HFG_OK);
+        assert_eq!(c::hfg_set_planner_timeout(p, 1.0), c::HFG_OK);
+        assert_eq!(c::hfg_set_fade(p, 0.0), c::HFG_OK);
+        assert_eq!(c::hfg_set_fade(p, 0.5), c::HFG_OK);
         assert_eq!(c::hfg_set_fade(p, f64::NAN), c::HFG_ERANGE);
         // The client still works after all of it.
         assert!(c::hfg_cspace_force(p, q.as_ptr(), dq.as_ptr(), 2, out.as_mut_ptr()) >= 0);

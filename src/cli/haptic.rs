@@ -71,7 +71,8 @@ pub struct HapticArgs {
     /// jump. The run ends at the last row. Needs --scene.
     #[arg(long, requires = "scene")]
     pub trajectory: Option<PathBuf>,
-    /// Seconds without a planner heartbeat after which guidance fades out.
+    /// Seconds without a planner heartbeat after which guidance fades out (at least 0.1:
+    /// two heartbeat periods of serve).
     #[arg(long = "planner-timeout", default_value_t = ipc::servo::DEFAULT_PLANNER_TIMEOUT_S)]
     pub planner_timeout: f64,
     /// Seconds of the fade to zero (and back in).
@@ -261,16 +262,25 @@ fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
             STYLES.join(", ")
         ))
     })?;
-    for (flag, v, lo) in [
-        ("--planner-timeout", args.planner_timeout, 0.0),
-        ("--fade", args.fade, 0.0),
-        ("--rate", args.rate, 1.0),
-        ("--late-us", args.late_us, 0.0),
-        ("--spin-us", args.spin_us, 0.0),
+    let heartbeats = format!(
+        " (two of serve's heartbeats, {} ms apart: guidance would fade out between them)",
+        ipc::HEARTBEAT_MS
+    );
+    for (flag, v, lo, why) in [
+        (
+            "--planner-timeout",
+            args.planner_timeout,
+            ipc::servo::MIN_PLANNER_TIMEOUT_S,
+            heartbeats.as_str(),
+        ),
+        ("--fade", args.fade, 0.0, ""),
+        ("--rate", args.rate, 1.0, ""),
+        ("--late-us", args.late_us, 0.0, ""),
+        ("--spin-us", args.spin_us, 0.0, ""),
     ] {
         if !v.is_finite() || v < lo {
             return Err(CliError::input(format!(
-                "{flag} = {v} must be finite and >= {lo}"
+                "{flag} = {v} must be finite and >= {lo}{why}"
             )));
         }
     }

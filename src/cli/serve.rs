@@ -462,7 +462,7 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
             s.finish(done)?;
         }
         s.take_requests();
-        if s.last_beat.elapsed() >= Duration::from_millis(50) {
+        if s.last_beat.elapsed() >= Duration::from_millis(ipc::HEARTBEAT_MS) {
             s.send_status();
         }
     }

@@ -303,7 +303,10 @@ pub const RESULT_OK: u32 = 1;
 /// Result of the last goal request: failed, the current field stays.
 pub const RESULT_FAILED: u32 = 2;
 
-/// The planner's status (published by serve every 50 ms: also its heartbeat).
+/// Milliseconds between two of serve's status samples (its heartbeat).
+pub const HEARTBEAT_MS: u64 = 50;
+
+/// The planner's status (published by serve every [`HEARTBEAT_MS`]: also its heartbeat).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("hfguide::ipc::Status/1")]

@@ -17,6 +17,10 @@ use crate::guidance::{
 
 /// Default seconds without a planner heartbeat after which guidance fades out.
 pub const DEFAULT_PLANNER_TIMEOUT_S: f64 = 1.0;
+/// Shortest planner timeout (seconds): two heartbeat periods. A live planner's heartbeats
+/// arrive [`super::HEARTBEAT_MS`] apart (later when its host is busy), so a shorter timeout
+/// would fade guidance out between two of them, and a zero one would never let it on.
+pub const MIN_PLANNER_TIMEOUT_S: f64 = 2.0 * super::HEARTBEAT_MS as f64 / 1e3;
 /// Default seconds of the fade out (and back in).
 pub const DEFAULT_FADE_S: f64 = 0.5;
 
@@ -137,7 +141,8 @@ impl Servo {
         }
     }
 
-    /// Seconds without a heartbeat after which guidance fades out (finite, >= 0).
+    /// Seconds without a heartbeat after which guidance fades out (finite, at least
+    /// [`MIN_PLANNER_TIMEOUT_S`]: the callers check it).
     pub fn set_planner_timeout(&mut self, seconds: f64) {
         self.timeout_ns = (seconds * 1e9) as u64;
     }
