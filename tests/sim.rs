@@ -451,3 +451,27 @@ fn robot_scenes_run_in_joint_space_with_the_tool_commanded() {
     assert_eq!(summaries[0], summaries[2], "deterministic under a seed");
     assert_ne!(summaries[0], summaries[1]);
 }
+
+/// On a device without torque (the Omni) a rigid part's rotation axes are unrendered, yet
+/// their guidance shares one saturation with the rendered translation force: while the
+/// part is turned far from the channel's orientation the translation pull backs off, and
+/// the operator, who turns the part by hand, aligns it before being led in. The careful
+/// operator completes the guided peg-in-hole task so; with the rotation axes capped apart
+/// (the translation pull at full strength whatever the orientation) the same runs failed
+/// every time, the peg led off its path.
+#[test]
+fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
+    let scene = Scene::load(&scene_path("peg_in_hole.toml")).unwrap();
+    let field = plan_field(&scene, scene.planner.clone()).unwrap();
+    let view = field.view().unwrap();
+    for seed in 1..=3 {
+        let cfg = SimConfig::new(Style::Careful, GuidanceChoice::All, Device::omni(), seed);
+        let r = run(&scene, &view, &cfg).unwrap();
+        let s = &r.summary;
+        assert!(
+            s.success,
+            "seed {seed}: not completed in {} s, goal distance {}",
+            cfg.duration_s, s.final_goal_distance
+        );
+    }
+}

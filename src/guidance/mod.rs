@@ -115,7 +115,11 @@ pub struct GuideParams {
 
 impl GuideParams {
     /// Defaults: cell and path guidance at half the device stiffness, saturated at its
-    /// continuous force; the reaction at 90% stiffness up to the peak force; path guidance
+    /// continuous force; the reaction at 90% stiffness up to the peak force. Each effect
+    /// caps all its axes by one norm, the unrendered ones too: on a 3-DOF device the
+    /// translation pull is then weak while the part is turned far from the channel's
+    /// orientation, which the operator turns by hand first (capped apart, the full pull
+    /// leads the peg off its path: `tests/sim.rs`, the 3-DOF peg-in-hole test). Path guidance
     /// within 0.04 units of the path, fading over its outer half. A joint-space model's
     /// contact stiffness is that 90% seen from the device (divided by the square of the
     /// tool's metres per device metre).
