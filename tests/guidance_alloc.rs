@@ -221,3 +221,40 @@ fn a_rigid_scenes_reaction_allocates_nothing() {
         points.len()
     );
 }
+
+#[test]
+fn a_capsules_reaction_allocates_nothing() {
+    // The rod of the 3-d bend corridor: its line contacts go through the kept manifold.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bend_corridor_3d.toml");
+    let scene = Scene::load(&path).unwrap();
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
+    let mut rng = SplitMix(34);
+    let points: Vec<[f64; 6]> = (0..5000)
+        .map(|_| std::array::from_fn(|_| rng.unit()))
+        .collect();
+    // Level along the horizontal duct (pitch 0), 2 mm into its ceiling (z = 0.06): a line
+    // contact, once answered before anything is counted.
+    let level = [0.5, 0.5, (0.06 - 0.01 + 0.002 - 0.02) / 0.24, 0.5, 0.9, 0.5];
+    assert!(pen.penetration(&level).is_some());
+    let (hits, allocations, _) = alloc::counted(|| {
+        pen.penetration(&level).is_some() as usize
+            + points
+                .iter()
+                .filter(|u| pen.penetration(&u[..]).is_some())
+                .count()
+    });
+    assert!(
+        hits * 3 >= points.len(),
+        "only {hits} of {} in contact",
+        points.len()
+    );
+    assert_eq!(
+        allocations,
+        0,
+        "{allocations} allocations in {} queries",
+        points.len()
+    );
+}

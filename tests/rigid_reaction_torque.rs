@@ -4,7 +4,8 @@
 //! `RigidPenetration` and the sensor's `ToolMap::generalised` alike; and with several
 //! contacts, the reaction of a peg turned in a tight hole turns it back, separates it, and
 //! changes continuously as the peg crosses the hole's centre line; a face lying flat in a
-//! wall is pushed straight out, and the slave's contact force acts at the face's middle.
+//! wall is pushed straight out, and the slave's contact force acts at the face's middle;
+//! a capsule lying along a wall likewise.
 
 use hfguide::guidance::PenetrationModel;
 use hfguide::scene::{Scene, Space};
@@ -174,7 +175,16 @@ fn the_sensor_torque_does_the_work_of_the_rotation_at_60_degrees() {
 /// A 0.16 × 0.16 × 0.60 peg through a 0.005-clearance square hole (half-width 0.085) in a
 /// 0.1-thick plate of four boxes; the peg's centre within ±0.01 of the plate's, yaw in
 /// [-20°, 20°], roll and pitch in [-5°, 5°].
+/// The box peg in a hole 5 mm wider than it on each side.
 fn tight_hole() -> RigidSpace {
+    hole_with(
+        r#"shape = "box"
+half_extents = [0.08, 0.08, 0.30]"#,
+    )
+}
+
+/// The turned-peg scene's plate with `part` (the TOML keys of its `[[part]]`).
+fn hole_with(part: &str) -> RigidSpace {
     let dir = tempfile::tempdir().unwrap();
     let h = 0.085;
     let (wide, at) = ((1.5 - h) / 2.0, h + (1.5 - h) / 2.0);
@@ -191,8 +201,7 @@ start = {{ position = [0.0, 0.0, 0.005], rpy_deg = [0.0, 0.0, 0.0] }}
 goal = {{ position = [0.0, 0.0, -0.005], rpy_deg = [0.0, 0.0, 0.0] }}
 
 [[part]]
-shape = "box"
-half_extents = [0.08, 0.08, 0.30]
+{part}
 
 [[obstacle]]
 shape = "box"
@@ -325,6 +334,57 @@ fn the_slave_feels_a_flat_contact_at_the_face_not_at_a_corner() {
         assert!(
             c.torque.length() < 1e-6 * c.force.length(),
             "yaw {tiny:e}°: torque {:?} for force {:?}",
+            c.torque,
+            c.force
+        );
+    }
+}
+
+/// Unit point of the turned-peg scene: centre offset x (m) and roll (degrees).
+fn rolled(x: f64, roll_deg: f64) -> [f64; 6] {
+    [0.5 + x / 0.02, 0.5, 0.5, 0.5 + roll_deg / 10.0, 0.5, 0.5]
+}
+
+/// A capsule of the peg's width standing in the hole.
+fn capsule_in_the_hole() -> RigidSpace {
+    hole_with(
+        r#"shape = "capsule"
+radius = 0.08
+half_length = 0.25"#,
+    )
+}
+
+#[test]
+fn a_capsule_lying_along_a_wall_is_pushed_straight_out() {
+    let space = &capsule_in_the_hole();
+    let pen = RigidPenetration::new(space.clone());
+    // The capsule's side 3 mm into the hole's +x wall along the plate's whole thickness,
+    // upright, then tilted by a rounding error either way: which end of the touching line
+    // is the deepest flips, the step must not.
+    let level = pen.penetration(&rolled(0.008, 0.0)).unwrap().direction;
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let p = pen.penetration(&rolled(0.008, tiny)).unwrap();
+        assert!(
+            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
+            "roll {tiny:e}°: the line contact turns the capsule: {:?}",
+            &p.direction[..6]
+        );
+        assert!(
+            (0..6).all(|k| (p.direction[k] - level[k]).abs() < 1e-4),
+            "roll {tiny:e}°: {:?} against {:?} upright",
+            &p.direction[..6],
+            &level[..6]
+        );
+    }
+    // The slave feels that contact at the middle of the line, level with its centre.
+    let model = ContactModel::rigid(space.clone(), 2000.0, 0.0);
+    let map = ToolMap::rigid(space.axes.clone(), 0.03);
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let c = model.contact(&map, &rolled(0.008, tiny), &[0.0; 6]);
+        assert!(c.depth > 2e-3 && c.force.x < 0.0, "roll {tiny:e}°: {c:?}");
+        assert!(
+            c.torque.length() < 1e-6 * c.force.length(),
+            "roll {tiny:e}°: torque {:?} for force {:?}",
             c.torque,
             c.force
         );

@@ -9,9 +9,9 @@
 //! parry's query, which does not allocate for balls and half-spaces.
 //!
 //! [`ContactQuery::overlaps`] adds, for two shapes with flat faces (boxes, convex
-//! polyhedra, triangles), the other points of the contact: the corners of the pair of
-//! faces or edges that touch, clipped against each other as parry's contact manifolds clip
-//! them, into a manifold the query keeps.
+//! polyhedra, triangles) or capsules, the other points of the contact: the corners of the
+//! pair of faces or edges that touch, clipped against each other as parry's contact
+//! manifolds clip them, into a manifold the query keeps.
 //!
 //! Each workspace is taken with an atomic flag, never a lock: a caller that finds it taken
 //! (another thread querying the same model at that moment) uses a fresh one instead.
@@ -181,10 +181,13 @@ impl ContactQuery {
     /// Every overlapping point of `g1` at `pos1` with `g2` at `pos2`, each passed to `each`
     /// as a contact (world frame, `dist < 0`, all with the deepest point's normal): first
     /// the deepest point of [`ContactQuery::contact`], then, when both shapes have flat
-    /// faces (boxes, convex polyhedra, triangles), the corners of their touching faces or
-    /// edges clipped against each other, those that overlap. A box lying flat on another
-    /// gives its four corners, so which corner is the deepest by a rounding error does not
-    /// decide where the contact is. Other shapes give the deepest point alone.
+    /// faces (boxes, convex polyhedra, triangles) or are capsules, the corners of their
+    /// touching faces or edges (a capsule's: its segment, pushed out by its radius)
+    /// clipped against each other, those that overlap. A box lying flat on another gives
+    /// its four corners, a capsule lying on a face its two ends, so which corner is the
+    /// deepest by a rounding error does not decide where the contact is. Other shapes
+    /// (balls, cylinders: parry's features of a cylinder approximate its round rims) give
+    /// the deepest point alone.
     pub fn overlaps(
         &self,
         pos1: &Pose,
@@ -200,15 +203,18 @@ impl ContactQuery {
             return;
         }
         each(&deepest);
-        let flat = |g: &dyn Shape| {
+        // Shapes whose support features are exact: flat faces and edges, and a capsule's
+        // segment (its surface is the segment's, pushed out by the border radius).
+        let featured = |g: &dyn Shape| {
             g.as_shape::<Cuboid>().is_some()
                 || g.as_shape::<ConvexPolyhedron>().is_some()
                 || g.as_shape::<Triangle>().is_some()
+                || g.as_shape::<Capsule>().is_some()
         };
-        let (Some((pfm1, 0.0)), Some((pfm2, 0.0)), true) = (
+        let (Some((pfm1, r1)), Some((pfm2, r2)), true) = (
             g1.as_polygonal_feature_map(),
             g2.as_polygonal_feature_map(),
-            flat(g1) && flat(g2),
+            featured(g1) && featured(g2),
         ) else {
             return;
         };
@@ -230,8 +236,11 @@ impl ContactQuery {
             m.clear();
             PolygonalFeature::contacts(&pos12, &pos12.inverse(), n1, n2, &f1, &f2, m, false);
             for pt in &m.points {
-                if pt.dist < 0.0 {
-                    let mut c = Contact::new(pt.local_p1, pt.local_p2, n1, n2, pt.dist);
+                // The features' points moved out to the surfaces (as parry's manifolds do).
+                let dist = pt.dist - r1 - r2;
+                if dist < 0.0 {
+                    let (p1, p2) = (pt.local_p1 + n1 * r1, pt.local_p2 + n2 * r2);
+                    let mut c = Contact::new(p1, p2, n1, n2, dist);
                     c.transform_by_mut(pos1, pos2);
                     each(&c);
                 }
