@@ -6,6 +6,7 @@ use std::path::Path;
 
 use hfguide::field::{FieldBuf, FieldView, Synthetic, NONE};
 use hfguide::field::{CHANNEL, GOAL};
+use hfguide::guidance::cell::INTO_CELL_DEPTH;
 use hfguide::guidance::{BoxPenetration, Device, Forces, Guide, Hip, Mapping, PenetrationModel};
 use hfguide::plan::planner::{Outcome, Planner};
 use hfguide::report::plan_json::PlanRecord;
@@ -345,6 +346,7 @@ fn safety_holds_for_a_million_random_hip_states() {
             } else {
                 Mapping::point(&device, d)
             };
+            let body = mapping.is_body();
             let guide = Guide::new(device, mapping);
             let lim = guide.limits;
             let mut state = guide.state();
@@ -412,22 +414,37 @@ fn safety_holds_for_a_million_random_hip_states() {
                     let mut centre = [0.0; 8];
                     view.center(c, &mut centre);
                     let s = view.side(c);
+                    let mut x = [0.0; 8];
                     for k in 0..d {
-                        let x = hip.position[k].clamp(0.0, 1.0 - 1e-12);
-                        assert!((x - centre[k]).abs() <= 0.5 * s + 1e-9);
+                        x[k] = hip.position[k].clamp(0.0, 1.0 - 1e-12);
+                    }
+                    // A body's C-space takes the guidance of a better cell within a tenth
+                    // of the located cell's side; a point's, the located cell's.
+                    let located = view.locate(&x[..d]) as usize;
+                    let slack = if body {
+                        INTO_CELL_DEPTH * view.side(located)
+                    } else {
+                        0.0
+                    };
+                    for k in 0..d {
+                        assert!((x[k] - centre[k]).abs() <= 0.5 * s + slack + 1e-9);
                     }
                     if out.target != NONE {
-                        let tracked = if view.flags(c) & CHANNEL != 0 {
-                            state.hf1.current()
-                        } else {
-                            state.hf2.current()
-                        };
                         let next = if view.flags(c) & CHANNEL != 0 {
                             view.next_hf1()
                         } else {
                             view.next_hf2()
                         };
-                        assert_eq!(Some(out.target), tracked.map(|i| next[i as usize]));
+                        if body {
+                            assert_eq!(out.target, next[c]);
+                        } else {
+                            let tracked = if view.flags(c) & CHANNEL != 0 {
+                                state.hf1.current()
+                            } else {
+                                state.hf2.current()
+                            };
+                            assert_eq!(Some(out.target), tracked.map(|i| next[i as usize]));
+                        }
                     }
                 } else {
                     assert_eq!(out.active, 0);

@@ -452,13 +452,9 @@ fn robot_scenes_run_in_joint_space_with_the_tool_commanded() {
     assert_ne!(summaries[0], summaries[1]);
 }
 
-/// On a device without torque (the Omni) a rigid part's rotation axes are unrendered, yet
-/// their guidance shares one saturation with the rendered translation force: while the
-/// part is turned far from the channel's orientation the translation pull backs off, and
-/// the operator, who turns the part by hand, aligns it before being led in. The careful
-/// operator completes the guided peg-in-hole task so; with the rotation axes capped apart
-/// (the translation pull at full strength whatever the orientation) the same runs failed
-/// every time, the peg led off its path.
+/// On a device without torque (the Omni) a rigid part's rotation axes are unrendered: the
+/// operator turns the part by hand while guidance leads the translation. The careful
+/// operator completes the guided peg-in-hole task.
 #[test]
 fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
     let scene = Scene::load(&scene_path("peg_in_hole.toml")).unwrap();
@@ -472,6 +468,33 @@ fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
             s.success,
             "seed {seed}: not completed in {} s, goal distance {}",
             cfg.duration_s, s.final_goal_distance
+        );
+    }
+}
+
+/// The rod of `bend_corridor_3d` must turn up while it moves through the duct's corner.
+/// Guided on the Omni (cell guidance into the next cell across its faces, a body's C-space
+/// scheme), the careful operator gets it through; unguided, the same operator stays stuck
+/// at the corner. With cell guidance to the next cell's centre, the centre's pull and the
+/// path's held the rod still between them and no run got through.
+#[test]
+fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor() {
+    let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
+    let field = plan_field(&scene, scene.planner.clone()).unwrap();
+    let view = field.view().unwrap();
+    for (guidance, seed) in [
+        (GuidanceChoice::All, 1),
+        (GuidanceChoice::All, 2),
+        (GuidanceChoice::None, 1),
+    ] {
+        let cfg = SimConfig::new(Style::Careful, guidance, Device::omni(), seed);
+        let s = run(&scene, &view, &cfg).unwrap().summary;
+        assert_eq!(
+            s.success,
+            guidance == GuidanceChoice::All,
+            "{guidance:?}, seed {seed}: success {} (goal distance {})",
+            s.success,
+            s.final_goal_distance
         );
     }
 }

@@ -142,9 +142,9 @@ impl CellTracker {
 pub const INTO_CELL_DEPTH: f64 = 0.1;
 
 /// The point of cell `j` nearest to `x`, moved [`INTO_CELL_DEPTH`] of the side inside on
-/// the axes on which `x` lies outside the cell: where cell guidance in joint space
-/// attracts to (see [`crate::guidance`]). Only the joints that separate `x` from `j` are
-/// asked to move; the others keep the operator's values.
+/// the axes on which `x` lies outside the cell: where cell guidance in a body's C-space
+/// (a rigid part, joint space) attracts to (see [`crate::guidance`]). Only the axes that
+/// separate `x` from `j` are asked to move; the others keep the operator's values.
 pub fn into_cell(field: &FieldView, j: usize, x: &[f64], out: &mut [f64; MAX_DIM]) {
     let d = field.dimension().min(x.len());
     let mut c = [0.0; MAX_DIM];

@@ -45,6 +45,7 @@ pub struct Mapping {
     /// Workspace value of the cube's centre.
     pub offset: Vector,
     arm: Option<SharedArm>,
+    body: bool,
 }
 
 /// An arm shared between clones of a mapping (equal when it is the same arm).
@@ -78,6 +79,7 @@ impl Mapping {
             scale: [scale; MAX_DIM],
             offset: [0.0; MAX_DIM],
             arm: None,
+            body: false,
         }
     }
 
@@ -88,6 +90,7 @@ impl Mapping {
     pub fn rigid_axes(device: &Device, free: &[usize], lo: &[f64], hi: &[f64]) -> Mapping {
         let translations = free.iter().filter(|&&a| a < 3).count().max(1);
         let mut m = Mapping::point(device, free.len());
+        m.body = true;
         let t = 2.0 * device.workspace_radius / (translations.min(3) as f64).sqrt();
         for (k, &a) in free.iter().enumerate().take(MAX_DIM) {
             let span = hi.get(a).copied().unwrap_or(1.0) - lo.get(a).copied().unwrap_or(0.0);
@@ -115,6 +118,7 @@ impl Mapping {
             scale,
             offset: [0.0; MAX_DIM],
             arm: Some(SharedArm(Arc::new(arm))),
+            body: true,
         }
     }
 
@@ -140,7 +144,16 @@ impl Mapping {
             scale,
             offset: [0.0; MAX_DIM],
             arm: None,
+            body: true,
         }
+    }
+
+    /// Whether C-space is a body's configuration (a rigid part's pose, an arm's joints)
+    /// rather than a point's: its cells are coarse against the task (a level-2 cell spans
+    /// a quarter of every angle range), and guidance evaluates them as `crate::guidance`
+    /// says.
+    pub fn is_body(&self) -> bool {
+        self.body
     }
 
     /// The arm of a joint-space scene.
@@ -187,6 +200,7 @@ impl Mapping {
     /// with torque.
     pub fn rigid(device: &Device) -> Mapping {
         let mut m = Mapping::point(device, 6);
+        m.body = true;
         for k in 3..6 {
             m.roles[k] = if device.has_torque() {
                 AxisRole::Rotation((k - 3) as u8)

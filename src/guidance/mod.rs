@@ -13,17 +13,20 @@
 //!   the task frame the operator's device pose commands).
 //! - [`safety`]: clamping, ramp-up, slew limit, finite output.
 //!
-//! Joint-space scenes evaluate the field differently, because their cells are coarse
-//! against the task (a level-2 cell of the TX-90 fixture spans 30° on every joint) and
-//! the operator commands the tool, not the joints: the HIP counts as in a better cell when
-//! it lies within a tenth of a cell side of one ([`cell::settle`]: a task whose joints sit
-//! where cells meet would flicker between them), cell guidance attracts into the next
-//! cell across the faces that separate the HIP from it rather than to its centre
-//! ([`cell::into_cell`]: only those joints are asked to move, not all six towards a
-//! configuration the operator's tool orientation never takes), and path guidance acts in
-//! the goal cell only (see [`GuideParams::for_device`]), towards the part of the path
-//! inside it ([`path::path_force_in_cell`]: not back to the via point the path comes from
-//! in the cell before).
+//! Scenes whose C-space is a body's configuration ([`Mapping::is_body`]: a rigid part's
+//! pose, the TX-90's joints) evaluate the field differently, because their cells are
+//! coarse against the task (a level-2 cell of the TX-90 fixture spans 30° on every joint,
+//! one of `bend_corridor_3d` 25° of pitch and a quarter of the duct's length) and the
+//! operator moves the part or the tool, not a point: the HIP counts as in a better cell
+//! when it lies within a tenth of a cell side of one ([`cell::settle`]: a task whose
+//! joints sit where cells meet would flicker between them), cell guidance attracts into
+//! the next cell across the faces that separate the HIP from it rather than to its centre
+//! ([`cell::into_cell`]: only those axes are asked to move, not all six towards a
+//! configuration far off the operator's way; a centre pull and the path's pull held the
+//! rod of `bend_corridor_3d` still between them), and path guidance acts in the goal cell
+//! only (see [`GuideParams::for_device`]), towards the part of the path inside it
+//! ([`path::path_force_in_cell`]: not back to the via point the path comes from in the
+//! cell before).
 //!
 //! [`Guide::query`] runs one tick: locate, every active level, the sum, the device mapping
 //! and the limiter, without allocating. [`Guide::probe`] evaluates a single point with a
@@ -117,21 +120,21 @@ impl GuideParams {
     /// Defaults: cell and path guidance at half the device stiffness, saturated at its
     /// continuous force; the reaction at 90% stiffness up to the peak force. Each effect
     /// caps all its axes by one norm, the unrendered ones too: on a 3-DOF device the
-    /// translation pull is then weak while the part is turned far from the channel's
-    /// orientation, which the operator turns by hand first (capped apart, the full pull
-    /// leads the peg off its path: `tests/sim.rs`, the 3-DOF peg-in-hole test). Path guidance
+    /// translation pull is then weaker while the part is turned far from the next cell's
+    /// orientation, which the operator turns by hand. Path guidance
     /// within 0.04 units of the path, fading over its outer half. A joint-space model's
     /// contact stiffness is that 90% seen from the device (divided by the square of the
     /// tool's metres per device metre).
     ///
-    /// Joint-space scenes: path guidance only inside the goal cell, within
-    /// [`JOINT_PATH_REACH`] of the path. Elsewhere the channel's cells lead (into the next
-    /// cell across the faces between, `cell::into_cell`), and the planned path is one
-    /// sampled route through cells tens of degrees wide (on the TX-90 fixture it turns the
-    /// wrist first) that an operator on another free route only fights; inside the goal
-    /// cell HF1 is final (no gradient) while the cell may hold the obstacles around the
-    /// goal (the fixture's walls), so the path is the only guidance finer than the cell:
-    /// the HIP is attracted to the nearest point of the path's part inside the cell
+    /// A body's C-space (rigid parts, joint space; [`Mapping::is_body`]): path guidance
+    /// only inside the goal cell (within [`JOINT_PATH_REACH`] of the path in joint space).
+    /// Elsewhere the channel's cells lead (into the next cell across the faces between,
+    /// `cell::into_cell`), and the planned path is one sampled route through cells tens of
+    /// degrees wide (on the TX-90 fixture it turns the wrist first) that an operator on
+    /// another free route only fights; inside the goal cell HF1 is final (no gradient)
+    /// while the cell may hold the obstacles around the goal (the fixture's walls, the
+    /// hole's edges), so the path is the only guidance finer than the cell: the HIP is
+    /// attracted to the nearest point of the path's part inside the cell
     /// (`path::path_force_in_cell`).
     pub fn for_device(device: &Device, mapping: &Mapping) -> GuideParams {
         let ratio2 = mapping.tool_ratio().powi(2);
@@ -410,9 +413,10 @@ impl Guide {
         let p = &self.params;
         let located = field.locate_near(x, state.last_cell);
         state.last_cell = located;
-        // Joint space: the guidance of the better cell when the HIP lies on its face.
-        let joint_space = self.mapping.arm().is_some();
-        let cell = if joint_space {
+        // A body's C-space (a rigid part, joint space): the guidance of the better cell
+        // when the HIP lies on its face.
+        let body = self.mapping.is_body();
+        let cell = if body {
             cell::settle(field, located, x)
         } else {
             located
@@ -437,7 +441,7 @@ impl Guide {
             )
         };
         other.reset();
-        if enabled && joint_space {
+        if enabled && body {
             tracker.reset();
             let j = next.get(cell as usize).copied().unwrap_or(NONE);
             if j != NONE {
@@ -488,11 +492,11 @@ impl Guide {
         } else {
             tracker.reset();
         }
-        // Joint space: path guidance in the goal cell only, to the path inside it (see
+        // A body's C-space: path guidance in the goal cell only, to the path inside it (see
         // `GuideParams::for_device`).
-        if p.levels.path && (!joint_space || cell == field.goal_cell()) {
+        if p.levels.path && (!body || cell == field.goal_cell()) {
             let (f, reach) = (&mut out.path[..d], p.path_reach);
-            let pulled = if joint_space {
+            let pulled = if body {
                 path::path_force_in_cell(field, cell, x, v, reach, &p.path, f)
             } else {
                 path::path_force(field, x, v, reach, &p.path, f)

@@ -1,7 +1,7 @@
 //! Path guidance (paper section 4.2): segment attraction towards the nearest segment of the
 //! solution path while the HIP is within a distance of it.
 //!
-//! Joint-space scenes attract to the part of the path inside the HIP's cell only
+//! Rigid-part and joint-space scenes attract to the part of the path inside the HIP's cell only
 //! ([`path_force_in_cell`]).
 
 use super::primitives::{nearest_on_segment, segment_attraction, Effect};
@@ -144,7 +144,8 @@ pub fn nearest_in_cell(
     best
 }
 
-/// Joint-space path guidance at `x` located in cell `cell` (velocity `v`) into `out[..d]`:
+/// Path guidance in a body's C-space (a rigid part, joint space) at `x` located in cell
+/// `cell` (velocity `v`) into `out[..d]`:
 /// segment attraction towards the nearest point of the path's part inside the cell
 /// ([`nearest_in_cell`]), faded by the HIP's distance from it within `reach`. Returns the
 /// segment that point lies on, or `None` (and zero force) where that part is out of reach.
