@@ -508,10 +508,38 @@ impl Guide {
         }
         if p.levels.reaction {
             if let Some(c) = contacts {
-                self.reaction(c, x, v, &mut out.reaction[..d]);
+                let normal = self.reaction(c, x, v, &mut out.reaction[..d]);
                 if out.reaction[..d].iter().any(|&f| f != 0.0) {
                     out.active |= active::REACTION;
+                    if let Some(n) = normal {
+                        for f in [&mut out.cspace, &mut out.channel, &mut out.path] {
+                            self.no_deeper(&n[..d], &mut f[..d]);
+                        }
+                    }
                 }
+            }
+        }
+    }
+
+    /// Removes from guidance force `f` its push along `-n` (into the obstacle whose
+    /// penetration direction is `n`), on the axes the device renders: in contact the
+    /// guidance slides the HIP along the obstacle and never presses it in. A channel that
+    /// turns up into a cell above a duct's ceiling otherwise pulls the part straight up
+    /// into the ceiling, where the contact's friction-free normal, tilted with the part,
+    /// holds it against the operator's push along the duct (`bend_corridor_3d` on the
+    /// Premium: no careful run got through). The unrendered axes keep their values: on a
+    /// 3-DOF device a rotation error would otherwise turn into a translation force.
+    fn no_deeper(&self, n: &[f64], f: &mut [f64]) {
+        let rendered = |k: usize| self.mapping.roles[k] != AxisRole::Unrendered;
+        let (mut fn_, mut nn) = (0.0, 0.0);
+        for k in (0..f.len()).filter(|&k| rendered(k)) {
+            fn_ += f[k] * n[k];
+            nn += n[k] * n[k];
+        }
+        if fn_ < 0.0 && nn > 0.0 && (fn_ / nn).is_finite() {
+            let s = fn_ / nn;
+            for k in (0..f.len()).filter(|&k| rendered(k)) {
+                f[k] -= s * n[k];
             }
         }
     }
@@ -519,7 +547,14 @@ impl Guide {
     /// The reaction force of `contacts` at `x` moving at `v`: joint torques through the
     /// levers where the model gives them and the scene is a joint-space one, else a spring
     /// on the C-space depth along the C-space direction with damping of the inward motion.
-    fn reaction(&self, contacts: &dyn PenetrationModel, x: &[f64], v: &[f64], out: &mut [f64]) {
+    /// Returns that direction (`None` for joint torques, or without a contact).
+    fn reaction(
+        &self,
+        contacts: &dyn PenetrationModel,
+        x: &[f64],
+        v: &[f64],
+        out: &mut [f64],
+    ) -> Option<Vector> {
         let d = x.len();
         let p = &self.params;
         if let Some(arm) = self.mapping.arm() {
@@ -536,12 +571,10 @@ impl Guide {
                     out[k] = tau[k] / arm.lever[k];
                 }
                 saturate(out, p.reaction.saturation);
-                return;
+                return None;
             }
         }
-        let Some(pen) = contacts.penetration(x) else {
-            return;
-        };
+        let pen = contacts.penetration(x)?;
         let depth = if pen.depth.is_finite() {
             pen.depth.clamp(0.0, HIP_LIMIT)
         } else {
@@ -554,7 +587,9 @@ impl Guide {
                 out[k] = p.reaction.gain[k] * depth * n[k] - p.reaction.damping[k] * vn * n[k];
             }
             saturate(out, p.reaction.saturation);
+            return Some(pen.direction);
         }
+        None
     }
 
     /// The guidance at one point with a fresh state and the clamp only (no ramp, no slew):
