@@ -476,7 +476,9 @@ fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
 /// Guided on the Omni (cell guidance into the next cell across its faces, a body's C-space
 /// scheme), the careful operator gets it through; unguided, the same operator stays stuck
 /// at the corner. With cell guidance to the next cell's centre, the centre's pull and the
-/// path's held the rod still between them and no run got through.
+/// path's held the rod still between them and no run got through. On the Premium, guided:
+/// in contact with the duct's ceiling the channel's pull up slides the rod along it rather
+/// than pressing it in (pressed in, the contact held it against the operator's push).
 #[test]
 fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor() {
     let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
@@ -497,4 +499,11 @@ fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor() {
             s.final_goal_distance
         );
     }
+    let cfg = SimConfig::new(Style::Careful, GuidanceChoice::All, Device::premium(), 1);
+    let s = run(&scene, &view, &cfg).unwrap().summary;
+    assert!(
+        s.success,
+        "Premium, guided: not through (goal distance {})",
+        s.final_goal_distance
+    );
 }
