@@ -121,10 +121,11 @@ impl GuideParams {
     /// continuous force; the reaction at 90% stiffness up to the peak force. Each effect
     /// caps all its axes by one norm, the unrendered ones too: on a 3-DOF device the
     /// translation pull is then weaker while the part is turned far from the next cell's
-    /// orientation, which the operator turns by hand. Path guidance
-    /// within 0.04 units of the path, fading over its outer half. A joint-space model's
-    /// contact stiffness is that 90% seen from the device (divided by the square of the
-    /// tool's metres per device metre).
+    /// orientation, which the operator turns by hand. Path guidance within 0.04 units of
+    /// the path, fading over its outer half. A joint-space model's contact stiffness is
+    /// that 90% seen from the device (divided by the square of the tool's metres per
+    /// device metre). With the reaction on, in contact, no level pushes deeper
+    /// (`Guide::no_deeper`).
     ///
     /// A body's C-space (rigid parts, joint space; [`Mapping::is_body`]): path guidance
     /// only inside the goal cell (within [`JOINT_PATH_REACH`] of the path in joint space).
