@@ -56,7 +56,9 @@ hfg_client *hfg_open(const char *name, const char *scene, const char *device,
 /* Takes the newest complete field generation, if there is one; call it between ticks.
    Returns the generation now in use (0 = no field yet). Never blocks.
    A new generation is taken once the reader thread has validated it (a 10^6-cell field:
-   some 100 ms after it was published). Also steps the fade. */
+   some 100 ms after it was published). Also steps the fade.
+   A restarted planner numbers its fields from 1 again: a new field is a changed return
+   value, not necessarily a larger one. */
 uint64_t hfg_update(hfg_client *c);
 
 /* Dimension of the field in use, 0 when there is none. */

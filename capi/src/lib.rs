@@ -218,7 +218,9 @@ unsafe fn with_client<T>(
     }
 }
 
-/// Takes the newest validated generation; returns the generation in use (0: none).
+/// Takes the newest validated generation; returns the generation in use (0: none). A
+/// restarted planner numbers its generations from 1 again: a new field is a changed value,
+/// not necessarily a larger one.
 ///
 /// # Safety
 /// `c` is NULL or a pointer from `hfg_open`.
