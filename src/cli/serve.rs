@@ -277,15 +277,23 @@ impl Server<'_> {
         if done.request_id != 0 {
             self.status.last_result = ipc::RESULT_FAILED;
         }
+        let kept = if self.generation == 0 {
+            format!(
+                "no field is published; still serving: send another goal with \
+                 `hfguide replan --name {} --goal ...`",
+                self.names.name
+            )
+        } else {
+            format!("generation {} stays current", self.generation)
+        };
         eprintln!(
-            "{} for goal {:?} failed: {why} (generation {} stays current)",
+            "{} for goal {:?} failed: {why} ({kept})",
             if done.request_id == 0 {
                 "plan"
             } else {
                 "replan"
             },
             done.goal,
-            self.generation
         );
     }
 
