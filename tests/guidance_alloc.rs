@@ -258,3 +258,66 @@ fn a_capsules_reaction_allocates_nothing() {
         points.len()
     );
 }
+
+#[test]
+fn a_cylinders_reaction_allocates_nothing() {
+    // A cylinder standing on a plate, tilted every way: its cap's and side's contact
+    // features go through the kept manifold.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("standing.toml");
+    std::fs::write(
+        &path,
+        r#"kind = "rigid"
+name = "standing-cylinder"
+position_min = [-0.05, -0.05, 0.06]
+position_max = [0.05, 0.05, 0.12]
+roll_deg = [-60.0, 60.0]
+pitch_deg = [-60.0, 60.0]
+yaw_deg = [-20.0, 20.0]
+motion_resolution = 0.001
+start = { position = [0.0, 0.0, 0.115], rpy_deg = [0.0, 0.0, 0.0] }
+goal = { position = [0.0, 0.0, 0.115], rpy_deg = [0.0, 0.0, 10.0] }
+
+[[part]]
+shape = "cylinder"
+radius = 0.05
+half_length = 0.1
+
+[[obstacle]]
+shape = "box"
+half_extents = [0.5, 0.5, 0.05]
+position = [0.0, 0.0, -0.05]
+"#,
+    )
+    .unwrap();
+    let scene = Scene::load(&path).unwrap();
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
+    let mut rng = SplitMix(35);
+    let points: Vec<[f64; 6]> = (0..5000)
+        .map(|_| std::array::from_fn(|_| rng.unit()))
+        .collect();
+    // Upright, the cap 3 mm in (z = 0.097), answered once before anything is counted.
+    let upright = [0.5, 0.5, (0.097 - 0.06) / 0.06, 0.5, 0.5, 0.5];
+    assert!(pen.penetration(&upright).is_some());
+    let (hits, allocations, _) = alloc::counted(|| {
+        pen.penetration(&upright).is_some() as usize
+            + points
+                .iter()
+                .filter(|u| pen.penetration(&u[..]).is_some())
+                .count()
+    });
+    assert!(
+        hits * 3 >= points.len(),
+        "only {hits} of {} in contact",
+        points.len()
+    );
+    assert_eq!(
+        allocations,
+        0,
+        "{allocations} allocations in {} queries",
+        points.len()
+    );
+}

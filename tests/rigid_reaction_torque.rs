@@ -390,3 +390,75 @@ fn a_capsule_lying_along_a_wall_is_pushed_straight_out() {
         );
     }
 }
+
+#[test]
+fn a_cylinder_along_a_wall_or_on_its_cap_is_pushed_straight_out() {
+    // Its curved side 3 mm into the hole's +x wall along the plate's thickness: a line.
+    let space = &hole_with(
+        r#"shape = "cylinder"
+radius = 0.08
+half_length = 0.25"#,
+    );
+    let pen = RigidPenetration::new(space.clone());
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let p = pen.penetration(&rolled(0.008, tiny)).unwrap();
+        assert!(
+            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
+            "roll {tiny:e}°: the line contact turns the cylinder: {:?}",
+            &p.direction[..6]
+        );
+    }
+    // Standing on a plate (top at z = 0), its cap 3 mm in, tilted by a rounding error:
+    // pushed straight up, the force at the cap's centre.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("standing.toml");
+    std::fs::write(
+        &path,
+        r#"kind = "rigid"
+name = "standing-cylinder"
+position_min = [-0.01, -0.01, 0.09]
+position_max = [0.01, 0.01, 0.11]
+roll_deg = [-5.0, 5.0]
+pitch_deg = [-5.0, 5.0]
+yaw_deg = [-20.0, 20.0]
+motion_resolution = 0.001
+start = { position = [0.0, 0.0, 0.105], rpy_deg = [0.0, 0.0, 0.0] }
+goal = { position = [0.0, 0.0, 0.105], rpy_deg = [0.0, 0.0, 10.0] }
+
+[[part]]
+shape = "cylinder"
+radius = 0.05
+half_length = 0.1
+
+[[obstacle]]
+shape = "box"
+half_extents = [0.5, 0.5, 0.05]
+position = [0.0, 0.0, -0.05]
+"#,
+    )
+    .unwrap();
+    let Space::Rigid(space) = Scene::load(&path).unwrap().space else {
+        panic!("a rigid scene");
+    };
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
+    let map = ToolMap::rigid(space.axes.clone(), 0.03);
+    // z = 0.097 (unit 0.35): the cap 3 mm into the plate.
+    let at = |roll_deg: f64| [0.5, 0.5, 0.35, 0.5 + roll_deg / 10.0, 0.5, 0.5];
+    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
+        let p = pen.penetration(&at(tiny)).unwrap();
+        assert!(
+            p.direction[2] > 0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
+            "roll {tiny:e}°: the cap's contact turns the cylinder: {:?}",
+            &p.direction[..6]
+        );
+        let c = model.contact(&map, &at(tiny), &[0.0; 6]);
+        assert!(c.depth > 2e-3 && c.force.z > 0.0, "roll {tiny:e}°: {c:?}");
+        assert!(
+            c.torque.length() < 1e-6 * c.force.length(),
+            "roll {tiny:e}°: torque {:?} for force {:?}",
+            c.torque,
+            c.force
+        );
+    }
+}

@@ -9,9 +9,9 @@
 //! parry's query, which does not allocate for balls and half-spaces.
 //!
 //! [`ContactQuery::overlaps`] adds, for two shapes with flat faces (boxes, convex
-//! polyhedra, triangles) or capsules, the other points of the contact: the corners of the
-//! pair of faces or edges that touch, clipped against each other as parry's contact
-//! manifolds clip them, into a manifold the query keeps.
+//! polyhedra, triangles), capsules or cylinders, the other points of the contact: the
+//! corners of the pair of faces or edges that touch, clipped against each other as parry's
+//! contact manifolds clip them, into a manifold the query keeps.
 //!
 //! Each workspace is taken with an atomic flag, never a lock: a caller that finds it taken
 //! (another thread querying the same model at that moment) uses a fresh one instead.
@@ -181,13 +181,14 @@ impl ContactQuery {
     /// Every overlapping point of `g1` at `pos1` with `g2` at `pos2`, each passed to `each`
     /// as a contact (world frame, `dist < 0`, all with the deepest point's normal): first
     /// the deepest point of [`ContactQuery::contact`], then, when both shapes have flat
-    /// faces (boxes, convex polyhedra, triangles) or are capsules, the corners of their
-    /// touching faces or edges (a capsule's: its segment, pushed out by its radius)
-    /// clipped against each other, those that overlap. A box lying flat on another gives
-    /// its four corners, a capsule lying on a face its two ends, so which corner is the
-    /// deepest by a rounding error does not decide where the contact is. Other shapes
-    /// (balls, cylinders: parry's features of a cylinder approximate its round rims) give
-    /// the deepest point alone.
+    /// faces (boxes, convex polyhedra, triangles) or are capsules or cylinders, the corners
+    /// of their touching faces or edges (a capsule's: its segment, pushed out by its
+    /// radius; a cylinder's: a line of its side, or a square inscribed in a cap) clipped
+    /// against each other, those that overlap. A box lying flat on another gives its four
+    /// corners, a capsule or a cylinder lying on a face the two ends of the touching line,
+    /// a cylinder standing on its cap four points of its rim, so which corner is the
+    /// deepest by a rounding error does not decide where the contact is. Balls give the
+    /// deepest point alone.
     pub fn overlaps(
         &self,
         pos1: &Pose,
@@ -203,13 +204,17 @@ impl ContactQuery {
             return;
         }
         each(&deepest);
-        // Shapes whose support features are exact: flat faces and edges, and a capsule's
-        // segment (its surface is the segment's, pushed out by the border radius).
+        // Shapes whose support features lie on their surfaces: flat faces and edges, a
+        // capsule's segment (its surface is the segment's, pushed out by the border
+        // radius), and a cylinder's: a line of its curved side, or a square inscribed in a
+        // cap's rim (corners on the rim, turned to the deepest point's azimuth), whose
+        // clipped corners are points of the true contact patch.
         let featured = |g: &dyn Shape| {
             g.as_shape::<Cuboid>().is_some()
                 || g.as_shape::<ConvexPolyhedron>().is_some()
                 || g.as_shape::<Triangle>().is_some()
                 || g.as_shape::<Capsule>().is_some()
+                || g.as_shape::<Cylinder>().is_some()
         };
         let (Some((pfm1, r1)), Some((pfm2, r2)), true) = (
             g1.as_polygonal_feature_map(),
