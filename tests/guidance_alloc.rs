@@ -162,17 +162,53 @@ fn a_robot_scene_tick_with_its_inverse_kinematics_allocates_nothing() {
     }
 }
 
+/// The reaction model of the rigid scene at `scene` (relative to the repository).
+fn rigid_reaction(scene: &str) -> hfguide::sim::RigidPenetration {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(scene);
+    let scene = Scene::load(&path).unwrap();
+    let Space::Rigid(space) = &scene.space else {
+        panic!("a rigid scene");
+    };
+    hfguide::sim::RigidPenetration::new(space.as_ref().clone())
+}
+
+/// Asserts that `pen` answers `points` without allocating, a third or more of them in
+/// contact. The model answers once before anything is counted.
+fn reaction_allocates_nothing(pen: &hfguide::sim::RigidPenetration, points: &[[f64; 6]]) {
+    pen.penetration(&points[0]);
+    let (hits, allocations, _) = alloc::counted(|| {
+        points
+            .iter()
+            .filter(|u| pen.penetration(&u[..]).is_some())
+            .count()
+    });
+    assert!(
+        hits * 3 >= points.len(),
+        "only {hits} of {} in contact",
+        points.len()
+    );
+    assert_eq!(
+        allocations,
+        0,
+        "{allocations} allocations in {} queries",
+        points.len()
+    );
+}
+
+/// `first`, then 4999 configurations uniform in the unit cube.
+fn random_after(first: [f64; 6], seed: u64) -> Vec<[f64; 6]> {
+    let mut rng = SplitMix(seed);
+    std::iter::once(first)
+        .chain((1..5000).map(|_| std::array::from_fn(|_| rng.unit())))
+        .collect()
+}
+
 /// A rigid scene's reaction (every overlapping point of the part's boxes with the plate's,
 /// the faces' corners included, and the separating step) over configurations of which a
 /// third or more are in contact, on a model that has answered once.
 #[test]
 fn a_rigid_scenes_reaction_allocates_nothing() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/peg_se3.toml");
-    let scene = Scene::load(&path).unwrap();
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
+    let pen = rigid_reaction("scenes/peg_se3.toml");
     let mut rng = SplitMix(33);
     let points: Vec<[f64; 6]> = (0..5000)
         .map(|k| {
@@ -199,125 +235,28 @@ fn a_rigid_scenes_reaction_allocates_nothing() {
             u
         })
         .collect();
-    // Every flat one is in contact (and the model has answered before it is counted).
     for u in points.iter().step_by(5) {
         assert!(pen.penetration(u).is_some(), "{u:?} lies flat but is free");
     }
-    let (hits, allocations, _) = alloc::counted(|| {
-        points
-            .iter()
-            .filter(|u| pen.penetration(&u[..]).is_some())
-            .count()
-    });
-    assert!(
-        hits * 3 >= points.len(),
-        "only {hits} of {} in contact",
-        points.len()
-    );
-    assert_eq!(
-        allocations,
-        0,
-        "{allocations} allocations in {} queries",
-        points.len()
-    );
+    reaction_allocates_nothing(&pen, &points);
 }
 
 #[test]
 fn a_capsules_reaction_allocates_nothing() {
-    // The rod of the 3-d bend corridor: its line contacts go through the kept manifold.
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bend_corridor_3d.toml");
-    let scene = Scene::load(&path).unwrap();
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
-    let mut rng = SplitMix(34);
-    let points: Vec<[f64; 6]> = (0..5000)
-        .map(|_| std::array::from_fn(|_| rng.unit()))
-        .collect();
-    // Level along the horizontal duct (pitch 0), 2 mm into its ceiling (z = 0.06): a line
-    // contact, once answered before anything is counted.
+    // The rod of the 3-d bend corridor, level along the horizontal duct (pitch 0), 2 mm
+    // into its ceiling (z = 0.06): its line contacts go through the kept manifold.
+    let pen = rigid_reaction("scenes/bend_corridor_3d.toml");
     let level = [0.5, 0.5, (0.06 - 0.01 + 0.002 - 0.02) / 0.24, 0.5, 0.9, 0.5];
     assert!(pen.penetration(&level).is_some());
-    let (hits, allocations, _) = alloc::counted(|| {
-        pen.penetration(&level).is_some() as usize
-            + points
-                .iter()
-                .filter(|u| pen.penetration(&u[..]).is_some())
-                .count()
-    });
-    assert!(
-        hits * 3 >= points.len(),
-        "only {hits} of {} in contact",
-        points.len()
-    );
-    assert_eq!(
-        allocations,
-        0,
-        "{allocations} allocations in {} queries",
-        points.len()
-    );
+    reaction_allocates_nothing(&pen, &random_after(level, 34));
 }
 
 #[test]
 fn a_cylinders_reaction_allocates_nothing() {
-    // A cylinder standing on a plate, tilted every way: its cap's and side's contact
-    // features go through the kept manifold.
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("standing.toml");
-    std::fs::write(
-        &path,
-        r#"kind = "rigid"
-name = "standing-cylinder"
-position_min = [-0.05, -0.05, 0.06]
-position_max = [0.05, 0.05, 0.12]
-roll_deg = [-60.0, 60.0]
-pitch_deg = [-60.0, 60.0]
-yaw_deg = [-20.0, 20.0]
-motion_resolution = 0.001
-start = { position = [0.0, 0.0, 0.115], rpy_deg = [0.0, 0.0, 0.0] }
-goal = { position = [0.0, 0.0, 0.115], rpy_deg = [0.0, 0.0, 10.0] }
-
-[[part]]
-shape = "cylinder"
-radius = 0.05
-half_length = 0.1
-
-[[obstacle]]
-shape = "box"
-half_extents = [0.5, 0.5, 0.05]
-position = [0.0, 0.0, -0.05]
-"#,
-    )
-    .unwrap();
-    let scene = Scene::load(&path).unwrap();
-    let Space::Rigid(space) = &scene.space else {
-        panic!("a rigid scene");
-    };
-    let pen = hfguide::sim::RigidPenetration::new(space.as_ref().clone());
-    let mut rng = SplitMix(35);
-    let points: Vec<[f64; 6]> = (0..5000)
-        .map(|_| std::array::from_fn(|_| rng.unit()))
-        .collect();
-    // Upright, the cap 3 mm in (z = 0.097), answered once before anything is counted.
+    // Upright with its cap 3 mm in the plate (z = 0.097), and tilted every way: the cap's
+    // and the side's contact features go through the kept manifold.
+    let pen = rigid_reaction("tests/scenes/standing_cylinder.toml");
     let upright = [0.5, 0.5, (0.097 - 0.06) / 0.06, 0.5, 0.5, 0.5];
     assert!(pen.penetration(&upright).is_some());
-    let (hits, allocations, _) = alloc::counted(|| {
-        pen.penetration(&upright).is_some() as usize
-            + points
-                .iter()
-                .filter(|u| pen.penetration(&u[..]).is_some())
-                .count()
-    });
-    assert!(
-        hits * 3 >= points.len(),
-        "only {hits} of {} in contact",
-        points.len()
-    );
-    assert_eq!(
-        allocations,
-        0,
-        "{allocations} allocations in {} queries",
-        points.len()
-    );
+    reaction_allocates_nothing(&pen, &random_after(upright, 35));
 }

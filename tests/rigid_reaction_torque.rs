@@ -410,41 +410,27 @@ half_length = 0.25"#,
     }
     // Standing on a plate (top at z = 0), its cap 3 mm in, tilted by a rounding error:
     // pushed straight up, the force at the cap's centre.
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("standing.toml");
-    std::fs::write(
-        &path,
-        r#"kind = "rigid"
-name = "standing-cylinder"
-position_min = [-0.01, -0.01, 0.09]
-position_max = [0.01, 0.01, 0.11]
-roll_deg = [-5.0, 5.0]
-pitch_deg = [-5.0, 5.0]
-yaw_deg = [-20.0, 20.0]
-motion_resolution = 0.001
-start = { position = [0.0, 0.0, 0.105], rpy_deg = [0.0, 0.0, 0.0] }
-goal = { position = [0.0, 0.0, 0.105], rpy_deg = [0.0, 0.0, 10.0] }
-
-[[part]]
-shape = "cylinder"
-radius = 0.05
-half_length = 0.1
-
-[[obstacle]]
-shape = "box"
-half_extents = [0.5, 0.5, 0.05]
-position = [0.0, 0.0, -0.05]
-"#,
-    )
-    .unwrap();
-    let Space::Rigid(space) = Scene::load(&path).unwrap().space else {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/scenes/standing_cylinder.toml"
+    );
+    let Space::Rigid(space) = Scene::load(std::path::Path::new(path)).unwrap().space else {
         panic!("a rigid scene");
     };
     let pen = RigidPenetration::new(space.as_ref().clone());
     let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
     let map = ToolMap::rigid(space.axes.clone(), 0.03);
-    // z = 0.097 (unit 0.35): the cap 3 mm into the plate.
-    let at = |roll_deg: f64| [0.5, 0.5, 0.35, 0.5 + roll_deg / 10.0, 0.5, 0.5];
+    // z = 0.097: the cap 3 mm into the plate.
+    let at = |roll_deg: f64| {
+        [
+            0.5,
+            0.5,
+            (0.097 - 0.06) / 0.06,
+            0.5 + roll_deg / 120.0,
+            0.5,
+            0.5,
+        ]
+    };
     for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
         let p = pen.penetration(&at(tiny)).unwrap();
         assert!(
