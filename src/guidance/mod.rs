@@ -237,7 +237,8 @@ pub const HIP_LIMIT: f64 = 1e3;
 /// The result of one query.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Forces {
-    /// Cell containing the (clamped) HIP.
+    /// Cell whose guidance applies: the one containing the (clamped) HIP, or in a body's
+    /// C-space a better one within a tenth of its side ([`cell::settle`]).
     pub cell: u32,
     /// Cell whose centre cell guidance attracts to ([`NONE`] if none).
     pub target: u32,
