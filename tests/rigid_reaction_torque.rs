@@ -297,28 +297,64 @@ fn the_reaction_of_a_turned_peg_changes_continuously_across_the_hole() {
     }
 }
 
-#[test]
-fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
-    let space = &tight_hole();
-    let pen = RigidPenetration::new(space.clone());
-    // The peg's side face 3 mm into the hole's +x wall, parallel to it (x = 0.008 of the
-    // ±0.01 range puts the face at 0.088 against the wall at 0.085), then turned by a
-    // rounding error either way: which corner is the deepest flips, the step must not.
-    let level = pen.penetration(&turned(0.008, 0.0, 0.0)).unwrap().direction;
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let p = pen.penetration(&turned(0.008, 0.0, tiny)).unwrap();
+/// Turns (degrees) of a contact configuration by a rounding error either way: which corner
+/// of a flat contact is the deepest flips between them, the reaction must not.
+const TINY_DEG: [f64; 5] = [0.0, 1e-12, -1e-12, 1e-9, -1e-9];
+
+/// Asserts that `pen`'s step at `at(tiny)` is, for every tiny turn, a translation along the
+/// unit axis `out` (x, y, z) without rotation, the same as without the turn.
+fn assert_pushed_straight(
+    pen: &RigidPenetration,
+    at: impl Fn(f64) -> [f64; 6],
+    out: [f64; 3],
+    what: &str,
+) {
+    let level = pen.penetration(&at(0.0)).unwrap().direction;
+    for tiny in TINY_DEG {
+        let p = pen.penetration(&at(tiny)).unwrap();
+        let along: f64 = (0..3).map(|k| p.direction[k] * out[k]).sum();
         assert!(
-            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
-            "yaw {tiny:e}°: the flat contact turns the peg: {:?}",
+            along > 0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
+            "{tiny:e}°: the contact turns the {what}: {:?}",
             &p.direction[..6]
         );
         assert!(
             (0..6).all(|k| (p.direction[k] - level[k]).abs() < 1e-4),
-            "yaw {tiny:e}°: {:?} against {:?} level",
+            "{tiny:e}°: {:?} against {:?} without the turn",
             &p.direction[..6],
             &level[..6]
         );
     }
+}
+
+/// Asserts that the slave's contact at `at(tiny)` is, for every tiny turn, more than 2 mm
+/// deep, pushes along `out` and acts at the middle of the touching patch (no torque about
+/// the part's centre).
+fn assert_felt_at_the_middle(
+    model: &ContactModel,
+    map: &ToolMap,
+    at: impl Fn(f64) -> [f64; 6],
+    out: [f64; 3],
+) {
+    for tiny in TINY_DEG {
+        let c = model.contact(map, &at(tiny), &[0.0; 6]);
+        let along = c.force.x * out[0] + c.force.y * out[1] + c.force.z * out[2];
+        assert!(c.depth > 2e-3 && along > 0.0, "{tiny:e}°: {c:?}");
+        assert!(
+            c.torque.length() < 1e-6 * c.force.length(),
+            "{tiny:e}°: torque {:?} for force {:?}",
+            c.torque,
+            c.force
+        );
+    }
+}
+
+#[test]
+fn a_box_lying_flat_in_the_plate_is_pushed_straight_out() {
+    // The peg's side face 3 mm into the hole's +x wall, parallel to it (x = 0.008 of the
+    // ±0.01 range puts the face at 0.088 against the wall at 0.085), then turned in yaw.
+    let pen = RigidPenetration::new(tight_hole());
+    assert_pushed_straight(&pen, |yaw| turned(0.008, 0.0, yaw), [-1.0, 0.0, 0.0], "peg");
 }
 
 #[test]
@@ -328,16 +364,8 @@ fn the_slave_feels_a_flat_contact_at_the_face_not_at_a_corner() {
     let map = ToolMap::rigid(space.axes.clone(), 0.03);
     // The side face 3 mm into the +x wall, over the plate's thickness: the force is −x and
     // acts at the middle of the touching patch, level with the part's centre.
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let c = model.contact(&map, &turned(0.008, 0.0, tiny), &[0.0; 6]);
-        assert!(c.depth > 2e-3 && c.force.x < 0.0, "yaw {tiny:e}°: {c:?}");
-        assert!(
-            c.torque.length() < 1e-6 * c.force.length(),
-            "yaw {tiny:e}°: torque {:?} for force {:?}",
-            c.torque,
-            c.force
-        );
-    }
+    let at = |yaw| turned(0.008, 0.0, yaw);
+    assert_felt_at_the_middle(&model, &map, at, [-1.0, 0.0, 0.0]);
 }
 
 /// Unit point of the turned-peg scene: centre offset x (m) and roll (degrees).
@@ -345,70 +373,40 @@ fn rolled(x: f64, roll_deg: f64) -> [f64; 6] {
     [0.5 + x / 0.02, 0.5, 0.5, 0.5 + roll_deg / 10.0, 0.5, 0.5]
 }
 
-/// A capsule of the peg's width standing in the hole.
-fn capsule_in_the_hole() -> RigidSpace {
-    hole_with(
+#[test]
+fn a_capsule_lying_along_a_wall_is_pushed_straight_out() {
+    // A capsule of the peg's width upright in the hole, its side 3 mm into the +x wall
+    // along the plate's whole thickness, then rolled: which end of the touching line is
+    // the deepest flips, the step must not; the slave feels it at the line's middle.
+    let space = &hole_with(
         r#"shape = "capsule"
 radius = 0.08
 half_length = 0.25"#,
-    )
-}
-
-#[test]
-fn a_capsule_lying_along_a_wall_is_pushed_straight_out() {
-    let space = &capsule_in_the_hole();
+    );
     let pen = RigidPenetration::new(space.clone());
-    // The capsule's side 3 mm into the hole's +x wall along the plate's whole thickness,
-    // upright, then tilted by a rounding error either way: which end of the touching line
-    // is the deepest flips, the step must not.
-    let level = pen.penetration(&rolled(0.008, 0.0)).unwrap().direction;
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let p = pen.penetration(&rolled(0.008, tiny)).unwrap();
-        assert!(
-            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
-            "roll {tiny:e}°: the line contact turns the capsule: {:?}",
-            &p.direction[..6]
-        );
-        assert!(
-            (0..6).all(|k| (p.direction[k] - level[k]).abs() < 1e-4),
-            "roll {tiny:e}°: {:?} against {:?} upright",
-            &p.direction[..6],
-            &level[..6]
-        );
-    }
-    // The slave feels that contact at the middle of the line, level with its centre.
+    let at = |roll| rolled(0.008, roll);
+    assert_pushed_straight(&pen, at, [-1.0, 0.0, 0.0], "capsule");
     let model = ContactModel::rigid(space.clone(), 2000.0, 0.0);
     let map = ToolMap::rigid(space.axes.clone(), 0.03);
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let c = model.contact(&map, &rolled(0.008, tiny), &[0.0; 6]);
-        assert!(c.depth > 2e-3 && c.force.x < 0.0, "roll {tiny:e}°: {c:?}");
-        assert!(
-            c.torque.length() < 1e-6 * c.force.length(),
-            "roll {tiny:e}°: torque {:?} for force {:?}",
-            c.torque,
-            c.force
-        );
-    }
+    assert_felt_at_the_middle(&model, &map, at, [-1.0, 0.0, 0.0]);
 }
 
 #[test]
 fn a_cylinder_along_a_wall_or_on_its_cap_is_pushed_straight_out() {
     // Its curved side 3 mm into the hole's +x wall along the plate's thickness: a line.
-    let space = &hole_with(
+    let space = hole_with(
         r#"shape = "cylinder"
 radius = 0.08
 half_length = 0.25"#,
     );
-    let pen = RigidPenetration::new(space.clone());
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let p = pen.penetration(&rolled(0.008, tiny)).unwrap();
-        assert!(
-            p.direction[0] < -0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
-            "roll {tiny:e}°: the line contact turns the cylinder: {:?}",
-            &p.direction[..6]
-        );
-    }
-    // Standing on a plate (top at z = 0), its cap 3 mm in, tilted by a rounding error:
+    let pen = RigidPenetration::new(space);
+    assert_pushed_straight(
+        &pen,
+        |roll| rolled(0.008, roll),
+        [-1.0, 0.0, 0.0],
+        "cylinder",
+    );
+    // Standing on a plate (top at z = 0), its cap 3 mm in (z = 0.097), then rolled:
     // pushed straight up, the force at the cap's centre.
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -417,10 +415,6 @@ half_length = 0.25"#,
     let Space::Rigid(space) = Scene::load(std::path::Path::new(path)).unwrap().space else {
         panic!("a rigid scene");
     };
-    let pen = RigidPenetration::new(space.as_ref().clone());
-    let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
-    let map = ToolMap::rigid(space.axes.clone(), 0.03);
-    // z = 0.097: the cap 3 mm into the plate.
     let at = |roll_deg: f64| {
         [
             0.5,
@@ -431,20 +425,9 @@ half_length = 0.25"#,
             0.5,
         ]
     };
-    for tiny in [0.0, 1e-12, -1e-12, 1e-9, -1e-9] {
-        let p = pen.penetration(&at(tiny)).unwrap();
-        assert!(
-            p.direction[2] > 0.999 && p.direction[3..6].iter().all(|r| r.abs() < 1e-4),
-            "roll {tiny:e}°: the cap's contact turns the cylinder: {:?}",
-            &p.direction[..6]
-        );
-        let c = model.contact(&map, &at(tiny), &[0.0; 6]);
-        assert!(c.depth > 2e-3 && c.force.z > 0.0, "roll {tiny:e}°: {c:?}");
-        assert!(
-            c.torque.length() < 1e-6 * c.force.length(),
-            "roll {tiny:e}°: torque {:?} for force {:?}",
-            c.torque,
-            c.force
-        );
-    }
+    let pen = RigidPenetration::new(space.as_ref().clone());
+    assert_pushed_straight(&pen, at, [0.0, 0.0, 1.0], "cylinder on its cap");
+    let model = ContactModel::rigid(space.as_ref().clone(), 2000.0, 0.0);
+    let map = ToolMap::rigid(space.axes.clone(), 0.03);
+    assert_felt_at_the_middle(&model, &map, at, [0.0, 0.0, 1.0]);
 }

@@ -11,7 +11,8 @@
 //!   the cube's faces), depth and normal from [`BoxPenetration`] scaled to metres.
 //! - `rigid` scenes: every part piece against every obstacle piece, depth and normal from
 //!   parry's contact query (f64), the force at the depth-weighted centroid of the
-//!   overlapping corners where flat faces touch ([`ContactQuery::overlaps`]).
+//!   overlapping corners where flat faces, capsules or cylinders touch
+//!   ([`ContactQuery::overlaps`]).
 //! - `robot` scenes: every link piece against every obstacle piece; the contact forces
 //!   give joint torques `τ = Σ J_cᵀ f_c`, and the sensor reads the tool wrench that does
 //!   the same work (`J⁻ᵀ τ`, [`crate::guidance::arm`]): what a joint-torque-sensing arm
@@ -154,8 +155,8 @@ impl ContactModel {
                 for pc in &space.body.pieces {
                     let pp = pose * pc.pose;
                     for ob in space.obstacles.pieces() {
-                        // The pair's deepest point, then the corners of flat faces in
-                        // contact: the force acts at the corners' centroid weighted by
+                        // The pair's deepest point, then the corners of the touching faces
+                        // or lines: the force acts at the corners' centroid weighted by
                         // depth (a box lying flat feels no torque about its face's centre).
                         let (mut deepest, mut weight, mut moment) = (None, 0.0, Vector::ZERO);
                         query.overlaps(&pp, &*pc.shape, &ob.pose, &*ob.shape, |hit| {
@@ -255,13 +256,13 @@ impl WristSensor {
 /// separates every contact to first order.
 ///
 /// Each overlapping point c of a part piece with an obstacle piece
-/// ([`ContactQuery::overlaps`]: the deepest point of the pair and, between boxes and other
-/// flat-faced shapes, the corners of the touching faces) has a depth d_c (m) and a
-/// gradient of its separation with respect to q, `g_c,k = n_c · ∂x/∂q_k` at the contact
-/// point x (m per C-space unit) — `span_k n_a` on a translation, and on a rotation
-/// `span_k (r × n) · e_a` with r the lever arm and e_a the world axis that roll, pitch or
-/// yaw turns about at q ([`rpy_axes`]: the generalised torque `Jᵀ τ` of the roll/pitch/yaw
-/// parametrisation). The step δ solves `min |δ|²` subject to `g_c · δ ≥ d_c` for every
+/// ([`ContactQuery::overlaps`]: the deepest point of the pair and, between flat-faced
+/// shapes, capsules and cylinders, the corners of the touching faces or lines) has a
+/// depth d_c (m) and a gradient of its separation with respect to q,
+/// `g_c,k = n_c · ∂x/∂q_k` at the contact point x (m per C-space unit) — `span_k n_a` on a
+/// translation, and on a rotation `span_k (r × n) · e_a` with r the lever arm and e_a the
+/// world axis that roll, pitch or yaw turns about at q ([`rpy_axes`]: the generalised
+/// torque `Jᵀ τ` of the roll/pitch/yaw parametrisation). The step δ solves `min |δ|²` subject to `g_c · δ ≥ d_c` for every
 /// contact: one contact gives `δ = d g / |g|²` (depth `d / |g|` along the steepest
 /// separation); a part wedged between walls, such as a peg turned in its hole, is turned
 /// back rather than pushed into the opposite wall; and a contact that appears at depth 0
@@ -271,10 +272,10 @@ impl WristSensor {
 /// The quadratic programme is solved in its dual, `max Σ λ_c d_c − ½ |Σ λ_c g_c|²` over
 /// λ ≥ 0, by projected Gauss–Seidel sweeps from λ = 0 (at most [`REACTION_SWEEPS`]; they
 /// stop early only once a sweep changes nothing), so δ is a continuous function of the
-/// contacts. A box lying flat on another is pushed straight out: its four corners balance.
-/// Between round shapes (cylinders, capsules) the pair's one deepest point may move along a
-/// flat face with the last bits of the pose, and δ's rotation with it. At most
-/// [`MAX_REACTION_CONTACTS`] contacts take part, the deepest. Allocation-free.
+/// contacts. A box lying flat on another is pushed straight out: its four corners balance,
+/// as do the two ends of a capsule's or cylinder's touching line. A ball's one deepest
+/// point is all it has. At most [`MAX_REACTION_CONTACTS`] contacts take part, the deepest.
+/// Allocation-free.
 #[derive(Debug)]
 pub struct RigidPenetration {
     space: RigidSpace,
