@@ -468,7 +468,7 @@ impl Green {
         }
         let g = g as usize;
         let a = &self.system.matrix;
-        let diagonal = a.diag()[g];
+        let diagonal = a.diag_entry(g);
         let mut b = vec![0.0; a.n()];
         b[g] = diagonal;
         let mut y = vec![0.0; a.n()];
@@ -513,7 +513,7 @@ impl Green {
     /// is `H = -y / y_g`, and `y_g` follows from the goal's own row,
     /// `a_g y_g - Σ w_gi y_i = a_g`. Left at zero when that gives no positive `y_g`.
     fn warm_start(&self, graph: &CellGraph, goal: usize, h: &[f64], y: &mut [f64]) {
-        let diagonal = self.system.matrix.diag()[self.index[goal] as usize];
+        let diagonal = self.system.matrix.diag_entry(self.index[goal] as usize);
         let (nb, w) = graph.neighbours(goal);
         let pull: f64 = nb
             .iter()
