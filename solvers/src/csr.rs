@@ -780,7 +780,10 @@ mod tests {
         assert_eq!(a.n(), 3);
         assert_eq!(a.nnz(), 7);
         assert_eq!(a.diag(), vec![2.0, 3.0, 2.0]);
-        assert_eq!((0..3).map(|i| a.diag_entry(i)).collect::<Vec<_>>(), a.diag());
+        assert_eq!(
+            (0..3).map(|i| a.diag_entry(i)).collect::<Vec<_>>(),
+            a.diag()
+        );
         let mut y = vec![0.0; 3];
         a.matvec(&[1.0, 2.0, 3.0], &mut y);
         assert_eq!(y, vec![0.0, 2.0, 4.0]);
