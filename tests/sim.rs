@@ -129,6 +129,56 @@ fn wave_channel_is_passive_under_delay_jitter_and_loss() {
     }
 }
 
+/// A step the speed limits hold back moves every joint by the same fraction of its way to
+/// the IK solution (a synchronised move): the binding joint at its limit, none beyond it.
+/// Clamped one by one, a wrist swinging joints 4 and 6 at different speeds would turn the
+/// tool off its line.
+#[test]
+fn a_speed_limited_step_moves_the_joints_together() {
+    let mut robot = Robot::tx90(Pose::from_translation(Vector::new(0.0, 0.0, 0.1))).unwrap();
+    let dt = 1e-3;
+    let mut rng = SplitMix::new(7);
+    let mut limited = 0;
+    for _ in 0..50 {
+        let q0: Vec<f64> = (0..6)
+            .map(|i| {
+                0.5 * (robot.lo[i] + robot.hi[i])
+                    + 0.4 * (robot.hi[i] - robot.lo[i]) * (rng.unit() - 0.5)
+            })
+            .collect();
+        let q1: Vec<f64> = q0.iter().map(|x| x + 0.6 * (rng.unit() - 0.5)).collect();
+        let target = robot.chain.flange_pose(&robot.base, &q1) * robot.tcp;
+        robot.q = q0.clone();
+        let (sol, _) = robot
+            .chain
+            .ik(&robot.base, &robot.tcp, &target, &q0, &robot.lo, &robot.hi);
+        robot.step(&target, dt);
+        let fraction: Vec<f64> = (0..6)
+            .filter(|&i| (sol[i] - q0[i]).abs() > 1e-9)
+            .map(|i| (robot.q[i] - q0[i]) / (sol[i] - q0[i]))
+            .collect();
+        let (lo, hi) = fraction
+            .iter()
+            .fold((f64::INFINITY, 0.0_f64), |(a, b), &f| (a.min(f), b.max(f)));
+        assert!(hi - lo < 1e-9, "joints moved by fractions {fraction:?}");
+        let worst = (0..6)
+            .map(|i| (robot.q[i] - q0[i]).abs() / (robot.speed[i] * dt))
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1.0 + 1e-9,
+            "a joint beyond its speed limit: {worst}"
+        );
+        if hi < 1.0 - 1e-9 {
+            limited += 1;
+            assert!(worst > 1.0 - 1e-9, "held back below every limit: {worst}");
+        }
+    }
+    assert!(
+        limited > 25,
+        "only {limited} of 50 steps were speed-limited"
+    );
+}
+
 #[test]
 fn ik_round_trips_forward_kinematics_to_1e_9() {
     let robot = Robot::tx90(Pose::from_translation(Vector::new(0.0, 0.0, 0.1))).unwrap();

@@ -398,22 +398,34 @@ impl Robot {
         r
     }
 
-    /// One tick towards `target`: IK from the current angles, then each joint moves at
-    /// most its speed limit × `dt`, within its position limits. Returns the tool pose.
+    /// One tick towards `target`: IK from the current angles, then the joints move
+    /// together along the step to that solution, the whole step scaled down so that no
+    /// joint exceeds its speed limit × `dt` (a synchronised move, as a robot controller
+    /// makes it), within the position limits. Clamping each joint on its own would bend
+    /// the motion: near the wrist singularity, where the solution turns joints 4 and 6
+    /// far in opposite directions at nearly constant sum, the tool would swing sideways
+    /// through whatever is beside it. Returns the tool pose.
     pub fn step(&mut self, target: &Pose, dt: f64) -> Pose {
         let (sol, r) = self
             .chain
             .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
-        let mut limited = false;
-        for i in 0..self.q.len() {
-            let max = self.speed[i] * dt;
-            let dq = sol[i] - self.q[i];
-            let step = dq.clamp(-max, max);
-            limited |= step != dq;
-            self.q[i] = (self.q[i] + step).clamp(self.lo[i], self.hi[i]);
-        }
-        if limited {
+        let scale = (0..self.q.len())
+            .map(|i| {
+                let dq = (sol[i] - self.q[i]).abs();
+                let max = self.speed[i] * dt;
+                if dq > max {
+                    max / dq
+                } else {
+                    1.0
+                }
+            })
+            .fold(1.0, f64::min);
+        if scale < 1.0 {
             self.speed_limited += 1;
+        }
+        for i in 0..self.q.len() {
+            let step = (sol[i] - self.q[i]) * scale;
+            self.q[i] = (self.q[i] + step).clamp(self.lo[i], self.hi[i]);
         }
         self.residual = r;
         self.max_residual = self.max_residual.max(r);
