@@ -8,7 +8,8 @@
 //! ```
 //! Plans each scene once, then runs every operator style × guidance (default none, all) ×
 //! seed in parallel, and prints success rate, completion time (mean and median over
-//! successes), collision ticks (mean), mean path deviation and the largest device force. The delay part runs the
+//! successes), collision ticks (mean), mean path deviation, the largest device force and the
+//! slave's largest contact force (median and largest over seeds). The delay part runs the
 //! bend corridor (careful operator, no guidance: the bilateral feedback alone) at 50, 100
 //! and 200 ms, naive and wave, and writes energy_compare.png.
 
@@ -58,9 +59,9 @@ fn main() -> Result<(), String> {
     };
     if !args.iter().any(|a| a == "--delay-only") {
         println!(
-            "| scene | operator | guidance | success | completion s (mean, successes) | collision ticks (mean) | mean path dev | max force N | time above cont. s (mean) | completion s (median, successes) |"
+            "| scene | operator | guidance | success | completion s (mean, successes) | collision ticks (mean) | mean path dev | max force N | time above cont. s (mean) | completion s (median, successes) | slave contact N (median, max) |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
         for name in scenes.split(',') {
             let scene =
                 Scene::load(&root.join(format!("{name}.toml"))).map_err(|e| e.to_string())?;
@@ -94,8 +95,16 @@ fn main() -> Result<(), String> {
                         n => format!("{:.2}", 0.5 * (ok[n / 2 - 1] + ok[n / 2])),
                     };
                     let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
+                    let mut contact: Vec<f64> =
+                        runs.iter().map(|s| s.max_contact_force_n).collect();
+                    contact.sort_by(f64::total_cmp);
+                    let contact = format!(
+                        "{:.0}, {:.0}",
+                        contact[contact.len() / 2],
+                        contact.last().copied().unwrap_or(0.0)
+                    );
                     println!(
-                        "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} | {median} |",
+                        "| {} | {} | {} | {}/{} | {} | {:.0} | {:.4} | {:.2} | {:.2} | {median} | {contact} |",
                         scene.name,
                         style.name(),
                         g.name(),

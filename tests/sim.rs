@@ -11,7 +11,7 @@ use hfguide::rng::SplitMix;
 use hfguide::scene::Scene;
 use hfguide::sim::channel::{Channel, ChannelParams};
 use hfguide::sim::run::{run, write_trace};
-use hfguide::sim::{plan_field, GuidanceChoice, Robot, SimConfig, Style};
+use hfguide::sim::{plan_field, GuidanceChoice, Robot, SimConfig, Style, TraceRow, FORCE_LIMIT_N};
 use parry3d_f64::math::{Pose, Vector};
 
 fn scene_path(name: &str) -> PathBuf {
@@ -319,6 +319,7 @@ fn sim_command_writes_its_outputs_and_rejects_bad_input() {
         "max_force_n",
         "mean_path_deviation",
         "time_above_continuous_force_s",
+        "force_limited_ticks",
     ] {
         assert!(v.get(key).is_some(), "summary lacks {key}: {v}");
     }
@@ -352,6 +353,8 @@ fn sim_command_writes_its_outputs_and_rejects_bad_input() {
         (vec!["--delay", "-5"], "--delay"),
         (vec!["--duration", "0"], "--duration"),
         (vec!["--delay", "10", "--jitter", "20"], "--jitter"),
+        (vec!["--force-limit", "0"], "--force-limit"),
+        (vec!["--force-limit", "NaN"], "--force-limit"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_hfguide"))
             .args(["sim", scene.to_str().unwrap(), "--out"])
@@ -523,37 +526,64 @@ fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
 }
 
 /// The rod of `bend_corridor_3d` must turn up while it moves through the duct's corner.
-/// Guided on the Omni (cell guidance into the next cell across its faces, a body's C-space
-/// scheme), the careful operator gets it through; unguided, the same operator stays stuck
-/// at the corner. With cell guidance to the next cell's centre, the centre's pull and the
-/// path's held the rod still between them and no run got through. On the Premium, guided:
-/// in contact with the duct's ceiling the channel's pull up slides the rod along it rather
-/// than pressing it in (pressed in, the contact held it against the operator's push).
+/// On the Premium (torque rendered) guidance gets the careful operator through, faster
+/// than unguided: in contact with the duct's ceiling the channel's pull up slides the rod
+/// along it rather than pressing it in. Neither run pushes harder than the slave's force
+/// limit.
 #[test]
-fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor() {
+fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor_faster() {
     let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
     let field = plan_field(&scene, scene.planner.clone()).unwrap();
     let view = field.view().unwrap();
-    for (guidance, seed) in [
-        (GuidanceChoice::All, 1),
-        (GuidanceChoice::All, 2),
-        (GuidanceChoice::None, 1),
-    ] {
-        let cfg = SimConfig::new(Style::Careful, guidance, Device::omni(), seed);
+    let completion = |guidance| {
+        let mut cfg = SimConfig::new(Style::Careful, guidance, Device::premium(), 1);
+        cfg.record_trace = false;
         let s = run(&scene, &view, &cfg).unwrap().summary;
-        assert_eq!(
+        assert!(
+            s.max_contact_force_n <= FORCE_LIMIT_N,
+            "{guidance:?}: contact force {} N",
+            s.max_contact_force_n
+        );
+        assert!(
             s.success,
-            guidance == GuidanceChoice::All,
-            "{guidance:?}, seed {seed}: success {} (goal distance {})",
-            s.success,
+            "{guidance:?}: not through (goal distance {})",
             s.final_goal_distance
         );
-    }
-    let cfg = SimConfig::new(Style::Careful, GuidanceChoice::All, Device::premium(), 1);
-    let s = run(&scene, &view, &cfg).unwrap().summary;
-    assert!(
-        s.success,
-        "Premium, guided: not through (goal distance {})",
-        s.final_goal_distance
+        s.completion_s.unwrap()
+    };
+    let (guided, unguided) = (
+        completion(GuidanceChoice::All),
+        completion(GuidanceChoice::None),
     );
+    assert!(
+        guided < unguided,
+        "guided {guided} s, unguided {unguided} s"
+    );
+}
+
+/// The Omni cannot turn the rod (no torque) and its saturated feedback lets the operator
+/// push on: with no force limit the slave follows into the duct's 10 mm floor, past half of
+/// it parry's contact normal points out of the far side, and the rod passes through and
+/// out of the position box. Limited, the contact force stays at the limit and the part
+/// inside the box on every tick.
+#[test]
+fn the_force_limit_keeps_a_pushed_part_out_of_a_thin_wall() {
+    let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
+    let field = plan_field(&scene, scene.planner.clone()).unwrap();
+    let view = field.view().unwrap();
+    let mut cfg = SimConfig::new(Style::Drifting, GuidanceChoice::All, Device::omni(), 2);
+    cfg.duration_s = 25.0;
+    let outside = |r: &TraceRow| r.slave[..6].iter().any(|u| !(-1e-3..=1.001).contains(u));
+    let limited = run(&scene, &view, &cfg).unwrap();
+    assert!(limited.summary.max_contact_force_n <= FORCE_LIMIT_N);
+    assert!(limited.summary.force_limited_ticks > 0);
+    assert!(
+        !limited.trace.iter().any(outside),
+        "limited: the slave left the position box"
+    );
+    cfg.force_limit_n = f64::INFINITY;
+    let unlimited = run(&scene, &view, &cfg).unwrap();
+    assert!(unlimited.summary.max_contact_force_n > 10.0 * FORCE_LIMIT_N);
+    let out = unlimited.trace.iter().find(|r| outside(r));
+    assert!(out.is_some(), "unlimited: the slave stayed in the box");
 }

@@ -48,6 +48,10 @@ pub struct SimArgs {
     /// unstable).
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub feedback_scale: f64,
+    /// The slave's contact-force limit in N: a robot step that would raise the contact
+    /// force above it is refused (`inf`: no limit).
+    #[arg(long, default_value_t = crate::sim::FORCE_LIMIT_N, allow_hyphen_values = true)]
+    pub force_limit: f64,
     /// Seed of the operator, sensor and channel.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -122,9 +126,17 @@ fn config(args: &SimArgs) -> Result<SimConfig, CliError> {
             args.feedback_scale
         )));
     }
+    // NaN fails the comparison too.
+    if !(args.force_limit > 0.0) {
+        return Err(CliError::input(format!(
+            "--force-limit {} N must be positive (inf: no limit)",
+            args.force_limit
+        )));
+    }
     let mut cfg = SimConfig::new(style, guidance, device, args.seed);
     cfg.duration_s = args.duration;
     cfg.feedback_scale = args.feedback_scale;
+    cfg.force_limit_n = args.force_limit;
     cfg.channel = ChannelParams {
         delay_s: args.delay * 1e-3,
         jitter_s: args.jitter * 1e-3,

@@ -36,7 +36,9 @@ pub use channel::{Channel, ChannelParams, DelayLine, Packet};
 pub use device::{Device, DeviceParams, DeviceTick, AXES};
 pub use operator::{HandForce, Operator, OperatorParams, Style, STYLE_NAMES};
 pub use robot::{Robot, Teleop, ToolMap};
-pub use run::{plan_field, GuidanceChoice, SimConfig, SimError, SimResult, Summary, TraceRow};
+pub use run::{
+    plan_field, GuidanceChoice, SimConfig, SimError, SimResult, Summary, TraceRow, FORCE_LIMIT_N,
+};
 pub use sensor::{Contact, ContactModel, RigidPenetration, RobotPenetration, WristSensor};
 
 /// The servo period (s): 1 kHz.

@@ -144,7 +144,19 @@ pub struct SimConfig {
     /// device's maximum stiffness). Larger makes the contact feel stiffer at the master —
     /// the set-up in which a delayed naive channel goes unstable.
     pub feedback_scale: f64,
+    /// The slave's contact-force limit (N): a step of the robot that would raise the
+    /// contact force above it is refused (the robot holds its joints that tick), as a
+    /// force-limited robot controller does it. The environment is a stiff penalty
+    /// contact; without the limit a slave pushed on through a weak device's saturated
+    /// feedback would go as deep as it is pushed, and past half a thin wall parry's
+    /// contact normal points out of the far side: the part would pass through.
+    pub force_limit_n: f64,
 }
+
+/// The default slave contact-force limit (N): 2.5 mm into a rigid scene's or a link's
+/// environment (20 kN/m), a quarter of the thinnest wall of the shipped scenes, and well
+/// within a TX-90's payload and a wrist sensor's range.
+pub const FORCE_LIMIT_N: f64 = 50.0;
 
 impl SimConfig {
     /// Defaults: careful operator, all guidance, Omni, no delay, seed 1, 60 s.
@@ -162,6 +174,7 @@ impl SimConfig {
             record_trace: true,
             path_priority: true,
             feedback_scale: 1.0,
+            force_limit_n: FORCE_LIMIT_N,
         }
     }
 }
@@ -311,6 +324,8 @@ pub struct Summary {
     pub velocity_cuts: u64,
     /// Ticks the device clamped the command.
     pub clamped_ticks: u64,
+    /// Ticks the slave's contact-force limit held the robot ([`SimConfig::force_limit_n`]).
+    pub force_limited_ticks: u64,
     /// Seconds the operator hesitated.
     pub hesitation_s: f64,
 }
@@ -592,6 +607,13 @@ fn check(scene: &Scene, field: &FieldView, cfg: &SimConfig) -> Result<(), SimErr
             ch.loss
         )));
     }
+    // NaN fails the comparison too; infinity turns the limit off.
+    if !(cfg.force_limit_n > 0.0) {
+        return Err(SimError::Config(format!(
+            "force limit {} N must be positive",
+            cfg.force_limit_n
+        )));
+    }
     Ok(())
 }
 
@@ -636,6 +658,8 @@ struct Sim<'a> {
     q_s: [f64; MAX_DIM],
     qd_s: [f64; MAX_DIM],
     contact: Contact,
+    /// The robot's joints before this tick's step (the pose the force limit holds).
+    held: Vec<f64>,
     trace: Vec<TraceRow>,
     sum: Summary,
     deviation_sum: f64,
@@ -731,6 +755,7 @@ impl<'a> Sim<'a> {
             q_s,
             qd_s: [0.0; MAX_DIM],
             contact,
+            held: Vec::with_capacity(s.robot.q.len()),
             trace,
             sum,
             deviation_sum: 0.0,
@@ -878,9 +903,54 @@ impl<'a> Sim<'a> {
         let mut q_sc = [0.0; MAX_DIM];
         self.s.mapping.to_cspace(&x_s[..md], &mut q_sc);
         let target = self.s.tool_map.tool_pose(&q_sc[..md]);
-        let tool = self.s.robot.step(&target, DT);
-        self.s.tool_map.config(&tool, &mut self.slave_m[..md]);
-        let prev = self.q_s;
+        self.held.clear();
+        self.held.extend_from_slice(&self.s.robot.q);
+        let (prev, before) = (self.q_s, self.contact.force.length());
+        let mut tool = self.s.robot.step(&target, DT);
+        self.follow(&tool, &prev);
+        if self.over_limit(before) {
+            // A force-limited controller gives way along the contact force and slides on:
+            // the step's translation into the contact is dropped (then its rotation too).
+            // What still raises the force past the limit is refused: the robot holds.
+            let n = self.contact.force.normalize_or_zero();
+            self.s.robot.q.copy_from_slice(&self.held);
+            let from = self.s.robot.tool();
+            let dp = target.translation - from.translation;
+            let along = from.translation + dp - n * dp.dot(n).min(0.0);
+            let mut accepted = false;
+            for rotation in [target.rotation, from.rotation] {
+                self.s.robot.q.copy_from_slice(&self.held);
+                tool = self.s.robot.step(&Pose::from_parts(along, rotation), DT);
+                self.follow(&tool, &prev);
+                if !self.over_limit(before) {
+                    accepted = true;
+                    break;
+                }
+            }
+            if !accepted {
+                self.s.robot.q.copy_from_slice(&self.held);
+                tool = self.s.robot.tool();
+                self.follow(&tool, &prev);
+                self.qd_s = [0.0; MAX_DIM];
+                self.contact =
+                    self.s
+                        .contact
+                        .contact(&self.s.tool_map, &self.q_s[..d], &self.qd_s[..d]);
+            }
+            self.sum.force_limited_ticks += 1;
+        }
+        let mut x_act = [0.0; MAX_DIM];
+        self.s.mapping.to_workspace(&self.slave_m[..md], &mut x_act);
+        self.channel.slave_moved(&x_act[..md]);
+        self.channel.anchor(&x_act[..md], MAX_LEAD);
+        tool
+    }
+
+    /// The slave's coordinates, velocity (from `prev`, its C-space point of the last tick)
+    /// and contact at the robot's tool pose `tool`.
+    fn follow(&mut self, tool: &Pose, prev: &[f64; MAX_DIM]) {
+        let (md, d) = (self.s.md, self.d);
+        self.s.tool_map.config(tool, &mut self.slave_m[..md]);
         match self.s.guidance.arm() {
             Some(arm) => arm.unit(&self.s.robot.q, &mut self.q_s[..d]),
             None => self.q_s[..d].copy_from_slice(&self.slave_m[..d]),
@@ -892,11 +962,13 @@ impl<'a> Sim<'a> {
             .s
             .contact
             .contact(&self.s.tool_map, &self.q_s[..d], &self.qd_s[..d]);
-        let mut x_act = [0.0; MAX_DIM];
-        self.s.mapping.to_workspace(&self.slave_m[..md], &mut x_act);
-        self.channel.slave_moved(&x_act[..md]);
-        self.channel.anchor(&x_act[..md], MAX_LEAD);
-        tool
+    }
+
+    /// Whether this tick's contact force is above the limit and above `before`, the last
+    /// tick's: a step that raises it there is not taken.
+    fn over_limit(&self, before: f64) -> bool {
+        let force = self.contact.force.length();
+        force > self.cfg.force_limit_n && force > before
     }
 
     /// Whether the slave is in collision this tick: penetration of the contact model, and
@@ -1152,6 +1224,7 @@ impl Summary {
             speed_limited_ticks: 0,
             velocity_cuts: 0,
             clamped_ticks: 0,
+            force_limited_ticks: 0,
             hesitation_s: 0.0,
         }
     }
