@@ -129,38 +129,36 @@ fn wave_channel_is_passive_under_delay_jitter_and_loss() {
     }
 }
 
-/// A step the speed limits hold back moves every joint by the same fraction of its way to
-/// the IK solution (a synchronised move): the binding joint at its limit, none beyond it.
-/// Clamped one by one, a wrist swinging joints 4 and 6 at different speeds would turn the
-/// tool off its line.
+/// A step the speed limits hold back keeps the tool on its straight line to the target
+/// (position on the segment, orientation on the slerp between), as a controller in
+/// Cartesian mode moves it, and no joint beyond its limit. Going straight to a far IK
+/// solution in joint space, a wrist swinging joints 4 and 6 near the singularity turned
+/// the tool off its line.
 #[test]
-fn a_speed_limited_step_moves_the_joints_together() {
+fn a_speed_limited_step_keeps_the_tool_on_its_line() {
     let mut robot = Robot::tx90(Pose::from_translation(Vector::new(0.0, 0.0, 0.1))).unwrap();
     let dt = 1e-3;
     let mut rng = SplitMix::new(7);
     let mut limited = 0;
     for _ in 0..50 {
+        // Away from the wrist singularity, where no part of a line can be followed.
         let q0: Vec<f64> = (0..6)
             .map(|i| {
-                0.5 * (robot.lo[i] + robot.hi[i])
-                    + 0.4 * (robot.hi[i] - robot.lo[i]) * (rng.unit() - 0.5)
+                let (lo, hi) = (robot.lo[i], robot.hi[i]);
+                let x = 0.5 * (lo + hi) + 0.4 * (hi - lo) * (rng.unit() - 0.5);
+                if i == 4 && x.abs() < 0.3 {
+                    0.6
+                } else {
+                    x
+                }
             })
             .collect();
         let q1: Vec<f64> = q0.iter().map(|x| x + 0.6 * (rng.unit() - 0.5)).collect();
         let target = robot.chain.flange_pose(&robot.base, &q1) * robot.tcp;
         robot.q = q0.clone();
-        let (sol, _) = robot
-            .chain
-            .ik(&robot.base, &robot.tcp, &target, &q0, &robot.lo, &robot.hi);
-        robot.step(&target, dt);
-        let fraction: Vec<f64> = (0..6)
-            .filter(|&i| (sol[i] - q0[i]).abs() > 1e-9)
-            .map(|i| (robot.q[i] - q0[i]) / (sol[i] - q0[i]))
-            .collect();
-        let (lo, hi) = fraction
-            .iter()
-            .fold((f64::INFINITY, 0.0_f64), |(a, b), &f| (a.min(f), b.max(f)));
-        assert!(hi - lo < 1e-9, "joints moved by fractions {fraction:?}");
+        let from = robot.tool();
+        let before = robot.counts().0;
+        let got = robot.step(&target, dt);
         let worst = (0..6)
             .map(|i| (robot.q[i] - q0[i]).abs() / (robot.speed[i] * dt))
             .fold(0.0, f64::max);
@@ -168,10 +166,24 @@ fn a_speed_limited_step_moves_the_joints_together() {
             worst <= 1.0 + 1e-9,
             "a joint beyond its speed limit: {worst}"
         );
-        if hi < 1.0 - 1e-9 {
-            limited += 1;
-            assert!(worst > 1.0 - 1e-9, "held back below every limit: {worst}");
+        if robot.counts().0 == before {
+            continue;
         }
+        limited += 1;
+        let way = target.translation - from.translation;
+        let s =
+            ((got.translation - from.translation).dot(way) / way.length_squared()).clamp(0.0, 1.0);
+        let off = (got.translation - (from.translation + way * s)).length();
+        let mut dr = from.rotation.slerp(target.rotation, s) * got.rotation.inverse();
+        if dr.w < 0.0 {
+            dr = -dr;
+        }
+        let turn = dr.to_scaled_axis().length();
+        assert!(
+            off < 1e-4 && turn < 1e-3,
+            "off the line by {off} m and {turn} rad at s = {s}"
+        );
+        assert!(s > 0.0, "no progress");
     }
     assert!(
         limited > 25,

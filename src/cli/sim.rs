@@ -49,7 +49,8 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub feedback_scale: f64,
     /// The slave's contact-force limit in N: a robot step that would raise the contact
-    /// force above it is refused (`inf`: no limit).
+    /// force above it slides without its push into the contact, or is refused (`inf`: no
+    /// limit).
     #[arg(long, default_value_t = crate::sim::FORCE_LIMIT_N, allow_hyphen_values = true)]
     pub force_limit: f64,
     /// Seed of the operator, sensor and channel.

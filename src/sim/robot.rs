@@ -306,6 +306,10 @@ pub fn physical(axes: &Axes, u: &[f64], out: &mut [f64; 6]) {
     }
 }
 
+/// Bisections of a speed-limited step's way along the tool's line ([`Robot::step`]): the
+/// tool stops within 2^-10 of the part the speed limits allow.
+const CARTESIAN_BISECTIONS: usize = 10;
+
 /// The TX-90 following a tool pose: joint angles, limits, and what the last tick did.
 #[derive(Clone, Debug)]
 pub struct Robot {
@@ -398,18 +402,10 @@ impl Robot {
         r
     }
 
-    /// One tick towards `target`: IK from the current angles, then the joints move
-    /// together along the step to that solution, the whole step scaled down so that no
-    /// joint exceeds its speed limit × `dt` (a synchronised move, as a robot controller
-    /// makes it), within the position limits. Clamping each joint on its own would bend
-    /// the motion: near the wrist singularity, where the solution turns joints 4 and 6
-    /// far in opposite directions at nearly constant sum, the tool would swing sideways
-    /// through whatever is beside it. Returns the tool pose.
-    pub fn step(&mut self, target: &Pose, dt: f64) -> Pose {
-        let (sol, r) = self
-            .chain
-            .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
-        let scale = (0..self.q.len())
+    /// The largest fraction (at most 1) of the way from the current angles to `sol` that
+    /// every joint can go within `dt`.
+    fn speed_scale(&self, sol: &[f64], dt: f64) -> f64 {
+        (0..self.q.len())
             .map(|i| {
                 let dq = (sol[i] - self.q[i]).abs();
                 let max = self.speed[i] * dt;
@@ -419,10 +415,67 @@ impl Robot {
                     1.0
                 }
             })
-            .fold(1.0, f64::min);
-        if scale < 1.0 {
+            .fold(1.0, f64::min)
+    }
+
+    /// The statistics [`Self::step`] keeps: speed-limited ticks, IK failures, the largest
+    /// IK residual.
+    pub fn counts(&self) -> (u64, u64, f64) {
+        (self.speed_limited, self.ik_failures, self.max_residual)
+    }
+
+    /// Puts back statistics from [`Self::counts`]: a step tried and not taken is not
+    /// counted.
+    pub fn set_counts(&mut self, (speed_limited, ik_failures, max_residual): (u64, u64, f64)) {
+        self.speed_limited = speed_limited;
+        self.ik_failures = ik_failures;
+        self.max_residual = max_residual;
+    }
+
+    /// One tick towards `target`, as a controller in Cartesian mode moves: IK from the
+    /// current angles; when the speed limits do not allow that solution within `dt`, the
+    /// tool goes the largest part of the way along the straight line to `target` (its
+    /// position linear, its orientation by slerp, found by bisection) whose solution they
+    /// allow (at the singularity, where no part of the line is allowed, the shortest part
+    /// tried). The joints then move together to the solution, the whole step scaled down
+    /// if a joint would still exceed its speed limit × `dt`, within the position limits.
+    /// Going straight to a far solution, the tool would leave its line: near the wrist
+    /// singularity the solution turns joints 4 and 6 far in opposite directions, and on
+    /// the way the held part swings sideways through whatever is beside it. Returns the
+    /// tool pose.
+    pub fn step(&mut self, target: &Pose, dt: f64) -> Pose {
+        let (mut sol, mut r) = self
+            .chain
+            .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
+        if self.speed_scale(&sol, dt) < 1.0 {
             self.speed_limited += 1;
+            let from = self.tool();
+            let (mut lo, mut hi) = (0.0, 1.0);
+            let mut found = false;
+            for _ in 0..CARTESIAN_BISECTIONS {
+                let s = 0.5 * (lo + hi);
+                let t = Pose::from_parts(
+                    from.translation.lerp(target.translation, s),
+                    from.rotation.slerp(target.rotation, s),
+                );
+                let (sol_s, r_s) = self
+                    .chain
+                    .ik(&self.base, &self.tcp, &t, &self.q, &self.lo, &self.hi);
+                let allowed = self.speed_scale(&sol_s, dt) >= 1.0;
+                if allowed {
+                    lo = s;
+                } else {
+                    hi = s;
+                }
+                // Without an allowed part (at the singularity no part of the line is),
+                // the shortest part tried: its joint step, scaled, strays least.
+                if allowed || !found {
+                    (sol, r) = (sol_s, r_s);
+                }
+                found |= allowed;
+            }
         }
+        let scale = self.speed_scale(&sol, dt);
         for i in 0..self.q.len() {
             let step = (sol[i] - self.q[i]) * scale;
             self.q[i] = (self.q[i] + step).clamp(self.lo[i], self.hi[i]);

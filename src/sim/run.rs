@@ -145,8 +145,10 @@ pub struct SimConfig {
     /// the set-up in which a delayed naive channel goes unstable.
     pub feedback_scale: f64,
     /// The slave's contact-force limit (N): a step of the robot that would raise the
-    /// contact force above it is refused (the robot holds its joints that tick), as a
-    /// force-limited robot controller does it. The environment is a stiff penalty
+    /// contact force above it is taken without its translation into the contact (then
+    /// without its rotation too), or refused if that still raises the force past the
+    /// limit (the robot holds its joints that tick), as a force-limited robot controller
+    /// gives way and slides on. The environment is a stiff penalty
     /// contact; without the limit a slave pushed on through a weak device's saturated
     /// feedback would go as deep as it is pushed, and past half a thin wall parry's
     /// contact normal points out of the far side: the part would pass through.
@@ -324,7 +326,8 @@ pub struct Summary {
     pub velocity_cuts: u64,
     /// Ticks the device clamped the command.
     pub clamped_ticks: u64,
-    /// Ticks the slave's contact-force limit held the robot ([`SimConfig::force_limit_n`]).
+    /// Ticks the slave's contact-force limit changed or refused the robot's step
+    /// ([`SimConfig::force_limit_n`]).
     pub force_limited_ticks: u64,
     /// Seconds the operator hesitated.
     pub hesitation_s: f64,
@@ -906,9 +909,11 @@ impl<'a> Sim<'a> {
         self.held.clear();
         self.held.extend_from_slice(&self.s.robot.q);
         let (prev, before) = (self.q_s, self.contact.force.length());
+        let counts = self.s.robot.counts();
         let mut tool = self.s.robot.step(&target, DT);
         self.follow(&tool, &prev);
         if self.over_limit(before) {
+            // Only the step taken counts in the robot's statistics.
             // A force-limited controller gives way along the contact force and slides on:
             // the step's translation into the contact is dropped (then its rotation too).
             // What still raises the force past the limit is refused: the robot holds.
@@ -920,6 +925,7 @@ impl<'a> Sim<'a> {
             let mut accepted = false;
             for rotation in [target.rotation, from.rotation] {
                 self.s.robot.q.copy_from_slice(&self.held);
+                self.s.robot.set_counts(counts);
                 tool = self.s.robot.step(&Pose::from_parts(along, rotation), DT);
                 self.follow(&tool, &prev);
                 if !self.over_limit(before) {
@@ -929,6 +935,7 @@ impl<'a> Sim<'a> {
             }
             if !accepted {
                 self.s.robot.q.copy_from_slice(&self.held);
+                self.s.robot.set_counts(counts);
                 tool = self.s.robot.tool();
                 self.follow(&tool, &prev);
                 self.qd_s = [0.0; MAX_DIM];
