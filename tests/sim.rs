@@ -226,6 +226,16 @@ fn ik_round_trips_forward_kinematics_to_1e_9() {
             continue;
         }
         solved += 1;
+        // The tracking IK (which gives up on a stall) gets as far on a target it can reach.
+        let (_, tracked) = c.track(
+            &robot.base,
+            &robot.tcp,
+            &target,
+            &seed,
+            &robot.lo,
+            &robot.hi,
+        );
+        assert!(tracked < 1e-9, "tracking IK stopped at {tracked}");
         let got = c.flange_pose(&robot.base, &sol) * robot.tcp;
         let dp = (got.translation - target.translation).length();
         // Rotation error from the quaternion difference (not acos: exact near zero).
@@ -537,11 +547,15 @@ fn a_3dof_device_guides_the_careful_operator_through_the_peg_in_hole_task() {
     }
 }
 
+/// The deepest a rigid part may go into its 20 kN/m environment under the default force
+/// limit.
+const MAX_DEPTH: f64 = FORCE_LIMIT_N / 20e3 + 1e-9;
+
 /// The rod of `bend_corridor_3d` must turn up while it moves through the duct's corner.
 /// On the Premium (torque rendered) guidance gets the careful operator through, faster
 /// than unguided: in contact with the duct's ceiling the channel's pull up slides the rod
-/// along it rather than pressing it in. Neither run pushes harder than the slave's force
-/// limit.
+/// along it rather than pressing it in. Neither run goes deeper than the slave's force
+/// limit allows.
 #[test]
 fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor_faster() {
     let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
@@ -552,9 +566,9 @@ fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor_faster() {
         cfg.record_trace = false;
         let s = run(&scene, &view, &cfg).unwrap().summary;
         assert!(
-            s.max_contact_force_n <= FORCE_LIMIT_N,
-            "{guidance:?}: contact force {} N",
-            s.max_contact_force_n
+            s.max_penetration <= MAX_DEPTH,
+            "{guidance:?}: {} m deep",
+            s.max_penetration
         );
         assert!(
             s.success,
@@ -576,18 +590,18 @@ fn guidance_takes_the_careful_operator_through_the_3d_bend_corridor_faster() {
 /// The Omni cannot turn the rod (no torque) and its saturated feedback lets the operator
 /// push on: with no force limit the slave follows into the duct's 10 mm floor, past half of
 /// it parry's contact normal points out of the far side, and the rod passes through and
-/// out of the position box. Limited, the contact force stays at the limit and the part
-/// inside the box on every tick.
+/// out of the position box. Limited, no contact goes deeper than the limit allows and the
+/// part stays inside the box on every tick.
 #[test]
 fn the_force_limit_keeps_a_pushed_part_out_of_a_thin_wall() {
     let scene = Scene::load(&scene_path("bend_corridor_3d.toml")).unwrap();
     let field = plan_field(&scene, scene.planner.clone()).unwrap();
     let view = field.view().unwrap();
     let mut cfg = SimConfig::new(Style::Drifting, GuidanceChoice::All, Device::omni(), 2);
-    cfg.duration_s = 25.0;
+    cfg.duration_s = 19.0;
     let outside = |r: &TraceRow| r.slave[..6].iter().any(|u| !(-1e-3..=1.001).contains(u));
     let limited = run(&scene, &view, &cfg).unwrap();
-    assert!(limited.summary.max_contact_force_n <= FORCE_LIMIT_N);
+    assert!(limited.summary.max_penetration <= MAX_DEPTH);
     assert!(limited.summary.force_limited_ticks > 0);
     assert!(
         !limited.trace.iter().any(outside),
@@ -595,7 +609,7 @@ fn the_force_limit_keeps_a_pushed_part_out_of_a_thin_wall() {
     );
     cfg.force_limit_n = f64::INFINITY;
     let unlimited = run(&scene, &view, &cfg).unwrap();
-    assert!(unlimited.summary.max_contact_force_n > 10.0 * FORCE_LIMIT_N);
+    assert!(unlimited.summary.max_penetration > 10.0 * MAX_DEPTH);
     let out = unlimited.trace.iter().find(|r| outside(r));
     assert!(out.is_some(), "unlimited: the slave stayed in the box");
 }

@@ -48,9 +48,9 @@ pub struct SimArgs {
     /// unstable).
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub feedback_scale: f64,
-    /// The slave's contact-force limit in N: a robot step that would raise the contact
-    /// force above it slides without its push into the contact, or is refused (`inf`: no
-    /// limit).
+    /// The slave's contact-force limit in N (on the deepest contact, stiffness × depth): a
+    /// robot step that would press harder slides without its push into the contact, or
+    /// is refused (`inf`: no limit).
     #[arg(long, default_value_t = crate::sim::FORCE_LIMIT_N, allow_hyphen_values = true)]
     pub force_limit: f64,
     /// Seed of the operator, sensor and channel.

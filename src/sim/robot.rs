@@ -446,7 +446,7 @@ impl Robot {
     pub fn step(&mut self, target: &Pose, dt: f64) -> Pose {
         let (mut sol, mut r) = self
             .chain
-            .ik(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
+            .track(&self.base, &self.tcp, target, &self.q, &self.lo, &self.hi);
         if self.speed_scale(&sol, dt) < 1.0 {
             self.speed_limited += 1;
             let from = self.tool();
@@ -460,7 +460,7 @@ impl Robot {
                 );
                 let (sol_s, r_s) = self
                     .chain
-                    .ik(&self.base, &self.tcp, &t, &self.q, &self.lo, &self.hi);
+                    .track(&self.base, &self.tcp, &t, &self.q, &self.lo, &self.hi);
                 let allowed = self.speed_scale(&sol_s, dt) >= 1.0;
                 if allowed {
                     lo = s;

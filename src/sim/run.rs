@@ -144,8 +144,9 @@ pub struct SimConfig {
     /// device's maximum stiffness). Larger makes the contact feel stiffer at the master —
     /// the set-up in which a delayed naive channel goes unstable.
     pub feedback_scale: f64,
-    /// The slave's contact-force limit (N): a step of the robot that would raise the
-    /// contact force above it is taken without its translation into the contact (then
+    /// The slave's contact-force limit (N), on the deepest contact's elastic force
+    /// (stiffness × depth): a step of the robot that would raise it above the limit is
+    /// taken without its translation into the net contact force (then
     /// without its rotation too), or refused if that still raises the force past the
     /// limit (the robot holds its joints that tick), as a force-limited robot controller
     /// gives way and slides on. The environment is a stiff penalty
@@ -155,9 +156,9 @@ pub struct SimConfig {
     pub force_limit_n: f64,
 }
 
-/// The default slave contact-force limit (N): 2.5 mm into a rigid scene's or a link's
-/// environment (20 kN/m), a quarter of the thinnest wall of the shipped scenes, and well
-/// within a TX-90's payload and a wrist sensor's range.
+/// The default slave contact-force limit (N): 2.5 mm deep into a rigid scene's or a
+/// link's environment (20 kN/m), a quarter of the thinnest wall of the shipped scenes,
+/// and well within a TX-90's payload and a wrist sensor's range.
 pub const FORCE_LIMIT_N: f64 = 50.0;
 
 impl SimConfig {
@@ -908,15 +909,15 @@ impl<'a> Sim<'a> {
         let target = self.s.tool_map.tool_pose(&q_sc[..md]);
         self.held.clear();
         self.held.extend_from_slice(&self.s.robot.q);
-        let (prev, before) = (self.q_s, self.contact.force.length());
+        let (prev, before) = (self.q_s, self.pressing());
         let counts = self.s.robot.counts();
         let mut tool = self.s.robot.step(&target, DT);
         self.follow(&tool, &prev);
         if self.over_limit(before) {
-            // Only the step taken counts in the robot's statistics.
             // A force-limited controller gives way along the contact force and slides on:
             // the step's translation into the contact is dropped (then its rotation too).
-            // What still raises the force past the limit is refused: the robot holds.
+            // What still presses the deepest contact past the limit is refused: the robot
+            // holds.
             let n = self.contact.force.normalize_or_zero();
             self.s.robot.q.copy_from_slice(&self.held);
             let from = self.s.robot.tool();
@@ -924,6 +925,7 @@ impl<'a> Sim<'a> {
             let along = from.translation + dp - n * dp.dot(n).min(0.0);
             let mut accepted = false;
             for rotation in [target.rotation, from.rotation] {
+                // Only the step taken counts in the robot's statistics.
                 self.s.robot.q.copy_from_slice(&self.held);
                 self.s.robot.set_counts(counts);
                 tool = self.s.robot.step(&Pose::from_parts(along, rotation), DT);
@@ -971,10 +973,17 @@ impl<'a> Sim<'a> {
             .contact(&self.s.tool_map, &self.q_s[..d], &self.qd_s[..d]);
     }
 
-    /// Whether this tick's contact force is above the limit and above `before`, the last
-    /// tick's: a step that raises it there is not taken.
+    /// The deepest contact's elastic force (N): the environment's stiffness times the
+    /// deepest penetration. Not the net force: a part wedged between two walls feels
+    /// little net force however deep it is pressed into both.
+    fn pressing(&self) -> f64 {
+        self.s.contact.stiffness() * self.contact.depth
+    }
+
+    /// Whether this tick's deepest contact presses harder than the limit and than
+    /// `before`, the last tick's: a step that makes it so is not taken.
     fn over_limit(&self, before: f64) -> bool {
-        let force = self.contact.force.length();
+        let force = self.pressing();
         force > self.cfg.force_limit_n && force > before
     }
 

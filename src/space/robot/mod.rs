@@ -368,6 +368,44 @@ impl Chain {
         q: &mut [f64],
         scratch: &mut [f64],
     ) -> f64 {
+        self.solve_ik(base, tcp, target, seed, lo, hi, q, scratch, false)
+    }
+
+    /// [`Chain::ik`] for a controller tracking `target` from the current angles `seed`
+    /// every tick: it gives up once [`STALL_ITERATIONS`] iterations have not halved the
+    /// error (a target it can only approach, a joint at its limit or the wrist at the
+    /// singularity, would otherwise cost all 500 iterations, every tick, for the last
+    /// fraction of a millimetre). The residual says how close it got.
+    pub fn track(
+        &self,
+        base: &Pose,
+        tcp: &Pose,
+        target: &Pose,
+        seed: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+    ) -> (Vec<f64>, f64) {
+        let n = self.dof();
+        let mut q = vec![0.0; n];
+        let mut scratch = vec![0.0; n];
+        let residual = self.solve_ik(base, tcp, target, seed, lo, hi, &mut q, &mut scratch, true);
+        (q, residual)
+    }
+
+    /// [`Chain::ik_into`], stopping early on a stall when `stall` says so.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_ik(
+        &self,
+        base: &Pose,
+        tcp: &Pose,
+        target: &Pose,
+        seed: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        q: &mut [f64],
+        scratch: &mut [f64],
+        stall: bool,
+    ) -> f64 {
         let n = self.dof();
         if [seed.len(), lo.len(), hi.len(), q.len(), scratch.len()]
             .iter()
@@ -403,9 +441,16 @@ impl Chain {
         };
         let mut lambda = 0.05;
         let (mut e, mut tool) = error(q);
-        for _ in 0..500 {
+        let mut checkpoint = e.norm();
+        for k in 0..500 {
             if e.norm() < 1e-10 {
                 break;
+            }
+            if stall && k > 0 && k % STALL_ITERATIONS == 0 {
+                if e.norm() > 0.5 * checkpoint {
+                    break;
+                }
+                checkpoint = e.norm();
             }
             let mut jjt = Matrix6::identity() * (lambda * lambda);
             columns(q, &tool, &mut |_, c| jjt += c * c.transpose());
@@ -438,3 +483,6 @@ impl Chain {
         e.norm()
     }
 }
+
+/// [`Chain::track`] gives up when this many iterations have not halved its error.
+pub const STALL_ITERATIONS: usize = 10;
