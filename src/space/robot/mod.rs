@@ -344,11 +344,7 @@ impl Chain {
         lo: &[f64],
         hi: &[f64],
     ) -> (Vec<f64>, f64) {
-        let n = self.dof();
-        let mut q = vec![0.0; n];
-        let mut scratch = vec![0.0; n];
-        let residual = self.ik_into(base, tcp, target, seed, lo, hi, &mut q, &mut scratch);
-        (q, residual)
+        self.allocating_ik(base, tcp, target, seed, lo, hi, false)
     }
 
     /// [`Chain::ik`] into `q` (at least `dof` entries) with `scratch` (as many) for the
@@ -385,10 +381,25 @@ impl Chain {
         lo: &[f64],
         hi: &[f64],
     ) -> (Vec<f64>, f64) {
+        self.allocating_ik(base, tcp, target, seed, lo, hi, true)
+    }
+
+    /// [`Chain::ik`] (or [`Chain::track`], with `stall`) into fresh vectors.
+    #[allow(clippy::too_many_arguments)]
+    fn allocating_ik(
+        &self,
+        base: &Pose,
+        tcp: &Pose,
+        target: &Pose,
+        seed: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        stall: bool,
+    ) -> (Vec<f64>, f64) {
         let n = self.dof();
         let mut q = vec![0.0; n];
         let mut scratch = vec![0.0; n];
-        let residual = self.solve_ik(base, tcp, target, seed, lo, hi, &mut q, &mut scratch, true);
+        let residual = self.solve_ik(base, tcp, target, seed, lo, hi, &mut q, &mut scratch, stall);
         (q, residual)
     }
 
