@@ -890,7 +890,7 @@ impl<'a> Sim<'a> {
     /// Slave: the wrist sensor, the channel, the robot following the command, the new
     /// contact. Returns the tool pose.
     fn slave(&mut self, tick: u64) -> Pose {
-        let (md, d) = (self.s.md, self.d);
+        let md = self.s.md;
         let reading = self.sensor.read(&self.contact, DT);
         let mut g = [0.0; MAX_DIM];
         self.s.tool_map.generalised(
@@ -936,15 +936,11 @@ impl<'a> Sim<'a> {
                 }
             }
             if !accepted {
+                // Held where it was last tick: `follow` finds it at rest.
                 self.s.robot.q.copy_from_slice(&self.held);
                 self.s.robot.set_counts(counts);
                 tool = self.s.robot.tool();
                 self.follow(&tool, &prev);
-                self.qd_s = [0.0; MAX_DIM];
-                self.contact =
-                    self.s
-                        .contact
-                        .contact(&self.s.tool_map, &self.q_s[..d], &self.qd_s[..d]);
             }
             self.sum.force_limited_ticks += 1;
         }
