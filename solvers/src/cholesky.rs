@@ -52,7 +52,7 @@ const MAX_REFINEMENT_STEPS: usize = 3;
 /// from the previous one; otherwise it only refactors the values. The analysis
 /// takes an elimination order offered with [`Solver::suggest_order`] instead of
 /// computing the AMD ordering (which costs about four times the rest of the
-/// analysis) when its factor has at most [`FILL_SLACK`] times the entries per
+/// analysis) when its factor has at most `FILL_SLACK` (1.25) times the entries per
 /// matrix entry of the reference ordering's (the last AMD ordering, or the first
 /// offer when it came before any); otherwise it orders afresh.
 ///

@@ -47,7 +47,7 @@ pub enum SmallValues {
     /// Left as the solver left them: below `tolerance × max|x|` they are noise, which is
     /// harmless wherever descent does not need them.
     AsSolved,
-    /// Resolved stage by stage ([`resolve_decay`]; direct solvers need no stages).
+    /// Resolved stage by stage (`resolve_decay`; direct solvers need no stages).
     Resolved,
 }
 

@@ -1,7 +1,7 @@
 //! Scene files (TOML): what to plan, in which C-space, with which planner settings.
 //!
 //! The `kind` key selects the scene type. `cspace` gives obstacles directly in the unit
-//! cube [0,1]^d as closed axis-aligned boxes. Other kinds (a rigid part in SE(3), a
+//! cube `[0,1]^d` as closed axis-aligned boxes. Other kinds (a rigid part in SE(3), a
 //! robot's joint space) map their configurations to the unit cube and provide their own
 //! [`ValidityChecker`]; the planner only ever sees unit-cube coordinates.
 

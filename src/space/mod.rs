@@ -1,4 +1,4 @@
-//! Configuration space: the unit cube [0,1]^d, and the validity checkers that tell free
+//! Configuration space: the unit cube `[0,1]^d`, and the validity checkers that tell free
 //! configurations and free straight-line motions from colliding ones.
 //!
 //! Every scene kind maps its configurations to the unit cube and provides a
