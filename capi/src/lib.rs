@@ -130,8 +130,16 @@ fn open(
         contacts = hfguide::cli::penetration(&s);
         mapping = Some(hfguide::sim::mapping::for_scene(&s, &device)?);
     }
-    let follower =
-        Follower::start(&names, "capi", accept, Some("hfguide".into()), None).map_err(|e| e.0)?;
+    // A caller pinned to one CPU (a servo thread) keeps that CPU to itself: the reader
+    // thread, which checks every new field in full, runs on the others.
+    let follower = Follower::start(
+        &names,
+        "capi",
+        accept,
+        Some("hfguide".into()),
+        ipc::rt::pinned_cpu(),
+    )
+    .map_err(|e| e.0)?;
     Ok(hfg_client {
         magic: MAGIC,
         poisoned: false,

@@ -116,8 +116,9 @@ pub struct Follower {
 unsafe impl Send for Follower {}
 
 impl Follower {
-    /// Starts following instance `names` with a reader thread whose node has role `role`
-    /// (kept off CPU `avoid_cpu` when given). `log`: a prefix for refusals printed on
+    /// Starts following instance `names` with a reader thread whose node has role `role`,
+    /// under the normal scheduler whatever the calling thread's policy (kept off CPU
+    /// `avoid_cpu` when given). `log`: a prefix for refusals printed on
     /// stderr (`None`: silent; the messages stay available through
     /// [`Follower::last_refusal`]).
     pub fn start(
@@ -146,6 +147,9 @@ impl Follower {
         let thread = std::thread::Builder::new()
             .name("field-reader".into())
             .spawn(move || {
+                // Off the loop's real-time priority (inherited when the loop's thread
+                // starts the follower): checking a large field takes tens of milliseconds.
+                let _ = super::rt::normal_scheduling();
                 if let Some(cpu) = avoid_cpu {
                     // Best effort: where it is refused the thread shares the loop's CPU.
                     let _ = super::rt::avoid_cpu(cpu);

@@ -108,17 +108,51 @@ pub fn pin_to_cpu(cpu: usize) -> Step {
     }
 }
 
-/// Keeps the calling thread (and every thread it starts later) off `cpu`.
+/// The CPUs of the process: its main thread's (`sched_getaffinity` of the process id),
+/// ascending; the calling thread's when that cannot be read.
+pub fn process_cpus() -> Vec<usize> {
+    // SAFETY: as in `allowed_cpus`.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let pid = libc::getpid();
+        if libc::sched_getaffinity(pid, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return allowed_cpus();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+/// The CPUs online (`sysconf(_SC_NPROCESSORS_ONLN)`), numbered from 0.
+fn online_cpus() -> Vec<usize> {
+    // SAFETY: a plain query.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    (0..n.max(1) as usize).collect()
+}
+
+/// Keeps the calling thread (and every thread it starts later) off `cpu`. A thread that
+/// inherited a mask of `cpu` alone (started by a thread pinned there) moves to the
+/// process's other CPUs, or where the whole process is pinned there, to the other CPUs
+/// online.
 pub fn avoid_cpu(cpu: usize) -> Step {
     let allowed = allowed_cpus();
-    let rest: Vec<usize> = allowed.iter().copied().filter(|&c| c != cpu).collect();
+    let without =
+        |cpus: Vec<usize>| -> Vec<usize> { cpus.into_iter().filter(|&c| c != cpu).collect() };
+    let mut rest = without(allowed.clone());
+    if rest.is_empty() {
+        rest = without(process_cpus());
+    }
+    if rest.is_empty() {
+        rest = without(online_cpus());
+    }
     if rest.is_empty() {
         return Step::refused(
             "cpu_affinity",
             format!("CPU {cpu} is the only allowed CPU; not moved off it"),
         );
     }
-    if rest.len() == allowed.len() {
+    if !allowed.contains(&cpu) {
         return Step::ok(
             "cpu_affinity",
             format!("CPU {cpu} is not allowed anyway; running on {allowed:?}"),
@@ -275,6 +309,30 @@ pub fn set_fifo(priority: i32) -> Step {
         }
     }
     Step::ok("sched_fifo", format!("SCHED_FIFO priority {priority}"))
+}
+
+/// Puts the calling thread under the normal scheduler (`SCHED_OTHER`), whatever policy it
+/// inherited from the thread that started it (lowering a thread's policy needs no
+/// privilege). A helper thread of a real-time loop must not share the loop's real-time
+/// priority: on the loop's CPU it would run until it blocks.
+pub fn normal_scheduling() -> Step {
+    // SAFETY: plain calls on the current thread.
+    unsafe {
+        let mut policy = 0;
+        let mut param: libc::sched_param = std::mem::zeroed();
+        if libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) == 0
+            && !matches!(policy, libc::SCHED_FIFO | libc::SCHED_RR)
+        {
+            return Step::ok("sched_other", "already under the normal scheduler".into());
+        }
+        let param = libc::sched_param { sched_priority: 0 };
+        let rc = libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
+        if rc != 0 {
+            let e = std::io::Error::from_raw_os_error(rc);
+            return Step::refused("sched_other", format!("SCHED_OTHER not set: {e}"));
+        }
+    }
+    Step::ok("sched_other", "moved to the normal scheduler".into())
 }
 
 /// The calling thread's scheduling policy and priority, e.g. `SCHED_FIFO 80`.
