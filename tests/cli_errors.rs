@@ -331,6 +331,30 @@ fn max_level_flag_ninety_nine() {
     case.assert_nothing_written();
 }
 
+/// A `--max-level` below the scene's `min_level` (its default 3 in the plane, or one the
+/// scene sets) lowers `min_level` with it: the plan runs at that resolution.
+#[test]
+fn max_level_flag_below_min_level_plans_at_that_level() {
+    let explicit = edit(BASE, "max_level = 5", "max_level = 5\nmin_level = 4");
+    for (text, level) in [(BASE, "1"), (BASE, "2"), (explicit.as_str(), "3")] {
+        let case = Case::new("below_min.toml", text);
+        let out = case.plan(&["--max-level", level]);
+        let err = stderr(&out);
+        assert!(!err.contains("panicked"), "--max-level {level}: {err}");
+        match out.status.code() {
+            Some(0) => {
+                let plan: serde_json::Value = serde_json::from_str(
+                    &std::fs::read_to_string(case.out.join("plan.json")).expect("plan.json"),
+                )
+                .expect("json");
+                assert_eq!(plan["max_level"], level.parse::<u64>().unwrap());
+            }
+            Some(1) => assert!(err.contains(&format!("max_level = {level}")), "{err}"),
+            code => panic!("--max-level {level}: exit {code:?}: {err}"),
+        }
+    }
+}
+
 #[test]
 fn absurd_resolution_for_memory() {
     let text = r#"kind = "cspace"

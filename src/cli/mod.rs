@@ -103,7 +103,8 @@ pub struct PlannerOverrides {
     /// cg-dic, cg-ic0, cg-amg.
     #[arg(long)]
     pub solver: Option<String>,
-    /// Maximum level M (finest cells have side 2^-M); overrides the scene's.
+    /// Maximum level M (finest cells have side 2^-M); overrides the scene's (and lowers
+    /// its min_level to M where that is above).
     #[arg(long = "max-level")]
     pub max_level: Option<i64>,
 }
@@ -126,6 +127,8 @@ pub fn load_scene(
             )));
         }
         config.max_level = m as u8;
+        // The coarse levels follow the finest one down (as the scene's own defaults do).
+        config.min_level = config.min_level.min(config.max_level);
     }
     config
         .check_resources(scene.dimension, scene.obstacle_boundary_measure())

@@ -233,8 +233,10 @@ pub struct Planner<'s> {
 
 impl<'s> Planner<'s> {
     /// A planner for `scene` with the given settings (usually `scene.planner`).
-    pub fn new(scene: &'s Scene, config: PlannerConfig) -> Self {
+    pub fn new(scene: &'s Scene, mut config: PlannerConfig) -> Self {
         let d = scene.dimension;
+        // Coarse cells are never split below the finest level.
+        config.min_level = config.min_level.min(config.max_level);
         let mut planner = Planner {
             scene,
             goal: scene.goal.clone(),
