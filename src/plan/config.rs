@@ -145,10 +145,11 @@ impl PlannerConfig {
             boundary: Boundary::Obstacle,
             // In the plane and in 3-d a split makes at most 7 cells and the rings' breadth
             // costs less than the rounds it saves (each round factorises HF1 afresh:
-            // `zigzag_3d` plans in 25 rounds, 4.4 s, with the rings and 429 rounds, 78 s,
-            // without); in 6-d a split makes 63 cells of 64 samples each and the rings take
-            // in much of the C-obstacle's boundary (`bend_corridor_3d`: 1.2*10^6 leaves
-            // with them, 9.8*10^4 without; the SE(3) peg exhausts max_cells with them).
+            // `zigzag_3d` plans in 28 rounds, 5.8 s, with the rings (25 rounds with
+            // `walls = false`) and 429 rounds, 78 s, without); in 6-d a split makes 63 cells
+            // of 64 samples each and the rings take in much of the C-obstacle's boundary
+            // (`bend_corridor_3d`: 1.2*10^6 leaves with them, measured with `walls = false`,
+            // 91,099 without; the SE(3) peg exhausts max_cells with them).
             refinement: if d <= 3 {
                 Refinement::Rings
             } else {

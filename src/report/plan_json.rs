@@ -1,4 +1,4 @@
-//! `plan.json`: the written form of a plan (README, "Result schema").
+//! `plan.json`: the written form of a plan (README, section `plan.json`).
 //!
 //! Coordinates are unit-cube C-space coordinates; floats are written at full precision
 //! (shortest round-trip form). The file is deterministic: the same scene and settings give
