@@ -329,6 +329,28 @@ impl Server<'_> {
         Ok(())
     }
 
+    /// The planner thread failed (a bug): every waiting request is answered with the
+    /// reason, the status says so, and serving ends.
+    fn planner_failed(&mut self, why: &str) -> CliError {
+        let why = format!("the planner thread failed ({why}); serve stops");
+        for (_, client_id, active) in self.waiting.drain(..) {
+            let reply = GoalReply {
+                request_id: client_id,
+                serve_id: self.serve_id,
+                generation: self.generation,
+                code: ipc::REPLY_FAILED,
+                cells: self.status.cells,
+                reason: ipc::reason(&why),
+                ..Default::default()
+            };
+            let _ = active.send_copy(reply);
+        }
+        self.status.state = ipc::STATE_FAILED;
+        self.status.reason = ipc::reason(&why);
+        self.send_status();
+        CliError::failed(why)
+    }
+
     /// Answers a request at once (invalid goal, queue full).
     fn refuse(&self, active: Active, req: &ipc::GoalRequest, code: u32, why: &str) {
         let reply = GoalReply {
@@ -379,6 +401,15 @@ impl Server<'_> {
                 goal: Some(goal),
             });
         }
+    }
+}
+
+/// The message of a panic's payload.
+fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    match (payload.downcast_ref::<&str>(), payload.downcast_ref::<String>()) {
+        (Some(s), _) => (*s).to_string(),
+        (_, Some(s)) => s.clone(),
+        _ => "a panic".to_string(),
     }
 }
 
@@ -439,13 +470,13 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
         last_beat: Instant::now(),
     };
     s.send_status();
-    {
+    let planner = {
         let scene = scene.clone();
         std::thread::Builder::new()
             .name("planner".into())
             .spawn(move || worker(scene, config, job_rx, done_tx))
-            .map_err(|e| CliError::failed(format!("cannot start the planner thread: {e}")))?;
-    }
+            .map_err(|e| CliError::failed(format!("cannot start the planner thread: {e}")))?
+    };
     s.say(format!(
         "serve {:?}: planning {} (d = {d}, scene hash {scene_hash:016x}; {placement})",
         names.name, scene.name
@@ -468,6 +499,14 @@ pub fn run(args: ServeArgs) -> Result<(), CliError> {
         // Results of the worker, in order.
         while let Ok(done) = done_rx.try_recv() {
             s.finish(done)?;
+        }
+        // The worker returns only once the job channel closes: finished now, it failed.
+        if planner.is_finished() {
+            let why = match planner.join() {
+                Err(payload) => panic_text(payload.as_ref()),
+                Ok(()) => "it stopped".to_string(),
+            };
+            return Err(s.planner_failed(&why));
         }
         s.take_requests();
         if s.last_beat.elapsed() >= Duration::from_millis(ipc::HEARTBEAT_MS) {
