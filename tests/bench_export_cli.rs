@@ -332,6 +332,114 @@ fn replan_writes_one_plan_per_goal_ending_at_that_goal() {
     assert!(!out2.exists());
 }
 
+/// The names in `dir`, sorted (hidden temporaries included).
+fn names(dir: &Path) -> Vec<String> {
+    let mut n: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    n.sort();
+    n
+}
+
+/// A command whose last output file cannot be written (a directory of that name is in
+/// the way) exits 2 naming it and writes none of its files.
+#[test]
+fn a_command_that_cannot_write_one_output_writes_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let goals = dir.path().join("goals.txt");
+    std::fs::write(&goals, "0.1 0.7\n").unwrap();
+    let goals = goals.to_str().unwrap();
+    let cases: [(&str, &[&str]); 4] = [
+        ("hf2_x.mtx", &["export", SCENE]),
+        (
+            "bench.log",
+            &["bench", SCENE, "--solvers", "cholesky", "-q"],
+        ),
+        (
+            "trajectory.png",
+            &["sim", SCENE, "--seed", "1", "--duration", "20"],
+        ),
+        ("replan.json", &["replan", SCENE, "--goals", goals, "-q"]),
+    ];
+    for (k, (blocked, args)) in cases.iter().enumerate() {
+        let out = dir.path().join(format!("out{k}"));
+        std::fs::create_dir_all(out.join(blocked)).unwrap();
+        let mut all = args.to_vec();
+        all.extend(["--out", out.to_str().unwrap()]);
+        let o = hfguide(&all);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(blocked) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(names(&out), [*blocked], "{args:?} wrote something");
+    }
+}
+
+/// A second replan into the same directory leaves only its own plans: a goal that now
+/// fails, or one beyond its goals, has no plan.json of the earlier run.
+#[test]
+fn replan_removes_the_plans_an_earlier_run_left() {
+    let dir = tempfile::tempdir().unwrap();
+    let goals = dir.path().join("goals.txt");
+    let out = dir.path().join("r");
+    let replan = |text: &str| {
+        std::fs::write(&goals, text).unwrap();
+        let (g, o) = (goals.to_str().unwrap(), out.to_str().unwrap());
+        hfguide(&["replan", SCENE, "--goals", g, "--out", o, "-q"])
+    };
+    assert!(replan("0.1 0.7\n0.55, 0.6\n0.12 0.68\n").status.success());
+    assert_eq!(
+        names(&out),
+        ["cold", "goal-001", "goal-002", "goal-003", "replan.json"]
+    );
+    assert!(replan("0.12 0.68\n").status.success());
+    assert_eq!(names(&out), ["cold", "goal-001", "replan.json"]);
+    let plan = read_json(&out.join("goal-001").join("plan.json"));
+    let last = common::numbers(plan["path"].as_array().unwrap().last().unwrap());
+    assert_eq!(last, [0.12, 0.68], "goal-001 is this run's");
+}
+
+/// Bench rows and logs are named by scene and solver: two scenes of one name, a solver
+/// named twice and a run count out of range are bad input.
+#[test]
+fn bench_refuses_ambiguous_rows_and_absurd_run_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let copy = dir.path().join("copy.toml");
+    std::fs::copy(SCENE, &copy).unwrap();
+    let out = dir.path().join("b");
+    let o = out.to_str().unwrap();
+    let cases: [(&[&str], &[&str]); 4] = [
+        (
+            &[
+                "bench",
+                SCENE,
+                copy.to_str().unwrap(),
+                "--solvers",
+                "cholesky",
+            ],
+            &["copy.toml", "named"],
+        ),
+        (
+            &["bench", SCENE, "--solvers", "cholesky,cholesky"],
+            &["cholesky", "twice"],
+        ),
+        (&["bench", SCENE, "--runs", "0"], &["--runs", "1..=1000"]),
+        (&["bench", SCENE, "--runs", "1001"], &["--runs", "1..=1000"]),
+    ];
+    for (args, needles) in cases {
+        let mut all = args.to_vec();
+        all.extend(["--out", o, "-q"]);
+        let r = hfguide(&all);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(needles.iter().all(|n| err.contains(n)), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?} wrote {out:?}");
+    }
+}
+
 /// An absurdly fine motion resolution must not overflow the step count (motions would
 /// then be checked at their endpoints only and a colliding path would pass).
 #[test]

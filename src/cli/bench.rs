@@ -7,9 +7,13 @@ use hfguide_solvers::SOLVER_NAMES;
 
 use crate::report::bench::{bench_solver_names, run_with, BenchRow, BenchScene};
 use crate::report::ompl::{log, Experiment};
-use crate::report::plan_json::write_atomically;
+use crate::report::output::Outputs;
+use crate::scene::Scene;
 
 use super::{load_scene, prepare_out_dir, spinner, CliError, PlannerOverrides};
+
+/// Most `--runs`: each run is a set-up and solve of every solver on every system.
+const MAX_RUNS: usize = 1000;
 
 /// Arguments of `hfguide bench`.
 #[derive(clap::Args, Debug)]
@@ -20,7 +24,7 @@ pub struct BenchArgs {
     /// Comma-separated solver names [default: all but relaxation-valid].
     #[arg(long, value_delimiter = ',')]
     pub solvers: Option<Vec<String>>,
-    /// Solves per solver, field and scene (each from a fresh set-up).
+    /// Solves per solver, field and scene (each from a fresh set-up), 1 to 1000.
     #[arg(long, default_value_t = 1)]
     pub runs: usize,
     /// Output directory for bench.json and bench.log [default: out/bench].
@@ -47,8 +51,21 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
             known.join(", ")
         )));
     }
-    if args.runs == 0 {
-        return Err(CliError::input("--runs must be at least 1"));
+    if let Some(twice) = solvers
+        .iter()
+        .enumerate()
+        .find(|(i, s)| solvers[..*i].contains(s))
+        .map(|(_, s)| s)
+    {
+        return Err(CliError::input(format!(
+            "--solvers: {twice:?} is named twice"
+        )));
+    }
+    if !(1..=MAX_RUNS).contains(&args.runs) {
+        return Err(CliError::input(format!(
+            "--runs = {} is outside 1..={MAX_RUNS}",
+            args.runs
+        )));
     }
     let overrides = PlannerOverrides {
         solver: None,
@@ -56,7 +73,21 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
     };
     let mut loaded = Vec::new();
     for path in &args.scenes {
-        loaded.push(load_scene(path, &overrides)?);
+        let (scene, config) = load_scene(path, &overrides)?;
+        // Rows and logs are named by the scene's name.
+        if let Some((other, _)) = loaded
+            .iter()
+            .find(|(o, _): &&(Scene, _)| o.name == scene.name)
+        {
+            return Err(CliError::input(format!(
+                "{} and {} are both named {:?}: the rows and logs of a bench are named by \
+                 the scene's `name`",
+                other.source.display(),
+                path.display(),
+                scene.name
+            )));
+        }
+        loaded.push((scene, config));
     }
     let out = args
         .out
@@ -142,9 +173,11 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
     prepare_out_dir(&out)?;
     let json = serde_json::to_string_pretty(&rows)
         .map_err(|e| CliError::failed(format!("cannot encode bench.json: {e}")))?;
-    let write = |name: &str, text: &str| {
-        write_atomically(&out.join(name), text.as_bytes())
-            .map_err(|e| CliError::input(format!("cannot write {}: {e}", out.join(name).display())))
+    let mut outputs = Outputs::new();
+    let mut write = |name: &str, text: &str| {
+        outputs
+            .bytes(&out.join(name), text.as_bytes())
+            .map_err(CliError::input)
     };
     write("bench.json", &json)?;
     let log_of = |name: &str, rows: &[BenchRow]| {
@@ -167,6 +200,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         );
         write(&file, &log_of(name, mine))?;
     }
+    outputs.commit().map_err(CliError::input)?;
     if !args.quiet {
         println!(
             "wrote {} and {} (one OMPL experiment per scene and field: bench-<scene>-<field>.log)",

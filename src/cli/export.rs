@@ -1,8 +1,7 @@
 //! `hfguide export SCENE --out DIR [--solver NAME]`: the HF1 and HF2 systems in Matrix
 //! Market, with a validated solution of each.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use hfguide_solvers::SolveInfo;
@@ -10,7 +9,7 @@ use hfguide_solvers::SolveInfo;
 use crate::plan::config::check_solver;
 use crate::report::bench::{BenchScene, Problem};
 use crate::report::matrix_market::{write_symmetric_matrix, write_vector};
-use crate::report::plan_json::temp_path;
+use crate::report::output::Outputs;
 
 use super::{load_scene, prepare_out_dir, CliError, PlannerOverrides};
 
@@ -151,30 +150,11 @@ fn solve(
 /// Writes every file beside its final name first, then renames them all: a failure
 /// leaves none of them behind.
 fn write_all(dir: &Path, files: &[(String, Writer)]) -> Result<(), CliError> {
-    let mut written: Vec<(PathBuf, PathBuf)> = Vec::new();
-    let result = (|| {
-        for (name, write) in files {
-            let path = dir.join(name);
-            let tmp = temp_path(&path);
-            written.push((tmp.clone(), path.clone()));
-            let fail = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
-            let mut out = BufWriter::new(File::create(&tmp).map_err(fail)?);
-            write(&mut out).map_err(fail)?;
-            out.into_inner()
-                .map_err(|e| fail(e.into_error()))?
-                .sync_all()
-                .map_err(fail)?;
-        }
-        for (tmp, path) in &written {
-            std::fs::rename(tmp, path)
-                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-        }
-        Ok(())
-    })();
-    result.map_err(|message: String| {
-        for (tmp, _) in &written {
-            let _ = std::fs::remove_file(tmp);
-        }
-        CliError::input(message)
-    })
+    let mut outputs = Outputs::new();
+    for (name, write) in files {
+        outputs
+            .file(&dir.join(name), |w| write(w))
+            .map_err(CliError::input)?;
+    }
+    outputs.commit().map_err(CliError::input)
 }

@@ -7,7 +7,8 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::plan::planner::{Outcome, Planner, StageSeconds};
-use crate::report::plan_json::{seconds_object, write_atomically, PlanRecord};
+use crate::report::output::Outputs;
+use crate::report::plan_json::{seconds_object, PlanRecord};
 
 use super::{default_out_dir, load_scene, prepare_out_dir, CliError, PlannerOverrides};
 
@@ -228,18 +229,23 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
     }
     print_table(&rows);
     prepare_out_dir(&out)?;
-    for (path, text) in &files {
-        if let Some(dir) = path.parent() {
-            prepare_out_dir(dir)?;
-        }
-        write_atomically(path, text.as_bytes())
-            .map_err(|e| CliError::input(format!("cannot write {}: {e}", path.display())))?;
-    }
     let timing = serde_json::to_string_pretty(&rows)
         .map_err(|e| CliError::failed(format!("cannot encode replan.json: {e}")))?;
     let timing_path = out.join("replan.json");
-    write_atomically(&timing_path, timing.as_bytes())
-        .map_err(|e| CliError::input(format!("cannot write {}: {e}", timing_path.display())))?;
+    let mut outputs = Outputs::new();
+    for (path, text) in &files {
+        if let Some(dir) = path.parent() {
+            outputs.dir(dir).map_err(CliError::input)?;
+        }
+        outputs
+            .bytes(path, text.as_bytes())
+            .map_err(CliError::input)?;
+    }
+    outputs
+        .bytes(&timing_path, timing.as_bytes())
+        .map_err(CliError::input)?;
+    outputs.commit().map_err(CliError::input)?;
+    remove_stale_plans(&out, &files);
     if !args.quiet {
         println!("wrote {} plans and {}", files.len(), timing_path.display());
     }
@@ -513,5 +519,32 @@ fn print_live(
                 "no haptic loop is running"
             }
         ),
+    }
+}
+
+/// Removes the plans that an earlier run left in `out` and this one did not write (a goal
+/// that failed now, or beyond this run's goals), so that every `goal-NNN/plan.json` is the
+/// one `replan.json` describes. Only `plan.json` and `plan.png` in directories named
+/// `goal-` and a number are touched; a directory left empty is removed.
+fn remove_stale_plans(out: &Path, written: &[(PathBuf, String)]) {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let dir = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let numbered = name
+            .strip_prefix("goal-")
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+        if !numbered || !dir.is_dir() {
+            continue;
+        }
+        for file in ["plan.json", "plan.png"] {
+            let path = dir.join(file);
+            if path.is_file() && !written.iter().any(|(p, _)| *p == path) {
+                let _ = std::fs::remove_file(&path);
+            }
+        }
+        let _ = std::fs::remove_dir(&dir);
     }
 }

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use crate::field::FieldBuf;
 use crate::guidance::{Device, DEVICE_NAMES};
+use crate::report::output::Outputs;
 use crate::scene::Scene;
 use crate::sim::run::{run as simulate, write_trace, GUIDANCE_NAMES};
 use crate::sim::{plan_field, plots, ChannelParams, GuidanceChoice, SimConfig, Style, STYLE_NAMES};
@@ -176,36 +177,42 @@ fn write_outputs(
     view: &crate::field::FieldView,
     result: &SimResult,
 ) -> Result<(), CliError> {
-    let write_err = |e: String| CliError::failed(e);
-    write_trace(&out.join("trace.csv"), result).map_err(|e| {
-        write_err(format!(
-            "cannot write {}: {e}",
-            out.join("trace.csv").display()
-        ))
-    })?;
-    let summary =
-        serde_json::to_string_pretty(&result.summary).map_err(|e| write_err(e.to_string()))?;
-    std::fs::write(out.join("summary.json"), format!("{summary}\n")).map_err(|e| {
-        write_err(format!(
-            "cannot write {}: {e}",
-            out.join("summary.json").display()
-        ))
-    })?;
-    plots::trajectory(&out.join("trajectory.png"), scene, view, result).map_err(write_err)?;
-    plots::forces(&out.join("forces.png"), result).map_err(write_err)?;
+    let mut outputs = Outputs::new();
+    outputs
+        .made(&out.join("trace.csv"), |p| {
+            write_trace(p, result).map_err(|e| e.to_string())
+        })
+        .map_err(CliError::input)?;
+    let summary = serde_json::to_string_pretty(&result.summary)
+        .map_err(|e| CliError::failed(e.to_string()))?;
+    outputs
+        .bytes(&out.join("summary.json"), format!("{summary}\n").as_bytes())
+        .map_err(CliError::input)?;
+    outputs
+        .made(&out.join("trajectory.png"), |p| {
+            plots::trajectory(p, scene, view, result)
+        })
+        .map_err(CliError::input)?;
+    outputs
+        .made(&out.join("forces.png"), |p| plots::forces(p, result))
+        .map_err(CliError::input)?;
     if args.delay > 0.0 || args.wave {
         let label = format!(
             "{} ms, {}",
             args.delay,
             if args.wave { "wave variables" } else { "naive" }
         );
-        plots::energy(
-            &out.join("energy.png"),
-            &format!("{}: energy in the channel", scene.name),
-            &[(label, result)],
-        )
-        .map_err(write_err)?;
+        outputs
+            .made(&out.join("energy.png"), |p| {
+                plots::energy(
+                    p,
+                    &format!("{}: energy in the channel", scene.name),
+                    &[(label, result)],
+                )
+            })
+            .map_err(CliError::input)?;
     }
+    outputs.commit().map_err(CliError::input)?;
     Ok(())
 }
 
