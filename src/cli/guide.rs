@@ -47,37 +47,51 @@ pub fn parse_device(name: &str) -> Result<Device, CliError> {
 
 /// Parses `--at`: exactly `d` finite numbers in [0, 1].
 pub fn parse_point(text: &str, d: usize) -> Result<Vec<f64>, CliError> {
+    parse_point_of("--at", text, Some(d))
+}
+
+/// Parses `x,y,...` given with `flag`: numbers (none empty), finite, in the unit cube, and
+/// `d` of them when `d` is given. The message names the flag and the coordinate.
+pub fn parse_point_of(flag: &str, text: &str, d: Option<usize>) -> Result<Vec<f64>, CliError> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != d {
-        return Err(CliError::input(format!(
-            "--at {text:?} has {} coordinates but the scene has dimension {d}",
-            parts.len()
-        )));
-    }
-    let mut x = Vec::with_capacity(d);
+    let mut x = Vec::with_capacity(parts.len());
     for (k, p) in parts.iter().enumerate() {
+        if p.is_empty() {
+            return Err(CliError::input(format!(
+                "{flag} {text:?}: coordinate {k} is empty"
+            )));
+        }
         let v: f64 = p.parse().map_err(|_| {
             CliError::input(format!(
-                "--at {text:?}: coordinate {k} = {p:?} is not a number"
+                "{flag} {text:?}: coordinate {k} = {p:?} is not a number"
             ))
         })?;
         if !v.is_finite() {
             return Err(CliError::input(format!(
-                "--at {text:?}: coordinate {k} = {p:?} is not finite"
+                "{flag} {text:?}: coordinate {k} = {p:?} is not finite"
             )));
         }
         if !(0.0..=1.0).contains(&v) {
             return Err(CliError::input(format!(
-                "--at {text:?}: coordinate {k} = {v} lies outside the unit cube [0, 1]"
+                "{flag} {text:?}: coordinate {k} = {v} lies outside the unit cube [0, 1]"
             )));
         }
         x.push(v);
+    }
+    if let Some(d) = d {
+        if x.len() != d {
+            return Err(CliError::input(format!(
+                "{flag} {text:?} has {} coordinates but the scene has dimension {d}",
+                x.len()
+            )));
+        }
     }
     Ok(x)
 }
 
 /// Runs `hfguide guide`.
 pub fn run(args: GuideArgs) -> Result<(), CliError> {
+    args.overrides.refuse_with_plan(args.plan.as_deref())?;
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let device = parse_device(&args.device)?;
     let x = parse_point(&args.at, scene.dimension)?;

@@ -47,6 +47,12 @@ use trajectory::{Cursor, Trajectory};
 /// Operator styles.
 pub const STYLES: &[&str] = crate::sim::STYLE_NAMES;
 
+/// Highest `--rate` (Hz): a tick of 10 µs.
+const MAX_RATE_HZ: f64 = 1e5;
+
+/// Longest `--planner-timeout` and `--fade` (s); `--duration` up to a day.
+const MAX_TIMEOUT_S: f64 = 3600.0;
+
 /// Arguments of `hfguide haptic`.
 #[derive(clap::Args, Debug)]
 pub struct HapticArgs {
@@ -284,10 +290,32 @@ fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
             )));
         }
     }
-    if let Some(t) = args.duration {
-        if !t.is_finite() || t < 0.0 {
-            return Err(CliError::input(format!("--duration = {t} must be >= 0")));
+    // Beyond these the loop is not a haptic loop (a tick shorter than a microsecond) or
+    // spins through whole ticks.
+    super::check_range("--rate", args.rate, 1.0, MAX_RATE_HZ, "Hz")?;
+    let period_us = 1e6 / args.rate;
+    super::check_range("--spin-us", args.spin_us, 0.0, period_us, "µs (one tick)")?;
+    super::check_range(
+        "--planner-timeout",
+        args.planner_timeout,
+        0.0,
+        MAX_TIMEOUT_S,
+        "s",
+    )?;
+    super::check_range("--fade", args.fade, 0.0, MAX_TIMEOUT_S, "s")?;
+    if args.realtime {
+        super::check_range("--priority", args.priority as f64, 1.0, 99.0, "")?;
+        if let Some(cpu) = args.cpu {
+            let allowed = ipc::rt::allowed_cpus();
+            if !allowed.contains(&cpu) {
+                return Err(CliError::input(format!(
+                    "--cpu {cpu} is not among the CPUs this process may run on {allowed:?}"
+                )));
+            }
         }
+    }
+    if let Some(t) = args.duration {
+        super::check_range("--duration", t, 0.0, MAX_TIMEOUT_S * 24.0, "s")?;
     }
     let mut accept = Accept::default();
     let mut trajectory = None;

@@ -109,6 +109,33 @@ pub struct PlannerOverrides {
     pub max_level: Option<i64>,
 }
 
+impl PlannerOverrides {
+    /// Refuses the overrides beside `--plan FILE`: they say how a plan is made, and a plan
+    /// read from a file is used as it is.
+    pub fn refuse_with_plan(&self, plan: Option<&Path>) -> Result<(), CliError> {
+        let Some(plan) = plan else {
+            return Ok(());
+        };
+        let given: Vec<&str> = [
+            self.solver.is_some().then_some("--solver"),
+            self.max_level.is_some().then_some("--max-level"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if given.is_empty() {
+            return Ok(());
+        }
+        Err(CliError::input(format!(
+            "{} cannot change the plan read from --plan {}: leave {} out, or plan anew \
+             without --plan",
+            given.join(" and "),
+            plan.display(),
+            if given.len() > 1 { "them" } else { "it" }
+        )))
+    }
+}
+
 /// Loads a scene and applies command-line overrides, validating everything.
 pub fn load_scene(
     path: &Path,
@@ -134,6 +161,42 @@ pub fn load_scene(
         .check_resources(scene.dimension, scene.obstacle_boundary_measure())
         .map_err(|m| CliError::input(format!("{}: {m}", path.display())))?;
     Ok((scene, config))
+}
+
+/// Checks a numeric flag: a finite number within `[lo, hi]` (`unit` after the bounds, may
+/// be empty). The message names the flag and the value, and says which of the two is
+/// wrong.
+pub fn check_range(flag: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), CliError> {
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
+    if !v.is_finite() {
+        return Err(CliError::input(format!(
+            "{flag} = {v} is not a finite number (allowed: [{lo}, {hi}]{unit})"
+        )));
+    }
+    if !(lo..=hi).contains(&v) {
+        return Err(CliError::input(format!(
+            "{flag} = {v} is outside [{lo}, {hi}]{unit}"
+        )));
+    }
+    Ok(())
+}
+
+/// The numbers of one line of a data file (goals, trajectories): separated by commas or
+/// whitespace, a comma with nothing before or after it being an error (a value left out).
+pub fn number_fields(line: &str) -> Result<Vec<&str>, String> {
+    let commas = line.contains(',');
+    let mut words = Vec::new();
+    for (k, part) in line.split(',').enumerate() {
+        if commas && part.trim().is_empty() {
+            return Err(format!("value {} is empty (nothing between commas)", k + 1));
+        }
+        words.extend(part.split_whitespace());
+    }
+    Ok(words)
 }
 
 /// The default output directory for a scene file: `out/<file stem>`.
@@ -165,4 +228,21 @@ pub fn spinner(quiet: bool) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new_spinner();
     bar.enable_steady_tick(std::time::Duration::from_millis(120));
     bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::number_fields;
+
+    #[test]
+    fn number_fields_split_at_commas_and_whitespace_and_refuse_a_value_left_out() {
+        assert_eq!(number_fields("0.1, 0.7").unwrap(), ["0.1", "0.7"]);
+        assert_eq!(number_fields(" 0.1  0.7 ").unwrap(), ["0.1", "0.7"]);
+        assert_eq!(number_fields("0,0.1 0.7").unwrap(), ["0", "0.1", "0.7"]);
+        assert!(number_fields("").unwrap().is_empty());
+        for bad in ["0.1,,0.7", "0.1,0.7,", ",0.1", "0.1, ,0.7"] {
+            let e = number_fields(bad).unwrap_err();
+            assert!(e.contains("empty"), "{bad:?}: {e}");
+        }
+    }
 }

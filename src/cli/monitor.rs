@@ -124,9 +124,10 @@ fn snapshot_text(names: &Names, status: Option<&Status>, tel: Option<&Telemetry>
 pub fn run(args: MonitorArgs) -> Result<(), CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
     for (flag, v) in [("--wait", args.wait), ("--interval", args.interval)] {
-        if !v.is_finite() || v < 0.0 {
-            return Err(CliError::input(format!("{flag} = {v} must be >= 0")));
-        }
+        super::check_range(flag, v, 0.0, 86_400.0, "s")?;
+    }
+    if let Some(d) = args.duration {
+        super::check_range("--duration", d, 1e-3, 86_400.0 * 365.0, "s")?;
     }
     let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
     let node = ipc::node(&names, "monitor").map_err(ipc_err)?;

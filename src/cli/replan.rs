@@ -76,8 +76,9 @@ struct Row {
     ratio_to_cold: f64,
 }
 
-/// Reads the goals file; errors name the file, line and value.
-pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliError> {
+/// Reads the goals file: each goal with its line number; errors name the file, line and
+/// value.
+pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<(usize, Vec<f64>)>, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("cannot read goals file {}: {e}", path.display())))?;
     let mut goals = Vec::new();
@@ -87,10 +88,9 @@ pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliErr
             continue;
         }
         let mut goal = Vec::new();
-        for word in line
-            .split(|c: char| c == ',' || c.is_whitespace())
-            .filter(|w| !w.is_empty())
-        {
+        let words = super::number_fields(line)
+            .map_err(|e| CliError::input(format!("{}:{}: {e}", path.display(), k + 1)))?;
+        for word in words {
             let x: f64 = word.parse().map_err(|_| {
                 CliError::input(format!(
                     "{}:{}: {word:?} is not a number",
@@ -98,6 +98,13 @@ pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliErr
                     k + 1
                 ))
             })?;
+            if !x.is_finite() {
+                return Err(CliError::input(format!(
+                    "{}:{}: {word:?} is not finite",
+                    path.display(),
+                    k + 1
+                )));
+            }
             if !(0.0..=1.0).contains(&x) {
                 return Err(CliError::input(format!(
                     "{}:{}: {x} lies outside the unit cube [0, 1]",
@@ -115,7 +122,7 @@ pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<Vec<f64>>, CliErr
                 goal.len()
             )));
         }
-        goals.push(goal);
+        goals.push((k + 1, goal));
     }
     if goals.is_empty() {
         return Err(CliError::input(format!("{}: no goals", path.display())));
@@ -141,16 +148,17 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         quiet: args.quiet,
     };
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
-    let goals = read_goals(&args.goals, scene.dimension)?;
-    for (k, g) in goals.iter().enumerate() {
+    let numbered = read_goals(&args.goals, scene.dimension)?;
+    for (k, (line, g)) in numbered.iter().enumerate() {
         if !scene.checker().is_free(g) {
             return Err(CliError::input(format!(
-                "{}: goal {} = {g:?} is in collision",
+                "{}:{line}: goal {} = {g:?} is in collision",
                 args.goals.display(),
                 k + 1
             )));
         }
     }
+    let goals: Vec<Vec<f64>> = numbered.into_iter().map(|(_, g)| g).collect();
     let out = args.out.clone().unwrap_or_else(|| {
         let mut dir = default_out_dir(&args.scene).into_os_string();
         dir.push("-replan");
@@ -306,6 +314,10 @@ fn print_table(rows: &[Row]) {
     }
 }
 
+/// Shortest `--timeout` for a reply (s): a replan takes at least a round trip to the
+/// planner's thread.
+const MIN_TIMEOUT_S: f64 = 0.01;
+
 /// `hfguide replan --name NAME --goal x,y,... [--json]`: sends the goal to the running
 /// planner, waits for its reply and then until the haptic loop reports using the new
 /// generation; prints the end-to-end latency (from sending to the haptic loop's first
@@ -321,14 +333,10 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
         .goal
         .as_deref()
         .ok_or_else(|| CliError::input("--name needs --goal x,y,..."))?;
-    for (flag, v) in [
-        ("--timeout", args.timeout),
-        ("--haptic-timeout", args.haptic_timeout),
-    ] {
-        if !v.is_finite() || v < 0.0 {
-            return Err(CliError::input(format!("{flag} = {v} must be >= 0")));
-        }
-    }
+    super::check_range("--timeout", args.timeout, MIN_TIMEOUT_S, 86_400.0, "s")?;
+    super::check_range("--haptic-timeout", args.haptic_timeout, 0.0, 86_400.0, "s")?;
+    // Checked before the planner is asked (its dimension is checked once it answers).
+    let coordinates = super::guide::parse_point_of("--goal", goal_text, None)?;
     let ipc_err = |e: ipc::IpcError| CliError::failed(e.0);
     let node = ipc::node(&names, "replan").map_err(ipc_err)?;
     let (status_sub, tel_sub) = ipc::watch(&node, &names).map_err(ipc_err)?;
@@ -341,8 +349,13 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
     // The planner must be there (its heartbeat says so, and gives the dimension).
     let status = wait_for_planner(&status_sub, name)?;
     let d = status.dimension as usize;
-    let goal = super::guide::parse_point(goal_text, d)
-        .map_err(|e| CliError::input(e.message.replace("--at", "--goal")))?;
+    if coordinates.len() != d {
+        return Err(CliError::input(format!(
+            "--goal {goal_text:?} has {} coordinates but {name:?} plans in dimension {d}",
+            coordinates.len()
+        )));
+    }
+    let goal = coordinates;
 
     let t0 = Instant::now();
     let reply = request(&client, &goal, args.timeout)?;

@@ -47,6 +47,9 @@ pub struct ServeArgs {
     pub quiet: bool,
 }
 
+/// Most `--threads` of the planner's pool.
+const MAX_THREADS: usize = 256;
+
 /// Places the planner: off `--avoid-cpu`, a rayon pool of `--threads` (before any thread
 /// starts, so that every later thread inherits the affinity). Returns a line for the user.
 fn place_threads(args: &ServeArgs) -> Result<String, CliError> {
@@ -64,7 +67,11 @@ fn place_threads(args: &ServeArgs) -> Result<String, CliError> {
         }
     }
     let threads = match args.threads {
-        Some(0) => return Err(CliError::input("--threads must be at least 1")),
+        Some(n) if !(1..=MAX_THREADS).contains(&n) => {
+            return Err(CliError::input(format!(
+                "--threads = {n} is outside 1..={MAX_THREADS}"
+            )))
+        }
         Some(n) => n,
         None if args.avoid_cpu.is_some() => usable.max(1),
         None => cpus.len().saturating_sub(1).max(1),
@@ -419,6 +426,9 @@ fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
 /// Runs `hfguide serve`.
 pub fn run(args: ServeArgs) -> Result<(), CliError> {
     let names = Names::new(&args.name).map_err(CliError::input)?;
+    if let Some(d) = args.duration {
+        super::check_range("--duration", d, 1e-3, 86_400.0 * 365.0, "s")?;
+    }
     let placement = place_threads(&args)?;
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let scene_hash = ipc::scene_hash(&args.scene).map_err(CliError::input)?;

@@ -46,7 +46,7 @@ pub struct SimArgs {
     pub impedance: f64,
     /// Multiplies the bilateral feedback gain (1: the contact feels half the device's
     /// maximum stiffness; larger: stiffer, the set-up where a delayed naive channel goes
-    /// unstable).
+    /// unstable), 0 to 100.
     #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     pub feedback_scale: f64,
     /// The slave's contact-force limit in N (on the deepest contact, stiffness × depth): a
@@ -83,13 +83,12 @@ fn known<T>(what: &str, value: &str, found: Option<T>, names: &[&str]) -> Result
 }
 
 fn range(what: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), CliError> {
-    if !(v.is_finite() && v >= lo && v <= hi) {
-        return Err(CliError::input(format!(
-            "--{what} {v} is outside [{lo}, {hi}] {unit}"
-        )));
-    }
-    Ok(())
+    super::check_range(&format!("--{what}"), v, lo, hi, unit)
 }
+
+/// Largest `--feedback-scale`: 50 times the device's maximum stiffness, far into the
+/// unstable set-ups (beyond it every contact saturates the device at once).
+const MAX_FEEDBACK_SCALE: f64 = 100.0;
 
 /// The configuration of the run from the flags (everything but the scene).
 fn config(args: &SimArgs) -> Result<SimConfig, CliError> {
@@ -122,12 +121,13 @@ fn config(args: &SimArgs) -> Result<SimConfig, CliError> {
             args.jitter, args.delay
         )));
     }
-    if !(args.feedback_scale.is_finite() && args.feedback_scale >= 0.0) {
-        return Err(CliError::input(format!(
-            "--feedback-scale {} must be ≥ 0",
-            args.feedback_scale
-        )));
-    }
+    range(
+        "feedback-scale",
+        args.feedback_scale,
+        0.0,
+        MAX_FEEDBACK_SCALE,
+        "",
+    )?;
     // NaN fails the comparison too.
     if !(args.force_limit > 0.0) {
         return Err(CliError::input(format!(
@@ -286,6 +286,7 @@ fn print_summary(
 /// Runs `hfguide sim`.
 pub fn run(args: SimArgs) -> Result<(), CliError> {
     let cfg = config(&args)?;
+    args.overrides.refuse_with_plan(args.plan.as_deref())?;
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let out = args
         .out

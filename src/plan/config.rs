@@ -279,15 +279,30 @@ impl PlannerConfig {
     /// obstacle boundary to M-cells only along the channel it follows: at least a tube
     /// 2^M finest cells long, each split with its 2d face neighbours into 2^d children,
     /// and never more than the whole boundary of (d-1)-measure `boundary`. When even that
-    /// needs more memory than is available, `max_level` is absurd. (The `max_cells`
+    /// needs more memory than is available, `max_level` is absurd; so is a `min_level`
+    /// whose uniform split (up to `max_cells` of it) does not fit. (The `max_cells`
     /// budget is enforced while planning, as an outcome.)
     pub fn check_resources(&self, d: usize, boundary: f64) -> Result<(), String> {
+        // Every cell coarser than min_level is split, whatever the scene (beyond
+        // `max_cells` that is the planner's budget outcome; beyond memory, absurd).
+        let forced = 2f64.powi(d as i32 * self.min_level as i32);
+        let per_cell = self.bytes_per_cell(d) as f64;
+        let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
+        if forced.min(self.max_cells as f64) * per_cell > available {
+            return Err(format!(
+                "min_level = {} is absurd for this machine: it splits the cube into 2^{} = \
+                 {forced:.1e} cells before any planning ({:.1} GiB at {per_cell} bytes per \
+                 cell) but {:.1} GiB of memory is available; lower min_level",
+                self.min_level,
+                d * self.min_level as usize,
+                forced * per_cell / 2f64.powi(30),
+                available / 2f64.powi(30)
+            ));
+        }
         let m = self.max_level as i32;
         let whole = boundary * 2f64.powi((d as i32 - 1) * m);
         let tube = 2f64.powi(m) * 2f64.powi(d as i32) * (2 * d + 1) as f64;
         let estimate = whole.min(tube);
-        let per_cell = self.bytes_per_cell(d) as f64;
-        let available = available_memory_bytes().unwrap_or(u64::MAX) as f64;
         if estimate * per_cell > available {
             return Err(format!(
                 "max_level = {} is absurd for this scene in {d} dimensions: resolving a channel \

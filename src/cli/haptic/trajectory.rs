@@ -45,10 +45,8 @@ impl Trajectory {
         for (i, line) in text.lines().enumerate() {
             let line_no = i + 1;
             let data = line.split('#').next().unwrap_or("");
-            let words: Vec<&str> = data
-                .split(|c: char| c == ',' || c.is_whitespace())
-                .filter(|w| !w.is_empty())
-                .collect();
+            let words =
+                crate::cli::number_fields(data).map_err(|e| format!("line {line_no}: {e}"))?;
             if words.is_empty() {
                 continue;
             }
