@@ -267,7 +267,8 @@ fn realtime_haptic_runs_and_reports_what_was_granted() {
         }
     }
     eprintln!("real time granted: {fifo} ({policy}); {rt}");
-    // Without --realtime there is no report; an invalid priority is refused, not fatal.
+    // Without --realtime there is no report; a priority outside SCHED_FIFO's range is bad
+    // input (a step that is not permitted is skipped, one that cannot exist is an error).
     let out = haptic(&["--duration", "0.2", "--json"]);
     assert!(out.status.success());
     assert!(json(&out)["realtime"].is_null());
@@ -279,10 +280,9 @@ fn realtime_haptic_runs_and_reports_what_was_granted() {
         "0.2",
         "--json",
     ]);
-    assert!(out.status.success());
-    let v = json(&out);
-    assert_eq!(v["realtime"]["sched_fifo"], false, "{v}");
-    assert!(String::from_utf8_lossy(&out.stderr).contains("outside SCHED_FIFO"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("--priority = 500 is outside [1, 99]"), "{err}");
 }
 
 #[test]
