@@ -237,6 +237,73 @@ fn a_plan_of_an_edited_scene_of_the_same_name_is_refused() {
     );
 }
 
+/// A plan whose values or route were edited is refused: guidance would follow them. Each
+/// tampered copy of a valid plan of `bend_corridor` exits 2 naming what is wrong.
+#[test]
+fn a_plan_with_tampered_values_or_route_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let bend = scene("bend_corridor.toml");
+    let out = dir.path().join("out");
+    let status = hfguide()
+        .args(["plan", bend.to_str().unwrap(), "-q", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+    let n = record["cells"].as_array().unwrap().len();
+    let edits: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+        (
+            "hf1",
+            Box::new(move |r| r["cells"][n / 2]["hf1"] = 5.0.into()),
+            "lies outside [-1, 0]",
+        ),
+        (
+            "hf2",
+            Box::new(move |r| r["cells"][n / 3]["hf2"] = (-3.0).into()),
+            "lies outside [-1, 0]",
+        ),
+        (
+            "transparency",
+            Box::new(move |r| r["cells"][n / 2]["transparency"] = 7.0.into()),
+            "transparency 7",
+        ),
+        (
+            "start",
+            Box::new(|r| r["start"] = serde_json::json!([0.3, 0.3])),
+            "not the scene's start",
+        ),
+        (
+            "channel",
+            Box::new(|r| r["channel"] = serde_json::json!([])),
+            "channel is empty",
+        ),
+        (
+            "path",
+            Box::new(|r| r["path"] = serde_json::json!([])),
+            "path is empty",
+        ),
+        (
+            // Through the lower-left obstacle [0, 0.45] x [0, 0.55].
+            "collision",
+            Box::new(|r| r["path"] = serde_json::json!([[0.9, 0.15], [0.2, 0.2], [0.1, 0.65]])),
+            "collides",
+        ),
+    ];
+    for (name, edit, needle) in edits {
+        let mut tampered = record.clone();
+        edit(&mut tampered);
+        let path = dir.path().join(format!("{name}.json"));
+        std::fs::write(&path, tampered.to_string()).unwrap();
+        let plan = path.to_str().unwrap();
+        fails(
+            &guide(&[bend.to_str().unwrap(), "--plan", plan, "--at", "0.9,0.15"]),
+            needle,
+        );
+    }
+}
+
 #[test]
 fn robot_guidance_is_rendered_at_the_tool_and_damped_at_a_singular_wrist() {
     // Joint 5 at the bottom of its range (0°): the wrist is aligned, J is singular.

@@ -159,8 +159,61 @@ pub fn load_plan(scene: &Scene, path: &std::path::Path) -> Result<FieldBuf, CliE
             )))
         }
     }
+    check_route(scene, &record).map_err(|why| CliError::input(format!("--plan {shown}: {why}")))?;
     FieldBuf::from_record(&record)
         .map_err(|e| CliError::input(format!("--plan {shown}: unusable field: {e}")))
+}
+
+/// What guidance takes from a plan besides the field, checked against the scene: the start
+/// is the scene's, the goal a free configuration, the channel not empty, and the path runs
+/// from start to goal without collision (each segment checked as the planner checks its
+/// motions, and re-checked finely for physical scenes).
+fn check_route(scene: &Scene, record: &PlanRecord) -> Result<(), String> {
+    if record.start != scene.start {
+        return Err(format!(
+            "start {:?} is not the scene's start {:?}",
+            record.start, scene.start
+        ));
+    }
+    let checker = scene.checker();
+    let in_cube =
+        |q: &[f64]| q.len() == scene.dimension && q.iter().all(|x| (0.0..=1.0).contains(x));
+    if !in_cube(&record.goal) || !checker.is_free(&record.goal) {
+        return Err(format!(
+            "goal {:?} is not a free configuration of the scene",
+            record.goal
+        ));
+    }
+    if record.channel.is_empty() {
+        return Err("the channel is empty".into());
+    }
+    let (Some(first), Some(last)) = (record.path.first(), record.path.last()) else {
+        return Err("the path is empty".into());
+    };
+    if *first != record.start || *last != record.goal {
+        return Err(format!(
+            "the path runs from {first:?} to {last:?}, not from the start {:?} to the goal {:?}",
+            record.start, record.goal
+        ));
+    }
+    if let Some(k) = record.path.iter().position(|q| !in_cube(q)) {
+        return Err(format!(
+            "path vertex {k} {:?} lies outside the unit cube",
+            record.path[k]
+        ));
+    }
+    if let Some(k) = record
+        .path
+        .windows(2)
+        .position(|w| !checker.motion_free(&w[0], &w[1]))
+    {
+        return Err(format!(
+            "path segment {k} ({:?} to {:?}) collides",
+            record.path[k],
+            record.path[k + 1]
+        ));
+    }
+    scene.recheck_path(&record.path)
 }
 
 /// Plans the scene and builds its field.

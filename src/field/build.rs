@@ -416,6 +416,12 @@ impl FieldBuf {
                 }
                 parts.corners.push(u as u32);
             }
+            if !(-1.0..=1.0).contains(&c.transparency) {
+                return Err(content(
+                    i,
+                    format!("transparency {} lies outside [-1, 1]", c.transparency),
+                ));
+            }
             parts.levels.push(c.level);
             parts.transparency.push(c.transparency);
             parts.hf1.push(c.hf1);

@@ -48,6 +48,8 @@ pub const FIELD_VERSION: u32 = 1;
 pub const NONE: u32 = u32::MAX;
 /// Finest level a field may have (as the planner's `LEVEL_LIMIT`).
 pub const FIELD_LEVEL_LIMIT: u32 = 20;
+/// How far outside [-1, 0] a field value may lie (round-off of a solve).
+pub const VALUE_SLACK: f64 = 1e-9;
 
 /// Flag: the cell belongs to the solution channel (final for HF2, channel guidance).
 pub const CHANNEL: u8 = 1;
@@ -605,7 +607,7 @@ impl<'a> FieldView<'a> {
     }
 
     /// Checks the contents: cells tile the cube in Morton order, levels and ids in range,
-    /// values finite, neighbour lists symmetric, next cells strictly lower, path and endpoints
+    /// values finite and within [-1, 0], neighbour lists symmetric, next cells strictly lower, path and endpoints
     /// finite and in the unit cube. O(n + a).
     pub fn validate(&self) -> Result<(), FieldError> {
         let n = self.len();
@@ -643,6 +645,11 @@ impl<'a> FieldView<'a> {
             for (name, v) in [("HF1", self.hf1[i]), ("HF2", self.hf2[i])] {
                 if !v.is_finite() {
                     return bad(i, format!("{name} value {v} is not finite"));
+                }
+                // A harmonic field lies between its boundary values -1 and 0 (the
+                // maximum principle), up to the solver's round-off.
+                if !(-1.0 - VALUE_SLACK..=VALUE_SLACK).contains(&v) {
+                    return bad(i, format!("{name} value {v} lies outside [-1, 0]"));
                 }
             }
         }
