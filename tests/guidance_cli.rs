@@ -253,7 +253,8 @@ fn a_plan_with_tampered_values_or_route_is_refused() {
     let record: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
     let n = record["cells"].as_array().unwrap().len();
-    let edits: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let edits: Vec<(&str, Edit, &str)> = vec![
         (
             "hf1",
             Box::new(move |r| r["cells"][n / 2]["hf1"] = 5.0.into()),
