@@ -45,6 +45,52 @@ fn with_obstacle(extra: &str) -> String {
     format!("{RIGID}[[obstacle]]\n{extra}\n")
 }
 
+/// A key another shape uses would be ignored: refused, naming the key and the shape.
+#[test]
+fn a_key_of_another_shape_is_refused() {
+    for (table, key) in [
+        (
+            "shape = \"box\"\nhalf_extents = [0.1, 0.1, 0.1]\nradius = 0.01",
+            "radius",
+        ),
+        (
+            "shape = \"box\"\nhalf_extents = [0.1, 0.1, 0.1]\nscale = -3.0",
+            "scale",
+        ),
+        (
+            "shape = \"sphere\"\nradius = 0.1\nhalf_extents = [5.0, 5.0, 5.0]",
+            "half_extents",
+        ),
+        (
+            "shape = \"capsule\"\nradius = 0.1\nhalf_length = 0.1\npoints = [[0.0, 0.0, 0.0]]",
+            "points",
+        ),
+        (
+            "shape = \"convex\"\npoints = [[0,0,0],[1,0,0],[0,1,0],[0,0,1]]\nfile = \"x.obj\"",
+            "file",
+        ),
+    ] {
+        expect(
+            &with_obstacle(&format!("{table}\nposition = [0.5, 0.5, -2.0]")),
+            &[],
+            &[&format!("obstacle[1].{key}"), "does not apply"],
+        );
+    }
+}
+
+/// Coplanar points make a flat hull, not a solid.
+#[test]
+fn coplanar_convex_points_are_refused() {
+    expect(
+        &with_obstacle(
+            "shape = \"convex\"\npoints = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], \
+             [1.0, 1.0, 0.0]]\nposition = [0.5, 0.5, -2.0]",
+        ),
+        &[],
+        &["obstacle[1].points", "one plane"],
+    );
+}
+
 #[test]
 fn missing_mesh() {
     expect(

@@ -47,6 +47,10 @@ pub struct ShapeKeys {
     pub rpy_deg: Option<Vec<f64>>,
 }
 
+/// A convex hull whose volume is below this fraction of the cube of its points' extent is
+/// flat (its points are coplanar up to round-off).
+const FLAT_HULL: f64 = 1e-9;
+
 /// Shape kinds understood.
 pub const SHAPES: &[&str] = &["box", "sphere", "cylinder", "capsule", "convex", "mesh"];
 
@@ -132,6 +136,7 @@ pub fn y_to_z() -> Pose {
 impl ShapeKeys {
     /// Builds the piece; mesh files are resolved against `base`.
     pub fn build(&self, base: &Path) -> Result<Piece, ShapeError> {
+        self.check_keys()?;
         let pose = pose_of(self.position.as_deref(), self.rpy_deg.as_deref())?;
         let primitive = |shape: SharedShape, local: Pose| Piece {
             pose: pose * local,
@@ -193,6 +198,26 @@ impl ShapeKeys {
                         pts.len()
                     ),
                 ))?;
+                // A hull of coplanar points is a flat polygon, not a solid.
+                let (lo, hi) = pts.iter().fold(
+                    (
+                        Vector::splat(f64::INFINITY),
+                        Vector::splat(f64::NEG_INFINITY),
+                    ),
+                    |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+                );
+                let size = (hi - lo).length();
+                let volume = hull.mass_properties(1.0).mass();
+                if !(volume > FLAT_HULL * size * size * size) {
+                    return Err((
+                        "points".to_string(),
+                        format!(
+                            "({} points) span no volume: they lie in one plane (hull \
+                             volume {volume:e} m^3)",
+                            pts.len()
+                        ),
+                    ));
+                }
                 let mut piece = primitive(hull, Pose::IDENTITY);
                 piece.probe = pts.iter().copied().sum::<Vector>() / pts.len() as f64;
                 Ok(piece)
@@ -223,6 +248,40 @@ impl ShapeKeys {
                     SHAPES.join(", ")
                 ),
             )),
+        }
+    }
+
+    /// Refuses a key that the shape does not use (it would be silently ignored: a
+    /// `radius` on a box, `half_extents` on a sphere).
+    fn check_keys(&self) -> Result<(), ShapeError> {
+        let uses: &[&str] = match self.shape.as_str() {
+            "box" => &["half_extents"],
+            "sphere" => &["radius"],
+            "cylinder" | "capsule" => &["radius", "half_length"],
+            "convex" => &["points"],
+            "mesh" => &["file", "scale", "convex"],
+            // The unknown shape is reported by `build`.
+            _ => return Ok(()),
+        };
+        let given = [
+            ("half_extents", self.half_extents.is_some()),
+            ("radius", self.radius.is_some()),
+            ("half_length", self.half_length.is_some()),
+            ("points", self.points.is_some()),
+            ("file", self.file.is_some()),
+            ("scale", self.scale.is_some()),
+            ("convex", self.convex.is_some()),
+        ];
+        match given.iter().find(|(k, set)| *set && !uses.contains(k)) {
+            Some((key, _)) => Err((
+                key.to_string(),
+                format!(
+                    "does not apply to shape = {:?} (its keys: {}, position, rpy_deg)",
+                    self.shape,
+                    uses.join(", ")
+                ),
+            )),
+            None => Ok(()),
         }
     }
 }
