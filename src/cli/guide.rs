@@ -387,7 +387,7 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
         "no B_next (final cell)".to_string()
     } else if in_channel && f.target == view.goal_cell() {
         format!("towards the goal (in cell {})", f.target)
-    } else if guide.mapping.arm().is_some() {
+    } else if guide.mapping.is_body() {
         format!("into cell {} across the faces between", f.target)
     } else {
         format!("towards the centre of cell {}", f.target)

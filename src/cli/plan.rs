@@ -177,11 +177,11 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
     if let Some(ws) = scene.workspace() {
         let (rate, free) = crate::space::workspace::checks_per_second(ws, scene.dimension, 20_000);
         println!(
-            "  workspace: {} configuration checks while planning ({:.0}/s over the sampling and \
+            "  workspace: {} geometric checks while planning ({:.0}/s over the sampling and \
              roadmap stages); {rate:.0} checks/s single-threaded on random configurations \
              ({:.0}% free); motion resolution {:.2e} m, path re-checked at {:.2e} m",
-            ws.checks(),
-            ws.checks() as f64 / (s.seconds.sampling + s.seconds.roadmap).max(1e-9),
+            s.checks,
+            s.checks as f64 / (s.seconds.sampling + s.seconds.roadmap).max(1e-9),
             100.0 * free,
             ws.resolution(),
             ws.resolution() / 4.0
