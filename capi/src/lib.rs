@@ -39,10 +39,18 @@ pub const HFG_ENONFINITE: c_int = -3;
 pub const HFG_ECLIENT: c_int = -4;
 /// A pointer is not aligned for `double`.
 pub const HFG_EALIGN: c_int = -5;
-/// An argument is out of range (a negative or non-finite time).
+/// An argument is out of range (a time below its least or above an hour, a rotation
+/// matrix that is not one).
 pub const HFG_ERANGE: c_int = -6;
 /// An internal error was caught; the client is unusable (close it).
 pub const HFG_EINTERNAL: c_int = -7;
+
+/// `hfg_field_state`: no field yet.
+pub const HFG_FIELD_NONE: c_int = ipc::FIELD_NONE as c_int;
+/// `hfg_field_state`: guiding on a live planner's field.
+pub const HFG_FIELD_LIVE: c_int = ipc::FIELD_LIVE as c_int;
+/// `hfg_field_state`: the planner stopped past the timeout; guidance fades out.
+pub const HFG_FIELD_STALE: c_int = ipc::FIELD_STALE as c_int;
 
 const MAGIC: u64 = u64::from_le_bytes(*b"HFGCAPI1");
 
@@ -58,6 +66,8 @@ pub struct hfg_client {
     /// The last device HIP (the inverse kinematics' seed of a joint-space scene; before
     /// the first, the field's start, as `hfguide haptic` seeds it).
     last_hip: Option<Hip>,
+    /// Fields taken by `hfg_update` so far.
+    fields_taken: u64,
 }
 
 impl hfg_client {
@@ -147,6 +157,7 @@ fn open(
         contacts,
         last_advance: None,
         last_hip: None,
+        fields_taken: 0,
     })
 }
 
@@ -240,10 +251,41 @@ pub unsafe extern "C" fn hfg_update(c: *mut hfg_client) -> u64 {
             c,
             |_| 0,
             |cl| {
-                cl.servo.update();
+                if cl.servo.update() {
+                    cl.fields_taken += 1;
+                }
                 cl.advance();
                 cl.generation()
             },
+        )
+    }
+}
+
+/// Fields `hfg_update` has taken so far: it changes exactly when the field in use does,
+/// whichever planner sent it (a restarted one numbers its generations from 1 again).
+///
+/// # Safety
+/// `c` is NULL or a pointer from `hfg_open`.
+#[no_mangle]
+pub unsafe extern "C" fn hfg_fields_taken(c: *const hfg_client) -> u64 {
+    // SAFETY: forwarded; nothing is written.
+    unsafe { with_client(c as *mut hfg_client, |_| 0, |cl| cl.fields_taken) }
+}
+
+/// The state of the last tick call: `HFG_FIELD_NONE` (no field yet: nothing published
+/// under the name, or nothing accepted), `HFG_FIELD_LIVE` (the planner's heartbeat is
+/// current) or `HFG_FIELD_STALE` (it stopped; guidance fades). Negative on a bad client.
+///
+/// # Safety
+/// `c` is NULL or a pointer from `hfg_open`.
+#[no_mangle]
+pub unsafe extern "C" fn hfg_field_state(c: *const hfg_client) -> c_int {
+    // SAFETY: forwarded; nothing is written.
+    unsafe {
+        with_client(
+            c as *mut hfg_client,
+            |e| e,
+            |cl| cl.servo.field_state() as c_int,
         )
     }
 }
@@ -300,8 +342,8 @@ pub unsafe extern "C" fn hfg_cspace_force(
     d: usize,
     out: *mut f64,
 ) -> c_int {
-    // SAFETY: forwarded.
-    unsafe {
+    // SAFETY: forwarded; `out` is zeroed on an error when it is usable.
+    let rc = unsafe {
         with_client(
             c,
             |e| e,
@@ -344,7 +386,12 @@ pub unsafe extern "C" fn hfg_cspace_force(
                 })())
             },
         )
+    };
+    if rc < 0 && aligned(out).is_ok() && d <= MAX_DIM {
+        // SAFETY: `out` points to `d` doubles (the caller's contract), d at most MAX_DIM.
+        unsafe { std::ptr::write_bytes(out, 0, d) };
     }
+    rc
 }
 
 /// The device's wrench at a device state; see `include/hfguide.h`.
@@ -362,8 +409,8 @@ pub unsafe extern "C" fn hfg_device_force(
     force: *mut f64,
     torque: *mut f64,
 ) -> c_int {
-    // SAFETY: forwarded.
-    unsafe {
+    // SAFETY: forwarded; the outputs are zeroed on an error where they are usable.
+    let rc = unsafe {
         with_client(
             c,
             |e| e,
@@ -394,6 +441,9 @@ pub unsafe extern "C" fn hfg_device_force(
                     if !finite {
                         return Err(HFG_ENONFINITE);
                     }
+                    if rot.is_some_and(|r| !is_rotation(r)) {
+                        return Err(HFG_ERANGE);
+                    }
                     cl.advance();
                     let hip = match (cl.servo.generation(), cl.servo.guide()) {
                         (Some(g), Some(guide)) => device_hip(
@@ -420,7 +470,37 @@ pub unsafe extern "C" fn hfg_device_force(
                 })())
             },
         )
+    };
+    if rc < 0 {
+        for p in [force, torque] {
+            if aligned(p).is_ok() {
+                // SAFETY: `p` points to 3 doubles (the caller's contract).
+                unsafe { std::ptr::write_bytes(p, 0, 3) };
+            }
+        }
     }
+    rc
+}
+
+/// Largest deviation of `R^T R` from the identity, entry by entry, of a rotation matrix a
+/// device reports (its encoders' rotation, computed in single precision at worst).
+const ROTATION_SLACK: f64 = 1e-3;
+
+/// Whether the row-major `r` is a rotation: orthonormal within [`ROTATION_SLACK`] and not
+/// a reflection.
+fn is_rotation(r: &[f64; 9]) -> bool {
+    for i in 0..3 {
+        for j in 0..3 {
+            let dot: f64 = (0..3).map(|k| r[3 * k + i] * r[3 * k + j]).sum();
+            let want = if i == j { 1.0 } else { 0.0 };
+            if (dot - want).abs() > ROTATION_SLACK {
+                return false;
+            }
+        }
+    }
+    let det = r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+        + r[2] * (r[3] * r[7] - r[4] * r[6]);
+    det > 0.0
 }
 
 /// Sets the planner timeout (seconds, finite, at least
@@ -453,7 +533,12 @@ pub unsafe extern "C" fn hfg_set_fade(c: *mut hfg_client, seconds: f64) -> c_int
     unsafe { set_seconds(c, seconds, 0.0, Servo::set_fade) }
 }
 
-/// Sets a duration of the client's servo: `seconds` must be finite and >= `min`.
+/// Longest planner timeout and fade (s), as `hfguide haptic` allows: beyond an hour the
+/// fade on planner loss, a safety feature, would be off in effect.
+const MAX_SECONDS: f64 = 3600.0;
+
+/// Sets a duration of the client's servo: `seconds` must be finite, >= `min` and at most
+/// [`MAX_SECONDS`].
 ///
 /// # Safety
 /// `c` is NULL or a pointer from `hfg_open`.
@@ -469,7 +554,7 @@ unsafe fn set_seconds(
             c,
             |e| e,
             |cl| {
-                if !seconds.is_finite() || seconds < min {
+                if !seconds.is_finite() || seconds < min || seconds > MAX_SECONDS {
                     return HFG_ERANGE;
                 }
                 set(&mut cl.servo, seconds);

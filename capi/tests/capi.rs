@@ -618,3 +618,110 @@ fn bad_arguments_on_a_live_client_give_negative_codes() {
     assert_eq!(rc, c::HFG_OK);
     assert_eq!(shared, f, "the force at pos, not at the origin");
 }
+
+/// On an error every usable output is zeroed (a loop that sends it whatever the code
+/// sends no stale force); a matrix that is not a rotation is out of range; the field's
+/// state and the count of fields taken tell a new field from the same generation number
+/// of a restarted planner.
+#[test]
+fn errors_zero_the_outputs_and_a_changed_field_is_counted() {
+    use std::ptr::null;
+    let name = unique("zero");
+    let names = Names::new(&name).unwrap();
+    let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));
+    let client = Client::open(&name, None, "omni").unwrap();
+    let p = client.0;
+    client.update();
+    // SAFETY: a live client.
+    assert_eq!(unsafe { c::hfg_field_state(p) }, c::HFG_FIELD_NONE);
+    assert_eq!(unsafe { c::hfg_fields_taken(p) }, 0);
+    let mut publisher = TestPublisher::new(&names);
+    publisher.publish(&field, 1, 0);
+    // Live once the field is taken and the planner's heartbeat is seen.
+    until(Duration::from_secs(10), "generation 1, live", || {
+        publisher.beat();
+        // SAFETY: a live client.
+        (client.update() == 1 && unsafe { c::hfg_field_state(p) } == c::HFG_FIELD_LIVE)
+            .then_some(())
+    });
+    // SAFETY: a live client.
+    assert_eq!(unsafe { c::hfg_fields_taken(p) }, 1);
+    // SAFETY: valid pointers except the NULL ones on purpose.
+    unsafe {
+        let (q, nan, mut out) = ([0.5f64; 2], [f64::NAN; 2], [42.0f64; 2]);
+        let rc = c::hfg_cspace_force(p, nan.as_ptr(), q.as_ptr(), 2, out.as_mut_ptr());
+        assert_eq!((rc, out), (c::HFG_ENONFINITE, [0.0; 2]));
+        out = [42.0; 2];
+        let rc = c::hfg_cspace_force(p, q.as_ptr(), q.as_ptr(), 3, out.as_mut_ptr());
+        assert_eq!(rc, c::HFG_EDIM);
+        assert_eq!(
+            out, [0.0; 2],
+            "the first d = 3 doubles would be zeroed: 2 checked"
+        );
+        let (v, mut f, mut t) = ([0.0f64; 3], [42.0f64; 3], [42.0f64; 3]);
+        let rc = c::hfg_device_force(
+            p,
+            null(),
+            null(),
+            v.as_ptr(),
+            null(),
+            f.as_mut_ptr(),
+            t.as_mut_ptr(),
+        );
+        assert_eq!((rc, f, t), (c::HFG_ENULL, [0.0; 3], [0.0; 3]));
+        // Not rotations: zero, scaled, a reflection, sheared.
+        let mut id = [0.0f64; 9];
+        id[0] = 1.0;
+        id[4] = 1.0;
+        id[8] = 1.0;
+        let scaled = id.map(|x| 2.0 * x);
+        let mut reflection = id;
+        reflection[8] = -1.0;
+        let mut sheared = id;
+        sheared[1] = 0.1;
+        for bad in [[0.0; 9], scaled, reflection, sheared] {
+            (f, t) = ([42.0; 3], [42.0; 3]);
+            let rc = c::hfg_device_force(
+                p,
+                v.as_ptr(),
+                bad.as_ptr(),
+                v.as_ptr(),
+                v.as_ptr(),
+                f.as_mut_ptr(),
+                t.as_mut_ptr(),
+            );
+            assert_eq!((rc, f, t), (c::HFG_ERANGE, [0.0; 3], [0.0; 3]), "{bad:?}");
+        }
+        let rc = c::hfg_device_force(
+            p,
+            v.as_ptr(),
+            id.as_ptr(),
+            v.as_ptr(),
+            v.as_ptr(),
+            f.as_mut_ptr(),
+            t.as_mut_ptr(),
+        );
+        assert!(rc >= 0, "the identity is a rotation: {rc}");
+        assert_eq!(c::hfg_set_planner_timeout(p, 3600.0), c::HFG_OK);
+        assert_eq!(c::hfg_set_planner_timeout(p, 3601.0), c::HFG_ERANGE);
+        assert_eq!(c::hfg_set_fade(p, 1e300), c::HFG_ERANGE);
+        assert_eq!(c::hfg_set_planner_timeout(p, 1.0), c::HFG_OK);
+    }
+    // A restarted planner: generation 1 again, a field of its own. The generation does not
+    // change; the count does.
+    drop(publisher);
+    let mut restarted = TestPublisher::new(&names);
+    let other = common::plan_field(&root().join("scenes/zigzag_2d.toml"));
+    restarted.publish(&other, 1, 0);
+    until(
+        Duration::from_secs(10),
+        "the restarted planner's field",
+        || {
+            restarted.beat();
+            client.update();
+            // SAFETY: a live client.
+            (unsafe { c::hfg_fields_taken(p) } == 2).then_some(())
+        },
+    );
+    assert_eq!(client.update(), 1, "the same generation number");
+}

@@ -269,3 +269,51 @@ fn the_header_declares_exactly_the_exported_functions_with_their_types() {
     .unwrap();
     compile(&src, &dir.path().join("h"));
 }
+
+/// The header's `HFG_*` constants have the library's values, and the header names every
+/// one of them.
+#[test]
+fn the_headers_constants_are_the_librarys() {
+    let header = std::fs::read_to_string(root().join("include/hfguide.h")).unwrap();
+    let mut declared = BTreeMap::new();
+    for line in header.lines() {
+        let Some(rest) = line.trim().strip_prefix("#define HFG_") else {
+            continue;
+        };
+        let mut words = rest.split_whitespace();
+        let name = format!("HFG_{}", words.next().unwrap());
+        let value: i32 = words
+            .next()
+            .unwrap()
+            .trim_matches(|c| c == '(' || c == ')')
+            .parse()
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        declared.insert(name, value);
+    }
+    let library: BTreeMap<String, i32> = [
+        ("HFG_OK", hfguide_capi::HFG_OK),
+        ("HFG_IDLE", hfguide_capi::HFG_IDLE),
+        ("HFG_ENULL", hfguide_capi::HFG_ENULL),
+        ("HFG_EDIM", hfguide_capi::HFG_EDIM),
+        ("HFG_ENONFINITE", hfguide_capi::HFG_ENONFINITE),
+        ("HFG_ECLIENT", hfguide_capi::HFG_ECLIENT),
+        ("HFG_EALIGN", hfguide_capi::HFG_EALIGN),
+        ("HFG_ERANGE", hfguide_capi::HFG_ERANGE),
+        ("HFG_EINTERNAL", hfguide_capi::HFG_EINTERNAL),
+        ("HFG_FIELD_NONE", hfguide_capi::HFG_FIELD_NONE),
+        ("HFG_FIELD_LIVE", hfguide_capi::HFG_FIELD_LIVE),
+        ("HFG_FIELD_STALE", hfguide_capi::HFG_FIELD_STALE),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    assert_eq!(declared, library);
+    // Every `pub const HFG_` of the library is in the list above.
+    let rust = std::fs::read_to_string(root().join("capi/src/lib.rs")).unwrap();
+    let consts = rust.matches("pub const HFG_").count();
+    assert_eq!(
+        consts,
+        library.len(),
+        "a constant of capi/src/lib.rs is not checked"
+    );
+}
