@@ -555,6 +555,43 @@ fn cell_budget_exhausted() {
     );
 }
 
+/// A goal walled in by obstacle boxes (exact in a point scene, so every border cell is
+/// certified): unreachable at any resolution, and the message does not suggest raising
+/// max_level.
+#[test]
+fn a_walled_in_goal_is_unreachable_at_any_resolution() {
+    let text = r#"kind = "cspace"
+name = "pocket"
+dimension = 2
+start = [0.1, 0.1]
+goal = [0.75, 0.75]
+
+[[obstacle]]
+min = [0.6, 0.6]
+max = [0.9, 0.65]
+[[obstacle]]
+min = [0.6, 0.85]
+max = [0.9, 0.9]
+[[obstacle]]
+min = [0.6, 0.6]
+max = [0.65, 0.9]
+[[obstacle]]
+min = [0.85, 0.6]
+max = [0.9, 0.9]
+"#;
+    expect_scene_error(
+        "pocket.toml",
+        text,
+        &[],
+        1,
+        &[
+            "pocket",
+            "unreachable",
+            "no passage exists at any resolution",
+        ],
+    );
+}
+
 /// The same budget failure with max_level = 5, where the up-front resource check (which
 /// compares its boundary estimate against 16 * max_cells) lets the scene through, so the
 /// planner's own cell budget is what stops it.

@@ -148,8 +148,14 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
         let elapsed = started.elapsed().as_secs_f64();
         // The first snapshot waits for both sides (or --wait): a planner and a haptic loop
         // that are running are not shown as absent just because no sample has come yet.
-        let ready = printed || (status.is_some() && tel.is_some()) || elapsed >= args.wait;
-        let print_now = ready && (args.once || last_print.elapsed().as_secs_f64() >= args.interval);
+        // A --duration that ends first still shows one snapshot.
+        let ending = args.duration.is_some_and(|d| elapsed >= d);
+        let ready =
+            printed || (status.is_some() && tel.is_some()) || elapsed >= args.wait || ending;
+        let print_now = ready
+            && (args.once
+                || last_print.elapsed().as_secs_f64() >= args.interval
+                || (ending && !printed));
         if print_now {
             printed = true;
             last_print = Instant::now();
@@ -165,8 +171,9 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
             if args.once {
                 return if status.is_none() && tel.is_none() {
                     Err(CliError::failed(format!(
-                        "nothing is running under --name {:?}",
-                        names.name
+                        "nothing was heard under --name {:?} within --wait {} s (nothing runs \
+                         under that name, or give it longer)",
+                        names.name, args.wait
                     )))
                 } else {
                     Ok(())

@@ -783,6 +783,9 @@ impl<'s> Planner<'s> {
         let (tree, graph, transparency) = (&self.tree, &self.graph, &self.transparency);
         let mut seen = vec![false; tree.leaf_count()];
         let mut chosen = Vec::new();
+        // Whether a border cell is opaque by its samples (not certified by geometry): then
+        // a passage finer than the finest cells may have been missed.
+        let mut sampled_border = false;
         for from in [start_cell, goal_cell] {
             let mut queue = std::collections::VecDeque::from([from]);
             seen[from] = true;
@@ -796,7 +799,10 @@ impl<'s> Planner<'s> {
                     let node = tree.leaf(i);
                     if transparency[i] > -1.0 {
                         queue.push_back(i);
-                    } else if node.level < max_level
+                        continue;
+                    }
+                    sampled_border |= node.certified != CellClass::Obstacle;
+                    if node.level < max_level
                         && !node.closed
                         && node.certified == CellClass::Unknown
                     {
@@ -804,6 +810,13 @@ impl<'s> Planner<'s> {
                     }
                 }
             }
+        }
+        if chosen.is_empty() && !sampled_border {
+            return Ok(Step::Done(Outcome::Unreachable(
+                "the goal cannot be reached from the start: they are separated by obstacle \
+                 cells that geometry certifies, so no passage exists at any resolution"
+                    .to_string(),
+            )));
         }
         if chosen.is_empty() {
             return Ok(Step::Done(Outcome::Unreachable(format!(

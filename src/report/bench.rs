@@ -66,7 +66,7 @@ pub enum BenchError {
     #[error(transparent)]
     Plan(#[from] PlanError),
     /// Planning ended without a path.
-    #[error("{scene}: no plan to benchmark: {why}")]
+    #[error("{scene}: no plan (to benchmark or export): {why}")]
     NoPlan {
         /// Scene name.
         scene: String,

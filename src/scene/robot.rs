@@ -204,7 +204,7 @@ fn goal_joints(
             };
             let q = space
                 .solve_ik(&target, &seed)
-                .map_err(|m| invalid("goal_tool", m))?;
+                .map_err(|m| invalid("goal_tool", format!("is unreachable: {m}")))?;
             let deg: Vec<f64> = q.iter().map(|x| x.to_degrees()).collect();
             joints_of(space, ranged, path, "goal_tool", &deg)?
         }
