@@ -538,7 +538,8 @@ max = [0.9, 0.9]
         text,
         &[],
         1,
-        &["walled-in", "unreachable"],
+        // Walls of exact boxes certify every border cell: no resolution would help.
+        &["walled-in", "unreachable", "no passage exists at any resolution"],
     );
 }
 
@@ -552,43 +553,6 @@ fn cell_budget_exhausted() {
         &[],
         1,
         &["maze-2d", "budget", "max_cells = 50"],
-    );
-}
-
-/// A goal walled in by obstacle boxes (exact in a point scene, so every border cell is
-/// certified): unreachable at any resolution, and the message does not suggest raising
-/// max_level.
-#[test]
-fn a_walled_in_goal_is_unreachable_at_any_resolution() {
-    let text = r#"kind = "cspace"
-name = "pocket"
-dimension = 2
-start = [0.1, 0.1]
-goal = [0.75, 0.75]
-
-[[obstacle]]
-min = [0.6, 0.6]
-max = [0.9, 0.65]
-[[obstacle]]
-min = [0.6, 0.85]
-max = [0.9, 0.9]
-[[obstacle]]
-min = [0.6, 0.6]
-max = [0.65, 0.9]
-[[obstacle]]
-min = [0.85, 0.6]
-max = [0.9, 0.9]
-"#;
-    expect_scene_error(
-        "pocket.toml",
-        text,
-        &[],
-        1,
-        &[
-            "pocket",
-            "unreachable",
-            "no passage exists at any resolution",
-        ],
     );
 }
 
