@@ -539,7 +539,11 @@ max = [0.9, 0.9]
         &[],
         1,
         // Walls of exact boxes certify every border cell: no resolution would help.
-        &["walled-in", "unreachable", "no passage exists at any resolution"],
+        &[
+            "walled-in",
+            "unreachable",
+            "no passage exists at any resolution",
+        ],
     );
 }
 

@@ -10,7 +10,6 @@ mod stylus;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use common::{root, unique, Client, TestPublisher};
@@ -19,16 +18,20 @@ use hfguide_capi as c;
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    /// This thread's count: the tests run side by side, each counting its own thread.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            count_one();
         }
         unsafe { System.alloc(layout) }
     }
@@ -37,7 +40,7 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-            ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+            count_one();
         }
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -47,11 +50,11 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn counted<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let before = ALLOCATIONS.with(Cell::get);
     COUNTING.with(|c| c.set(true));
     let v = f();
     COUNTING.with(|c| c.set(false));
-    (v, ALLOCATIONS.load(Ordering::SeqCst) - before)
+    (v, ALLOCATIONS.with(Cell::get) - before)
 }
 
 #[test]
@@ -153,4 +156,76 @@ fn device_force_on_a_robot_scene_allocates_nothing() {
         );
         assert!(active > 1000, "{device}: {active} ticks with a force");
     }
+}
+
+/// Device states that command the HIP to `n` random configurations of a rigid scene's
+/// C-space (the whole position box and angle ranges): (HIP, device state).
+fn rigid_states(
+    mapping: &hfguide::guidance::Mapping,
+    n: usize,
+    seed: u64,
+) -> Vec<(Vec<f64>, stylus::State)> {
+    use hfguide::guidance::AxisRole;
+    let d = mapping.dimension();
+    let mut rng = hfguide::rng::SplitMix(seed);
+    (0..n)
+        .map(|_| {
+            let u: Vec<f64> = (0..d).map(|_| rng.unit()).collect();
+            let (mut pos, mut rpy) = ([0.0; 3], [0.0; 3]);
+            for k in 0..d {
+                let v = mapping.offset[k] + (u[k] - 0.5) * mapping.scale[k];
+                match mapping.roles[k] {
+                    AxisRole::Translation(a) => pos[a as usize % 3] = v,
+                    AxisRole::Rotation(r) => rpy[r as usize % 3] = v,
+                    AxisRole::Unrendered => {}
+                }
+            }
+            let rot = stylus::rotation(rpy[0], rpy[1], rpy[2]);
+            (u, (pos, rot, [0.01, 0.0, 0.0], [0.0, 0.1, 0.0]))
+        })
+        .collect()
+}
+
+/// With `scene`, a rigid scene's ticks run its contact model for the reaction force
+/// (penetration queries of the part against the obstacles): allocation-free too, on
+/// configurations in and out of collision.
+#[test]
+fn device_force_on_a_rigid_scene_with_its_contact_model_allocates_nothing() {
+    let scene_path = root().join("scenes/peg_in_hole.toml");
+    let scene = hfguide::scene::Scene::load(&scene_path).unwrap();
+    let field = common::synthetic_field_of(&scene);
+    let hash = hfguide::ipc::scene_hash(&scene_path).unwrap();
+    let name = unique("alloc-rigid");
+    let names = Names::new(&name).unwrap();
+    let mut publisher = TestPublisher::new(&names);
+    let client = Client::open(&name, Some(&scene_path), "premium").unwrap();
+    client.set_fade(0.0);
+    client.set_timeout(60.0);
+    publisher.publish(&field, 1, hash);
+    common::until(Duration::from_secs(10), "generation 1", || {
+        publisher.beat();
+        (client.update() == 1).then_some(())
+    });
+    let preset = hfguide::guidance::Device::by_name("premium").unwrap();
+    let mapping = hfguide::sim::mapping::for_scene(&scene, &preset).unwrap();
+    let states = rigid_states(&mapping, 3000, 7);
+    let colliding = states
+        .iter()
+        .filter(|(u, _)| !scene.checker().is_free(u))
+        .count();
+    assert!(
+        colliding > 100,
+        "{colliding} of the states collide: the contacts are exercised"
+    );
+    let mut active = 0;
+    let (_, n) = counted(|| {
+        for (_, (pos, rot, vel, angvel)) in &states {
+            client.update();
+            let (rc, f, t) = client.device(pos, Some(rot), vel, Some(angvel));
+            assert!(f.iter().chain(&t).all(|x| x.is_finite()));
+            active += (rc == c::HFG_OK) as usize;
+        }
+    });
+    assert_eq!(n, 0, "hfg_device_force allocated {n} times on peg_in_hole");
+    assert!(active > 1000, "{active} ticks with guidance");
 }

@@ -7,23 +7,24 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-static BYTES: AtomicUsize = AtomicUsize::new(0);
 
 thread_local! {
     /// Whether allocations on this thread are counted (const-initialised: reading it
     /// never allocates).
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    /// This thread's allocations and bytes: tests that count side by side each count
+    /// their own thread only.
+    static ALLOCATIONS: Cell<(usize, usize)> = const { Cell::new((0, 0)) };
 }
 
 fn count(size: usize) {
     if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        BYTES.fetch_add(size, Ordering::SeqCst);
+        let _ = ALLOCATIONS.try_with(|n| {
+            let (a, b) = n.get();
+            n.set((a + 1, b + size));
+        });
     }
 }
 
@@ -44,12 +45,9 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Allocations and bytes counted so far, on every counting thread.
+/// Allocations and bytes counted so far on this thread.
 pub fn totals() -> (usize, usize) {
-    (
-        ALLOCATIONS.load(Ordering::SeqCst),
-        BYTES.load(Ordering::SeqCst),
-    )
+    ALLOCATIONS.with(Cell::get)
 }
 
 /// Switches counting on this thread on or off; returns the previous setting.
