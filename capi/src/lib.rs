@@ -140,14 +140,14 @@ fn open(
         contacts = hfguide::cli::penetration(&s);
         mapping = Some(hfguide::sim::mapping::for_scene(&s, &device)?);
     }
-    // A caller pinned to one CPU (a servo thread) keeps that CPU to itself: the reader
-    // thread, which checks every new field in full, runs on the others.
+    // A caller pinned to one CPU of the process's (a servo thread) keeps that CPU to
+    // itself: the reader thread, which checks every new field in full, runs on the others.
     let follower = Follower::start(
         &names,
         "capi",
         accept,
         Some("hfguide".into()),
-        ipc::rt::pinned_cpu(),
+        ipc::rt::pinned_within_process(),
     )
     .map_err(|e| e.0)?;
     Ok(hfg_client {
@@ -238,8 +238,8 @@ unsafe fn with_client<T>(
 }
 
 /// Takes the newest validated generation; returns the generation in use (0: none). A
-/// restarted planner numbers its generations from 1 again: a new field is a changed value,
-/// not necessarily a larger one.
+/// restarted planner numbers its generations from 1 again, so the generation alone does
+/// not tell that the field changed: [`hfg_fields_taken`] does.
 ///
 /// # Safety
 /// `c` is NULL or a pointer from `hfg_open`.

@@ -290,11 +290,10 @@ fn setup(args: &HapticArgs) -> Result<Setup, CliError> {
             )));
         }
     }
-    // Beyond these the loop is not a haptic loop (a tick shorter than a microsecond) or
-    // spins through whole ticks.
+    // Beyond these the loop is no haptic loop (ticks of 10 µs) or spins for seconds (a
+    // spin longer than a tick spins through whole ticks, which is allowed).
     super::check_range("--rate", args.rate, 1.0, MAX_RATE_HZ, "Hz")?;
-    let period_us = 1e6 / args.rate;
-    super::check_range("--spin-us", args.spin_us, 0.0, period_us, "µs (one tick)")?;
+    super::check_range("--spin-us", args.spin_us, 0.0, 1e6, "µs")?;
     super::check_range(
         "--planner-timeout",
         args.planner_timeout,

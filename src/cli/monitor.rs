@@ -171,9 +171,9 @@ pub fn run(args: MonitorArgs) -> Result<(), CliError> {
             if args.once {
                 return if status.is_none() && tel.is_none() {
                     Err(CliError::failed(format!(
-                        "nothing was heard under --name {:?} within --wait {} s (nothing runs \
-                         under that name, or give it longer)",
-                        names.name, args.wait
+                        "nothing was heard under --name {:?} within {:.3} s (nothing runs \
+                         under that name, or give it a longer --wait)",
+                        names.name, elapsed
                     )))
                 } else {
                     Ok(())

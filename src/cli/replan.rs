@@ -537,26 +537,24 @@ fn print_live(
 
 /// Removes the plans that an earlier run left in `out` and this one did not write (a goal
 /// that failed now, or beyond this run's goals), so that every `goal-NNN/plan.json` is the
-/// one `replan.json` describes. Only `plan.json` and `plan.png` in directories named
-/// `goal-` and a number are touched; a directory left empty is removed.
+/// one `replan.json` describes. Only `plan.json` in directories named `goal-` and a number
+/// is touched (not through a symbolic link); a directory left empty is removed.
 fn remove_stale_plans(out: &Path, written: &[(PathBuf, String)]) {
     let Ok(entries) = std::fs::read_dir(out) else {
         return;
     };
     for entry in entries.flatten() {
-        let dir = entry.path();
         let name = entry.file_name().to_string_lossy().into_owned();
         let numbered = name
             .strip_prefix("goal-")
             .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
-        if !numbered || !dir.is_dir() {
+        if !numbered || !entry.file_type().is_ok_and(|t| t.is_dir()) {
             continue;
         }
-        for file in ["plan.json", "plan.png"] {
-            let path = dir.join(file);
-            if path.is_file() && !written.iter().any(|(p, _)| *p == path) {
-                let _ = std::fs::remove_file(&path);
-            }
+        let dir = entry.path();
+        let plan = dir.join("plan.json");
+        if plan.is_file() && !written.iter().any(|(p, _)| *p == plan) {
+            let _ = std::fs::remove_file(&plan);
         }
         let _ = std::fs::remove_dir(&dir);
     }

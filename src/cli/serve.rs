@@ -47,8 +47,8 @@ pub struct ServeArgs {
     pub quiet: bool,
 }
 
-/// Most `--threads` of the planner's pool.
-const MAX_THREADS: usize = 256;
+/// Most `--threads` of the planner's pool per CPU the process may run on.
+const MAX_THREADS_PER_CPU: usize = 4;
 
 /// Places the planner: off `--avoid-cpu`, a rayon pool of `--threads` (before any thread
 /// starts, so that every later thread inherits the affinity). Returns a line for the user.
@@ -66,10 +66,12 @@ fn place_threads(args: &ServeArgs) -> Result<String, CliError> {
             notes.push(format!("not off CPU {cpu}"));
         }
     }
+    let most = MAX_THREADS_PER_CPU * cpus.len().max(1);
     let threads = match args.threads {
-        Some(n) if !(1..=MAX_THREADS).contains(&n) => {
+        Some(n) if !(1..=most).contains(&n) => {
             return Err(CliError::input(format!(
-                "--threads = {n} is outside 1..={MAX_THREADS}"
+                "--threads = {n} is outside 1..={most} ({MAX_THREADS_PER_CPU} per CPU this \
+                 process may run on)"
             )))
         }
         Some(n) => n,

@@ -124,17 +124,10 @@ pub fn process_cpus() -> Vec<usize> {
     }
 }
 
-/// The CPUs online (`sysconf(_SC_NPROCESSORS_ONLN)`), numbered from 0.
-fn online_cpus() -> Vec<usize> {
-    // SAFETY: a plain query.
-    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
-    (0..n.max(1) as usize).collect()
-}
-
 /// Keeps the calling thread (and every thread it starts later) off `cpu`. A thread that
 /// inherited a mask of `cpu` alone (started by a thread pinned there) moves to the
-/// process's other CPUs, or where the whole process is pinned there, to the other CPUs
-/// online.
+/// process's other CPUs (its main thread's mask: never beyond what the process was given,
+/// by `taskset` say).
 pub fn avoid_cpu(cpu: usize) -> Step {
     let allowed = allowed_cpus();
     let without =
@@ -142,9 +135,6 @@ pub fn avoid_cpu(cpu: usize) -> Step {
     let mut rest = without(allowed.clone());
     if rest.is_empty() {
         rest = without(process_cpus());
-    }
-    if rest.is_empty() {
-        rest = without(online_cpus());
     }
     if rest.is_empty() {
         return Step::refused(
@@ -528,6 +518,12 @@ impl Schedule {
         }
         late
     }
+}
+
+/// The CPU this thread is pinned to within a process that has more (a servo thread the
+/// application pinned), if any.
+pub fn pinned_within_process() -> Option<usize> {
+    pinned_cpu().filter(|_| process_cpus().len() > 1)
 }
 
 /// The CPU this thread is pinned to, if it is allowed exactly one.

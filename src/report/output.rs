@@ -1,6 +1,7 @@
 //! Output files that are written together or not at all: each is written to a hidden
-//! temporary name beside its final one ([`plan_json::temp_path`]), and only when every one
-//! is written and no final name is taken by a directory are they all renamed into place.
+//! temporary name beside its final one ([`temp_path`]), and only when every one
+//! is written and no final name is taken by a directory are they all renamed into place
+//! (a rename that fails after others undoes them).
 //! Dropped before [`Outputs::commit`] (a write failed, or the command failed after
 //! writing), it removes its temporary files and the directories it created.
 
@@ -84,7 +85,8 @@ impl Outputs {
     }
 
     /// Renames every file into place. Refuses, leaving nothing, when a final name is a
-    /// directory (a rename would fail there after others had been done).
+    /// directory. A file already there is kept aside until every rename is done: when one
+    /// fails after others, those are undone and the earlier files put back.
     pub fn commit(mut self) -> Result<(), String> {
         for (_, path) in &self.staged {
             if path.is_dir() {
@@ -94,9 +96,42 @@ impl Outputs {
                 ));
             }
         }
+        // (final path, where its earlier file was kept) of the files renamed so far.
+        let mut done: Vec<(PathBuf, Option<PathBuf>)> = Vec::new();
+        let mut failure = None;
         for (tmp, path) in &self.staged {
-            std::fs::rename(tmp, path)
-                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            let kept = path.with_file_name(format!(
+                ".{}.{}.old",
+                path.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                std::process::id()
+            ));
+            let earlier = path.is_file() && std::fs::rename(path, &kept).is_ok();
+            match std::fs::rename(tmp, path) {
+                Ok(()) => done.push((path.clone(), earlier.then_some(kept))),
+                Err(e) => {
+                    if earlier {
+                        let _ = std::fs::rename(&kept, path);
+                    }
+                    failure = Some(format!("cannot write {}: {e}", path.display()));
+                    break;
+                }
+            }
+        }
+        if let Some(why) = failure {
+            for (path, kept) in done.iter().rev() {
+                let _ = std::fs::remove_file(path);
+                if let Some(kept) = kept {
+                    let _ = std::fs::rename(kept, path);
+                }
+            }
+            return Err(why);
+        }
+        for (_, kept) in &done {
+            if let Some(kept) = kept {
+                let _ = std::fs::remove_file(kept);
+            }
         }
         self.committed = true;
         Ok(())
@@ -139,6 +174,31 @@ mod tests {
             .collect();
         left.sort();
         assert_eq!(left, ["b.txt"], "only the directory that was there");
+    }
+
+    #[test]
+    fn a_rename_that_fails_after_others_puts_the_earlier_files_back() {
+        let root = tempfile::tempdir().unwrap();
+        let out = root.path().join("out");
+        std::fs::create_dir_all(out.join("sub")).unwrap();
+        std::fs::write(out.join("a.txt"), "earlier").unwrap();
+        let mut o = Outputs::new();
+        o.bytes(&out.join("a.txt"), b"new").unwrap();
+        o.bytes(&out.join("sub").join("b.txt"), b"new").unwrap();
+        // The second file's temporary goes away before the commit: its rename fails after
+        // the first one's was done.
+        std::fs::remove_dir_all(out.join("sub")).unwrap();
+        let err = o.commit().unwrap_err();
+        assert!(err.contains("b.txt"), "{err}");
+        assert_eq!(
+            std::fs::read_to_string(out.join("a.txt")).unwrap(),
+            "earlier"
+        );
+        let left: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(left, ["a.txt"], "no temporary or kept file is left");
     }
 
     #[test]
