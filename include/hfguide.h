@@ -28,9 +28,10 @@
  * client is recognised while its memory has not been reused; a pointer to a client closed
  * earlier is undefined behaviour, as for free(). The int-returning calls return a negative
  * code on bad input, and every output pointer that is usable (not NULL, aligned) is then
- * zeroed (hfg_cspace_force's out: its d values when d is at most 8); hfg_update, hfg_dimension, hfg_gain, hfg_refused and hfg_fields_taken return 0
- * (so does hfg_update on a client that met HFG_EINTERNAL: check the int-returning calls),
- * and hfg_close does nothing.
+ * zeroed (hfg_cspace_force's out: its d values when d is at most 8); hfg_update,
+ * hfg_dimension, hfg_gain, hfg_refused and hfg_fields_taken return 0 (so does hfg_update
+ * on a client that met HFG_EINTERNAL: check the int-returning calls), and hfg_close does
+ * nothing.
  */
 #ifndef HFGUIDE_H
 #define HFGUIDE_H

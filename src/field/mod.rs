@@ -607,8 +607,8 @@ impl<'a> FieldView<'a> {
     }
 
     /// Checks the contents: cells tile the cube in Morton order, levels and ids in range,
-    /// values finite and within [-1, 0], neighbour lists symmetric, next cells strictly lower, path and endpoints
-    /// finite and in the unit cube. O(n + a).
+    /// values finite and within [-1, 0], neighbour lists symmetric, next cells strictly
+    /// lower, path and endpoints finite and in the unit cube. O(n + a).
     pub fn validate(&self) -> Result<(), FieldError> {
         let n = self.len();
         let d = self.dimension();

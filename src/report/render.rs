@@ -71,7 +71,8 @@ pub enum RenderError {
 /// points within it are clamped onto the cube.
 const CUBE_TOLERANCE: f64 = 1e-12;
 
-/// The 2-d slice used for d != 2 (and the identity for d = 2): maps slice coordinates (u, v) in `[0,1]^2` to a point of `[0,1]^d`, or None where the slice leaves the cube.
+/// The 2-d slice used for d != 2 (and the identity for d = 2): maps slice coordinates
+/// (u, v) in `[0,1]^2` to a point of `[0,1]^d`, or None where the slice leaves the cube.
 ///
 /// * `d = 1`: `u = x0` and `v` is a dummy, so cells show as vertical bands.
 /// * `d = 2`: the identity, `u = x0`, `v = x1`.
