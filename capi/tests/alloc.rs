@@ -114,26 +114,37 @@ fn tick_calls_allocate_nothing() {
     assert_eq!(n, 0);
 }
 
+/// A client of `scene_path` with `device`, following a synthetic 6-d field of the scene's
+/// start and goal at generation 1 (what a test then counts is the tick's work, not the
+/// plan), its fade instant and its planner timeout long (the counting loops send no
+/// heartbeats: they allocate on the counting thread).
+fn follow_synthetic(
+    scene_path: &std::path::Path,
+    device: &str,
+    tag: &str,
+) -> (hfguide::scene::Scene, TestPublisher, Client) {
+    let scene = hfguide::scene::Scene::load(scene_path).unwrap();
+    let field = common::synthetic_field_of(&scene);
+    let hash = hfguide::ipc::scene_hash(scene_path).unwrap();
+    let name = unique(tag);
+    let mut publisher = TestPublisher::new(&Names::new(&name).unwrap());
+    let client = Client::open(&name, Some(scene_path), device).unwrap();
+    client.set_fade(0.0);
+    client.set_timeout(60.0);
+    publisher.publish(&field, 1, hash);
+    common::until(Duration::from_secs(10), "generation 1", || {
+        publisher.beat();
+        (client.update() == 1).then_some(())
+    });
+    (scene, publisher, client)
+}
+
 #[test]
 fn device_force_on_a_robot_scene_allocates_nothing() {
     let scene_path = root().join("scenes/tx90_fixture.toml");
-    let scene = hfguide::scene::Scene::load(&scene_path).unwrap();
-    // A 6-d field of the scene's start and goal: what is counted is the tick's work (IK,
-    // guidance, rendering at the tool, contacts), not the plan.
-    let field = common::synthetic_field_of(&scene);
-    let hash = hfguide::ipc::scene_hash(&scene_path).unwrap();
     for (i, device) in ["omni", "premium"].into_iter().enumerate() {
-        let name = unique(&format!("alloc-robot-{i}"));
-        let names = Names::new(&name).unwrap();
-        let mut publisher = TestPublisher::new(&names);
-        let client = Client::open(&name, Some(&scene_path), device).unwrap();
-        client.set_fade(0.0);
-        client.set_timeout(60.0);
-        publisher.publish(&field, 1, hash);
-        common::until(Duration::from_secs(10), "generation 1", || {
-            publisher.beat();
-            (client.update() == 1).then_some(())
-        });
+        let (scene, _publisher, client) =
+            follow_synthetic(&scene_path, device, &format!("alloc-robot-{i}"));
         let preset = hfguide::guidance::Device::by_name(device).unwrap();
         let mapping = hfguide::sim::mapping::for_scene(&scene, &preset).unwrap();
         // Around the start, and wider (links in the table, IK at the joint limits).
@@ -192,20 +203,7 @@ fn rigid_states(
 #[test]
 fn device_force_on_a_rigid_scene_with_its_contact_model_allocates_nothing() {
     let scene_path = root().join("scenes/peg_in_hole.toml");
-    let scene = hfguide::scene::Scene::load(&scene_path).unwrap();
-    let field = common::synthetic_field_of(&scene);
-    let hash = hfguide::ipc::scene_hash(&scene_path).unwrap();
-    let name = unique("alloc-rigid");
-    let names = Names::new(&name).unwrap();
-    let mut publisher = TestPublisher::new(&names);
-    let client = Client::open(&name, Some(&scene_path), "premium").unwrap();
-    client.set_fade(0.0);
-    client.set_timeout(60.0);
-    publisher.publish(&field, 1, hash);
-    common::until(Duration::from_secs(10), "generation 1", || {
-        publisher.beat();
-        (client.update() == 1).then_some(())
-    });
+    let (scene, _publisher, client) = follow_synthetic(&scene_path, "premium", "alloc-rigid");
     let preset = hfguide::guidance::Device::by_name("premium").unwrap();
     let mapping = hfguide::sim::mapping::for_scene(&scene, &preset).unwrap();
     let states = rigid_states(&mapping, 3000, 7);
