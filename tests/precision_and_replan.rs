@@ -329,3 +329,60 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
             .is_none());
     }
 }
+
+/// Every plan of a sequence of replans, with HF2 beside the roadmap in each replan's first
+/// round or not.
+fn replans(file: &str, goals: &[Vec<f64>], overlap: bool) -> Vec<hfguide::plan::planner::Plan> {
+    let scene = scene(file);
+    let mut planner = Planner::new(&scene, scene.planner.clone());
+    planner.set_overlap(overlap);
+    let mut plans = vec![*solved(&mut planner)];
+    for goal in goals {
+        match planner.replan(goal, &mut |_| {}).unwrap() {
+            Outcome::Solved(plan) => plans.push(*plan),
+            other => panic!("{file} {goal:?}: {other:?}"),
+        }
+    }
+    plans
+}
+
+#[test]
+fn hf2_beside_the_roadmap_gives_the_plans_of_one_step_after_another() {
+    // cholesky (2-d) and cg-dic (6-d), with replans whose first round connects (a goal
+    // in the last goal's cell, new channels) and one whose first round must refine.
+    let window_goals = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/window_6d_130k_goals.txt"),
+    )
+    .unwrap();
+    let window_goals: Vec<Vec<f64>> = window_goals
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split(',').map(|x| x.trim().parse().unwrap()).collect())
+        .collect();
+    for (file, goals) in [
+        (
+            "bend_corridor.toml",
+            vec![vec![0.1, 0.7], vec![0.1001, 0.7001], vec![0.85, 0.3]],
+        ),
+        ("bench/window_6d_130k.toml", window_goals),
+    ] {
+        let apart = replans(file, &goals, false);
+        let beside = replans(file, &goals, true);
+        let refined = beside.iter().skip(1).any(|p| p.stats.rounds > 1);
+        assert!(
+            refined || file.starts_with("bend"),
+            "{file}: no replan refined"
+        );
+        for (i, (a, b)) in apart.iter().zip(&beside).enumerate() {
+            assert_eq!(a.stats.rounds, b.stats.rounds, "{file} plan {i}");
+            assert_eq!(a.channel, b.channel, "{file} plan {i}");
+            assert_eq!(a.route.path, b.route.path, "{file} plan {i}");
+            assert_eq!(a.hf1.values, b.hf1.values, "{file} plan {i}: HF1");
+            assert_eq!(a.hf2.values, b.hf2.values, "{file} plan {i}: HF2");
+            assert_eq!(
+                a.hf2.info.iterations, b.hf2.info.iterations,
+                "{file} plan {i}"
+            );
+        }
+    }
+}

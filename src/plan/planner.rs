@@ -22,6 +22,7 @@ use crate::plan::graph::CellGraph;
 use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError, Parts, SmallValues};
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
+use crate::plan::system::Boundary;
 use crate::plan::tree::{Node, Tree};
 use crate::scene::Scene;
 use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
@@ -228,6 +229,10 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
+    /// Whether a replan's first round computes HF2 beside the roadmap
+    /// ([`Planner::set_overlap`]), and whether the next round is such a round.
+    overlap: bool,
+    overlap_next: bool,
     stats: PlanStats,
 }
 
@@ -266,6 +271,8 @@ impl<'s> Planner<'s> {
             hf2_solver: None,
             last_hf1: None,
             last_hf2: None,
+            overlap: true,
+            overlap_next: false,
             stats: PlanStats::default(),
             config,
         };
@@ -425,7 +432,19 @@ impl<'s> Planner<'s> {
             // makes the cell mixed and lets the partition refine it.
             self.add_free_sample(goal);
         }
-        self.plan(progress)
+        self.overlap_next = self.overlap;
+        let outcome = self.plan(progress);
+        self.overlap_next = false;
+        outcome
+    }
+
+    /// Whether a replan's first round computes HF2 beside the roadmap (on by default). That
+    /// round runs on the tree of the last plan, whose channel the roadmap usually follows
+    /// at once, so HF2 (which needs only the channel) does not wait for the roadmap; when
+    /// the roadmap fails after all, that HF2 is dropped. Off, everything runs one step
+    /// after the other; the plans are the same either way.
+    pub fn set_overlap(&mut self, on: bool) {
+        self.overlap = on;
     }
 
     /// HF1 by the Green's-function identity (set up once per tree) and the channel by
@@ -599,35 +618,93 @@ impl<'s> Planner<'s> {
                 return Err(e.into());
             }
         };
-        let route = match self.route(&channel)? {
+        // HF2 needs only the channel: in a replan's first round it runs beside the
+        // roadmap's first try, and holds if the roadmap connects in this round (densifying
+        // changes no transparency before the next round's refresh).
+        let (first, early_hf2) = if std::mem::take(&mut self.overlap_next) {
+            let (first, hf2) = self.connect_beside_hf2(&channel, green_solver, hf2_solver);
+            (Some(first), Some(hf2))
+        } else {
+            (None, None)
+        };
+        let route = match self.route(&channel, first)? {
             Ok(route) => route,
             Err(step) => return Ok(step),
         };
-        self.finish(hf1, channel, route, green_solver, hf2_solver)
+        self.finish(hf1, channel, route, green_solver, hf2_solver, early_hf2)
+    }
+
+    /// The roadmap's first try in `channel` on this thread and HF2 for it on another, at
+    /// once. The HF2 is kept as the last one only when it is used ([`Planner::finish`]).
+    fn connect_beside_hf2(
+        &mut self,
+        channel: &[u32],
+        green_solver: &mut Box<dyn Solver>,
+        hf2_solver: &mut Box<dyn Solver>,
+    ) -> (RoadmapTry, EarlyHf2) {
+        let in_channel = channel_mask(self.tree.leaf_count(), channel);
+        if let Some(order) = green_solver.elimination_order() {
+            hf2_solver.suggest_order(order);
+        }
+        let mut last = self.last_hf2.clone();
+        let mut work = Hf2Work {
+            graph: &self.graph,
+            transparency: &self.transparency,
+            boundary: self.config.boundary,
+            green: self.green.as_ref(),
+            parts: &mut self.parts,
+        };
+        let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
+        let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
+        let (first, (hf2, hf2_s)) = std::thread::scope(|scope| {
+            let beside = scope.spawn(|| {
+                let t = Instant::now();
+                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut last);
+                (hf2, t.elapsed().as_secs_f64())
+            });
+            let t = Instant::now();
+            let first = roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
+            let first = (first, t.elapsed().as_secs_f64());
+            let hf2 = beside
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (first, hf2)
+        });
+        self.stats.seconds.hf2 += hf2_s;
+        (first, EarlyHf2 { hf2, last })
     }
 
     /// The roadmap in the channel, re-checked finely for physical scenes; where it gets
     /// stuck, the stuck pair is sampled more densely and the roadmap tried again
     /// ([`Planner::densify`]) before anything is refined. `Err(step)`: no path this round,
     /// and what was refined or closed instead.
-    fn route(&mut self, channel: &[u32]) -> Result<Result<ChannelPath, Step>, PlanError> {
+    ///
+    /// `first`: the roadmap's first try and its seconds, when it was made already.
+    fn route(
+        &mut self,
+        channel: &[u32],
+        mut first: Option<RoadmapTry>,
+    ) -> Result<Result<ChannelPath, Step>, PlanError> {
         // Where the roadmap first got stuck this round, whether a stuck pair has been
         // densified since, and whether that got the roadmap past where it first got stuck.
         let mut first_stuck: Option<usize> = None;
         let mut tried = false;
         let mut paid = false;
         let outcome = loop {
-            let t = Instant::now();
-            let route = roadmap::connect(
-                &self.tree,
-                &self.sequence,
-                self.config.samples_per_cell,
-                channel,
-                &self.scene.start,
-                &self.goal,
-                self.scene.checker(),
-            );
-            self.stats.seconds.roadmap += t.elapsed().as_secs_f64();
+            let (route, seconds) = first.take().unwrap_or_else(|| {
+                let t = Instant::now();
+                let route = roadmap::connect(
+                    &self.tree,
+                    &self.sequence,
+                    self.config.samples_per_cell,
+                    channel,
+                    &self.scene.start,
+                    &self.goal,
+                    self.scene.checker(),
+                );
+                (route, t.elapsed().as_secs_f64())
+            });
+            self.stats.seconds.roadmap += seconds;
             match route {
                 Ok(route) => {
                     self.stats.motion_checks += route.checks;
@@ -683,7 +760,8 @@ impl<'s> Planner<'s> {
     }
 
     /// HF2 over the whole tree with the channel low, checked for descent everywhere, and
-    /// the plan.
+    /// the plan. `early`: HF2 as [`Planner::connect_beside_hf2`] computed it for this
+    /// channel.
     fn finish(
         &mut self,
         hf1: Field,
@@ -691,22 +769,33 @@ impl<'s> Planner<'s> {
         route: ChannelPath,
         green_solver: &mut Box<dyn Solver>,
         hf2_solver: &mut Box<dyn Solver>,
+        early: Option<EarlyHf2>,
     ) -> Result<Step, PlanError> {
-        let t = Instant::now();
-        let mut in_channel = vec![false; self.tree.leaf_count()];
-        for &c in &channel {
-            in_channel[c as usize] = true;
-        }
-        // HF2's matrix has the Green's-function matrix's pattern: its direct solver can
-        // take that elimination order as it is.
-        if let Some(order) = green_solver.elimination_order() {
-            hf2_solver.suggest_order(order);
-        }
-        let direct = hf2_solver.is_direct();
-        let hf2 = resolved_on_stall(direct, |small| {
-            self.hf2_once(hf2_solver.as_mut(), &in_channel, small)
-        });
-        self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
+        let hf2 = match early {
+            Some(EarlyHf2 { hf2, last }) => {
+                self.last_hf2 = last;
+                hf2
+            }
+            None => {
+                let t = Instant::now();
+                let in_channel = channel_mask(self.tree.leaf_count(), &channel);
+                // HF2's matrix has the Green's-function matrix's pattern: its direct solver
+                // can take that elimination order as it is.
+                if let Some(order) = green_solver.elimination_order() {
+                    hf2_solver.suggest_order(order);
+                }
+                let mut work = Hf2Work {
+                    graph: &self.graph,
+                    transparency: &self.transparency,
+                    boundary: self.config.boundary,
+                    green: self.green.as_ref(),
+                    parts: &mut self.parts,
+                };
+                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut self.last_hf2);
+                self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
+                hf2
+            }
+        };
         let hf2 = match hf2 {
             Ok(hf2) => hf2,
             Err(e) => {
@@ -728,44 +817,6 @@ impl<'s> Planner<'s> {
             goal: self.goal.clone(),
             stats: PlanStats::default(),
         }))))
-    }
-
-    /// HF2 with the channel cells `in_channel` fixed low (from the last HF2 when that had
-    /// the same channel, else from zero), and its check that descent works from every
-    /// cell connected to the channel.
-    fn hf2_once(
-        &mut self,
-        solver: &mut dyn Solver,
-        in_channel: &[bool],
-        small: SmallValues,
-    ) -> Result<Field, HarmonicError> {
-        let warm = self
-            .last_hf2
-            .as_ref()
-            .filter(|(channel, _)| channel.as_slice() == in_channel)
-            .map(|(_, h)| h.as_slice());
-        let hf2 = harmonic::solve(
-            FieldKind::Hf2,
-            &self.graph,
-            &self.transparency,
-            in_channel,
-            self.config.boundary,
-            solver,
-            warm,
-            self.green.as_ref().map(|g| g.system()),
-            small,
-        )?;
-        self.last_hf2 = Some((in_channel.to_vec(), hf2.values.clone()));
-        let (graph, transparency) = (&self.graph, &self.transparency);
-        let parts = self
-            .parts
-            .get_or_insert_with(|| Parts::of(graph, transparency));
-        let connected = parts
-            .connected_to_low(&hf2.roles)
-            .unwrap_or_else(|| harmonic::connected_to_low(graph, &hf2.roles));
-        harmonic::check_descent_where(graph, &hf2.values, &hf2.roles, &connected)
-            .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
-        Ok(hf2)
     }
 
     /// Start and goal lie in parts of C-space that opaque cells separate. When the mixed
@@ -1447,6 +1498,88 @@ struct Job {
     queries: u64,
     drawn: Vec<(u32, u32)>,
     colours: Vec<bool>,
+}
+
+/// A try of the roadmap and its seconds.
+type RoadmapTry = (Result<ChannelPath, roadmap::NoConnection>, f64);
+
+/// HF2 as [`Planner::connect_beside_hf2`] computed it, and the last HF2 after it (the
+/// planner's once the plan uses it).
+struct EarlyHf2 {
+    hf2: Result<Field, HarmonicError>,
+    last: Option<(Vec<bool>, Vec<f64>)>,
+}
+
+/// `channel` as a mask over `n` cells.
+fn channel_mask(n: usize, channel: &[u32]) -> Vec<bool> {
+    let mut in_channel = vec![false; n];
+    for &c in channel {
+        in_channel[c as usize] = true;
+    }
+    in_channel
+}
+
+/// What HF2 reads and caches, borrowed apart from the rest of the planner so that HF2 can
+/// run beside the roadmap.
+struct Hf2Work<'a> {
+    graph: &'a CellGraph,
+    transparency: &'a [f64],
+    boundary: Boundary,
+    green: Option<&'a Green>,
+    parts: &'a mut Option<Parts>,
+}
+
+impl Hf2Work<'_> {
+    /// HF2 with the channel cells `in_channel` fixed low, its small values resolved where
+    /// descent needs them ([`resolved_on_stall`]). `last`: the last HF2 and its channel,
+    /// replaced by each solve.
+    fn solve(
+        &mut self,
+        solver: &mut dyn Solver,
+        in_channel: &[bool],
+        last: &mut Option<(Vec<bool>, Vec<f64>)>,
+    ) -> Result<Field, HarmonicError> {
+        let direct = solver.is_direct();
+        resolved_on_stall(direct, |small| self.once(solver, in_channel, last, small))
+    }
+
+    /// One try of [`Hf2Work::solve`], from the last HF2 when that had the same channel
+    /// (else from zero), and its check that descent works from every cell connected to
+    /// the channel.
+    fn once(
+        &mut self,
+        solver: &mut dyn Solver,
+        in_channel: &[bool],
+        last: &mut Option<(Vec<bool>, Vec<f64>)>,
+        small: SmallValues,
+    ) -> Result<Field, HarmonicError> {
+        let warm = last
+            .as_ref()
+            .filter(|(channel, _)| channel.as_slice() == in_channel)
+            .map(|(_, h)| h.as_slice());
+        let hf2 = harmonic::solve(
+            FieldKind::Hf2,
+            self.graph,
+            self.transparency,
+            in_channel,
+            self.boundary,
+            solver,
+            warm,
+            self.green.map(|g| g.system()),
+            small,
+        )?;
+        *last = Some((in_channel.to_vec(), hf2.values.clone()));
+        let (graph, transparency) = (self.graph, self.transparency);
+        let parts = self
+            .parts
+            .get_or_insert_with(|| Parts::of(graph, transparency));
+        let connected = parts
+            .connected_to_low(&hf2.roles)
+            .unwrap_or_else(|| harmonic::connected_to_low(graph, &hf2.roles));
+        harmonic::check_descent_where(graph, &hf2.values, &hf2.roles, &connected)
+            .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
+        Ok(hf2)
+    }
 }
 
 /// A field solved by `attempt`, first with an iterative solver's exponentially small
