@@ -77,7 +77,9 @@ fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
     // The OMPL log, read the way ompl_benchmark_statistics.py reads it.
     let log = std::fs::read_to_string(out.join("bench.log")).unwrap();
     let mut lines = log.lines();
+    assert!(lines.next().unwrap().starts_with("hfguide version "));
     assert!(lines.next().unwrap().starts_with("Experiment "));
+    assert_eq!(lines.next().unwrap(), "0 experiment properties");
     assert!(lines.next().unwrap().starts_with("Running on "));
     assert!(lines.next().unwrap().starts_with("Starting at "));
     assert_eq!(lines.next().unwrap(), "<<<|");
@@ -93,9 +95,10 @@ fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
     let _runs: f64 = first(lines.next()).parse().unwrap();
     let _total: f64 = first(lines.next()).parse().unwrap();
     let enums: usize = first(lines.next()).parse().unwrap();
-    for _ in 0..enums {
-        assert!(lines.next().unwrap().starts_with("status|"));
-    }
+    assert_eq!(enums, 1);
+    // The parser numbers an enum's names from 0.
+    let status_names: Vec<&str> = lines.next().unwrap().split('|').skip(1).collect();
+    assert_eq!(status_names[6], "Exact solution");
     let planners: usize = first(lines.next()).parse().unwrap();
     assert_eq!(planners, 2);
     for _ in 0..planners {
@@ -122,12 +125,27 @@ fn bench_writes_json_with_exactly_the_keys_and_a_readable_ompl_log() {
         }
         let runs: usize = first(lines.next()).parse().unwrap();
         assert_eq!(runs, 4);
+        let column = |p: &str| names.iter().position(|n| n == p).unwrap();
+        let (solved, status, valid) = (
+            column("solved BOOLEAN"),
+            column("status ENUM"),
+            column("valid BOOLEAN"),
+        );
         for _ in 0..runs {
             let values: Vec<&str> = lines.next().unwrap().split("; ").collect();
             assert_eq!(values.len(), props + 1, "each value followed by '; '");
             for v in &values[..props] {
                 assert!(v.is_empty() || v.parse::<f64>().is_ok(), "{v:?}");
             }
+            // OMPL's success is an exact solution: a valid field.
+            assert_eq!(values[solved], values[valid], "{name}");
+            let status_name = status_names[values[status].parse::<usize>().unwrap()];
+            let expected = if values[valid] == "1" {
+                "Exact solution"
+            } else {
+                "Approximate solution"
+            };
+            assert_eq!(status_name, expected, "{name}: {values:?}");
         }
         assert_eq!(lines.next().unwrap(), ".");
     }
@@ -506,4 +524,103 @@ fn every_solver_is_named_in_the_help_and_in_the_unknown_solver_error() {
         );
     }
     assert!(error.contains("relaxation-valid"), "{error}");
+}
+
+/// The run lines of an OMPL log's planner `solver`: its property names and each run's
+/// values.
+fn ompl_runs(log: &str, solver: &str) -> (Vec<String>, Vec<Vec<String>>) {
+    let lines: Vec<&str> = log.lines().collect();
+    let at = lines.iter().position(|l| *l == solver).unwrap();
+    let props: usize = lines[at + 2].split(' ').next().unwrap().parse().unwrap();
+    let names = lines[at + 3..at + 3 + props]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let runs: usize = lines[at + 3 + props]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let values = lines[at + 4 + props..at + 4 + props + runs]
+        .iter()
+        .map(|l| l.split("; ").map(|v| v.to_string()).collect())
+        .collect();
+    (names, values)
+}
+
+#[test]
+fn ompl_logs_give_failed_runs_their_status_and_each_scene_its_own_log() {
+    let dir = tempfile::tempdir().unwrap();
+    // Three iterations: relaxation runs out of them, the direct solver needs one.
+    let maze = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/maze_2d.toml"))
+        .unwrap()
+        .replace("[planner]", "[planner]\nmax_iterations = 3\nseed = 7")
+        .replace("name = \"maze-2d\"", "name = \"capped\"");
+    let capped = dir.path().join("capped.toml");
+    std::fs::write(&capped, maze).unwrap();
+    let out = dir.path().join("b");
+    run_ok(&[
+        "bench",
+        capped.to_str().unwrap(),
+        SCENE,
+        "--solvers",
+        "relaxation,relaxation-valid,cholesky",
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    let log = std::fs::read_to_string(out.join("bench-capped-HF1.log")).unwrap();
+    let status_names: Vec<&str> = log
+        .lines()
+        .find(|l| l.starts_with("status|"))
+        .unwrap()
+        .split('|')
+        .skip(1)
+        .collect();
+    for (solver, expected) in [
+        ("relaxation", "Timeout"),
+        ("relaxation-valid", "Timeout"),
+        ("cholesky", "Exact solution"),
+    ] {
+        let (names, runs) = ompl_runs(&log, solver);
+        let column = |p: &str| names.iter().position(|n| n == p).unwrap();
+        for values in runs {
+            let status = status_names[values[column("status ENUM")].parse::<usize>().unwrap()];
+            assert_eq!(status, expected, "{solver}: {values:?}");
+            let iterations: usize = values[column("iterations INTEGER")].parse().unwrap();
+            if expected == "Timeout" {
+                // A failed run still reports how far it got.
+                assert!(iterations >= 3, "{solver}: {values:?}");
+                assert!(values[column("residual REAL")].parse::<f64>().is_ok());
+                assert_eq!(values[column("solved BOOLEAN")], "0");
+            }
+        }
+    }
+    // A scene's log describes that scene alone, with its own seed.
+    let setup: Vec<&str> = log
+        .split("<<<|\n")
+        .nth(1)
+        .unwrap()
+        .split("|>>>")
+        .next()
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("scene "))
+        .collect();
+    assert_eq!(setup.len(), 1, "{setup:?}");
+    assert!(setup[0].starts_with("scene capped "), "{setup:?}");
+    assert!(log.contains("\n7 is the random seed\n"));
+    let other = std::fs::read_to_string(out.join("bench-bend-corridor-HF1.log")).unwrap();
+    assert!(!other.contains("scene capped "));
+    // One start time for every log of a bench.
+    let started = |l: &str| {
+        l.lines()
+            .find(|l| l.starts_with("Starting at "))
+            .unwrap()
+            .to_string()
+    };
+    let all = std::fs::read_to_string(out.join("bench.log")).unwrap();
+    assert_eq!(started(&log), started(&all));
+    assert_eq!(started(&other), started(&all));
 }

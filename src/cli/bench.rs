@@ -6,7 +6,7 @@ use std::time::Instant;
 use hfguide_solvers::SOLVER_NAMES;
 
 use crate::report::bench::{bench_solver_names, run_with, BenchRow, BenchScene};
-use crate::report::ompl::{log, Experiment};
+use crate::report::ompl::{date, log, Experiment};
 use crate::report::output::Outputs;
 use crate::scene::Scene;
 
@@ -100,28 +100,34 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         )));
     }
     let started = Instant::now();
+    let started_at = date();
     let bar = spinner(args.quiet);
     let mut rows: Vec<BenchRow> = Vec::new();
-    let mut per_problem: Vec<(String, Vec<BenchRow>)> = Vec::new();
+    let mut per_problem: Vec<ProblemLog> = Vec::new();
     let mut setup = String::new();
     let mut references_failed = Vec::new();
     for (scene, config) in &loaded {
         bar.set_message(format!("planning {}", scene.name));
+        let planning = Instant::now();
         let prepared = BenchScene::prepare(scene, config).map_err(CliError::failed)?;
-        setup.push_str(&format!(
-            "scene {} ({}): d = {}, max_level = {}, {} cells, planned in {:.3} s\n",
+        let planning_s = planning.elapsed().as_secs_f64();
+        let seed = config.jitter.unwrap_or(0);
+        let scene_line = format!(
+            "scene {} ({}): d = {}, max_level = {}, seed {seed}, {} cells, planned in {:.3} s\n",
             scene.name,
             scene.source.display(),
             scene.dimension,
             config.max_level,
             prepared.cells,
             prepared.plan_s
-        ));
+        );
+        setup.push_str(&scene_line);
         let params = config.solve_params();
         for problem in &prepared.problems {
             bar.set_message(format!("{} {} reference", scene.name, problem.field));
+            let collecting = Instant::now();
             let reference = prepared.reference(problem, &params);
-            setup.push_str(&format!(
+            let problem_line = format!(
                 "{} {}: reference channel from {}{}\n",
                 scene.name,
                 problem.field,
@@ -130,7 +136,8 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
                     Ok(_) => String::new(),
                     Err(why) => format!(" failed ({why}): no row has the same channel"),
                 }
-            ));
+            );
+            setup.push_str(&problem_line);
             if let Err(why) = &reference.field {
                 references_failed.push(format!(
                     "  {} {}: no reference channel: {why}",
@@ -150,7 +157,14 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
                     mine.push(run_with(&prepared, problem, solver, &params, &reference));
                 }
             }
-            per_problem.push((format!("{}-{}", scene.name, problem.field), mine.clone()));
+            per_problem.push(ProblemLog {
+                name: format!("{}-{}", scene.name, problem.field),
+                setup: format!("{scene_line}{problem_line}"),
+                // The scene's planning is shared by its fields: each log counts it.
+                seconds: planning_s + collecting.elapsed().as_secs_f64(),
+                seed,
+                rows: mine.clone(),
+            });
             rows.extend(mine);
         }
     }
@@ -168,6 +182,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
             r.error.as_deref().unwrap_or("")
         );
     }
+    // One seed per log: the first scene's (the set-up text names each scene's).
     let seed = loaded.first().and_then(|(_, c)| c.jitter).unwrap_or(0);
     let total = started.elapsed().as_secs_f64();
     prepare_out_dir(&out)?;
@@ -180,25 +195,33 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
             .map_err(CliError::input)
     };
     write("bench.json", &json)?;
-    let log_of = |name: &str, rows: &[BenchRow]| {
+    let log_of = |name: &str, setup: &str, total_seconds: f64, seed: u64, rows: &[BenchRow]| {
         log(
             &Experiment {
                 name,
-                setup: &setup,
-                total_seconds: total,
+                setup,
+                started: &started_at,
+                total_seconds,
                 seed,
                 runs: args.runs,
             },
             rows,
         )
     };
-    write("bench.log", &log_of("hfguide-solvers", &rows))?;
-    for (name, mine) in &per_problem {
+    write(
+        "bench.log",
+        &log_of("hfguide-solvers", &setup, total, seed, &rows),
+    )?;
+    for p in &per_problem {
         let file = format!(
             "bench-{}.log",
-            name.replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "_")
+            p.name
+                .replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "_")
         );
-        write(&file, &log_of(name, mine))?;
+        write(
+            &file,
+            &log_of(&p.name, &p.setup, p.seconds, p.seed, &p.rows),
+        )?;
     }
     outputs.commit().map_err(CliError::input)?;
     if !args.quiet {
@@ -209,6 +232,17 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+/// One scene and field's own OMPL experiment.
+struct ProblemLog {
+    name: String,
+    /// The set-up text: its scene and field only.
+    setup: String,
+    /// Seconds spent on it: its scene's planning, its reference and its runs.
+    seconds: f64,
+    seed: u64,
+    rows: Vec<BenchRow>,
 }
 
 fn print_table(rows: &[BenchRow]) {

@@ -372,7 +372,11 @@ pub struct BenchRow {
     /// Why the solve failed, if it did.
     #[serde(skip)]
     pub error: Option<String>,
-    /// Peak resident memory of the process after the solve, bytes (0 if unknown).
+    /// Whether the solve failed by running out of iterations (`max_iterations`).
+    #[serde(skip)]
+    pub out_of_iterations: bool,
+    /// How far the process's peak resident memory rose above its resident memory at the
+    /// start of the set-up and solve, bytes (0 if the OS does not tell).
     #[serde(skip)]
     pub memory_bytes: u64,
 }
@@ -394,6 +398,7 @@ impl BenchRow {
             valid: false,
             same_channel: false,
             error: None,
+            out_of_iterations: false,
             memory_bytes: 0,
         }
     }
@@ -447,6 +452,7 @@ pub fn run_with(
         return row;
     };
     let a = &problem.system.matrix;
+    let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
     let result = solver.setup(a).and_then(|setup_s| {
         row.setup_s = setup_s;
@@ -469,11 +475,12 @@ pub fn run_with(
             {
                 row.iterations = *iterations;
                 row.residual = *residual;
+                row.out_of_iterations = true;
             }
             row.error = Some(e.to_string());
         }
     }
-    row.memory_bytes = peak_rss_bytes().unwrap_or(0);
+    row.memory_bytes = memory.bytes();
     row
 }
 
@@ -489,6 +496,7 @@ fn relax_to_valid(
 ) -> BenchRow {
     let a = &problem.system.matrix;
     let mut row = BenchRow::unsolved(scene, problem, RELAXATION_TO_VALID);
+    let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
     let mut relax = hfguide_solvers::Relaxation::gauss_seidel(params.clone());
     let first = relax.setup(a).and_then(|setup_s| {
@@ -498,7 +506,18 @@ fn relax_to_valid(
     let first = match first {
         Ok(first) => first,
         Err(e) => {
+            if let hfguide_solvers::SolveError::NoConvergence {
+                iterations,
+                residual,
+                ..
+            } = &e
+            {
+                row.iterations = *iterations;
+                row.residual = *residual;
+                row.out_of_iterations = true;
+            }
             row.error = Some(e.to_string());
+            row.memory_bytes = memory.bytes();
             return row;
         }
     };
@@ -512,6 +531,7 @@ fn relax_to_valid(
             row.error = Some(format!(
                 "the field is still not valid after {sweeps} sweeps (max_iterations)"
             ));
+            row.out_of_iterations = true;
             break;
         }
         let chunk = (sweeps / 8).max(10).min(params.max_iterations - sweeps);
@@ -548,7 +568,7 @@ fn relax_to_valid(
     row.matvecs = matvecs;
     row.solve_s = solve_s;
     row.residual = residual;
-    row.memory_bytes = peak_rss_bytes().unwrap_or(0);
+    row.memory_bytes = memory.bytes();
     row
 }
 
@@ -565,10 +585,34 @@ fn judge(
     row.same_channel = channel.is_ok_and(|c| reference.agrees(&scene.graph, &c));
 }
 
-/// Peak resident set size of this process (VmHWM), if the OS tells.
-pub fn peak_rss_bytes() -> Option<u64> {
+/// How far this process's peak resident memory rises during one run: the peak is reset
+/// to the resident memory at the start (Linux's `/proc/self/clear_refs`), and read after.
+struct MemoryGrowth {
+    /// The resident memory at the start, if the peak could be reset.
+    start: Option<u64>,
+}
+
+impl MemoryGrowth {
+    fn start() -> Self {
+        let reset = std::fs::write("/proc/self/clear_refs", "5").is_ok();
+        MemoryGrowth {
+            start: reset.then(|| status_bytes("VmRSS:")).flatten(),
+        }
+    }
+
+    /// The growth so far, bytes (0 if unknown).
+    fn bytes(&self) -> u64 {
+        match (self.start, status_bytes("VmHWM:")) {
+            (Some(start), Some(peak)) => peak.saturating_sub(start),
+            _ => 0,
+        }
+    }
+}
+
+/// A size line of `/proc/self/status` (`VmHWM:`, `VmRSS:`), bytes.
+fn status_bytes(key: &str) -> Option<u64> {
     let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let line = text.lines().find(|l| l.starts_with(key))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib * 1024)
 }

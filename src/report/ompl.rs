@@ -6,8 +6,18 @@ use std::fmt::Write as _;
 
 use crate::report::bench::BenchRow;
 
-/// The status enum OMPL writes (index 7 = exact solution, 0 = unknown).
+/// The status enum OMPL writes; a run's status is the index of its name after `status`
+/// (OMPL's `PlannerStatus` numbering: [`EXACT`], [`APPROXIMATE`], [`TIMEOUT`], [`CRASH`]).
 const STATUS: &str = "status|Unknown status|Invalid start|Invalid goal|Unrecognized goal type|Timeout|Approximate solution|Exact solution|Crash";
+
+/// A field that passed the validity check.
+const EXACT: u8 = 6;
+/// A solve that converged to a field that fails the validity check.
+const APPROXIMATE: u8 = 5;
+/// A solve that ran out of iterations.
+const TIMEOUT: u8 = 4;
+/// A solve that failed otherwise (set-up refused the matrix, a non-finite value).
+const CRASH: u8 = 7;
 
 /// What the experiment was.
 pub struct Experiment<'a> {
@@ -15,6 +25,8 @@ pub struct Experiment<'a> {
     pub name: &'a str,
     /// Free text describing the set-up (scenes, settings).
     pub setup: &'a str,
+    /// When the data collection started ([`date`]).
+    pub started: &'a str,
     /// Seconds spent collecting the data.
     pub total_seconds: f64,
     /// Seed used.
@@ -31,7 +43,8 @@ fn host() -> String {
         .unwrap_or_else(|| "localhost".into())
 }
 
-fn date() -> String {
+/// Now, as a UTC date (`2026-12-23 23:36:35 UTC`).
+pub fn date() -> String {
     // Seconds since the epoch, written as a UTC date without pulling in a date crate.
     let secs = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -52,7 +65,9 @@ fn date() -> String {
     format!("{y:04}-{mo:02}-{d:02} {h:02}:{m:02}:{s:02} UTC")
 }
 
-/// The log text for `rows` (grouped by solver, in first-seen order).
+/// The log text for `rows` (grouped by solver, in first-seen order). `T seconds per run`
+/// and `M MB per run`, OMPL's limits, hold the largest time and memory measured: a solve
+/// has no such limit.
 pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
     let mut solvers: Vec<&str> = Vec::new();
     for r in rows {
@@ -69,15 +84,16 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
         .map(|r| r.memory_bytes as f64 / 1048576.0)
         .fold(0.0, f64::max);
     let mut out = String::new();
-    // The optional "OMPL version" and "N experiment properties" lines are left out: older
-    // versions of ompl_benchmark_statistics.py read the preamble by position.
+    // The version line names the library ("hfguide 0.1.0" in the database, not OMPL's).
+    let _ = writeln!(out, "hfguide version {}", env!("CARGO_PKG_VERSION"));
     let _ = writeln!(
         out,
         "Experiment {}",
         experiment.name.replace(char::is_whitespace, "_")
     );
+    let _ = writeln!(out, "0 experiment properties");
     let _ = writeln!(out, "Running on {}", host());
-    let _ = writeln!(out, "Starting at {}", date());
+    let _ = writeln!(out, "Starting at {}", experiment.started);
     let _ = writeln!(out, "<<<|");
     let _ = writeln!(out, "hfguide {}", env!("CARGO_PKG_VERSION"));
     for line in experiment.setup.lines() {
@@ -127,13 +143,13 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
         }
         let _ = writeln!(out, "{} runs", mine.len());
         for r in mine {
-            let solved = r.error.is_none();
-            let status = if r.valid {
-                7
-            } else if solved {
-                6
-            } else {
-                5
+            // OMPL's `solved` is an exact solution, which Planner Arena counts as success:
+            // here a valid field.
+            let status = match (&r.error, r.valid) {
+                (_, true) => EXACT,
+                (None, false) => APPROXIMATE,
+                (Some(_), false) if r.out_of_iterations => TIMEOUT,
+                (Some(_), false) => CRASH,
             };
             let real = |x: f64| {
                 if x.is_finite() {
@@ -147,7 +163,7 @@ pub fn log(experiment: &Experiment, rows: &[BenchRow]) -> String {
                 "{}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; {}; ",
                 real(r.setup_s + r.solve_s),
                 real(r.memory_bytes as f64 / 1048576.0),
-                u8::from(solved),
+                u8::from(r.valid),
                 status,
                 r.iterations,
                 real(r.residual),
