@@ -687,3 +687,15 @@ fn deterministic_maze_default_solver() {
 fn deterministic_maze_relaxation() {
     assert_deterministic(&["--solver", "relaxation"]);
 }
+
+#[test]
+fn empty_or_multi_line_name() {
+    for (name, needle) in [
+        ("\"\"", "is empty"),
+        ("\"  \"", "is empty"),
+        ("\"a\\nb\"", "control character"),
+    ] {
+        let text = edit(BASE, "name = \"base\"", &format!("name = {name}"));
+        expect_scene_error("named.toml", &text, &[], 2, &["name", needle]);
+    }
+}

@@ -345,3 +345,25 @@ fn robot_guidance_is_rendered_at_the_tool_and_damped_at_a_singular_wrist() {
     assert_eq!(v["translation_only"], serde_json::json!(true));
     assert_eq!(num("lost").len(), 6);
 }
+
+#[test]
+fn a_point_in_an_obstacle_cell_is_reported_as_one() {
+    let bend = scene("bend_corridor.toml");
+    let bend = bend.to_str().unwrap();
+    // (0.2, 0.2) lies in the corridor's lower-left obstacle block.
+    let out = guide(&[bend, "--at", "0.2,0.2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("an obstacle cell (T = -1)"), "{text}");
+    assert!(!text.contains("final cell"), "{text}");
+    assert!(text.contains("reaction"), "{text}");
+    // A free point in the corridor is not.
+    let out = guide(&[bend, "--at", "0.9,0.15"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    assert!(!text.contains("obstacle cell"), "{text}");
+}

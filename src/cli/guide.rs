@@ -367,11 +367,19 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
             }
         );
     }
-    let in_channel = view.flags(cell) & crate::field::CHANNEL != 0;
+    let flags = view.flags(cell);
+    let in_channel = flags & crate::field::CHANNEL != 0;
+    let opaque = flags & crate::field::OPAQUE != 0;
     println!(
         "  cell {cell} (level {}{})",
         view.level(cell),
-        if in_channel { ", in the channel" } else { "" }
+        if in_channel {
+            ", in the channel"
+        } else if opaque {
+            ", an obstacle cell (T = -1)"
+        } else {
+            ""
+        }
     );
     let active: Vec<&str> = f.active_names().collect();
     println!(
@@ -383,7 +391,9 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
         }
     );
     // Where cell guidance pulls (as `Guide::query` chooses it).
-    let target = if f.target == NONE {
+    let target = if f.target == NONE && opaque {
+        "no B_next (an obstacle cell: its HF2 is fixed at U_H = 0)".to_string()
+    } else if f.target == NONE {
         "no B_next (final cell)".to_string()
     } else if in_channel && f.target == view.goal_cell() {
         format!("towards the goal (in cell {})", f.target)

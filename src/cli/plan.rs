@@ -156,22 +156,34 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         plan.channel.len()
     );
     println!(
-        "  {} cells (levels {lo}..{hi}), {} samples, {} round{}, {} local-planner checks, {} \
-         geometric checks ({} cell certifications), {} stuck cells densified, {} walls",
+        "  {} cells (levels {lo}..{hi}), {} samples, {}, {}, {} ({}), {} densified, {}",
         s.cells,
         s.samples,
-        s.rounds,
-        if s.rounds == 1 { "" } else { "s" },
-        s.motion_checks,
-        s.checks,
-        s.certification_queries,
-        s.densified,
-        s.walls
+        counted(s.rounds as u64, "round", "rounds"),
+        counted(
+            s.motion_checks as u64,
+            "local-planner check",
+            "local-planner checks"
+        ),
+        counted(s.checks, "geometric check", "geometric checks"),
+        counted(
+            s.certification_queries,
+            "cell certification",
+            "cell certifications"
+        ),
+        counted(s.densified as u64, "stuck cell", "stuck cells"),
+        counted(s.walls as u64, "wall", "walls"),
     );
     for (name, f) in [("HF1", &plan.hf1), ("HF2", &plan.hf2)] {
         println!(
-            "  {name}: {} unknowns, {} nnz, {} {} iterations, residual {:.1e}, eq. 4-6 residual {:.1e}, {:.1} matvecs",
-            f.unknowns, f.nnz, plan.solver, f.info.iterations, f.info.residual, f.equation_residual, f.info.matvecs
+            "  {name}: {} unknowns, {} nnz, {} {}, residual {:.1e}, eq. 4-6 residual {:.1e}, {:.1} matvecs",
+            f.unknowns,
+            f.nnz,
+            plan.solver,
+            counted(f.info.iterations as u64, "iteration", "iterations"),
+            f.info.residual,
+            f.equation_residual,
+            f.info.matvecs
         );
     }
     if let Some(ws) = scene.workspace() {
@@ -202,4 +214,9 @@ fn print_summary(scene: &Scene, planner: &Planner, plan: &Plan, out: &std::path:
         out.join("plan.json").display(),
         out.join("plan.png").display()
     );
+}
+
+/// `n` and the noun for it: `1 round`, `7 rounds`.
+fn counted(n: u64, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
 }

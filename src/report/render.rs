@@ -1,4 +1,4 @@
-//! Pictures of a plan: HF1 and HF2 heat maps over the cells with the channel highlighted, and the channel's samples with the path (paper Fig. 3). For d > 2 a 2-d slice through start and goal.
+//! Pictures of a plan: HF1 and HF2 heat maps over the cells with the channel highlighted, and the channel's samples with the path (paper Fig. 3). For d > 2 a 2-d slice through start and goal, with the path and samples projected onto it.
 //!
 //! The figure has three square panels side by side, each showing the unit
 //! square of slice coordinates `(u, v)` with `v` pointing up:
@@ -184,7 +184,12 @@ impl Slice {
         match self.dimension() {
             1 => "axis x0 (cells as vertical bands)".to_string(),
             2 => "slice x0-x1".to_string(),
-            _ => format!("slice x{}-x{} through start and goal", self.a, self.b),
+            // The cells are cut by the slice; the path and samples, which leave it, are
+            // drawn where they project onto it (so a path may cross a wall of the slice).
+            _ => format!(
+                "slice x{}-x{} through start and goal, path and samples projected onto it",
+                self.a, self.b
+            ),
         }
     }
 }
@@ -749,7 +754,10 @@ mod tests {
         let slice = Slice::through(&start, &goal);
         // Largest spreads: x2 (0.8) and x0 (0.6).
         assert_eq!(slice.axes(), (0, 2));
-        assert_eq!(slice.describe(), "slice x0-x2 through start and goal");
+        assert_eq!(
+            slice.describe(),
+            "slice x0-x2 through start and goal, path and samples projected onto it"
+        );
         for q in [&start, &goal] {
             let [u, v] = slice.project(q);
             let back = slice.point(u, v).expect("inside the cube");

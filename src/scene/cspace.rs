@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::{default_name, planner_config, toml_error, Scene, SceneError, Space};
+use super::{planner_config, scene_name, toml_error, Scene, SceneError, Space};
 use crate::plan::config::PlannerKeys;
 use crate::space::boxes::{AaBox, BoxObstacles};
 use crate::space::MAX_DIM;
@@ -96,7 +96,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
         }
     }
     let planner = planner_config(&file.planner, d, path)?;
-    let name = file.name.unwrap_or_else(|| default_name(path));
+    let name = scene_name(file.name, path)?;
     Ok(Scene {
         name,
         source: path.to_path_buf(),

@@ -193,11 +193,27 @@ fn planner_config(keys: &PlannerKeys, d: usize, path: &Path) -> Result<PlannerCo
         .map_err(|(field, message)| invalid(path, &format!("planner.{field}"), message))
 }
 
-/// The scene name when the file gives none: the file stem.
-fn default_name(path: &Path) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "scene".into())
+/// The scene's `name`, or the file stem when the file gives none. A name labels outputs
+/// (plan.json, bench logs and their file names), so it must hold a visible character and
+/// no line break.
+fn scene_name(name: Option<String>, path: &Path) -> Result<String, SceneError> {
+    match name {
+        None => Ok(path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scene".into())),
+        Some(n) if n.trim().is_empty() => Err(invalid(
+            path,
+            "name",
+            format!("= {n:?} is empty: give the scene a name, or leave the key out"),
+        )),
+        Some(n) if n.chars().any(char::is_control) => Err(invalid(
+            path,
+            "name",
+            format!("= {n:?} holds a control character (a line break or tab)"),
+        )),
+        Some(n) => Ok(n),
+    }
 }
 
 impl Scene {

@@ -6,7 +6,7 @@ use parry3d_f64::math::Vector;
 use serde::Deserialize;
 
 use super::{
-    default_name, invalid, motion_resolution, planner_config, shape_error, toml_error, Scene,
+    invalid, motion_resolution, planner_config, scene_name, shape_error, toml_error, Scene,
     SceneError, Space,
 };
 use crate::plan::config::PlannerKeys;
@@ -193,7 +193,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     let goal = ends.pop().unwrap_or_default();
     let start = ends.pop().unwrap_or_default();
     Ok(Scene {
-        name: file.name.unwrap_or_else(|| default_name(path)),
+        name: scene_name(file.name, path)?,
         source: path.to_path_buf(),
         dimension: d,
         start,

@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 use super::rigid::{base_dir, build_pieces, PoseKeys};
 use super::{
-    default_name, invalid, motion_resolution, planner_config, shape_error, toml_error, Scene,
+    invalid, motion_resolution, planner_config, scene_name, shape_error, toml_error, Scene,
     SceneError, Space,
 };
 use crate::plan::config::PlannerKeys;
@@ -82,7 +82,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneError> {
     let d = space.axes.dimension();
     let planner = planner_config(&file.planner, d, path)?;
     let (start, goal) = (space.axes.unit(&start), space.axes.unit(&goal));
-    let name = file.name.unwrap_or_else(|| default_name(path));
+    let name = scene_name(file.name, path)?;
     Ok(Scene {
         name,
         source: path.to_path_buf(),

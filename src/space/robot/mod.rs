@@ -126,7 +126,7 @@ impl Chain {
     /// Loads a URDF file: the chain from the root link to the single leaf.
     pub fn load(path: &Path) -> Result<Chain, String> {
         if !path.exists() {
-            return Err(format!("URDF file {} does not exist", path.display()));
+            return Err(format!("{} does not exist", path.display()));
         }
         let robot = urdf_rs::read_file(path)
             .map_err(|e| format!("URDF {} does not load: {e}", path.display()))?;
