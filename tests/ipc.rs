@@ -299,3 +299,61 @@ fn a_planner_timeout_shorter_than_two_heartbeats_is_refused() {
         );
     }
 }
+
+/// The newest planner status of `names`, waiting for one (at most 30 s).
+fn planner_status(names: &Names) -> ipc::Status {
+    let node = ipc::node(names, "test-status").unwrap();
+    let sub = ipc::status_service(&node, names)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    until(Duration::from_secs(30), "a planner heartbeat", || {
+        ipc::newest(&sub).map(|s| *s.payload())
+    })
+}
+
+#[test]
+fn a_replan_whose_planner_stops_or_dies_before_replying_fails_at_once() {
+    // zigzag_3d plans for seconds: the goal request waits behind the first plan.
+    let scene = scene_path("zigzag_3d.toml");
+    for (signal, needle) in [
+        ("-INT", "stopped before it replied"),
+        ("-KILL", "heartbeat stopped"),
+    ] {
+        let name = unique(&format!("gone{}", &signal[1..]));
+        let names = Names::new(&name).unwrap();
+        let mut kids = Children::new();
+        let serve = kids.serve("serve", scene.to_str().unwrap(), &name, &[]);
+        let status = planner_status(&names);
+        assert_eq!(
+            status.state,
+            ipc::STATE_PLANNING,
+            "the first plan is still running"
+        );
+        let replan = kids.spawn(
+            "replan",
+            &[
+                "replan",
+                "--name",
+                &name,
+                "--goal",
+                "0.9,0.9,0.1",
+                "--timeout",
+                "120",
+            ],
+        );
+        std::thread::sleep(Duration::from_millis(700));
+        let pid = kids.pid(serve).to_string();
+        let killed = std::process::Command::new("kill")
+            .args([signal, &pid])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        // Well within --timeout: the wait ends when the planner does.
+        let (code, _, err) = kids.wait(replan, Duration::from_secs(20));
+        assert_eq!(code, Some(1), "{signal}: {err}");
+        assert!(err.contains(needle), "{signal}: {err}");
+        assert!(!err.contains("--timeout"), "{signal}: {err}");
+    }
+}

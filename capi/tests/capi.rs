@@ -725,3 +725,38 @@ fn errors_zero_the_outputs_and_a_changed_field_is_counted() {
     );
     assert_eq!(client.update(), 1, "the same generation number");
 }
+
+/// A fresh field is live from the tick that takes it, before the planner's next heartbeat;
+/// without heartbeats it goes stale once it is older than the planner timeout.
+#[test]
+fn a_fresh_field_is_live_at_once_and_stale_without_heartbeats() {
+    let name = unique("fresh");
+    let names = Names::new(&name).unwrap();
+    let field = common::plan_field(&root().join("scenes/bend_corridor.toml"));
+    let client = Client::open(&name, None, "omni").unwrap();
+    let p = client.0;
+    // SAFETY: a live client.
+    assert_eq!(unsafe { c::hfg_set_planner_timeout(p, 5.0) }, c::HFG_OK);
+    // The field alone: no heartbeat follows it.
+    let publisher = TestPublisher::new(&names);
+    let meta = publisher.meta(&field, 1, 0);
+    publisher.field.publish(&field, meta).unwrap();
+    until(Duration::from_secs(5), "the field taken", || {
+        publisher.field.update_connections();
+        client.update();
+        // SAFETY: a live client.
+        (unsafe { c::hfg_fields_taken(p) } == 1).then_some(())
+    });
+    // SAFETY: a live client.
+    assert_eq!(unsafe { c::hfg_field_state(p) }, c::HFG_FIELD_LIVE);
+    // Older than the planner timeout, with no heartbeat since: stale.
+    // SAFETY: a live client.
+    assert_eq!(unsafe { c::hfg_set_planner_timeout(p, 0.1) }, c::HFG_OK);
+    let t = Instant::now();
+    until(Duration::from_secs(10), "stale without heartbeats", || {
+        client.update();
+        // SAFETY: a live client.
+        (unsafe { c::hfg_field_state(p) } == c::HFG_FIELD_STALE).then_some(())
+    });
+    assert!(t.elapsed() < Duration::from_secs(5));
+}

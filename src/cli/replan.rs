@@ -347,7 +347,7 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::failed(format!("cannot create a goal client: {e:?}")))?;
 
     // The planner must be there (its heartbeat says so, and gives the dimension).
-    let status = wait_for_planner(&status_sub, name)?;
+    let status = wait_for_planner(&status_sub, name, args.timeout)?;
     let d = status.dimension as usize;
     if coordinates.len() != d {
         return Err(CliError::input(format!(
@@ -358,7 +358,7 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
     let goal = coordinates;
 
     let t0 = Instant::now();
-    let reply = request(&client, &goal, args.timeout)?;
+    let reply = request(&client, &status_sub, status.serve_id, &goal, args.timeout)?;
     let reply_ms = t0.elapsed().as_secs_f64() * 1e3;
     let why = ipc::get_text(&reply.reason);
     if reply.code != ipc::REPLY_OK {
@@ -399,18 +399,27 @@ fn run_live(args: &ReplanArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Waits (3 s at most) for a fresh heartbeat of the planner of `name`.
+/// A planner whose last heartbeat is older than this is gone (its heartbeats come
+/// [`crate::ipc::HEARTBEAT_MS`] apart).
+const PLANNER_GONE_NS: u64 = 1_000_000_000;
+
+/// A live `hfguide haptic` publishes telemetry every tick: none within this long means
+/// none follows the name (a C API client publishes none).
+const NO_HAPTIC_S: f64 = 0.5;
+
+/// Waits (3 s, or `timeout` if shorter) for a fresh heartbeat of the planner of `name`.
 fn wait_for_planner(
     status_sub: &iceoryx2::port::subscriber::Subscriber<crate::ipc::Svc, crate::ipc::Status, ()>,
     name: &str,
+    timeout: f64,
 ) -> Result<crate::ipc::Status, CliError> {
     use crate::ipc;
     use std::time::Duration;
-    let wait_until = Instant::now() + Duration::from_secs(3);
+    let wait_until = Instant::now() + Duration::from_secs_f64(timeout.min(3.0));
     loop {
         if let Some(s) = ipc::newest(status_sub) {
             let s = *s.payload();
-            let fresh = ipc::unix_ns().saturating_sub(s.unix_ns) < 1_000_000_000;
+            let fresh = ipc::unix_ns().saturating_sub(s.unix_ns) < PLANNER_GONE_NS;
             if fresh && s.state != ipc::STATE_STOPPED {
                 return Ok(s);
             }
@@ -424,7 +433,9 @@ fn wait_for_planner(
     }
 }
 
-/// Sends the goal request and waits for its reply (at most `timeout` seconds).
+/// Sends the goal request to the planner `serve_id` and waits for its reply (at most
+/// `timeout` seconds), watching its heartbeat: a planner that stops, dies or is replaced
+/// before it replies ends the wait at once.
 fn request(
     client: &iceoryx2::port::client::Client<
         crate::ipc::Svc,
@@ -433,6 +444,8 @@ fn request(
         crate::ipc::GoalReply,
         (),
     >,
+    status_sub: &iceoryx2::port::subscriber::Subscriber<crate::ipc::Svc, crate::ipc::Status, ()>,
+    serve_id: u64,
     goal: &[f64],
     timeout: f64,
 ) -> Result<crate::ipc::GoalReply, CliError> {
@@ -442,11 +455,34 @@ fn request(
         .send_copy(GoalRequest::new(ipc::random_id(), goal))
         .map_err(|e| CliError::failed(format!("cannot send the goal: {e:?}")))?;
     let deadline = Instant::now() + Duration::from_secs_f64(timeout);
+    let mut last_beat = ipc::unix_ns();
     loop {
         match pending.receive() {
             Ok(Some(r)) => return Ok(*r.payload()),
             Ok(None) => {}
             Err(e) => return Err(CliError::failed(format!("goal reply: {e:?}"))),
+        }
+        if let Some(s) = ipc::newest(status_sub) {
+            let s = *s.payload();
+            if s.serve_id != serve_id {
+                return Err(CliError::failed(
+                    "the planner was replaced (another `hfguide serve` under this --name) \
+                     before it replied: the goal was not planned; send it again",
+                ));
+            }
+            if s.state == ipc::STATE_STOPPED {
+                return Err(CliError::failed(
+                    "the planner stopped before it replied: the goal was not planned",
+                ));
+            }
+            last_beat = last_beat.max(s.unix_ns);
+        }
+        if ipc::unix_ns().saturating_sub(last_beat) >= PLANNER_GONE_NS {
+            return Err(CliError::failed(format!(
+                "the planner's heartbeat stopped {:.1} s ago, before it replied (was it \
+                 killed?): the goal was not planned",
+                ipc::unix_ns().saturating_sub(last_beat) as f64 / 1e9
+            )));
         }
         if Instant::now() >= deadline {
             return Err(CliError::failed(format!(
@@ -467,7 +503,8 @@ fn wait_for_haptic(
 ) -> (Option<f64>, bool) {
     use crate::ipc;
     use std::time::Duration;
-    let deadline = Instant::now() + Duration::from_secs_f64(timeout);
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs_f64(timeout);
     let mut seen = false;
     loop {
         if let Some(t) = ipc::newest(tel_sub) {
@@ -477,7 +514,8 @@ fn wait_for_haptic(
                 return (Some(t0.elapsed().as_secs_f64() * 1e3), seen);
             }
         }
-        if Instant::now() >= deadline {
+        let no_haptic = !seen && started.elapsed().as_secs_f64() >= NO_HAPTIC_S;
+        if no_haptic || Instant::now() >= deadline {
             return (None, seen);
         }
         std::thread::sleep(Duration::from_micros(50));

@@ -44,7 +44,8 @@ use iceoryx2::sample::Sample;
 
 use super::{
     block_checksum, field_service, node_without_signals, payload_bytes, status_service, FieldMeta,
-    IpcError, Names, Result, Svc, FIELD_MAX_BORROWED, KIND_ROBOT, MAGIC, STATE_STOPPED,
+    IpcError, Names, Result, Svc, FIELD_MAX_BORROWED, FIELD_MAX_SUBSCRIBERS, KIND_ROBOT, MAGIC,
+    STATE_READY, STATE_STOPPED,
 };
 use crate::field::FieldView;
 
@@ -288,7 +289,18 @@ impl<'s> Reader<'s> {
         let field = field_service(&node, names)?
             .subscriber_builder()
             .create()
-            .map_err(|e| IpcError(format!("cannot subscribe to the field: {e:?}")))?;
+            .map_err(|e| {
+                let e = format!("{e:?}");
+                let full = if e.contains("ExceedsMaxSupportedSubscribers") {
+                    format!(
+                        " (an instance serves at most {FIELD_MAX_SUBSCRIBERS} followers: \
+                         `hfguide haptic` and C API clients together)"
+                    )
+                } else {
+                    String::new()
+                };
+                IpcError(format!("cannot subscribe to the field: {e}{full}"))
+            })?;
         let status = status_service(&node, names)?
             .subscriber_builder()
             .create()
@@ -385,11 +397,18 @@ impl<'s> Reader<'s> {
         match checked {
             Ok(view) => {
                 if meta.serve_id != self.shared.field_serve_id.load(Ordering::Acquire) {
-                    // Another planner's field: its own heartbeat counts from now on.
+                    // Another planner's field: its own heartbeat counts from now on, and
+                    // the field, sent ready, is its first sign of life (so a fresh field is
+                    // live at once; one a dead planner left behind is stale as soon as
+                    // it is older than the timeout).
                     self.shared
                         .field_serve_id
                         .store(meta.serve_id, Ordering::Release);
-                    self.shared.status_unix_ns.store(0, Ordering::Release);
+                    let sent = meta.published_unix_ns.min(super::unix_ns());
+                    self.shared.status_unix_ns.store(sent, Ordering::Release);
+                    self.shared
+                        .status_state
+                        .store(STATE_READY, Ordering::Release);
                 }
                 let g = Box::into_raw(Box::new(Generation { meta, view }));
                 self.held.push((g, sample));

@@ -149,6 +149,11 @@ impl Children {
         self.spawn(tag, &args)
     }
 
+    /// The process id of child `i`.
+    pub fn pid(&self, i: usize) -> u32 {
+        self.kids[i].1.id()
+    }
+
     pub fn kill(&mut self, i: usize) {
         let _ = self.kids[i].1.kill();
         let _ = self.kids[i].1.wait();
