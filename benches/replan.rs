@@ -8,6 +8,8 @@
 //! `replan-within-cell` alternates between the scene's goal and that goal moved within its
 //! cell (the same channel: the last fields solve both systems, and only the roadmap and the
 //! fields' checks run). The goals are checked to plan in one round before timing starts.
+//! `replan-sequential` is `replan` with HF2 after the roadmap instead of beside it
+//! ([`Planner::set_overlap`]): what a second core saves.
 //!
 //! Run: `cargo bench --bench replan`.
 
@@ -51,7 +53,12 @@ fn replan(c: &mut Criterion) {
     });
     let mut planner = Planner::new(&scene, scene.planner.clone());
     solved(planner.plan(&mut |_| {}).expect("plans"));
-    for (name, goals) in [("replan", GOALS), ("replan-within-cell", WITHIN_CELL)] {
+    for (name, goals, overlap) in [
+        ("replan", GOALS, true),
+        ("replan-sequential", GOALS, false),
+        ("replan-within-cell", WITHIN_CELL, true),
+    ] {
+        planner.set_overlap(overlap);
         for goal in goals.iter().chain(&goals) {
             let rounds = solved(planner.replan(goal, &mut |_| {}).expect("replans"));
             assert_eq!(rounds, 1, "goal {goal:?} needs refinement");
