@@ -19,6 +19,8 @@ pub type Colour = [u8; 3];
 
 const WHITE: Colour = [255, 255, 255];
 const TEXT: Colour = [20, 20, 20];
+/// The HIP (master) traces, apart from the blue of the goal dot.
+const HIP_PURPLE: Colour = [150, 40, 200];
 const GRID: Colour = [225, 225, 225];
 const GREY: Colour = [150, 150, 150];
 
@@ -371,7 +373,7 @@ fn trajectory_field(
     let d = scene.dimension;
     let n = 640i64;
     let (ox, oy) = (20i64, 40i64);
-    let mut img = RgbImage::from_pixel((n + 40) as u32, (n + 90) as u32, Rgb(WHITE));
+    let mut img = RgbImage::from_pixel((n + 40) as u32, (n + 100) as u32, Rgb(WHITE));
     let pen = BoxPenetration::new(d, boxes.boxes(), false);
     let hf2 = field.hf2();
     let mut x = [0.0; MAX_DIM];
@@ -423,11 +425,12 @@ fn trajectory_field(
         disc(&mut img, q.0, q.1, 3.0, [255, 255, 255]);
         prev = q;
     }
+    // The slave first: the thinner HIP line stays visible where the two coincide.
     for w in result.trace.windows(2).step_by(5) {
-        line(&mut img, p(&w[0].hip), p(&w[1].hip), [40, 120, 255], 2);
+        line(&mut img, p(&w[0].slave), p(&w[1].slave), [255, 150, 0], 3);
     }
     for w in result.trace.windows(2).step_by(5) {
-        line(&mut img, p(&w[0].slave), p(&w[1].slave), [255, 150, 0], 2);
+        line(&mut img, p(&w[0].hip), p(&w[1].hip), HIP_PURPLE, 1);
     }
     let s = p(&scene.start);
     disc(&mut img, s.0, s.1, 6.0, [0, 190, 0]);
@@ -460,7 +463,14 @@ fn trajectory_field(
         &mut img,
         ox,
         oy + n + 28,
-        "blue: HIP (master); orange: robot tool (slave); grey: obstacles",
+        "purple: HIP (master); orange: robot tool (slave); grey: obstacles",
+        TEXT,
+    );
+    text(
+        &mut img,
+        ox,
+        oy + n + 44,
+        "dots: start green, goal blue",
         TEXT,
     );
     save(&img, path)
@@ -527,17 +537,18 @@ impl WorkspaceView<'_> {
             for w in result.path.windows(2) {
                 line(&mut img, p(pos(&w[0])), p(pos(&w[1])), [230, 0, 0], 2);
             }
+            // The slave first: the thinner HIP line stays visible where the two coincide.
+            for w in slave.windows(2).step_by(5) {
+                line(&mut img, p(w[0]), p(w[1]), [255, 150, 0], 3);
+            }
             for w in result.trace.windows(2).step_by(5) {
                 line(
                     &mut img,
                     p(pos(&w[0].hip)),
                     p(pos(&w[1].hip)),
-                    [40, 120, 255],
+                    HIP_PURPLE,
                     1,
                 );
-            }
-            for w in slave.windows(2).step_by(5) {
-                line(&mut img, p(w[0]), p(w[1]), [255, 150, 0], 2);
             }
             let s = p(pos(&scene.start));
             disc(&mut img, s.0, s.1, 5.0, [0, 190, 0]);
@@ -579,7 +590,7 @@ impl WorkspaceView<'_> {
             20,
             ph + 70,
             &format!(
-                "red: planned path; blue: HIP (master); orange: {}; grey: obstacles",
+                "red: planned path; purple: HIP (master); orange: {}; grey: obstacles; dots: start green, goal blue",
                 self.slave_label
             ),
             TEXT,
