@@ -594,6 +594,8 @@ fn ompl_logs_give_failed_runs_their_status_and_each_scene_its_own_log() {
                 assert!(iterations >= 3, "{solver}: {values:?}");
                 assert!(values[column("residual REAL")].parse::<f64>().is_ok());
                 assert_eq!(values[column("solved BOOLEAN")], "0");
+                let ran: f64 = values[column("solve time REAL")].parse().unwrap();
+                assert!(ran > 0.0, "{solver}: the time it ran: {values:?}");
             }
         }
     }

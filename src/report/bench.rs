@@ -454,9 +454,14 @@ pub fn run_with(
     let a = &problem.system.matrix;
     let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
+    // A failed solve reports no time of its own: the time it ran is measured here.
+    let mut failed_after = 0.0;
     let result = solver.setup(a).and_then(|setup_s| {
         row.setup_s = setup_s;
-        solver.solve(a, &problem.system.rhs, &mut x)
+        let t = Instant::now();
+        let solved = solver.solve(a, &problem.system.rhs, &mut x);
+        failed_after = t.elapsed().as_secs_f64();
+        solved
     });
     match result {
         Ok(info) => {
@@ -477,6 +482,7 @@ pub fn run_with(
                 row.residual = *residual;
                 row.out_of_iterations = true;
             }
+            row.solve_s = failed_after;
             row.error = Some(e.to_string());
         }
     }
@@ -499,13 +505,18 @@ fn relax_to_valid(
     let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
     let mut relax = hfguide_solvers::Relaxation::gauss_seidel(params.clone());
+    let mut failed_after = 0.0;
     let first = relax.setup(a).and_then(|setup_s| {
         row.setup_s = setup_s;
-        relax.solve(a, &problem.system.rhs, &mut x)
+        let t = Instant::now();
+        let solved = relax.solve(a, &problem.system.rhs, &mut x);
+        failed_after = t.elapsed().as_secs_f64();
+        solved
     });
     let first = match first {
         Ok(first) => first,
         Err(e) => {
+            row.solve_s = failed_after;
             if let hfguide_solvers::SolveError::NoConvergence {
                 iterations,
                 residual,
