@@ -427,9 +427,25 @@ fn bench_refuses_ambiguous_rows_and_absurd_run_counts() {
     let dir = tempfile::tempdir().unwrap();
     let copy = dir.path().join("copy.toml");
     std::fs::copy(SCENE, &copy).unwrap();
+    // Two names that become one log file name.
+    let text = std::fs::read_to_string(SCENE).unwrap();
+    let (spaced, underscored) = (
+        dir.path().join("spaced.toml"),
+        dir.path().join("under.toml"),
+    );
+    std::fs::write(
+        &spaced,
+        text.replace("name = \"bend-corridor\"", "name = \"bend c\""),
+    )
+    .unwrap();
+    std::fs::write(
+        &underscored,
+        text.replace("name = \"bend-corridor\"", "name = \"bend_c\""),
+    )
+    .unwrap();
     let out = dir.path().join("b");
     let o = out.to_str().unwrap();
-    let cases: [(&[&str], &[&str]); 4] = [
+    let cases: [(&[&str], &[&str]); 5] = [
         (
             &[
                 "bench",
@@ -439,6 +455,16 @@ fn bench_refuses_ambiguous_rows_and_absurd_run_counts() {
                 "cholesky",
             ],
             &["copy.toml", "named"],
+        ),
+        (
+            &[
+                "bench",
+                spaced.to_str().unwrap(),
+                underscored.to_str().unwrap(),
+                "--solvers",
+                "cholesky",
+            ],
+            &["under.toml", "bench-bend_c-HF1.log"],
         ),
         (
             &["bench", SCENE, "--solvers", "cholesky,cholesky"],

@@ -132,6 +132,11 @@ fn goals_files_name_the_line_of_an_empty_value_a_non_finite_one_and_a_colliding_
             "# a comment\n0.1 0.7\n\n0.2 0.2\n",
             &["goals.txt:4", "collision"][..],
         ),
+        // Every colliding goal is named, and a byte-order mark is no part of a number.
+        (
+            "\u{feff}0.1 0.7\n0.2 0.2\n0.1 0.7\n0.1 0.1\n",
+            &["2 of 4 goals", "goals.txt:2: goal 2", "goals.txt:4: goal 4"][..],
+        ),
     ] {
         std::fs::write(&goals, text).unwrap();
         let (g, o) = (goals.to_str().unwrap(), out.to_str().unwrap());

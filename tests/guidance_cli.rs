@@ -358,7 +358,7 @@ fn a_point_in_an_obstacle_cell_is_reported_as_one() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("an obstacle cell (T = -1)"), "{text}");
+    assert!(text.contains("an obstacle cell: T = -1"), "{text}");
     assert!(!text.contains("final cell"), "{text}");
     assert!(text.contains("reaction"), "{text}");
     // A free point in the corridor is not.

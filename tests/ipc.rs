@@ -324,7 +324,11 @@ fn a_replan_whose_planner_stops_or_dies_before_replying_fails_at_once() {
         let name = unique(&format!("gone{}", &signal[1..]));
         let names = Names::new(&name).unwrap();
         let mut kids = Children::new();
-        let serve = kids.serve("serve", scene.to_str().unwrap(), &name, &[]);
+        // Not quiet: serve says when it queues the request.
+        let serve = kids.spawn(
+            "serve",
+            &["serve", scene.to_str().unwrap(), "--name", &name],
+        );
         let status = planner_status(&names);
         assert_eq!(
             status.state,
@@ -343,7 +347,16 @@ fn a_replan_whose_planner_stops_or_dies_before_replying_fails_at_once() {
                 "120",
             ],
         );
-        std::thread::sleep(Duration::from_millis(700));
+        until(Duration::from_secs(30), "serve queued the goal", || {
+            kids.read("serve", "out")
+                .contains("replanning for goal")
+                .then_some(())
+        });
+        assert_eq!(
+            planner_status(&names).state,
+            ipc::STATE_PLANNING,
+            "the first plan is still running"
+        );
         let pid = kids.pid(serve).to_string();
         let killed = std::process::Command::new("kill")
             .args([signal, &pid])

@@ -74,17 +74,20 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
     let mut loaded = Vec::new();
     for path in &args.scenes {
         let (scene, config) = load_scene(path, &overrides)?;
-        // Rows and logs are named by the scene's name.
+        // Rows and logs are named by the scene's name (the logs' file names by its
+        // characters allowed in a file name).
         if let Some((other, _)) = loaded
             .iter()
-            .find(|(o, _): &&(Scene, _)| o.name == scene.name)
+            .find(|(o, _): &&(Scene, _)| log_stem(&o.name) == log_stem(&scene.name))
         {
             return Err(CliError::input(format!(
-                "{} and {} are both named {:?}: the rows and logs of a bench are named by \
-                 the scene's `name`",
+                "{} is named {:?} and {} {:?}: the rows and logs of a bench are named by \
+                 the scene's `name` (its logs bench-{}-HF1.log, ...)",
                 other.source.display(),
+                other.name,
                 path.display(),
-                scene.name
+                scene.name,
+                log_stem(&scene.name)
             )));
         }
         loaded.push((scene, config));
@@ -112,8 +115,11 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         let prepared = BenchScene::prepare(scene, config).map_err(CliError::failed)?;
         let planning_s = planning.elapsed().as_secs_f64();
         let seed = config.jitter.unwrap_or(0);
+        let seed_text = config
+            .jitter
+            .map_or("no jitter".to_string(), |s| format!("seed {s}"));
         let scene_line = format!(
-            "scene {} ({}): d = {}, max_level = {}, seed {seed}, {} cells, planned in {:.3} s\n",
+            "scene {} ({}): d = {}, max_level = {}, {seed_text}, {} cells, planned in {:.3} s\n",
             scene.name,
             scene.source.display(),
             scene.dimension,
@@ -213,11 +219,7 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         &log_of("hfguide-solvers", &setup, total, seed, &rows),
     )?;
     for p in &per_problem {
-        let file = format!(
-            "bench-{}.log",
-            p.name
-                .replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "_")
-        );
+        let file = format!("bench-{}.log", log_stem(&p.name));
         write(
             &file,
             &log_of(&p.name, &p.setup, p.seconds, p.seed, &p.rows),
@@ -232,6 +234,12 @@ pub fn run(args: BenchArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+/// `name` with every character but ASCII letters, digits and `-` replaced by `_`: the
+/// part of a log's file name.
+fn log_stem(name: &str) -> String {
+    name.replace(|c: char| !c.is_ascii_alphanumeric() && c != '-', "_")
 }
 
 /// One scene and field's own OMPL experiment.

@@ -376,7 +376,7 @@ fn print_text(scene: &Scene, guide: &Guide, view: &FieldView, x: &[f64], f: &For
         if in_channel {
             ", in the channel"
         } else if opaque {
-            ", an obstacle cell (T = -1)"
+            ", an obstacle cell: T = -1"
         } else {
             ""
         }

@@ -10,7 +10,7 @@ use crate::plan::planner::{Outcome, Planner, StageSeconds};
 use crate::report::output::Outputs;
 use crate::report::plan_json::{seconds_object, PlanRecord};
 
-use super::{default_out_dir, load_scene, prepare_out_dir, CliError, PlannerOverrides};
+use super::{default_out_dir, load_scene, CliError, PlannerOverrides};
 
 /// Arguments of `hfguide replan`: the file mode (SCENE --goals FILE) or, with `--name`,
 /// a goal change sent to a running `hfguide serve`.
@@ -81,6 +81,8 @@ struct Row {
 pub fn read_goals(path: &Path, dimension: usize) -> Result<Vec<(usize, Vec<f64>)>, CliError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| CliError::input(format!("cannot read goals file {}: {e}", path.display())))?;
+    // A byte-order mark some editors write is not part of the first number.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut goals = Vec::new();
     for (k, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();
@@ -149,14 +151,20 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
     };
     let (scene, config) = load_scene(&args.scene, &args.overrides)?;
     let numbered = read_goals(&args.goals, scene.dimension)?;
-    for (k, (line, g)) in numbered.iter().enumerate() {
-        if !scene.checker().is_free(g) {
-            return Err(CliError::input(format!(
-                "{}:{line}: goal {} = {g:?} is in collision",
-                args.goals.display(),
-                k + 1
-            )));
-        }
+    // Every goal in collision is named at once, so that one fix of the file suffices.
+    let colliding: Vec<String> = numbered
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, g))| !scene.checker().is_free(g))
+        .map(|(k, (line, g))| format!("{}:{line}: goal {} = {g:?}", args.goals.display(), k + 1))
+        .collect();
+    if !colliding.is_empty() {
+        return Err(CliError::input(format!(
+            "{} of {} goals are in collision (nothing was planned):\n  {}",
+            colliding.len(),
+            numbered.len(),
+            colliding.join("\n  ")
+        )));
     }
     let goals: Vec<Vec<f64>> = numbered.into_iter().map(|(_, g)| g).collect();
     let out = args.out.clone().unwrap_or_else(|| {
@@ -170,9 +178,22 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
             out.display()
         )));
     }
+    // Each plan is written (under a temporary name) as soon as it is made, so that memory
+    // does not grow with the goals; the files take their names together at the end, or
+    // are removed with the directories made for them.
+    let mut outputs = Outputs::new();
+    outputs.dir(&out).map_err(CliError::input)?;
+    let write = |outputs: &mut Outputs, path: &Path, text: &str| -> Result<(), CliError> {
+        if let Some(dir) = path.parent() {
+            outputs.dir(dir).map_err(CliError::input)?;
+        }
+        outputs
+            .bytes(path, text.as_bytes())
+            .map_err(CliError::input)
+    };
     let mut planner = Planner::new(&scene, config);
     let mut rows = Vec::new();
-    let mut files: Vec<(PathBuf, String)> = Vec::new();
+    let mut files: Vec<PathBuf> = Vec::new();
     let mut failures = 0;
     let t = Instant::now();
     let cold = planner
@@ -186,7 +207,9 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         serde_json::to_string_pretty(&r)
             .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))
     };
-    files.push((out.join("cold").join("plan.json"), record(&planner, &cold)?));
+    let path = out.join("cold").join("plan.json");
+    write(&mut outputs, &path, &record(&planner, &cold)?)?;
+    files.push(path);
     rows.push(row(
         "cold",
         &scene.goal,
@@ -206,7 +229,9 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         let s = t.elapsed().as_secs_f64();
         match outcome {
             Outcome::Solved(plan) => {
-                files.push((out.join(&label).join("plan.json"), record(&planner, &plan)?));
+                let path = out.join(&label).join("plan.json");
+                write(&mut outputs, &path, &record(&planner, &plan)?)?;
+                files.push(path);
                 rows.push(row(
                     &label,
                     goal,
@@ -236,19 +261,9 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         }
     }
     print_table(&rows);
-    prepare_out_dir(&out)?;
     let timing = serde_json::to_string_pretty(&rows)
         .map_err(|e| CliError::failed(format!("cannot encode replan.json: {e}")))?;
     let timing_path = out.join("replan.json");
-    let mut outputs = Outputs::new();
-    for (path, text) in &files {
-        if let Some(dir) = path.parent() {
-            outputs.dir(dir).map_err(CliError::input)?;
-        }
-        outputs
-            .bytes(path, text.as_bytes())
-            .map_err(CliError::input)?;
-    }
     outputs
         .bytes(&timing_path, timing.as_bytes())
         .map_err(CliError::input)?;
@@ -462,8 +477,19 @@ fn request(
             Ok(None) => {}
             Err(e) => return Err(CliError::failed(format!("goal reply: {e:?}"))),
         }
+        // A planner that replied and then stopped: its reply comes first.
+        let replied_since = || match pending.receive() {
+            Ok(Some(r)) => Some(*r.payload()),
+            _ => None,
+        };
         if let Some(s) = ipc::newest(status_sub) {
             let s = *s.payload();
+            let gone = s.serve_id != serve_id || s.state == ipc::STATE_STOPPED;
+            if gone {
+                if let Some(r) = replied_since() {
+                    return Ok(r);
+                }
+            }
             if s.serve_id != serve_id {
                 return Err(CliError::failed(
                     "the planner was replaced (another `hfguide serve` under this --name) \
@@ -478,6 +504,9 @@ fn request(
             last_beat = last_beat.max(s.unix_ns);
         }
         if ipc::unix_ns().saturating_sub(last_beat) >= PLANNER_GONE_NS {
+            if let Some(r) = replied_since() {
+                return Ok(r);
+            }
             return Err(CliError::failed(format!(
                 "the planner's heartbeat stopped {:.1} s ago, before it replied (was it \
                  killed?): the goal was not planned",
@@ -577,7 +606,7 @@ fn print_live(
 /// that failed now, or beyond this run's goals), so that every `goal-NNN/plan.json` is the
 /// one `replan.json` describes. Only `plan.json` in directories named `goal-` and a number
 /// is touched (not through a symbolic link); a directory left empty is removed.
-fn remove_stale_plans(out: &Path, written: &[(PathBuf, String)]) {
+fn remove_stale_plans(out: &Path, written: &[PathBuf]) {
     let Ok(entries) = std::fs::read_dir(out) else {
         return;
     };
@@ -591,7 +620,7 @@ fn remove_stale_plans(out: &Path, written: &[(PathBuf, String)]) {
         }
         let dir = entry.path();
         let plan = dir.join("plan.json");
-        if plan.is_file() && !written.iter().any(|(p, _)| *p == plan) {
+        if plan.is_file() && !written.contains(&plan) {
             let _ = std::fs::remove_file(&plan);
         }
         let _ = std::fs::remove_dir(&dir);

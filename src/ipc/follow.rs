@@ -270,6 +270,8 @@ struct Reader<'s> {
     _node: Node<Svc>,
     field: iceoryx2::port::subscriber::Subscriber<Svc, [u64], FieldMeta>,
     status: iceoryx2::port::subscriber::Subscriber<Svc, super::Status, ()>,
+    /// The last status received, whichever planner sent it.
+    last_status: Option<super::Status>,
     /// Every generation made and not yet freed, with its sample.
     held: Vec<(*mut Generation, FieldSample)>,
 }
@@ -312,6 +314,7 @@ impl<'s> Reader<'s> {
             _node: node,
             field,
             status,
+            last_status: None,
             held: Vec::with_capacity(FIELD_MAX_BORROWED + 1),
         })
     }
@@ -322,6 +325,9 @@ impl<'s> Reader<'s> {
             if let Some(st) = super::newest(&self.status) {
                 let st = *st.payload();
                 let owner = self.shared.field_serve_id.load(Ordering::Acquire);
+                if st.magic == MAGIC {
+                    self.last_status = Some(st);
+                }
                 if st.magic == MAGIC && (owner == 0 || st.serve_id == owner) {
                     self.shared.status_state.store(st.state, Ordering::Release);
                     self.shared
@@ -404,11 +410,15 @@ impl<'s> Reader<'s> {
                     self.shared
                         .field_serve_id
                         .store(meta.serve_id, Ordering::Release);
-                    let sent = meta.published_unix_ns.min(super::unix_ns());
+                    let mut sent = meta.published_unix_ns.min(super::unix_ns());
+                    let mut state = STATE_READY;
+                    // Its own status, when one came before the field, says more.
+                    if let Some(st) = self.last_status.filter(|st| st.serve_id == meta.serve_id) {
+                        sent = sent.max(st.unix_ns.min(super::unix_ns()));
+                        state = st.state;
+                    }
                     self.shared.status_unix_ns.store(sent, Ordering::Release);
-                    self.shared
-                        .status_state
-                        .store(STATE_READY, Ordering::Release);
+                    self.shared.status_state.store(state, Ordering::Release);
                 }
                 let g = Box::into_raw(Box::new(Generation { meta, view }));
                 self.held.push((g, sample));

@@ -438,11 +438,14 @@ impl<'s> Planner<'s> {
         outcome
     }
 
-    /// Whether a replan's first round computes HF2 beside the roadmap (on by default). That
-    /// round runs on the tree of the last plan, whose channel the roadmap usually follows
-    /// at once, so HF2 (which needs only the channel) does not wait for the roadmap; when
-    /// the roadmap fails after all, that HF2 is dropped. Off, everything runs one step
-    /// after the other; the plans are the same either way.
+    /// Whether a replan computes HF2 beside the roadmap's first try in the first round that
+    /// reaches the roadmap (on by default). That round usually runs on the tree of the last
+    /// plan, whose channel the roadmap follows at once, so HF2 (which needs only the
+    /// channel) does not wait for the roadmap; when the roadmap fails after all, that HF2
+    /// is dropped (its seconds still count in `stats.seconds.hf2`, which then overlap
+    /// `roadmap`'s). The two run in rayon's pool, so a pool of one thread runs them one
+    /// after the other. Off, everything runs one step after the other; the plans are the
+    /// same either way.
     pub fn set_overlap(&mut self, on: bool) {
         self.overlap = on;
     }
@@ -656,20 +659,21 @@ impl<'s> Planner<'s> {
         };
         let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
         let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
-        let (first, (hf2, hf2_s)) = std::thread::scope(|scope| {
-            let beside = scope.spawn(|| {
+        // Both halves run in rayon's pool (the caller waits), so the overlap uses no more
+        // threads than the pool has: with one thread, one after the other.
+        let (first, (hf2, hf2_s)) = rayon::join(
+            || {
+                let t = Instant::now();
+                let first =
+                    roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
+                (first, t.elapsed().as_secs_f64())
+            },
+            || {
                 let t = Instant::now();
                 let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut last);
                 (hf2, t.elapsed().as_secs_f64())
-            });
-            let t = Instant::now();
-            let first = roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
-            let first = (first, t.elapsed().as_secs_f64());
-            let hf2 = beside
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (first, hf2)
-        });
+            },
+        );
         self.stats.seconds.hf2 += hf2_s;
         (first, EarlyHf2 { hf2, last })
     }

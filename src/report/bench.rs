@@ -469,6 +469,8 @@ pub fn run_with(
             row.iterations = info.iterations;
             row.residual = info.residual;
             row.matvecs = info.matvecs;
+            // The rise during the set-up and solve, before the checks allocate.
+            row.memory_bytes = memory.bytes();
             judge(&mut row, scene, problem, &x, reference);
         }
         Err(e) => {
@@ -484,9 +486,9 @@ pub fn run_with(
             }
             row.solve_s = failed_after;
             row.error = Some(e.to_string());
+            row.memory_bytes = memory.bytes();
         }
     }
-    row.memory_bytes = memory.bytes();
     row
 }
 

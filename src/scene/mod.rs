@@ -194,7 +194,7 @@ fn planner_config(keys: &PlannerKeys, d: usize, path: &Path) -> Result<PlannerCo
 }
 
 /// The scene's `name`, or the file stem when the file gives none. A name labels outputs
-/// (plan.json, bench logs and their file names), so it must hold a visible character and
+/// (plan.json, bench logs and their file names), so it must hold more than whitespace, and
 /// no line break.
 fn scene_name(name: Option<String>, path: &Path) -> Result<String, SceneError> {
     match name {

@@ -498,7 +498,7 @@ impl WorkspaceView<'_> {
         slave: &[[f64; 3]],
     ) -> Result<(), String> {
         let (pw, ph) = (440i64, 440i64);
-        let mut img = RgbImage::from_pixel((2 * pw + 60) as u32, (ph + 90) as u32, Rgb(WHITE));
+        let mut img = RgbImage::from_pixel((2 * pw + 60) as u32, (ph + 104) as u32, Rgb(WHITE));
         let (lo, hi) = (self.lo, self.hi);
         for (panel, (a, b)) in [(0usize, (0usize, 1usize)), (1, (0, 2))] {
             let ox = 20 + panel as i64 * (pw + 20);
@@ -590,11 +590,12 @@ impl WorkspaceView<'_> {
             20,
             ph + 70,
             &format!(
-                "red: planned path; purple: HIP (master); orange: {}; grey: obstacles; dots: start green, goal blue",
+                "red: planned path; purple: HIP (master); orange: {}; grey: obstacles",
                 self.slave_label
             ),
             TEXT,
         );
+        text(&mut img, 20, ph + 86, "dots: start green, goal blue", TEXT);
         save(&img, path)
     }
 }
