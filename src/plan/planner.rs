@@ -229,8 +229,8 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
-    /// Whether a replan's first round computes HF2 beside the roadmap
-    /// ([`Planner::set_overlap`]), and whether the next round is such a round.
+    /// Whether a replan computes HF2 beside the roadmap ([`Planner::set_overlap`]), and
+    /// whether the next round that reaches the roadmap does.
     overlap: bool,
     overlap_next: bool,
     stats: PlanStats,
@@ -621,9 +621,9 @@ impl<'s> Planner<'s> {
                 return Err(e.into());
             }
         };
-        // HF2 needs only the channel: in a replan's first round it runs beside the
-        // roadmap's first try, and holds if the roadmap connects in this round (densifying
-        // changes no transparency before the next round's refresh).
+        // HF2 needs only the channel: in the first round of a replan that gets this far it
+        // runs beside the roadmap's first try, and holds if the roadmap connects in this
+        // round (densifying changes no transparency before the next round's refresh).
         let (first, early_hf2) = if std::mem::take(&mut self.overlap_next) {
             let (first, hf2) = self.connect_beside_hf2(&channel, green_solver, hf2_solver);
             (Some(first), Some(hf2))
@@ -637,8 +637,8 @@ impl<'s> Planner<'s> {
         self.finish(hf1, channel, route, green_solver, hf2_solver, early_hf2)
     }
 
-    /// The roadmap's first try in `channel` on this thread and HF2 for it on another, at
-    /// once. The HF2 is kept as the last one only when it is used ([`Planner::finish`]).
+    /// The roadmap's first try in `channel` and HF2 for it, side by side on rayon's pool.
+    /// The HF2 is kept as the last one only when it is used ([`Planner::finish`]).
     fn connect_beside_hf2(
         &mut self,
         channel: &[u32],
