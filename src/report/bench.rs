@@ -16,7 +16,7 @@
 
 use std::time::Instant;
 
-use hfguide_solvers::{SolveParams, Solver, SOLVER_NAMES};
+use hfguide_solvers::{SolveInfo, SolveParams, Solver, SOLVER_NAMES};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -454,42 +454,56 @@ pub fn run_with(
     let a = &problem.system.matrix;
     let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
-    // A failed solve reports no time of its own: the time it ran is measured here.
-    let mut failed_after = 0.0;
+    if let Some(info) = first_solve(solver.as_mut(), problem, &mut x, &mut row, &memory) {
+        row.solve_s = info.solve_s;
+        row.iterations = info.iterations;
+        row.residual = info.residual;
+        row.matvecs = info.matvecs;
+        // The rise during the set-up and solve, before the checks allocate.
+        row.memory_bytes = memory.bytes();
+        judge(&mut row, scene, problem, &x, reference);
+    }
+    row
+}
+
+/// Sets `solver` up for `problem` and solves from `x`, recording the set-up seconds in
+/// `row`. A failure is recorded whole (how far the solve got, the seconds it ran, why, and
+/// the memory) and gives `None`: a failed solve reports no time of its own, so the time it
+/// ran is measured here.
+fn first_solve(
+    solver: &mut dyn Solver,
+    problem: &Problem,
+    x: &mut [f64],
+    row: &mut BenchRow,
+    memory: &MemoryGrowth,
+) -> Option<SolveInfo> {
+    let a = &problem.system.matrix;
+    let mut ran = 0.0;
     let result = solver.setup(a).and_then(|setup_s| {
         row.setup_s = setup_s;
         let t = Instant::now();
-        let solved = solver.solve(a, &problem.system.rhs, &mut x);
-        failed_after = t.elapsed().as_secs_f64();
+        let solved = solver.solve(a, &problem.system.rhs, x);
+        ran = t.elapsed().as_secs_f64();
         solved
     });
-    match result {
-        Ok(info) => {
-            row.solve_s = info.solve_s;
-            row.iterations = info.iterations;
-            row.residual = info.residual;
-            row.matvecs = info.matvecs;
-            // The rise during the set-up and solve, before the checks allocate.
-            row.memory_bytes = memory.bytes();
-            judge(&mut row, scene, problem, &x, reference);
-        }
-        Err(e) => {
-            if let hfguide_solvers::SolveError::NoConvergence {
-                iterations,
-                residual,
-                ..
-            } = &e
-            {
-                row.iterations = *iterations;
-                row.residual = *residual;
-                row.out_of_iterations = true;
-            }
-            row.solve_s = failed_after;
-            row.error = Some(e.to_string());
-            row.memory_bytes = memory.bytes();
-        }
+    let e = match result {
+        Ok(info) => return Some(info),
+        Err(e) => e,
+    };
+    if let hfguide_solvers::SolveError::NoConvergence {
+        iterations,
+        residual,
+        ..
+    } = &e
+    {
+        row.iterations = *iterations;
+        row.residual = *residual;
+        row.out_of_iterations = true;
     }
-    row
+    row.solve_s = ran;
+    row.error = Some(e.to_string());
+    row.memory_bytes = memory.bytes();
+    None
 }
 
 /// [`RELAXATION_TO_VALID`]: relaxation to the ordinary tolerance, then further sweeps,
@@ -507,32 +521,8 @@ fn relax_to_valid(
     let memory = MemoryGrowth::start();
     let mut x = vec![0.0; a.n()];
     let mut relax = hfguide_solvers::Relaxation::gauss_seidel(params.clone());
-    let mut failed_after = 0.0;
-    let first = relax.setup(a).and_then(|setup_s| {
-        row.setup_s = setup_s;
-        let t = Instant::now();
-        let solved = relax.solve(a, &problem.system.rhs, &mut x);
-        failed_after = t.elapsed().as_secs_f64();
-        solved
-    });
-    let first = match first {
-        Ok(first) => first,
-        Err(e) => {
-            row.solve_s = failed_after;
-            if let hfguide_solvers::SolveError::NoConvergence {
-                iterations,
-                residual,
-                ..
-            } = &e
-            {
-                row.iterations = *iterations;
-                row.residual = *residual;
-                row.out_of_iterations = true;
-            }
-            row.error = Some(e.to_string());
-            row.memory_bytes = memory.bytes();
-            return row;
-        }
+    let Some(first) = first_solve(&mut relax, problem, &mut x, &mut row, &memory) else {
+        return row;
     };
     row.valid = scene.validate(problem, &x);
     let (mut sweeps, mut matvecs, mut solve_s) = (first.iterations, first.matvecs, first.solve_s);
