@@ -347,9 +347,10 @@ fn replans(file: &str, goals: &[Vec<f64>], overlap: bool) -> Vec<hfguide::plan::
 }
 
 #[test]
-fn hf2_beside_the_roadmap_gives_the_plans_of_one_step_after_another() {
+fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
     // cholesky (2-d) and cg-dic (6-d), with replans whose first round connects (a goal
     // in the last goal's cell, new channels) and one whose first round must refine.
+    // cg-dic's HF2 starts from the channel of its approximate HF1; cholesky's from HF1's.
     let window_goals = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/window_6d_130k_goals.txt"),
     )
@@ -383,6 +384,24 @@ fn hf2_beside_the_roadmap_gives_the_plans_of_one_step_after_another() {
                 a.hf2.info.iterations, b.hf2.info.iterations,
                 "{file} plan {i}"
             );
+            assert!(!a.stats.early_hf2, "{file} plan {i}");
         }
+        // Every replan of the 6-d window to a new channel that connects in its first
+        // round took the HF2 solved from the approximate HF1's channel. (A goal moved
+        // within its cell may have HF1 solved at once, from the last.)
+        for (i, pair) in beside.windows(2).enumerate() {
+            let [last, plan] = pair else { unreachable!() };
+            let new_channel = plan.stats.rounds == 1 && plan.channel != last.channel;
+            if file.starts_with("bench") && new_channel {
+                assert!(plan.stats.early_hf2, "{file} plan {}", i + 1);
+            }
+            if file.starts_with("bend") {
+                assert!(!plan.stats.early_hf2, "{file} plan {}", i + 1);
+            }
+        }
+        assert!(
+            file.starts_with("bend") || beside.iter().any(|p| p.stats.early_hf2),
+            "{file}: no replan to a new channel"
+        );
     }
 }

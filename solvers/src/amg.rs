@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use crate::pcg::{dot, Form, Pcg, Preconditioner, Run, SetUp};
 use crate::solver::SetupKey;
-use crate::{Cholesky, SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+use crate::{Cholesky, SolveError, SolveInfo, SolveParams, Solver, SymCsr, Watch};
 
 const NAME: &str = "cg-amg";
 
@@ -124,6 +124,22 @@ pub struct CgAmg {
 }
 
 impl CgAmg {
+    /// The solve, offering `watch` an iterate on the way.
+    fn run(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: Option<&mut Watch>,
+    ) -> Result<SolveInfo, SolveError> {
+        let run = Run::new(NAME, &self.params, self.set_up);
+        let Some(hierarchy) = self.hierarchy.as_mut() else {
+            return Err(crate::solver::not_set_up(NAME));
+        };
+        self.pcg
+            .solve(&run, a, b, x, Form::Explicit(hierarchy), watch)
+    }
+
     /// AMG-PCG with the default [`AmgOptions`].
     pub fn new(params: SolveParams) -> Self {
         Self::with_options(params, AmgOptions::default())
@@ -233,11 +249,17 @@ impl Solver for CgAmg {
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let run = Run::new(NAME, &self.params, self.set_up);
-        let Some(hierarchy) = self.hierarchy.as_mut() else {
-            return Err(crate::solver::not_set_up(NAME));
-        };
-        self.pcg.solve(&run, a, b, x, Form::Explicit(hierarchy))
+        self.run(a, b, x, None)
+    }
+
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        self.run(a, b, x, Some(watch))
     }
 
     fn describe(&self) -> String {

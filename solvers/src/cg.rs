@@ -1,7 +1,7 @@
 //! Conjugate gradients with a Jacobi (diagonal) preconditioner.
 
 use crate::pcg::{Form, Pcg, Preconditioner, Run, SetUp};
-use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr, Watch};
 
 const NAME: &str = "cg-jacobi";
 
@@ -57,6 +57,19 @@ impl CgJacobi {
             pcg: Pcg::default(),
         }
     }
+
+    /// The solve, offering `watch` an iterate on the way.
+    fn run(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: Option<&mut Watch>,
+    ) -> Result<SolveInfo, SolveError> {
+        let run = Run::new(NAME, &self.params, self.set_up);
+        self.pcg
+            .solve(&run, a, b, x, Form::Explicit(&mut self.pre), watch)
+    }
 }
 
 impl Solver for CgJacobi {
@@ -78,7 +91,16 @@ impl Solver for CgJacobi {
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let run = Run::new(NAME, &self.params, self.set_up);
-        self.pcg.solve(&run, a, b, x, Form::Explicit(&mut self.pre))
+        self.run(a, b, x, None)
+    }
+
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        self.run(a, b, x, Some(watch))
     }
 }

@@ -3,7 +3,7 @@
 
 use crate::eisenstat::{Diagonal, SplitCg};
 use crate::pcg::breakdown;
-use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr, Watch};
 
 const NAME: &str = "cg-dic";
 
@@ -50,7 +50,17 @@ impl Solver for CgDic {
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        self.cg.solve(NAME, a, b, x)
+        self.cg.solve(NAME, a, b, x, None)
+    }
+
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        self.cg.solve(NAME, a, b, x, Some(watch))
     }
 
     fn describe(&self) -> String {

@@ -2,7 +2,7 @@
 //! factorization, IC(0).
 
 use crate::pcg::{breakdown, dot, Form, Pcg, Preconditioner, Run, SetUp};
-use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr, Watch};
 
 const NAME: &str = "cg-ic0";
 
@@ -47,6 +47,19 @@ impl CgIc0 {
             pre: Ic0::default(),
             pcg: Pcg::default(),
         }
+    }
+
+    /// The solve, offering `watch` an iterate on the way.
+    fn run(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: Option<&mut Watch>,
+    ) -> Result<SolveInfo, SolveError> {
+        let run = Run::new(NAME, &self.params, self.set_up);
+        self.pcg
+            .solve(&run, a, b, x, Form::Explicit(&mut self.pre), watch)
     }
 
     /// Stored entries of the incomplete factor `L` (diagonal included), or
@@ -160,8 +173,17 @@ impl Solver for CgIc0 {
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        let run = Run::new(NAME, &self.params, self.set_up);
-        self.pcg.solve(&run, a, b, x, Form::Explicit(&mut self.pre))
+        self.run(a, b, x, None)
+    }
+
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        self.run(a, b, x, Some(watch))
     }
 
     fn describe(&self) -> String {

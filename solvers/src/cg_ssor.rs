@@ -2,7 +2,7 @@
 //! over-relaxation (SSOR; symmetric Gauss-Seidel at `omega = 1`).
 
 use crate::eisenstat::{Diagonal, SplitCg};
-use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, Solver, SymCsr, Watch};
 
 const NAME: &str = "cg-ssor";
 
@@ -81,7 +81,17 @@ impl Solver for CgSsor {
     }
 
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError> {
-        self.cg.solve(NAME, a, b, x)
+        self.cg.solve(NAME, a, b, x, None)
+    }
+
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        self.cg.solve(NAME, a, b, x, Some(watch))
     }
 
     fn describe(&self) -> String {

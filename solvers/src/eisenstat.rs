@@ -32,7 +32,7 @@
 
 use crate::pcg::{Form, Pcg, Run, SetUp, Split};
 use crate::solver::SetupKey;
-use crate::{SolveError, SolveInfo, SolveParams, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, SymCsr, Watch};
 
 /// What `cg-ssor` and `cg-dic` share: CG in the `pcg` core's split form on
 /// the [`Eisenstat`] split of their preconditioner, which differs only in
@@ -82,16 +82,18 @@ impl SplitCg {
         })
     }
 
-    /// Solves `a x = b` from the guess in `x`.
+    /// Solves `a x = b` from the guess in `x`, offering `watch` an iterate on the way.
     pub fn solve(
         &mut self,
         name: &str,
         a: &SymCsr,
         b: &[f64],
         x: &mut [f64],
+        watch: Option<&mut Watch>,
     ) -> Result<SolveInfo, SolveError> {
         let run = Run::new(name, &self.params, self.set_up);
-        self.pcg.solve(&run, a, b, x, Form::Split(&mut self.split))
+        self.pcg
+            .solve(&run, a, b, x, Form::Split(&mut self.split), watch)
     }
 
     /// The set-up matrix, if any.

@@ -30,7 +30,7 @@ use std::time::Instant;
 
 use crate::csr::nan_max;
 use crate::solver::{check_solve_inputs, check_tolerance, non_finite, SetupKey};
-use crate::{SolveError, SolveInfo, SolveParams, SymCsr};
+use crate::{SolveError, SolveInfo, SolveParams, SymCsr, Watch};
 
 /// A symmetric positive definite preconditioner `M` of the explicit form.
 pub(crate) trait Preconditioner {
@@ -152,6 +152,7 @@ impl Pcg {
         b: &[f64],
         x: &mut [f64],
         mut form: Form,
+        watch: Option<&mut Watch>,
     ) -> Result<SolveInfo, SolveError> {
         let (name, tolerance) = (run.name, run.params.tolerance);
         check_solve_inputs(name, run.setup, a, b, x)?;
@@ -162,6 +163,10 @@ impl Pcg {
         }
         if residual <= tolerance {
             return Ok(run.info(0, residual, matvecs));
+        }
+        let mut watch = watch;
+        if let Some(w) = watch.take_if(|w| residual <= w.at) {
+            (w.offer)(x);
         }
         let guard_factor = match form {
             Form::Explicit(_) => 1.0,
@@ -193,6 +198,9 @@ impl Pcg {
                     }
                     guard *= guard_factor;
                     continue 'pass;
+                }
+                if let Some(w) = watch.take_if(|w| estimate <= w.at) {
+                    self.offer(x, &mut form, w);
                 }
                 let (rz_new, cost) = self.precondition(a, &mut form, rr);
                 matvecs += cost;
@@ -286,6 +294,19 @@ impl Pcg {
         };
         for (pi, &zi) in self.p.iter_mut().zip(z) {
             *pi = zi + beta * *pi;
+        }
+    }
+
+    /// Offers `watch` the current iterate: `x` (explicit), or a copy of it with the
+    /// pass's correction added (split), which leaves the solve as it was.
+    fn offer(&mut self, x: &[f64], form: &mut Form, watch: &mut Watch) {
+        match form {
+            Form::Explicit(_) => (watch.offer)(x),
+            Form::Split(split) => {
+                let mut iterate = x.to_vec();
+                split.add_correction(&self.xh, &mut iterate);
+                (watch.offer)(&iterate);
+            }
         }
     }
 

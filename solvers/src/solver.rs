@@ -137,6 +137,16 @@ impl fmt::Display for SolveError {
 
 impl std::error::Error for SolveError {}
 
+/// An intermediate iterate wanted during a solve ([`Solver::solve_watched`]), for work
+/// that can start from an approximate solution while the solve goes on.
+pub struct Watch<'a> {
+    /// The estimate of the scaled residual at or below which the iterate is offered.
+    pub at: f64,
+    /// Receives the iterate, once. Computing it (the CG solvers in split form convert
+    /// their correction) is not counted in the solve's `matvecs`.
+    pub offer: &'a mut dyn FnMut(&[f64]),
+}
+
 /// A solver for symmetric positive definite systems `A x = b`.
 pub trait Solver: Send {
     /// The solver's name, as accepted by [`crate::by_name`].
@@ -166,6 +176,22 @@ pub trait Solver: Send {
     /// [`SolveError::NoConvergence`] after `max_iterations`. The returned
     /// `info.setup_s` is the last setup's seconds.
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError>;
+
+    /// [`Solver::solve`], offering `watch` the iterate once on the way: at the first point
+    /// where the solver's estimate of the scaled residual is at most [`Watch::at`] and the
+    /// solve has not finished yet. The solution is the same as [`Solver::solve`]'s, to the
+    /// bit. Solvers without intermediate iterates (direct ones, relaxation) offer none:
+    /// the default only solves.
+    fn solve_watched(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: &mut Watch<'_>,
+    ) -> Result<SolveInfo, SolveError> {
+        let _ = watch;
+        self.solve(a, b, x)
+    }
 
     /// A one-line, human-readable summary of what the last successful
     /// [`Solver::setup`] built: the factor size for direct solvers and

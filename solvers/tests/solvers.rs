@@ -3,7 +3,8 @@
 //! "obstacle" rows.
 
 use hfguide_solvers::{
-    by_name, CgJacobi, Cholesky, Relaxation, SolveError, SolveParams, Solver, SymCsr, SOLVER_NAMES,
+    by_name, CgJacobi, Cholesky, Relaxation, SolveError, SolveParams, Solver, SymCsr, Watch,
+    SOLVER_NAMES,
 };
 
 mod common;
@@ -622,5 +623,54 @@ fn fixing_unknowns_changes_exactly_what_the_definition_changes() {
         assert!(matrix.shares_pattern_with(&a));
         assert_eq!(matrix.values(), &values[..], "share {share}");
         assert_eq!(rhs, expected, "share {share}");
+    }
+}
+
+#[test]
+fn a_watched_solve_offers_one_iterate_on_the_way_and_the_same_solution() {
+    let params = SolveParams::default();
+    for (label, a, b) in systems() {
+        for &name in SOLVER_NAMES {
+            let mut plain = by_name(name, params.clone()).expect("known name");
+            let mut expected = vec![0.0; a.n()];
+            plain.setup(&a).expect("setup");
+            let plain_info = plain.solve(&a, &b, &mut expected).expect("solve");
+
+            let mut watched = by_name(name, params.clone()).expect("known name");
+            watched.setup(&a).expect("setup");
+            let mut offers: Vec<Vec<f64>> = Vec::new();
+            let mut offer = |x: &[f64]| offers.push(x.to_vec());
+            let mut watch = Watch {
+                at: 1e-5,
+                offer: &mut offer,
+            };
+            let mut x = vec![0.0; a.n()];
+            let info = watched
+                .solve_watched(&a, &b, &mut x, &mut watch)
+                .expect("solve");
+            assert_eq!(
+                x, expected,
+                "{name} on {label}: not the plain solve's solution"
+            );
+            assert_eq!(info.iterations, plain_info.iterations, "{name} on {label}");
+            assert_eq!(info.matvecs, plain_info.matvecs, "{name} on {label}");
+            if watched.is_direct() || name == "relaxation" || name == "sor" {
+                assert!(offers.is_empty(), "{name} on {label}: offered an iterate");
+                continue;
+            }
+            assert_eq!(
+                offers.len(),
+                1,
+                "{name} on {label}: {} offers",
+                offers.len()
+            );
+            // An iterate of the solve: well short of the tolerance, and near the
+            // threshold (the split form's estimate is only an estimate).
+            let residual = a.scaled_residual(&b, &offers[0]);
+            assert!(
+                residual > params.tolerance && residual < 1e-5 * 1e2,
+                "{name} on {label}: offered an iterate of residual {residual:e}"
+            );
+        }
     }
 }

@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 use std::fmt;
 use std::time::Instant;
 
-use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr};
+use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr, Watch};
 use rayon::prelude::*;
 
 use crate::plan::graph::CellGraph;
@@ -173,6 +173,7 @@ pub fn solve(
         &mut x,
         prepare,
         small,
+        None,
     )?;
     finish(
         kind,
@@ -201,7 +202,9 @@ enum Prepare {
 }
 
 /// Runs `solver` on `a x = b` from the guess in `x` (prepared as `prepare` says), its
-/// small values resolved as `small` says, mapping errors to `kind`.
+/// small values resolved as `small` says, mapping errors to `kind`; `watch` is offered an
+/// iterate of the solve ([`Solver::solve_watched`]).
+#[allow(clippy::too_many_arguments)]
 fn run_solver(
     kind: FieldKind,
     a: &SymCsr,
@@ -210,6 +213,7 @@ fn run_solver(
     x: &mut [f64],
     prepare: Prepare,
     small: SmallValues,
+    watch: Option<&mut Watch>,
 ) -> Result<SolveInfo, HarmonicError> {
     if a.n() == 0 {
         return Ok(SolveInfo {
@@ -241,7 +245,11 @@ fn run_solver(
             if prepare != Prepare::Nothing {
                 solver.setup(a).map_err(err)?;
             }
-            solver.solve(a, b, x).map_err(err)?
+            match watch {
+                Some(watch) => solver.solve_watched(a, b, x, watch),
+                None => solver.solve(a, b, x),
+            }
+            .map_err(err)?
         }
     };
     if small == SmallValues::Resolved && !solver.is_direct() {
@@ -400,6 +408,18 @@ fn finish(
     })
 }
 
+/// The scaled residual, as a fraction of the square root of the tolerance, at which
+/// [`Green::hf1`] offers its approximate HF1: a little past half way in digits. There
+/// steepest descent from the start usually takes the channel of the solved HF1, about half
+/// way through the solve: on `window_6d_130k`, in 27 of the 29 replans to random goals that
+/// were offered one (24 of 28 at the square root itself; 4 of 7 replans of another set at
+/// 10 to 1000 times the square root). A wrong channel costs HF2 twice.
+pub const EARLY_FRACTION: f64 = 0.1;
+
+/// What [`Green::hf1`] offers an approximate HF1 to: its values over all cells and their
+/// roles.
+pub type EarlyHf1<'a> = &'a mut dyn FnMut(&[f64], &[Role]);
+
 /// HF1 for any goal from one set-up, by the Green's-function identity (DESIGN.md): with
 /// `A` the matrix over every non-opaque cell (none fixed low), solve `A y = a_g e_g`; then
 /// `H = -y / y_g` satisfies every equation of the HF1 system with goal cell g (`y_g > 0`
@@ -449,7 +469,10 @@ impl Green {
     }
 
     /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]; `small` as
-    /// for [`solve`]).
+    /// for [`solve`]). `early` is offered an approximate HF1 on the way (its values over
+    /// all cells and their roles), once the solve's estimate of its scaled residual is at
+    /// most [`EARLY_FRACTION`] of the square root of the tolerance. Only iterative solvers
+    /// offer one.
     #[allow(clippy::too_many_arguments)]
     pub fn hf1(
         &self,
@@ -460,6 +483,7 @@ impl Green {
         solver: &mut dyn Solver,
         warm_start: Option<&[f64]>,
         small: SmallValues,
+        early: Option<EarlyHf1>,
     ) -> Result<Field, HarmonicError> {
         let kind = FieldKind::Hf1;
         let g = self.index[goal];
@@ -475,7 +499,37 @@ impl Green {
         if let Some(h) = warm_start {
             self.warm_start(graph, goal, h, &mut y);
         }
-        let mut info = run_solver(kind, a, &b, solver, &mut y, Prepare::Nothing, small)?;
+        let mut low = vec![false; graph.len()];
+        low[goal] = true;
+        let roles = roles(transparency, &low);
+        let mut info = match early {
+            Some(early) => {
+                let mut offer = |y: &[f64]| {
+                    let yg = y[g];
+                    if yg > 0.0 && yg.is_finite() {
+                        let x: Vec<f64> = y.iter().map(|&v| -v / yg).collect();
+                        let mut values = self.system.field(&roles, &x);
+                        values[goal] = LOW;
+                        early(&values, &roles);
+                    }
+                };
+                let mut watch = Watch {
+                    at: EARLY_FRACTION * solver.params().tolerance.sqrt(),
+                    offer: &mut offer,
+                };
+                run_solver(
+                    kind,
+                    a,
+                    &b,
+                    solver,
+                    &mut y,
+                    Prepare::Nothing,
+                    small,
+                    Some(&mut watch),
+                )
+            }
+            None => run_solver(kind, a, &b, solver, &mut y, Prepare::Nothing, small, None),
+        }?;
         let yg = y[g];
         if !(yg > 0.0) || !yg.is_finite() {
             return Err(HarmonicError::Solve {
@@ -488,9 +542,6 @@ impl Green {
         }
         let x: Vec<f64> = y.iter().map(|&v| -v / yg).collect();
         info.residual /= yg;
-        let mut low = vec![false; graph.len()];
-        low[goal] = true;
-        let roles = roles(transparency, &low);
         let mut field = finish(
             kind,
             graph,
@@ -789,6 +840,7 @@ mod tests {
                 &mut x,
                 Prepare::Setup,
                 SmallValues::Resolved,
+                None,
             )
             .unwrap();
             assert!(worst(&x) < 1e-6, "{name}: relative error {:e}", worst(&x));

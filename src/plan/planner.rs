@@ -19,10 +19,13 @@ use hfguide_solvers::{Solver, SOLVER_NAMES};
 
 use crate::plan::config::{PlannerConfig, Refinement};
 use crate::plan::graph::CellGraph;
-use crate::plan::harmonic::{self, Field, FieldKind, Green, HarmonicError, Parts, SmallValues};
+use crate::plan::harmonic::{
+    self, EarlyHf1, Field, FieldKind, Green, HarmonicError, Parts, SmallValues,
+};
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
 use crate::plan::system::Boundary;
+use crate::plan::system::Role;
 use crate::plan::tree::{Node, Tree};
 use crate::scene::Scene;
 use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
@@ -104,6 +107,10 @@ pub struct PlanStats {
     pub tree_bytes: usize,
     /// The remedy applied when the configured solver's field failed validation.
     pub remedy: Option<String>,
+    /// Whether HF2 was solved beside HF1 from the channel of the approximate HF1 that
+    /// HF1's solve offered half way (in the first round of a replan,
+    /// [`Planner::set_overlap`]), that channel being HF1's.
+    pub early_hf2: bool,
 }
 
 /// A solved planning problem.
@@ -229,8 +236,8 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
-    /// Whether a replan computes HF2 beside the roadmap ([`Planner::set_overlap`]), and
-    /// whether the next round that reaches the roadmap does.
+    /// Whether a replan computes HF2 and the roadmap beside HF1 ([`Planner::set_overlap`]),
+    /// and whether the next round does.
     overlap: bool,
     overlap_next: bool,
     stats: PlanStats,
@@ -438,83 +445,154 @@ impl<'s> Planner<'s> {
         outcome
     }
 
-    /// Whether a replan computes HF2 beside the roadmap's first try in the first round that
-    /// reaches the roadmap (on by default). That round usually runs on the tree of the last
-    /// plan, whose channel the roadmap follows at once, so HF2 (which needs only the
-    /// channel) does not wait for the roadmap; when the roadmap fails after all, that HF2
-    /// is dropped (its seconds still count in `stats.seconds.hf2`, which then overlap
-    /// `roadmap`'s). The two run in rayon's pool, so a pool of one thread runs them one
-    /// after the other. Off, everything runs one step after the other; the plans are the
-    /// same either way.
+    /// Whether the first round of a replan computes HF2 and the roadmap's first try beside
+    /// HF1 (on by default). That round usually runs on the tree of the last plan, whose
+    /// channel the roadmap follows at once. HF2 needs only the channel, so it starts from
+    /// the channel of the approximate HF1 that an iterative solve offers half way, and
+    /// holds when that is HF1's channel (`stats.early_hf2`); the roadmap tries the channel
+    /// as soon as HF1 has it. An HF2 that does not hold (another channel, or a roadmap
+    /// that fails) is dropped; its seconds still count in `stats.seconds.hf2`, which then
+    /// overlap `hf1`'s and `roadmap`'s. Everything runs in rayon's pool, so a pool of one
+    /// thread runs the steps one after the other. Off, everything runs one step after the
+    /// other; the plans are the same either way.
     pub fn set_overlap(&mut self, on: bool) {
         self.overlap = on;
     }
 
     /// HF1 by the Green's-function identity (set up once per tree) and the channel by
-    /// steepest descent from the start cell, its small values resolved where descent
-    /// needs them ([`resolved_on_stall`]). `Ok(None)`: the start is not connected to the
-    /// goal through non-opaque cells at all.
+    /// steepest descent from the start cell ([`Hf1Work::solve`]), adding its seconds to
+    /// `stats.seconds.hf1`.
     fn hf1_and_channel(
         &mut self,
         solver: &mut dyn Solver,
         start_cell: usize,
         goal_cell: usize,
-    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
-        let direct = solver.is_direct();
-        resolved_on_stall(direct, |small| {
-            self.hf1_once(solver, start_cell, goal_cell, small)
-        })
+    ) -> Hf1Attempt {
+        let t = Instant::now();
+        let attempt = self.ensure_green(solver).and_then(|()| {
+            let mut work = Hf1Work {
+                graph: &self.graph,
+                transparency: &self.transparency,
+                boundary: self.config.boundary,
+                green: self.green.as_ref().expect("set up just now"),
+                last_hf1: &mut self.last_hf1,
+                channel_s: &mut self.stats.seconds.channel,
+            };
+            work.solve(solver, start_cell, goal_cell, None)
+        });
+        self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
+        attempt
     }
 
-    /// One try of [`Planner::hf1_and_channel`], warm-started from the last HF1.
-    fn hf1_once(
-        &mut self,
-        solver: &mut dyn Solver,
-        start_cell: usize,
-        goal_cell: usize,
-        small: SmallValues,
-    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
-        let t = Instant::now();
-        let boundary = self.config.boundary;
+    /// The Green's-function set-up of this tree ([`Green::new`] with `solver`), made when
+    /// there is none.
+    fn ensure_green(&mut self, solver: &mut dyn Solver) -> Result<(), HarmonicError> {
         if self.green.is_none() {
-            let (green, _) = Green::new(&self.graph, &self.transparency, boundary, solver)?;
+            let (green, _) = Green::new(
+                &self.graph,
+                &self.transparency,
+                self.config.boundary,
+                solver,
+            )?;
             self.green = Some(green);
         }
-        let Some(green) = self.green.as_ref() else {
-            return Ok(None);
-        };
-        let warm = self.last_hf1.as_deref();
-        let mut hf1 = green.hf1(
-            &self.graph,
-            &self.transparency,
-            boundary,
-            goal_cell,
-            solver,
-            warm,
-            small,
-        )?;
-        self.last_hf1 = Some(hf1.values.clone());
-        hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
-        if hf1.values[start_cell] == 0.0 {
-            // Structurally separated, or connected but left at zero by the solver (its
-            // values there are below what it resolved: the precision problem).
-            if !harmonic::connected_to_low(&self.graph, &hf1.roles)[start_cell] {
-                return Ok(None);
-            }
-            let lowest = harmonic::lowest_neighbour(&self.graph, &hf1.values, start_cell)
-                .map_or(f64::INFINITY, |(_, v)| v);
-            let stall = harmonic::Stall {
-                cell: start_cell,
-                value: 0.0,
-                lowest,
-            };
-            return Err(harmonic::flat(FieldKind::Hf1, solver.name(), stall));
-        }
+        Ok(())
+    }
+
+    /// [`Planner::hf1_and_channel`] with HF2 and the roadmap's first try beside it, on
+    /// rayon's pool: HF2 starts from the channel of the approximate HF1 that an iterative
+    /// solver offers half way through its solve ([`Green::hf1`]), or else from the
+    /// channel once HF1 is solved; the roadmap tries the channel as soon as HF1 has it.
+    /// The HF2 holds only when its channel is HF1's ([`Beside::hf2_for`]), and it is the
+    /// HF2 that channel gets one step after the other: HF2 reads nothing of HF1 but the
+    /// channel. A pool of one thread runs the HF2 after the rest.
+    fn hf1_beside_hf2(
+        &mut self,
+        green_solver: &mut Box<dyn Solver>,
+        hf2_solver: &mut Box<dyn Solver>,
+        start_cell: usize,
+        goal_cell: usize,
+    ) -> (Hf1Attempt, Beside) {
         let t = Instant::now();
-        let channel = harmonic::descend(&self.graph, &hf1.values, &hf1.roles, start_cell)
-            .map_err(|stall| harmonic::flat(FieldKind::Hf1, solver.name(), stall))?;
-        self.stats.seconds.channel += t.elapsed().as_secs_f64();
-        Ok(Some((hf1, channel)))
+        if let Err(e) = self.ensure_green(green_solver.as_mut()) {
+            self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
+            return (Err(e), Beside::default());
+        }
+        // HF2's matrix has the Green's-function matrix's pattern: its direct solver can
+        // take that elimination order as it is.
+        let order = green_solver.elimination_order();
+        let leaves = self.tree.leaf_count();
+        let boundary = self.config.boundary;
+        let (graph, transparency, green) =
+            (&self.graph, &self.transparency[..], self.green.as_ref());
+        let mut hf1_work = Hf1Work {
+            graph,
+            transparency,
+            boundary,
+            green: green.expect("set up above"),
+            last_hf1: &mut self.last_hf1,
+            channel_s: &mut self.stats.seconds.channel,
+        };
+        let hf2_work = Hf2Work {
+            graph,
+            transparency,
+            boundary,
+            green,
+            parts: &mut self.parts,
+        };
+        let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
+        let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
+        let mut hf2_out: Option<(Vec<u32>, bool, EarlyHf2, f64)> = None;
+        let mut hf2_job = Some((
+            hf2_work,
+            hf2_solver,
+            self.last_hf2.clone(),
+            order,
+            &mut hf2_out,
+        ));
+        let (attempt, hf1_s, first) = rayon::scope(|scope| {
+            // Spawns HF2 for `channel` (`early`: the approximate HF1's), the first time
+            // only.
+            let mut start_hf2 = |channel: Vec<u32>, early: bool| {
+                let Some((mut work, solver, mut last, order, out)) = hf2_job.take() else {
+                    return;
+                };
+                scope.spawn(move |_| {
+                    let t = Instant::now();
+                    if let Some(order) = order {
+                        solver.suggest_order(order);
+                    }
+                    let in_channel = channel_mask(leaves, &channel);
+                    let hf2 = work.solve(solver.as_mut(), &in_channel, &mut last);
+                    let seconds = t.elapsed().as_secs_f64();
+                    *out = Some((channel, early, EarlyHf2 { hf2, last }, seconds));
+                });
+            };
+            let attempt = hf1_work.solve(
+                green_solver.as_mut(),
+                start_cell,
+                goal_cell,
+                Some(&mut |channel| start_hf2(channel, true)),
+            );
+            let hf1_s = t.elapsed().as_secs_f64();
+            let first = match &attempt {
+                Ok(Some((_, channel))) => {
+                    start_hf2(channel.clone(), false);
+                    let t = Instant::now();
+                    let route =
+                        roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
+                    Some((route, t.elapsed().as_secs_f64()))
+                }
+                _ => None,
+            };
+            (attempt, hf1_s, first)
+        });
+        self.stats.seconds.hf1 += hf1_s;
+        let hf2 = hf2_out.map(|(channel, early, hf2, seconds)| {
+            self.stats.seconds.hf2 += seconds;
+            (channel, early, hf2)
+        });
+        (attempt, Beside { first, hf2 })
     }
 
     /// The remedy for a field that fails its validity check with an iterative solver:
@@ -608,9 +686,14 @@ impl<'s> Planner<'s> {
         ));
         let start_cell = self.tree.locate(&self.scene.start);
         let goal_cell = self.tree.locate(&self.goal);
-        let t = Instant::now();
-        let attempt = self.hf1_and_channel(green_solver.as_mut(), start_cell, goal_cell);
-        self.stats.seconds.hf1 += t.elapsed().as_secs_f64();
+        // In the first round of a replan, HF2 and the roadmap's first try run beside HF1
+        // ([`Planner::hf1_beside_hf2`]).
+        let (attempt, mut beside) = if std::mem::take(&mut self.overlap_next) {
+            self.hf1_beside_hf2(green_solver, hf2_solver, start_cell, goal_cell)
+        } else {
+            let attempt = self.hf1_and_channel(green_solver.as_mut(), start_cell, goal_cell);
+            (attempt, Beside::default())
+        };
         let (hf1, channel) = match attempt {
             Ok(Some(found)) => found,
             Ok(None) => return self.separated(start_cell, goal_cell),
@@ -621,61 +704,18 @@ impl<'s> Planner<'s> {
                 return Err(e.into());
             }
         };
-        // HF2 needs only the channel: in the first round of a replan that gets this far it
-        // runs beside the roadmap's first try, and holds if the roadmap connects in this
-        // round (densifying changes no transparency before the next round's refresh).
-        let (first, early_hf2) = if std::mem::take(&mut self.overlap_next) {
-            let (first, hf2) = self.connect_beside_hf2(&channel, green_solver, hf2_solver);
-            (Some(first), Some(hf2))
-        } else {
-            (None, None)
-        };
-        let route = match self.route(&channel, first)? {
+        // The HF2 made beside holds if the roadmap connects in this round (densifying
+        // changes no transparency before the next round's refresh).
+        let early_hf2 = beside.hf2_for(&channel);
+        let route = match self.route(&channel, beside.first)? {
             Ok(route) => route,
             Err(step) => return Ok(step),
         };
+        let early_hf2 = early_hf2.map(|(hf2, early)| {
+            self.stats.early_hf2 = early;
+            hf2
+        });
         self.finish(hf1, channel, route, green_solver, hf2_solver, early_hf2)
-    }
-
-    /// The roadmap's first try in `channel` and HF2 for it, side by side on rayon's pool.
-    /// The HF2 is kept as the last one only when it is used ([`Planner::finish`]).
-    fn connect_beside_hf2(
-        &mut self,
-        channel: &[u32],
-        green_solver: &mut Box<dyn Solver>,
-        hf2_solver: &mut Box<dyn Solver>,
-    ) -> (RoadmapTry, EarlyHf2) {
-        let in_channel = channel_mask(self.tree.leaf_count(), channel);
-        if let Some(order) = green_solver.elimination_order() {
-            hf2_solver.suggest_order(order);
-        }
-        let mut last = self.last_hf2.clone();
-        let mut work = Hf2Work {
-            graph: &self.graph,
-            transparency: &self.transparency,
-            boundary: self.config.boundary,
-            green: self.green.as_ref(),
-            parts: &mut self.parts,
-        };
-        let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
-        let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
-        // Both halves run in rayon's pool (the caller waits), so the overlap uses no more
-        // threads than the pool has: with one thread, one after the other.
-        let (first, (hf2, hf2_s)) = rayon::join(
-            || {
-                let t = Instant::now();
-                let first =
-                    roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
-                (first, t.elapsed().as_secs_f64())
-            },
-            || {
-                let t = Instant::now();
-                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut last);
-                (hf2, t.elapsed().as_secs_f64())
-            },
-        );
-        self.stats.seconds.hf2 += hf2_s;
-        (first, EarlyHf2 { hf2, last })
     }
 
     /// The roadmap in the channel, re-checked finely for physical scenes; where it gets
@@ -764,7 +804,7 @@ impl<'s> Planner<'s> {
     }
 
     /// HF2 over the whole tree with the channel low, checked for descent everywhere, and
-    /// the plan. `early`: HF2 as [`Planner::connect_beside_hf2`] computed it for this
+    /// the plan. `early`: HF2 as [`Planner::hf1_beside_hf2`] computed it for this
     /// channel.
     fn finish(
         &mut self,
@@ -1507,7 +1547,7 @@ struct Job {
 /// A try of the roadmap and its seconds.
 type RoadmapTry = (Result<ChannelPath, roadmap::NoConnection>, f64);
 
-/// HF2 as [`Planner::connect_beside_hf2`] computed it, and the last HF2 after it (the
+/// HF2 as [`Planner::hf1_beside_hf2`] computed it, and the last HF2 after it (the
 /// planner's once the plan uses it).
 struct EarlyHf2 {
     hf2: Result<Field, HarmonicError>,
@@ -1523,8 +1563,119 @@ fn channel_mask(n: usize, channel: &[u32]) -> Vec<bool> {
     in_channel
 }
 
+/// HF1 and the channel (`Ok(None)`: the start is not connected to the goal through
+/// non-opaque cells at all).
+type Hf1Attempt = Result<Option<(Field, Vec<u32>)>, HarmonicError>;
+
+/// What HF1 reads and caches, borrowed apart from the rest of the planner so that HF2 and
+/// the roadmap can run beside it.
+struct Hf1Work<'a> {
+    graph: &'a CellGraph,
+    transparency: &'a [f64],
+    boundary: Boundary,
+    green: &'a Green,
+    /// The last HF1, the initial guess of the next; replaced by each solve.
+    last_hf1: &'a mut Option<Vec<f64>>,
+    /// Where the seconds of steepest descent add up.
+    channel_s: &'a mut f64,
+}
+
+impl Hf1Work<'_> {
+    /// HF1 with goal cell `goal_cell` and the channel by steepest descent from
+    /// `start_cell`, its small values resolved where descent needs them
+    /// ([`resolved_on_stall`]). `Ok(None)`: the start is not connected to the goal through
+    /// non-opaque cells at all. `early` receives the channel of the approximate HF1 that
+    /// the first try's solve offers ([`Green::hf1`]), when descent from the start works
+    /// on it.
+    fn solve(
+        &mut self,
+        solver: &mut dyn Solver,
+        start_cell: usize,
+        goal_cell: usize,
+        early: Option<&mut dyn FnMut(Vec<u32>)>,
+    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+        let direct = solver.is_direct();
+        let mut early = early;
+        resolved_on_stall(direct, |small| {
+            self.once(solver, start_cell, goal_cell, small, early.take())
+        })
+    }
+
+    /// One try of [`Hf1Work::solve`], warm-started from the last HF1.
+    fn once(
+        &mut self,
+        solver: &mut dyn Solver,
+        start_cell: usize,
+        goal_cell: usize,
+        small: SmallValues,
+        early: Option<&mut dyn FnMut(Vec<u32>)>,
+    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+        let t = Instant::now();
+        let graph = self.graph;
+        let mut offer = early.map(|early| {
+            move |values: &[f64], roles: &[Role]| {
+                if let Ok(channel) = harmonic::descend(graph, values, roles, start_cell) {
+                    early(channel);
+                }
+            }
+        });
+        let mut hf1 = self.green.hf1(
+            graph,
+            self.transparency,
+            self.boundary,
+            goal_cell,
+            solver,
+            self.last_hf1.as_deref(),
+            small,
+            offer.as_mut().map(|f| f as EarlyHf1),
+        )?;
+        *self.last_hf1 = Some(hf1.values.clone());
+        hf1.info.setup_s = t.elapsed().as_secs_f64() - hf1.info.solve_s;
+        if hf1.values[start_cell] == 0.0 {
+            // Structurally separated, or connected but left at zero by the solver (its
+            // values there are below what it resolved: the precision problem).
+            if !harmonic::connected_to_low(graph, &hf1.roles)[start_cell] {
+                return Ok(None);
+            }
+            let lowest = harmonic::lowest_neighbour(graph, &hf1.values, start_cell)
+                .map_or(f64::INFINITY, |(_, v)| v);
+            let stall = harmonic::Stall {
+                cell: start_cell,
+                value: 0.0,
+                lowest,
+            };
+            return Err(harmonic::flat(FieldKind::Hf1, solver.name(), stall));
+        }
+        let t = Instant::now();
+        let channel = harmonic::descend(graph, &hf1.values, &hf1.roles, start_cell)
+            .map_err(|stall| harmonic::flat(FieldKind::Hf1, solver.name(), stall))?;
+        *self.channel_s += t.elapsed().as_secs_f64();
+        Ok(Some((hf1, channel)))
+    }
+}
+
+/// What [`Planner::hf1_beside_hf2`] made beside HF1: the roadmap's first try, and HF2 with
+/// the channel it was solved for.
+#[derive(Default)]
+struct Beside {
+    first: Option<RoadmapTry>,
+    /// HF2, the channel it was solved for, and whether that was the approximate HF1's.
+    hf2: Option<(Vec<u32>, bool, EarlyHf2)>,
+}
+
+impl Beside {
+    /// The HF2 made beside, when it was solved for `channel`, and whether it was solved
+    /// from the approximate HF1's channel.
+    fn hf2_for(&mut self, channel: &[u32]) -> Option<(EarlyHf2, bool)> {
+        self.hf2
+            .take()
+            .filter(|(solved_for, _, _)| solved_for.as_slice() == channel)
+            .map(|(_, early, hf2)| (hf2, early))
+    }
+}
+
 /// What HF2 reads and caches, borrowed apart from the rest of the planner so that HF2 can
-/// run beside the roadmap.
+/// run beside HF1 and the roadmap.
 struct Hf2Work<'a> {
     graph: &'a CellGraph,
     transparency: &'a [f64],
@@ -1765,6 +1916,7 @@ max = [0.6, 0.8, 1.0]
                 solver.as_mut(),
                 None,
                 SmallValues::AsSolved,
+                None,
             )
             .unwrap();
         let warmed = green
@@ -1776,6 +1928,7 @@ max = [0.6, 0.8, 1.0]
                 solver.as_mut(),
                 Some(&warm),
                 SmallValues::AsSolved,
+                None,
             )
             .unwrap();
         let gap = cold
