@@ -8,8 +8,8 @@
 //! `replan-within-cell` alternates between the scene's goal and that goal moved within its
 //! cell (the same channel: the last fields solve both systems, and only the roadmap and the
 //! fields' checks run). The goals are checked to plan in one round before timing starts.
-//! `replan-sequential` is `replan` with HF2 after the roadmap instead of beside it
-//! ([`Planner::set_overlap`]): what a second core saves.
+//! `replan-sequential` is `replan` with HF1, the roadmap and HF2 one after the other instead
+//! of side by side ([`Planner::set_overlap`]): what a second core saves.
 //!
 //! Run: `cargo bench --bench replan`.
 

@@ -330,8 +330,8 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
     }
 }
 
-/// Every plan of a sequence of replans, with HF2 beside the roadmap in each replan's first
-/// round or not.
+/// Every plan of a sequence of replans, with HF2 and the roadmap beside HF1 in each replan's
+/// first round or not.
 fn replans(file: &str, goals: &[Vec<f64>], overlap: bool) -> Vec<hfguide::plan::planner::Plan> {
     let scene = scene(file);
     let mut planner = Planner::new(&scene, scene.planner.clone());
