@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use hfguide::plan::harmonic::{self, FieldKind, SmallValues};
-use hfguide::plan::planner::{Outcome, Planner};
+use hfguide::plan::planner::{Hf2Start, Outcome, Planner};
 use hfguide::report::bench::{run, BenchScene};
 use hfguide::scene::Scene;
 use hfguide::solvers::by_name;
@@ -330,10 +330,18 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
     }
 }
 
-/// Every plan of a sequence of replans, with HF2 and the roadmap beside HF1 in each replan's
-/// first round or not.
-fn replans(file: &str, goals: &[Vec<f64>], overlap: bool) -> Vec<hfguide::plan::planner::Plan> {
-    let scene = scene(file);
+/// Every plan of a sequence of replans (with `solver`, or the scene's), with HF2 beside HF1
+/// and the roadmap in each replan's first round or not.
+fn replans(
+    file: &str,
+    solver: Option<&str>,
+    goals: &[Vec<f64>],
+    overlap: bool,
+) -> Vec<hfguide::plan::planner::Plan> {
+    let mut scene = scene(file);
+    if let Some(solver) = solver {
+        scene.planner.solver = solver.to_string();
+    }
     let mut planner = Planner::new(&scene, scene.planner.clone());
     planner.set_overlap(overlap);
     let mut plans = vec![*solved(&mut planner)];
@@ -346,11 +354,25 @@ fn replans(file: &str, goals: &[Vec<f64>], overlap: bool) -> Vec<hfguide::plan::
     plans
 }
 
+/// A scene file, its solver (or the scene's), goals, the HF2 starts that must occur and
+/// those that must not, and whether a replan must refine.
+type Case<'a> = (
+    &'a str,
+    Option<&'a str>,
+    Vec<Vec<f64>>,
+    &'a [Hf2Start],
+    &'a [Hf2Start],
+    bool,
+);
+
 #[test]
 fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
-    // cholesky (2-d) and cg-dic (6-d), with replans whose first round connects (a goal
-    // in the last goal's cell, new channels) and one whose first round must refine.
-    // cg-dic's HF2 starts from the channel of its approximate HF1; cholesky's from HF1's.
+    // Replans whose first round connects (a goal in the last goal's cell, new channels)
+    // and one whose first round must refine. cholesky (2-d) offers no approximate HF1:
+    // HF2 starts from the solved HF1's channel. cg-dic (6-d) does, and its HF2 starts from
+    // that channel: right for the window's goals, wrong for some of the others after a
+    // goal across the slab. cg-amg's set-up keeps the last one's aggregates, so its HF2
+    // never starts from a channel that may be wrong.
     let window_goals = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/window_6d_130k_goals.txt"),
     )
@@ -360,48 +382,87 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
         .filter(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
         .map(|l| l.split(',').map(|x| x.trim().parse().unwrap()).collect())
         .collect();
-    for (file, goals) in [
+    let across = vec![0.0272, 0.4632, 0.1813, 0.1324, 0.0766, 0.7575];
+    let wrong_goals = vec![
+        across.clone(),
+        vec![0.6613, 0.4222, 0.3745, 0.5637, 0.9350, 0.6829],
+        across,
+        vec![0.7314, 0.7991, 0.9655, 0.8385, 0.7938, 0.8056],
+    ];
+    let window = "bench/window_6d_130k.toml";
+    let bend_goals = vec![vec![0.1, 0.7], vec![0.1001, 0.7001], vec![0.85, 0.3]];
+    use Hf2Start::*;
+    let approximate = &[BesideHf1, AfterWrongChannel];
+    let cases: [Case; 4] = [
         (
             "bend_corridor.toml",
-            vec![vec![0.1, 0.7], vec![0.1001, 0.7001], vec![0.85, 0.3]],
+            None,
+            bend_goals,
+            &[BesideRoadmap],
+            approximate,
+            false,
         ),
-        ("bench/window_6d_130k.toml", window_goals),
-    ] {
-        let apart = replans(file, &goals, false);
-        let beside = replans(file, &goals, true);
-        let refined = beside.iter().skip(1).any(|p| p.stats.rounds > 1);
-        assert!(
-            refined || file.starts_with("bend"),
-            "{file}: no replan refined"
-        );
+        (window, None, window_goals.clone(), &[BesideHf1], &[], true),
+        (
+            window,
+            None,
+            wrong_goals,
+            &[BesideHf1, AfterWrongChannel],
+            &[],
+            false,
+        ),
+        (
+            window,
+            Some("cg-amg"),
+            window_goals,
+            &[BesideRoadmap],
+            approximate,
+            false,
+        ),
+    ];
+    for (file, solver, goals, must, never, refines) in cases {
+        let case = format!("{file} {solver:?}");
+        let apart = replans(file, solver, &goals, false);
+        let beside = replans(file, solver, &goals, true);
         for (i, (a, b)) in apart.iter().zip(&beside).enumerate() {
-            assert_eq!(a.stats.rounds, b.stats.rounds, "{file} plan {i}");
-            assert_eq!(a.channel, b.channel, "{file} plan {i}");
-            assert_eq!(a.route.path, b.route.path, "{file} plan {i}");
-            assert_eq!(a.hf1.values, b.hf1.values, "{file} plan {i}: HF1");
-            assert_eq!(a.hf2.values, b.hf2.values, "{file} plan {i}: HF2");
+            assert_eq!(a.stats.rounds, b.stats.rounds, "{case} plan {i}");
+            assert_eq!(a.channel, b.channel, "{case} plan {i}");
+            assert_eq!(a.route.path, b.route.path, "{case} plan {i}");
+            assert_eq!(a.hf1.values, b.hf1.values, "{case} plan {i}: HF1");
+            assert_eq!(a.hf2.values, b.hf2.values, "{case} plan {i}: HF2");
             assert_eq!(
                 a.hf2.info.iterations, b.hf2.info.iterations,
-                "{file} plan {i}"
+                "{case} plan {i}"
             );
-            assert!(!a.stats.early_hf2, "{file} plan {i}");
+            assert_eq!(a.stats.hf2_start, Hf2Start::AfterRoadmap, "{case} plan {i}");
         }
-        // Every replan of the 6-d window to a new channel that connects in its first
-        // round took the HF2 solved from the approximate HF1's channel. (A goal moved
-        // within its cell may have HF1 solved at once, from the last.)
+        let starts: Vec<Hf2Start> = beside.iter().map(|p| p.stats.hf2_start).collect();
+        for start in must {
+            assert!(starts.contains(start), "{case}: no {start:?} in {starts:?}");
+        }
+        for start in never {
+            assert!(!starts.contains(start), "{case}: {start:?} in {starts:?}");
+        }
+        // cg-dic: every replan to a new channel that connects in its first round started
+        // HF2 from the approximate HF1's channel. (A goal moved within its cell may have
+        // HF1 solved at once, from the last.)
         for (i, pair) in beside.windows(2).enumerate() {
             let [last, plan] = pair else { unreachable!() };
             let new_channel = plan.stats.rounds == 1 && plan.channel != last.channel;
-            if file.starts_with("bench") && new_channel {
-                assert!(plan.stats.early_hf2, "{file} plan {}", i + 1);
-            }
-            if file.starts_with("bend") {
-                assert!(!plan.stats.early_hf2, "{file} plan {}", i + 1);
+            if never.is_empty() && new_channel {
+                assert!(
+                    matches!(plan.stats.hf2_start, BesideHf1 | AfterWrongChannel),
+                    "{case} plan {}: {:?}",
+                    i + 1,
+                    plan.stats.hf2_start
+                );
             }
         }
-        assert!(
-            file.starts_with("bend") || beside.iter().any(|p| p.stats.early_hf2),
-            "{file}: no replan to a new channel"
-        );
+        if refines {
+            assert!(
+                beside.iter().skip(1).any(|p| p.stats.rounds > 1),
+                "{case}: no replan refined"
+            );
+        }
     }
 }

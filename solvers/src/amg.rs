@@ -262,6 +262,12 @@ impl Solver for CgAmg {
         self.run(a, b, x, Some(watch))
     }
 
+    /// The hierarchy's aggregates are kept from the last set-up of a matrix with the same
+    /// pattern.
+    fn setup_depends_on_earlier(&self) -> bool {
+        true
+    }
+
     fn describe(&self) -> String {
         let Some(h) = self
             .hierarchy

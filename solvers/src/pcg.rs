@@ -20,6 +20,12 @@
 //! form's estimate is only an estimate, so after each failed check it must
 //! reach a ten times smaller value before the next one.
 //!
+//! **Watching.** A solve may be given a [`Watch`]: the first time the estimate
+//! (or the initial residual) is at most its threshold, and the solve goes on,
+//! it is offered the iterate — `x` itself (explicit), or a copy of `x` with the
+//! pass's correction added (split), which leaves the loop's vectors as they
+//! were, so the solve is the same to the bit.
+//!
 //! **Costs.** `iterations` counts CG steps; `matvecs` counts the initial
 //! residual, one product per step (with `A`, or with `Â`, which reads every
 //! off-diagonal entry of `A` once), each true-residual check, plus

@@ -164,6 +164,13 @@ pub trait Solver: Send {
         false
     }
 
+    /// Whether what a [`Solver::setup`] builds depends on the set-ups before it, and not
+    /// only on the matrix (beyond a symbolic analysis, which depends only on the pattern):
+    /// then solving a system the caller may drop changes later solutions.
+    fn setup_depends_on_earlier(&self) -> bool {
+        false
+    }
+
     /// Analyse + factor (or build preconditioner) for `a`. Returns seconds
     /// spent. Reuses the symbolic analysis when `a.pattern_fingerprint()`
     /// equals the previous one (only numeric work is redone).

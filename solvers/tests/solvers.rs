@@ -671,6 +671,25 @@ fn a_watched_solve_offers_one_iterate_on_the_way_and_the_same_solution() {
                 residual > params.tolerance && residual < 1e-5 * 1e2,
                 "{name} on {label}: offered an iterate of residual {residual:e}"
             );
+            // It is the iterate itself: what the solve hands back when stopped there.
+            let stopped_at = (0..info.iterations).find(|&k| {
+                let mut capped = by_name(
+                    name,
+                    SolveParams {
+                        max_iterations: k,
+                        ..params.clone()
+                    },
+                )
+                .expect("known name");
+                capped.setup(&a).expect("setup");
+                let mut x = vec![0.0; a.n()];
+                let _ = capped.solve(&a, &b, &mut x);
+                x == offers[0]
+            });
+            assert!(
+                stopped_at.is_some(),
+                "{name} on {label}: the offer is no iterate of the solve"
+            );
         }
     }
 }

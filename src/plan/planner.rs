@@ -107,10 +107,25 @@ pub struct PlanStats {
     pub tree_bytes: usize,
     /// The remedy applied when the configured solver's field failed validation.
     pub remedy: Option<String>,
-    /// Whether HF2 was solved beside HF1 from the channel of the approximate HF1 that
-    /// HF1's solve offered half way (in the first round of a replan,
-    /// [`Planner::set_overlap`]), that channel being HF1's.
-    pub early_hf2: bool,
+    /// When the plan's HF2 was solved ([`Planner::set_overlap`]).
+    pub hf2_start: Hf2Start,
+}
+
+/// When a plan's HF2 was solved.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Hf2Start {
+    /// After the roadmap: one step after the other.
+    #[default]
+    AfterRoadmap,
+    /// From the solved HF1's channel, beside the roadmap's first try (the first round of
+    /// a replan, with a solver that offers no approximate HF1 or may not use it).
+    BesideRoadmap,
+    /// From the channel of the approximate HF1 that HF1's solve offered half way, beside
+    /// the rest of that solve and the roadmap's first try (the first round of a replan).
+    BesideHf1,
+    /// After the roadmap, because the approximate HF1's channel was not the solved HF1's:
+    /// the HF2 solved for it was dropped.
+    AfterWrongChannel,
 }
 
 /// A solved planning problem.
@@ -236,7 +251,7 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
-    /// Whether a replan computes HF2 and the roadmap beside HF1 ([`Planner::set_overlap`]),
+    /// Whether a replan computes HF2 beside HF1 and the roadmap ([`Planner::set_overlap`]),
     /// and whether the next round does.
     overlap: bool,
     overlap_next: bool,
@@ -445,13 +460,15 @@ impl<'s> Planner<'s> {
         outcome
     }
 
-    /// Whether the first round of a replan computes HF2 and the roadmap's first try beside
-    /// HF1 (on by default). That round usually runs on the tree of the last plan, whose
+    /// Whether the first round of a replan computes HF2 beside HF1 and the roadmap's first
+    /// try (on by default). That round usually runs on the tree of the last plan, whose
     /// channel the roadmap follows at once. HF2 needs only the channel, so it starts from
     /// the channel of the approximate HF1 that an iterative solve offers half way, and
-    /// holds when that is HF1's channel (`stats.early_hf2`); the roadmap tries the channel
-    /// as soon as HF1 has it. An HF2 that does not hold (another channel, or a roadmap
-    /// that fails) is dropped; its seconds still count in `stats.seconds.hf2`, which then
+    /// holds when that is HF1's channel (`stats.hf2_start`); the roadmap tries the channel
+    /// as soon as HF1 has it. With a direct solver, one whose set-up depends on the last
+    /// (`cg-amg`), or a pool of one thread, HF2 starts from the solved HF1's channel,
+    /// beside the roadmap. An HF2 that does not hold (another channel, or a roadmap that
+    /// fails) is dropped; its seconds still count in `stats.seconds.hf2`, which then
     /// overlap `hf1`'s and `roadmap`'s. Everything runs in rayon's pool, so a pool of one
     /// thread runs the steps one after the other. Off, everything runs one step after the
     /// other; the plans are the same either way.
@@ -499,13 +516,15 @@ impl<'s> Planner<'s> {
         Ok(())
     }
 
-    /// [`Planner::hf1_and_channel`] with HF2 and the roadmap's first try beside it, on
+    /// [`Planner::hf1_and_channel`], then the roadmap's first try, with HF2 beside them on
     /// rayon's pool: HF2 starts from the channel of the approximate HF1 that an iterative
     /// solver offers half way through its solve ([`Green::hf1`]), or else from the
     /// channel once HF1 is solved; the roadmap tries the channel as soon as HF1 has it.
     /// The HF2 holds only when its channel is HF1's ([`Beside::hf2_for`]), and it is the
     /// HF2 that channel gets one step after the other: HF2 reads nothing of HF1 but the
-    /// channel. A pool of one thread runs the HF2 after the rest.
+    /// channel, and it starts early only with a solver whose set-up depends on the matrix
+    /// alone, so that a dropped HF2 changes nothing after it. A pool of one thread runs
+    /// the HF2 after the rest.
     fn hf1_beside_hf2(
         &mut self,
         green_solver: &mut Box<dyn Solver>,
@@ -521,6 +540,12 @@ impl<'s> Planner<'s> {
         // HF2's matrix has the Green's-function matrix's pattern: its direct solver can
         // take that elimination order as it is.
         let order = green_solver.elimination_order();
+        // The approximate HF1's channel may be wrong: HF2 starts from it only where a
+        // dropped HF2 changes nothing after it (a solver whose set-up depends on the last
+        // would carry the wrong channel's into the right one's) and another thread can
+        // take it (on one, it would run after the roadmap anyway).
+        let approximate =
+            !hf2_solver.setup_depends_on_earlier() && rayon::current_num_threads() > 1;
         let leaves = self.tree.leaf_count();
         let boundary = self.config.boundary;
         let (graph, transparency, green) =
@@ -568,11 +593,12 @@ impl<'s> Planner<'s> {
                     *out = Some((channel, early, EarlyHf2 { hf2, last }, seconds));
                 });
             };
+            let mut early = |channel| start_hf2(channel, true);
             let attempt = hf1_work.solve(
                 green_solver.as_mut(),
                 start_cell,
                 goal_cell,
-                Some(&mut |channel| start_hf2(channel, true)),
+                approximate.then_some(&mut early as &mut dyn FnMut(Vec<u32>)),
             );
             let hf1_s = t.elapsed().as_secs_f64();
             let first = match &attempt {
@@ -686,7 +712,7 @@ impl<'s> Planner<'s> {
         ));
         let start_cell = self.tree.locate(&self.scene.start);
         let goal_cell = self.tree.locate(&self.goal);
-        // In the first round of a replan, HF2 and the roadmap's first try run beside HF1
+        // In the first round of a replan, HF2 runs beside HF1 and the roadmap's first try
         // ([`Planner::hf1_beside_hf2`]).
         let (attempt, mut beside) = if std::mem::take(&mut self.overlap_next) {
             self.hf1_beside_hf2(green_solver, hf2_solver, start_cell, goal_cell)
@@ -711,10 +737,6 @@ impl<'s> Planner<'s> {
             Ok(route) => route,
             Err(step) => return Ok(step),
         };
-        let early_hf2 = early_hf2.map(|(hf2, early)| {
-            self.stats.early_hf2 = early;
-            hf2
-        });
         self.finish(hf1, channel, route, green_solver, hf2_solver, early_hf2)
     }
 
@@ -804,8 +826,7 @@ impl<'s> Planner<'s> {
     }
 
     /// HF2 over the whole tree with the channel low, checked for descent everywhere, and
-    /// the plan. `early`: HF2 as [`Planner::hf1_beside_hf2`] computed it for this
-    /// channel.
+    /// the plan. `early`: the HF2 that [`Planner::hf1_beside_hf2`] made.
     fn finish(
         &mut self,
         hf1: Field,
@@ -813,14 +834,20 @@ impl<'s> Planner<'s> {
         route: ChannelPath,
         green_solver: &mut Box<dyn Solver>,
         hf2_solver: &mut Box<dyn Solver>,
-        early: Option<EarlyHf2>,
+        early: BesideHf2,
     ) -> Result<Step, PlanError> {
+        let start = match &early {
+            BesideHf2::Held(_, true) => Hf2Start::BesideHf1,
+            BesideHf2::Held(_, false) => Hf2Start::BesideRoadmap,
+            BesideHf2::WrongChannel => Hf2Start::AfterWrongChannel,
+            BesideHf2::None => Hf2Start::AfterRoadmap,
+        };
         let hf2 = match early {
-            Some(EarlyHf2 { hf2, last }) => {
+            BesideHf2::Held(EarlyHf2 { hf2, last }, _) => {
                 self.last_hf2 = last;
                 hf2
             }
-            None => {
+            BesideHf2::WrongChannel | BesideHf2::None => {
                 let t = Instant::now();
                 let in_channel = channel_mask(self.tree.leaf_count(), &channel);
                 // HF2's matrix has the Green's-function matrix's pattern: its direct solver
@@ -849,6 +876,7 @@ impl<'s> Planner<'s> {
                 return Err(e.into());
             }
         };
+        self.stats.hf2_start = start;
         let walls = self.wall_pairs();
         Ok(Step::Done(Outcome::Solved(Box::new(Plan {
             hf1,
@@ -1664,14 +1692,26 @@ struct Beside {
 }
 
 impl Beside {
-    /// The HF2 made beside, when it was solved for `channel`, and whether it was solved
-    /// from the approximate HF1's channel.
-    fn hf2_for(&mut self, channel: &[u32]) -> Option<(EarlyHf2, bool)> {
-        self.hf2
-            .take()
-            .filter(|(solved_for, _, _)| solved_for.as_slice() == channel)
-            .map(|(_, early, hf2)| (hf2, early))
+    /// The HF2 made beside, when it was solved for `channel`.
+    fn hf2_for(&mut self, channel: &[u32]) -> BesideHf2 {
+        match self.hf2.take() {
+            Some((solved_for, approximate, hf2)) if solved_for == channel => {
+                BesideHf2::Held(hf2, approximate)
+            }
+            Some(_) => BesideHf2::WrongChannel,
+            None => BesideHf2::None,
+        }
     }
+}
+
+/// The HF2 made beside HF1 ([`Beside::hf2_for`]).
+enum BesideHf2 {
+    /// Solved for the channel, and whether from the approximate HF1's.
+    Held(EarlyHf2, bool),
+    /// Solved for another channel (the approximate HF1's), and dropped.
+    WrongChannel,
+    /// None made.
+    None,
 }
 
 /// What HF2 reads and caches, borrowed apart from the rest of the planner so that HF2 can
