@@ -124,22 +124,6 @@ pub struct CgAmg {
 }
 
 impl CgAmg {
-    /// The solve, offering `watch` an iterate on the way.
-    fn run(
-        &mut self,
-        a: &SymCsr,
-        b: &[f64],
-        x: &mut [f64],
-        watch: Option<&mut Watch>,
-    ) -> Result<SolveInfo, SolveError> {
-        let run = Run::new(NAME, &self.params, self.set_up);
-        let Some(hierarchy) = self.hierarchy.as_mut() else {
-            return Err(crate::solver::not_set_up(NAME));
-        };
-        self.pcg
-            .solve(&run, a, b, x, Form::Explicit(hierarchy), watch)
-    }
-
     /// AMG-PCG with the default [`AmgOptions`].
     pub fn new(params: SolveParams) -> Self {
         Self::with_options(params, AmgOptions::default())
@@ -187,6 +171,22 @@ impl CgAmg {
     /// the aggregates).
     pub fn full_builds(&self) -> usize {
         self.full_builds
+    }
+
+    /// The solve, offering `watch` an iterate on the way.
+    fn run(
+        &mut self,
+        a: &SymCsr,
+        b: &[f64],
+        x: &mut [f64],
+        watch: Option<&mut Watch>,
+    ) -> Result<SolveInfo, SolveError> {
+        let run = Run::new(NAME, &self.params, self.set_up);
+        let Some(hierarchy) = self.hierarchy.as_mut() else {
+            return Err(crate::solver::not_set_up(NAME));
+        };
+        self.pcg
+            .solve(&run, a, b, x, Form::Explicit(hierarchy), watch)
     }
 }
 

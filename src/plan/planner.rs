@@ -24,8 +24,7 @@ use crate::plan::harmonic::{
 };
 use crate::plan::roadmap::{self, ChannelPath};
 use crate::plan::sampling::Sequence;
-use crate::plan::system::Boundary;
-use crate::plan::system::Role;
+use crate::plan::system::{Boundary, Role};
 use crate::plan::tree::{Node, Tree};
 use crate::scene::Scene;
 use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
