@@ -212,6 +212,11 @@ pub struct Planner<'s> {
     /// The leaf nodes of the graph's cells, by id.
     graph_leaves: Vec<u32>,
     graph_version: Option<(u64, u64)>,
+    /// The versions (structure, values) at which the last coarse partition found nothing
+    /// to split, and the samples and tree memory counted at those versions: a round on an
+    /// unchanged tree (a replan's first) repeats neither walk over the leaves.
+    partitioned: Option<(u64, u64)>,
+    counted: Option<((u64, u64), usize, usize)>,
     transparency: Vec<f64>,
     /// Whether mixed finest cells count as obstacle ([`Planner::close_finest`]): not yet
     /// decided, yes, or no longer (they hold the only passage).
@@ -271,6 +276,8 @@ impl<'s> Planner<'s> {
             extras: Vec::new(),
             structure_version: 0,
             values_version: 0,
+            partitioned: None,
+            counted: None,
             pending: vec![0],
             graph: CellGraph::default(),
             graph_leaves: Vec::new(),
@@ -701,8 +708,14 @@ impl<'s> Planner<'s> {
         }
         self.refresh_graph();
         self.stats.cells = self.tree.leaf_count();
-        self.stats.samples = self.sample_count();
-        self.stats.tree_bytes = self.tree.memory_bytes();
+        let versions = (self.structure_version, self.values_version);
+        let (samples, tree_bytes) = match self.counted {
+            Some((at, samples, bytes)) if at == versions => (samples, bytes),
+            _ => (self.sample_count(), self.tree.memory_bytes()),
+        };
+        self.counted = Some((versions, samples, tree_bytes));
+        self.stats.samples = samples;
+        self.stats.tree_bytes = tree_bytes;
         progress(&format!(
             "round {}: {} cells, {} samples",
             self.stats.rounds,
@@ -993,6 +1006,10 @@ impl<'s> Planner<'s> {
     fn sample_and_partition_coarse(&mut self) -> Result<(), String> {
         let coarse = coarse_level(self.scene.dimension, &self.config);
         loop {
+            let versions = Some((self.structure_version, self.values_version));
+            if self.pending.is_empty() && self.partitioned == versions {
+                return Ok(());
+            }
             self.top_up_samples();
             let threshold = self.config.split_transparency;
             let min_level = self.config.min_level;
@@ -1008,6 +1025,7 @@ impl<'s> Planner<'s> {
                 })
                 .collect();
             if self.split_nodes(&chosen)? == 0 {
+                self.partitioned = Some((self.structure_version, self.values_version));
                 return Ok(());
             }
         }
