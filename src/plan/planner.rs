@@ -1612,8 +1612,8 @@ fn channel_mask(n: usize, channel: &[u32]) -> Vec<bool> {
 /// non-opaque cells at all).
 type Hf1Attempt = Result<Option<(Field, Vec<u32>)>, HarmonicError>;
 
-/// What HF1 reads and caches, borrowed apart from the rest of the planner so that HF2 and
-/// the roadmap can run beside it.
+/// What HF1 reads and caches, borrowed apart from the rest of the planner so that HF2 can
+/// run beside it.
 struct Hf1Work<'a> {
     graph: &'a CellGraph,
     transparency: &'a [f64],
