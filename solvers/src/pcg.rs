@@ -158,7 +158,7 @@ impl Pcg {
         b: &[f64],
         x: &mut [f64],
         mut form: Form,
-        watch: Option<&mut Watch>,
+        mut watch: Option<&mut Watch>,
     ) -> Result<SolveInfo, SolveError> {
         let (name, tolerance) = (run.name, run.params.tolerance);
         check_solve_inputs(name, run.setup, a, b, x)?;
@@ -170,7 +170,6 @@ impl Pcg {
         if residual <= tolerance {
             return Ok(run.info(0, residual, matvecs));
         }
-        let mut watch = watch;
         if let Some(w) = watch.take_if(|w| residual <= w.at) {
             (w.offer)(x);
         }

@@ -1637,10 +1637,9 @@ impl Hf1Work<'_> {
         solver: &mut dyn Solver,
         start_cell: usize,
         goal_cell: usize,
-        early: Option<&mut dyn FnMut(Vec<u32>)>,
-    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+        mut early: Option<&mut dyn FnMut(Vec<u32>)>,
+    ) -> Hf1Attempt {
         let direct = solver.is_direct();
-        let mut early = early;
         resolved_on_stall(direct, |small| {
             self.once(solver, start_cell, goal_cell, small, early.take())
         })
@@ -1654,7 +1653,7 @@ impl Hf1Work<'_> {
         goal_cell: usize,
         small: SmallValues,
         early: Option<&mut dyn FnMut(Vec<u32>)>,
-    ) -> Result<Option<(Field, Vec<u32>)>, HarmonicError> {
+    ) -> Hf1Attempt {
         let t = Instant::now();
         let graph = self.graph;
         let mut offer = early.map(|early| {
