@@ -1,7 +1,8 @@
 //! Exact nearest neighbours among a set of points, by a k-d tree. The roadmap joins each
 //! vertex to its nearest vertices in the neighbouring channel cells; a densely sampled cell
 //! holds thousands of them, where comparing every pair is what the roadmap would spend its
-//! time on.
+//! time on. A few hundred points are compared faster one by one, in the tree's contiguous
+//! copy of their coordinates ([`Search`]): in 6-d a tree that small prunes little.
 //!
 //! Neighbours are ordered by (Euclidean distance, id), a total order, so the `k` nearest
 //! are one well-defined set: the same that sorting all the distances would give.
@@ -89,6 +90,53 @@ impl Nearest {
     }
 }
 
+/// At most this many points in all are compared one by one rather than searched by their
+/// trees ([`Search::nearest`]): in 6-d with 16 neighbours, scanning 200 points takes about
+/// a third of the time three trees over them take, and the two break even near a thousand.
+const SCAN_LIMIT: usize = 640;
+
+/// The `k` nearest neighbours of a point among the points of some trees, found by their
+/// k-d trees or, when they hold few points, by comparing every point; either way the set
+/// that sorting every distance gives. Holds its work buffers, one per thread.
+pub struct Search {
+    k: usize,
+    near: Nearest,
+    scanned: Vec<Neighbour>,
+}
+
+impl Search {
+    /// Searches for the `k` nearest.
+    pub fn new(k: usize) -> Self {
+        Search {
+            k,
+            near: Nearest::new(k),
+            scanned: Vec::new(),
+        }
+    }
+
+    /// The `k` nearest neighbours of `q` (but `skip`) among the points of `trees`, nearest
+    /// first.
+    pub fn nearest(&mut self, trees: &[&KdTree], q: &[f64], skip: u32) -> Vec<Neighbour> {
+        if trees.iter().map(|t| t.ids.len()).sum::<usize>() > SCAN_LIMIT {
+            self.near.clear();
+            for tree in trees {
+                tree.search(q, skip, &mut self.near);
+            }
+            return self.near.sorted();
+        }
+        self.scanned.clear();
+        for tree in trees {
+            tree.scan(q, skip, &mut self.scanned);
+        }
+        if self.scanned.len() > self.k && self.k > 0 {
+            self.scanned.select_nth_unstable(self.k - 1);
+        }
+        self.scanned.truncate(self.k);
+        self.scanned.sort_unstable();
+        self.scanned.clone()
+    }
+}
+
 /// A k-d tree over some of a slice's points. Each node's range of positions has its
 /// splitting point in the middle, the points before it not above it on the node's axis and
 /// those after it not below. The coordinates are copied in tree order, so that a leaf's
@@ -130,6 +178,46 @@ impl KdTree {
     pub fn search(&self, q: &[f64], skip: u32, near: &mut Nearest) {
         let mut offsets = [0.0; crate::space::MAX_DIM];
         self.visit(0, self.ids.len(), q, skip, near, &mut offsets);
+    }
+
+    /// Pushes every point of the tree but `skip` onto `out`, with its distance to `q`
+    /// computed as [`distance`] does.
+    fn scan(&self, q: &[f64], skip: u32, out: &mut Vec<Neighbour>) {
+        match self.d {
+            0 => {}
+            2 => self.scan_fixed::<2>(q, skip, out),
+            3 => self.scan_fixed::<3>(q, skip, out),
+            4 => self.scan_fixed::<4>(q, skip, out),
+            6 => self.scan_fixed::<6>(q, skip, out),
+            d => {
+                for (&id, p) in self.ids.iter().zip(self.coords.chunks_exact(d)) {
+                    if id != skip {
+                        out.push(Neighbour {
+                            distance: distance(q, p),
+                            id,
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`KdTree::scan`] in dimension `D`, unrolled: the same sums in the same order.
+    fn scan_fixed<const D: usize>(&self, q: &[f64], skip: u32, out: &mut Vec<Neighbour>) {
+        let q: &[f64; D] = q.try_into().expect("query of the tree's dimension");
+        out.reserve(self.ids.len());
+        for (&id, p) in self.ids.iter().zip(self.coords.chunks_exact(D)) {
+            let mut sum = -0.0;
+            for i in 0..D {
+                sum += (q[i] - p[i]) * (q[i] - p[i]);
+            }
+            if id != skip {
+                out.push(Neighbour {
+                    distance: sum.sqrt(),
+                    id,
+                });
+            }
+        }
     }
 
     fn point(&self, k: usize) -> &[f64] {
@@ -291,6 +379,65 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_search_scans_few_points_and_searches_many_and_finds_the_sorted_nearest_either_way() {
+        let mut h = 11u64;
+        let mut next = || {
+            h = splitmix64(h);
+            (h >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // Below and above the scan limit, in the unrolled dimensions and another, on a grid
+        // where distances tie.
+        let mut paths = [false; 2];
+        for (d, per_tree, grid) in [
+            (6, 60, false),
+            (6, 60, true),
+            (6, 400, false),
+            (6, 400, true),
+            (5, 100, true),
+            (2, 300, true),
+            (3, 2, false),
+        ] {
+            let n = 3 * per_tree;
+            paths[usize::from(n > SCAN_LIMIT)] = true;
+            let points: Vec<Vec<f64>> = (0..n)
+                .map(|_| {
+                    (0..d)
+                        .map(|_| {
+                            let x = next();
+                            if grid {
+                                (x * 3.0).floor() / 3.0
+                            } else {
+                                x
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let groups: Vec<Vec<u32>> = (0..3)
+                .map(|g| ((g * per_tree) as u32..((g + 1) * per_tree) as u32).collect())
+                .collect();
+            let trees: Vec<KdTree> = groups.iter().map(|ids| KdTree::new(&points, ids)).collect();
+            let all: Vec<u32> = (0..n as u32).collect();
+            let mut search = Search::new(16);
+            for v in (0..n as u32).step_by(5) {
+                let q = &points[v as usize];
+                let around: Vec<&KdTree> = trees.iter().collect();
+                assert_eq!(
+                    search.nearest(&around, q, v),
+                    brute(&points, &all, q, v, 16),
+                    "d = {d}, n = {n}, grid {grid}, vertex {v}"
+                );
+                assert_eq!(
+                    search.nearest(&around[..1], q, v),
+                    brute(&points, &groups[0], q, v, 16),
+                    "d = {d}, one tree, vertex {v}"
+                );
+            }
+        }
+        assert_eq!(paths, [true, true], "both the scan and the trees ran");
     }
 
     #[test]

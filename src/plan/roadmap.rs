@@ -12,7 +12,7 @@ use std::collections::BinaryHeap;
 
 use rayon::prelude::*;
 
-use crate::plan::nearest::{distance, KdTree, Nearest, Neighbour};
+use crate::plan::nearest::{distance, KdTree, Neighbour, Search};
 use crate::plan::sampling::Sequence;
 use crate::plan::tree::Tree;
 use crate::space::MAX_DIM;
@@ -123,19 +123,15 @@ pub fn connect(
         .into_par_iter()
         .with_min_len(64)
         .map_init(
-            || Nearest::new(NEAREST),
-            |near, v| {
+            || Search::new(NEAREST),
+            |search, v| {
                 let g = group[v];
-                near.clear();
-                for h in [Some(g), Some(g + 1), g.checked_sub(1)]
+                let around: Vec<&KdTree> = [Some(g), Some(g + 1), g.checked_sub(1)]
                     .into_iter()
                     .flatten()
-                {
-                    if let Some(tree) = trees.get(h) {
-                        tree.search(&vertices[v], v as u32, near);
-                    }
-                }
-                near.sorted()
+                    .filter_map(|h| trees.get(h))
+                    .collect();
+                search.nearest(&around, &vertices[v], v as u32)
             },
         )
         .collect();
