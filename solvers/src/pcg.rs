@@ -372,6 +372,11 @@ pub(crate) fn breakdown(name: &str, what: &str, (row, pivot): (usize, f64)) -> S
 
 /// `x += alpha p`, `r -= alpha q`; returns `max_j |σ_j r_j| / a_jj` (the
 /// row scales `σ` from `scales`, `inv_diag` holding `1 / a_jj`) and `r · r`.
+///
+/// Kept out of line: inlined into [`Pcg::solve`], its accumulators were kept on the stack,
+/// a store and a load in the chain of every element (about a tenth of a `cg-dic` solve of
+/// `window_6d_130k`'s HF2).
+#[inline(never)]
 fn update<'s>(
     x: &mut [f64],
     r: &mut [f64],
