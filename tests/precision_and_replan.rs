@@ -170,6 +170,7 @@ fn a_replanned_field_equals_a_cold_solve_on_the_same_tree() {
                     None,
                     None,
                     SmallValues::AsSolved,
+                    None,
                 )
                 .unwrap()
             };
@@ -355,7 +356,8 @@ fn replans(
 }
 
 /// A scene file, its solver (or the scene's), goals, the HF2 starts that must occur and
-/// those that must not, and whether a replan must refine.
+/// those that must not, whether a replan must refine, and whether an HF2 started from an
+/// approximate HF1's channel must be stopped.
 type Case<'a> = (
     &'a str,
     Option<&'a str>,
@@ -363,16 +365,18 @@ type Case<'a> = (
     &'a [Hf2Start],
     &'a [Hf2Start],
     bool,
+    bool,
 );
 
 #[test]
 fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
     // Replans whose first round connects (a goal in the last goal's cell, new channels)
     // and one whose first round must refine. cholesky (2-d) offers no approximate HF1:
-    // HF2 starts from the solved HF1's channel. cg-dic (6-d) does, and its HF2 starts from
-    // that channel: right for the window's goals, wrong for some of the others after a
-    // goal across the slab. cg-amg's set-up keeps the last one's aggregates, so its HF2
-    // never starts from a channel that may be wrong.
+    // HF2 starts from the solved HF1's channel. cg-dic (6-d) offers them, and its HF2
+    // starts from their channels: right for the window's goals, wrong for some of the
+    // others after a goal across the slab, where the HF2 started is stopped and another
+    // starts. cg-amg's set-up keeps the last one's aggregates, so its HF2 never starts
+    // from a channel that may be wrong.
     let window_goals = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/bench/window_6d_130k_goals.txt"),
     )
@@ -392,7 +396,7 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
     let window = "bench/window_6d_130k.toml";
     let bend_goals = vec![vec![0.1, 0.7], vec![0.1001, 0.7001], vec![0.85, 0.3]];
     use Hf2Start::*;
-    let approximate = &[BesideHf1, AfterWrongChannel];
+    let approximate = &[BesideHf1, BesideRoadmapAfterWrongChannel];
     let cases: [Case; 4] = [
         (
             "bend_corridor.toml",
@@ -401,16 +405,18 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
             &[BesideRoadmap],
             approximate,
             false,
+            false,
         ),
-        (window, None, window_goals.clone(), &[BesideHf1], &[], true),
         (
             window,
             None,
-            wrong_goals,
-            &[BesideHf1, AfterWrongChannel],
+            window_goals.clone(),
+            &[BesideHf1],
             &[],
+            true,
             false,
         ),
+        (window, None, wrong_goals, &[BesideHf1], &[], false, true),
         (
             window,
             Some("cg-amg"),
@@ -418,9 +424,10 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
             &[BesideRoadmap],
             approximate,
             false,
+            false,
         ),
     ];
-    for (file, solver, goals, must, never, refines) in cases {
+    for (file, solver, goals, must, never, refines, stops) in cases {
         let case = format!("{file} {solver:?}");
         let apart = replans(file, solver, &goals, false);
         let beside = replans(file, solver, &goals, true);
@@ -435,7 +442,13 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
                 "{case} plan {i}"
             );
             assert_eq!(a.stats.hf2_start, Hf2Start::AfterRoadmap, "{case} plan {i}");
+            assert_eq!(a.stats.hf2_stopped, 0, "{case} plan {i}");
         }
+        let stopped: Vec<usize> = beside.iter().map(|p| p.stats.hf2_stopped).collect();
+        assert!(
+            !stops || stopped.iter().any(|&k| k > 0),
+            "{case}: no HF2 stopped: {stopped:?}"
+        );
         let starts: Vec<Hf2Start> = beside.iter().map(|p| p.stats.hf2_start).collect();
         for start in must {
             assert!(starts.contains(start), "{case}: no {start:?} in {starts:?}");
@@ -451,7 +464,7 @@ fn hf2_beside_hf1_and_the_roadmap_gives_the_plans_of_one_step_after_another() {
             let new_channel = plan.stats.rounds == 1 && plan.channel != last.channel;
             if never.is_empty() && new_channel {
                 assert!(
-                    matches!(plan.stats.hf2_start, BesideHf1 | AfterWrongChannel),
+                    approximate.contains(&plan.stats.hf2_start),
                     "{case} plan {}: {:?}",
                     i + 1,
                     plan.stats.hf2_start

@@ -42,7 +42,7 @@ pub use cg_ssor::CgSsor;
 pub use cholesky::{Cholesky, Factorization};
 pub use csr::{MatrixError, SymCsr};
 pub use relaxation::Relaxation;
-pub use solver::{SolveError, SolveInfo, SolveParams, Solver, Watch};
+pub use solver::{Offer, SolveError, SolveInfo, SolveParams, Solver, Watch};
 
 /// The solver names accepted by [`by_name`], in the order to show users.
 pub const SOLVER_NAMES: &[&str] = &[

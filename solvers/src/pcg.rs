@@ -24,7 +24,8 @@
 //! (or the initial residual) is at most its threshold, and the solve goes on,
 //! it is offered the iterate — `x` itself (explicit), or a copy of `x` with the
 //! pass's correction added (split), which leaves the loop's vectors as they
-//! were, so the solve is the same to the bit.
+//! were, so the solve is the same to the bit — and the offer sets the next
+//! threshold. Each iteration first looks at the watch's stop flag.
 //!
 //! **Costs.** `iterations` counts CG steps; `matvecs` counts the initial
 //! residual, one product per step (with `A`, or with `Â`, which reads every
@@ -158,7 +159,7 @@ impl Pcg {
         b: &[f64],
         x: &mut [f64],
         mut form: Form,
-        mut watch: Option<&mut Watch>,
+        watch: Option<&mut Watch>,
     ) -> Result<SolveInfo, SolveError> {
         let (name, tolerance) = (run.name, run.params.tolerance);
         check_solve_inputs(name, run.setup, a, b, x)?;
@@ -170,8 +171,10 @@ impl Pcg {
         if residual <= tolerance {
             return Ok(run.info(0, residual, matvecs));
         }
-        if let Some(w) = watch.take_if(|w| residual <= w.at) {
-            (w.offer)(x);
+        let mut unwatched = Watch::default();
+        let watch = watch.unwrap_or(&mut unwatched);
+        if watch.due(residual) {
+            watch.take(x);
         }
         let guard_factor = match form {
             Form::Explicit(_) => 1.0,
@@ -183,6 +186,12 @@ impl Pcg {
             let (mut rz, cost) = self.begin_pass(a, &mut form);
             matvecs += cost;
             while iterations < run.params.max_iterations {
+                if watch.stopped() {
+                    return Err(SolveError::Stopped {
+                        solver: name.to_owned(),
+                        iterations,
+                    });
+                }
                 let pq = self.product(a, &mut form);
                 matvecs += 1.0;
                 check_curvature(name, pq, rz, iterations)?;
@@ -204,8 +213,8 @@ impl Pcg {
                     guard *= guard_factor;
                     continue 'pass;
                 }
-                if let Some(w) = watch.take_if(|w| estimate <= w.at) {
-                    self.offer(x, &mut form, w);
+                if watch.due(estimate) {
+                    self.offer(x, &mut form, watch);
                 }
                 let (rz_new, cost) = self.precondition(a, &mut form, rr);
                 matvecs += cost;
@@ -306,11 +315,11 @@ impl Pcg {
     /// pass's correction added (split), which leaves the solve as it was.
     fn offer(&mut self, x: &[f64], form: &mut Form, watch: &mut Watch) {
         match form {
-            Form::Explicit(_) => (watch.offer)(x),
+            Form::Explicit(_) => watch.take(x),
             Form::Split(split) => {
                 let mut iterate = x.to_vec();
                 split.add_correction(&self.xh, &mut iterate);
-                (watch.offer)(&iterate);
+                watch.take(&iterate);
             }
         }
     }

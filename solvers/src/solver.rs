@@ -2,6 +2,7 @@
 //! every solver shares.
 
 use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::SymCsr;
 
@@ -102,6 +103,13 @@ pub enum SolveError {
         /// The backend's message.
         detail: String,
     },
+    /// The caller stopped the solve ([`Watch::stop`]): its solution was no longer wanted.
+    Stopped {
+        /// The solver's name.
+        solver: String,
+        /// Iterations performed.
+        iterations: usize,
+    },
 }
 
 impl fmt::Display for SolveError {
@@ -131,20 +139,54 @@ impl fmt::Display for SolveError {
                 write!(f, "{solver}: invalid parameter: {detail}")
             }
             Self::Backend { solver, detail } => write!(f, "{solver}: backend failure: {detail}"),
+            Self::Stopped { solver, iterations } => {
+                write!(f, "{solver}: stopped by the caller after {iterations} iterations")
+            }
         }
     }
 }
 
 impl std::error::Error for SolveError {}
 
-/// An intermediate iterate wanted during a solve ([`Solver::solve_watched`]), for work
-/// that can start from an approximate solution while the solve goes on.
+/// What a [`Watch`] hands iterates to: it returns the threshold of the next offer.
+pub type Offer<'a> = dyn FnMut(&[f64]) -> Option<f64> + 'a;
+
+/// Intermediate iterates wanted during a solve ([`Solver::solve_watched`]), for work
+/// that can start from an approximate solution while the solve goes on, and a flag that
+/// stops a solve whose solution is no longer wanted.
+#[derive(Default)]
 pub struct Watch<'a> {
-    /// The estimate of the scaled residual at or below which the iterate is offered.
+    /// The estimate of the scaled residual at or below which the next iterate is offered.
     pub at: f64,
-    /// Receives the iterate, once. Computing it (the CG solvers in split form convert
-    /// their correction) is not counted in the solve's `matvecs`.
-    pub offer: &'a mut dyn FnMut(&[f64]),
+    /// Receives the iterate, and returns the threshold of the next offer (`None`: no
+    /// more). Computing the iterate (the CG solvers in split form convert their
+    /// correction) is not counted in the solve's `matvecs`. `None`: no offers.
+    pub offer: Option<&'a mut Offer<'a>>,
+    /// When set, the solve returns [`SolveError::Stopped`] at its next iteration (solvers
+    /// that do not iterate look at it once, before they start).
+    pub stop: Option<&'a AtomicBool>,
+}
+
+impl Watch<'_> {
+    /// Whether [`Watch::stop`] is set.
+    pub fn stopped(&self) -> bool {
+        self.stop.is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+
+    /// Whether an iterate is due at the estimate `estimate`.
+    pub fn due(&self, estimate: f64) -> bool {
+        self.offer.is_some() && estimate <= self.at
+    }
+
+    /// Offers `iterate` and takes the next threshold.
+    pub fn take(&mut self, iterate: &[f64]) {
+        if let Some(offer) = self.offer.as_mut() {
+            match offer(iterate) {
+                Some(next) => self.at = next,
+                None => self.offer = None,
+            }
+        }
+    }
 }
 
 /// A solver for symmetric positive definite systems `A x = b`.
@@ -196,7 +238,12 @@ pub trait Solver: Send {
         x: &mut [f64],
         watch: &mut Watch<'_>,
     ) -> Result<SolveInfo, SolveError> {
-        let _ = watch;
+        if watch.stopped() {
+            return Err(SolveError::Stopped {
+                solver: self.name().to_string(),
+                iterations: 0,
+            });
+        }
         self.solve(a, b, x)
     }
 

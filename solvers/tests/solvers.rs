@@ -9,6 +9,7 @@ use hfguide_solvers::{
 
 mod common;
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use common::{
@@ -627,8 +628,9 @@ fn fixing_unknowns_changes_exactly_what_the_definition_changes() {
 }
 
 #[test]
-fn a_watched_solve_offers_one_iterate_on_the_way_and_the_same_solution() {
+fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
     let params = SolveParams::default();
+    let thresholds = [1e-4, 1e-7];
     for (label, a, b) in systems() {
         for &name in SOLVER_NAMES {
             let mut plain = by_name(name, params.clone()).expect("known name");
@@ -639,15 +641,21 @@ fn a_watched_solve_offers_one_iterate_on_the_way_and_the_same_solution() {
             let mut watched = by_name(name, params.clone()).expect("known name");
             watched.setup(&a).expect("setup");
             let mut offers: Vec<Vec<f64>> = Vec::new();
-            let mut offer = |x: &[f64]| offers.push(x.to_vec());
-            let mut watch = Watch {
-                at: 1e-5,
-                offer: &mut offer,
-            };
             let mut x = vec![0.0; a.n()];
-            let info = watched
-                .solve_watched(&a, &b, &mut x, &mut watch)
-                .expect("solve");
+            let info = {
+                let mut offer = |x: &[f64]| {
+                    offers.push(x.to_vec());
+                    thresholds.get(offers.len()).copied()
+                };
+                let mut watch = Watch {
+                    at: thresholds[0],
+                    offer: Some(&mut offer),
+                    stop: None,
+                };
+                watched
+                    .solve_watched(&a, &b, &mut x, &mut watch)
+                    .expect("solve")
+            };
             assert_eq!(
                 x, expected,
                 "{name} on {label}: not the plain solve's solution"
@@ -660,35 +668,106 @@ fn a_watched_solve_offers_one_iterate_on_the_way_and_the_same_solution() {
             }
             assert_eq!(
                 offers.len(),
-                1,
+                2,
                 "{name} on {label}: {} offers",
                 offers.len()
             );
-            // An iterate of the solve: well short of the tolerance, and near the
-            // threshold (the split form's estimate is only an estimate).
-            let residual = a.scaled_residual(&b, &offers[0]);
+            let mut last_stop = 0;
+            for (offered, threshold) in offers.iter().zip(thresholds) {
+                // An iterate of the solve: well short of the tolerance, and near the
+                // threshold (the split form's estimate is only an estimate).
+                let residual = a.scaled_residual(&b, offered);
+                assert!(
+                    residual > params.tolerance && residual < threshold * 1e2,
+                    "{name} on {label}: offered an iterate of residual {residual:e} at \
+                     {threshold:e}"
+                );
+                // It is the iterate itself: what the solve hands back when stopped there,
+                // later than the one before.
+                let stopped_at = (0..info.iterations).find(|&k| {
+                    let mut capped = by_name(
+                        name,
+                        SolveParams {
+                            max_iterations: k,
+                            ..params.clone()
+                        },
+                    )
+                    .expect("known name");
+                    capped.setup(&a).expect("setup");
+                    let mut x = vec![0.0; a.n()];
+                    let _ = capped.solve(&a, &b, &mut x);
+                    x == *offered
+                });
+                let Some(k) = stopped_at else {
+                    panic!(
+                        "{name} on {label}: the offer at {threshold:e} is no iterate of the solve"
+                    );
+                };
+                assert!(k > last_stop || last_stop == 0, "{name} on {label}");
+                last_stop = k;
+            }
+        }
+    }
+}
+
+#[test]
+fn a_solve_whose_stop_flag_is_set_stops_at_its_next_iteration() {
+    let params = SolveParams::default();
+    for (label, a, b) in systems() {
+        for &name in SOLVER_NAMES {
+            // Set before the solve: no solver starts.
+            let mut solver = by_name(name, params.clone()).expect("known name");
+            solver.setup(&a).expect("setup");
+            let stop = AtomicBool::new(true);
+            let mut x = vec![0.0; a.n()];
+            let mut watch = Watch {
+                stop: Some(&stop),
+                ..Watch::default()
+            };
+            match solver.solve_watched(&a, &b, &mut x, &mut watch) {
+                Err(SolveError::Stopped { iterations: 0, .. }) => {}
+                other => panic!("{name} on {label}: {other:?}"),
+            }
+            if solver.is_direct() || name == "relaxation" || name == "sor" {
+                continue;
+            }
+            // Set by an offer on the way: the solve stops before its next step, where the
+            // offered iterate was (the iterations of the offer's threshold).
+            let stop = AtomicBool::new(false);
+            let mut offered_after = None;
+            let mut x = vec![0.0; a.n()];
+            let result = {
+                let mut offer = |_: &[f64]| {
+                    stop.store(true, Ordering::Relaxed);
+                    None
+                };
+                let mut watch = Watch {
+                    at: 1e-5,
+                    offer: Some(&mut offer),
+                    stop: Some(&stop),
+                };
+                solver.solve_watched(&a, &b, &mut x, &mut watch)
+            };
+            if let Err(SolveError::Stopped { iterations, .. }) = result {
+                offered_after = Some(iterations);
+            }
+            let iterations = offered_after
+                .unwrap_or_else(|| panic!("{name} on {label}: not stopped: {result:?}"));
+            let mut capped = by_name(
+                name,
+                SolveParams {
+                    max_iterations: iterations,
+                    ..params.clone()
+                },
+            )
+            .expect("known name");
+            capped.setup(&a).expect("setup");
+            let mut y = vec![0.0; a.n()];
+            let _ = capped.solve(&a, &b, &mut y);
+            let residual = a.scaled_residual(&b, &y);
             assert!(
-                residual > params.tolerance && residual < 1e-5 * 1e2,
-                "{name} on {label}: offered an iterate of residual {residual:e}"
-            );
-            // It is the iterate itself: what the solve hands back when stopped there.
-            let stopped_at = (0..info.iterations).find(|&k| {
-                let mut capped = by_name(
-                    name,
-                    SolveParams {
-                        max_iterations: k,
-                        ..params.clone()
-                    },
-                )
-                .expect("known name");
-                capped.setup(&a).expect("setup");
-                let mut x = vec![0.0; a.n()];
-                let _ = capped.solve(&a, &b, &mut x);
-                x == offers[0]
-            });
-            assert!(
-                stopped_at.is_some(),
-                "{name} on {label}: the offer is no iterate of the solve"
+                iterations > 0 && residual > params.tolerance && residual < 1e-5 * 1e2,
+                "{name} on {label}: stopped after {iterations} iterations, residual {residual:e}"
             );
         }
     }

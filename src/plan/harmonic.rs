@@ -10,6 +10,7 @@
 
 use std::collections::VecDeque;
 use std::fmt;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use hfguide_solvers::{MatrixError, SolveError, SolveInfo, Solver, SymCsr, Watch};
@@ -130,7 +131,8 @@ pub enum HarmonicError {
 /// one of the same system) is the initial guess of iterative solvers; when it meets the
 /// solver's tolerance already it is taken as the solution, for any solver, without set-up
 /// or solve (checking it costs one product with the matrix). `small` says whether the
-/// iterative solvers' exponentially small values are resolved.
+/// iterative solvers' exponentially small values are resolved. When `stop` is set, the
+/// solve ends at its next iteration with [`SolveError::Stopped`](hfguide_solvers::SolveError::Stopped).
 #[allow(clippy::too_many_arguments)]
 pub fn solve(
     kind: FieldKind,
@@ -142,6 +144,7 @@ pub fn solve(
     warm_start: Option<&[f64]>,
     base: Option<&System>,
     small: SmallValues,
+    stop: Option<&AtomicBool>,
 ) -> Result<Field, HarmonicError> {
     let roles = roles(transparency, low);
     let system = match base.and_then(|base| base.with_low_cells(&roles)) {
@@ -165,6 +168,10 @@ pub fn solve(
         Some(_) => Prepare::SetupUnlessSolved,
         None => Prepare::Setup,
     };
+    let mut watch = stop.map(|stop| Watch {
+        stop: Some(stop),
+        ..Watch::default()
+    });
     let info = run_solver(
         kind,
         &system.matrix,
@@ -173,7 +180,7 @@ pub fn solve(
         &mut x,
         prepare,
         small,
-        None,
+        watch.as_mut(),
     )?;
     finish(
         kind,
@@ -213,7 +220,7 @@ fn run_solver(
     x: &mut [f64],
     prepare: Prepare,
     small: SmallValues,
-    watch: Option<&mut Watch>,
+    mut watch: Option<&mut Watch>,
 ) -> Result<SolveInfo, HarmonicError> {
     if a.n() == 0 {
         return Ok(SolveInfo {
@@ -245,13 +252,20 @@ fn run_solver(
             if prepare != Prepare::Nothing {
                 solver.setup(a).map_err(err)?;
             }
-            match watch {
+            match &mut watch {
                 Some(watch) => solver.solve_watched(a, b, x, watch),
                 None => solver.solve(a, b, x),
             }
             .map_err(err)?
         }
     };
+    // A stop that came after the solve's last iteration: its solution is not wanted either.
+    if watch.is_some_and(|w| w.stopped()) {
+        return Err(err(SolveError::Stopped {
+            solver: solver.name().to_string(),
+            iterations: info.iterations,
+        }));
+    }
     if small == SmallValues::Resolved && !solver.is_direct() {
         resolve_decay(a, b, x, solver, &mut info).map_err(err)?;
     }
@@ -408,13 +422,15 @@ fn finish(
     })
 }
 
-/// The scaled residual, as a fraction of the square root of the tolerance, at which
-/// [`Green::hf1`] offers its approximate HF1: a little past half way in digits. There
-/// steepest descent from the start usually takes the channel of the solved HF1, about half
-/// way through the solve: on `window_6d_130k`, in 27 of the 29 replans to random goals that
-/// were offered one (24 of 28 at the square root itself; 4 of 7 replans of another set at
-/// 10 to 1000 times the square root). A wrong channel costs HF2 twice.
-pub const EARLY_FRACTION: f64 = 0.1;
+/// The scaled residuals, as multiples of the square root of the tolerance, at which
+/// [`Green::hf1`] offers approximate HF1s: half way in digits, and a little past. Steepest
+/// descent from the start on them usually takes the channel of the solved HF1, more often
+/// the later the offer: on `window_6d_130k`, in 24 of the 28 replans to random goals that
+/// were offered one at 1, 27 of 29 at 0.1 (and 4 of 7 replans of another set at 10 to
+/// 1000). So work that needs the channel can start at the first offer and start again
+/// when the second (or the solved HF1) takes another channel; an earlier first offer is
+/// wrong too often to pay for the set-up that starting again costs.
+pub const EARLY_FRACTIONS: [f64; 2] = [1.0, 0.1];
 
 /// What [`Green::hf1`] offers an approximate HF1 to: its values over all cells and their
 /// roles.
@@ -469,10 +485,10 @@ impl Green {
     }
 
     /// HF1 with goal cell `goal` (one solve with the set-up of [`Green::new`]; `small` as
-    /// for [`solve`]). `early` is offered an approximate HF1 on the way (its values over
+    /// for [`solve`]). `early` is offered approximate HF1s on the way (their values over
     /// all cells and their roles), once the solve's estimate of its scaled residual is at
-    /// most [`EARLY_FRACTION`] of the square root of the tolerance. Only iterative solvers
-    /// offer one.
+    /// most each of [`EARLY_FRACTIONS`] times the square root of the tolerance. Only
+    /// iterative solvers offer them.
     #[allow(clippy::too_many_arguments)]
     pub fn hf1(
         &self,
@@ -504,6 +520,8 @@ impl Green {
         let roles = roles(transparency, &low);
         let mut info = match early {
             Some(early) => {
+                let root = solver.params().tolerance.sqrt();
+                let mut offered = 0;
                 let mut offer = |y: &[f64]| {
                     let yg = y[g];
                     if yg > 0.0 && yg.is_finite() {
@@ -512,10 +530,13 @@ impl Green {
                         values[goal] = LOW;
                         early(&values, &roles);
                     }
+                    offered += 1;
+                    EARLY_FRACTIONS.get(offered).map(|f| f * root)
                 };
                 let mut watch = Watch {
-                    at: EARLY_FRACTION * solver.params().tolerance.sqrt(),
-                    offer: &mut offer,
+                    at: EARLY_FRACTIONS[0] * root,
+                    offer: Some(&mut offer),
+                    stop: None,
                 };
                 run_solver(
                     kind,

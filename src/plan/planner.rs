@@ -11,6 +11,8 @@
 //! ```
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Mutex, PoisonError};
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -108,6 +110,9 @@ pub struct PlanStats {
     pub remedy: Option<String>,
     /// When the plan's HF2 was solved ([`Planner::set_overlap`]).
     pub hf2_start: Hf2Start,
+    /// HF2s started beside HF1 from an approximate HF1's channel and stopped because a
+    /// later approximate HF1, or the solved one, took another channel.
+    pub hf2_stopped: usize,
 }
 
 /// When a plan's HF2 was solved.
@@ -119,12 +124,12 @@ pub enum Hf2Start {
     /// From the solved HF1's channel, beside the roadmap's first try (the first round of
     /// a replan, with a solver that offers no approximate HF1 or may not use it).
     BesideRoadmap,
-    /// From the channel of the approximate HF1 that HF1's solve offered half way, beside
+    /// From the channel of an approximate HF1 that HF1's solve offered on the way, beside
     /// the rest of that solve and the roadmap's first try (the first round of a replan).
     BesideHf1,
-    /// After the roadmap, because the approximate HF1's channel was not the solved HF1's:
-    /// the HF2 solved for it was dropped.
-    AfterWrongChannel,
+    /// From the solved HF1's channel, beside the roadmap's first try, after the HF2 started
+    /// from an approximate HF1's channel was stopped: that channel was another.
+    BesideRoadmapAfterWrongChannel,
 }
 
 /// A solved planning problem.
@@ -469,15 +474,16 @@ impl<'s> Planner<'s> {
     /// Whether the first round of a replan computes HF2 beside HF1 and the roadmap's first
     /// try (on by default). That round usually runs on the tree of the last plan, whose
     /// channel the roadmap follows at once. HF2 needs only the channel, so it starts from
-    /// the channel of the approximate HF1 that an iterative solve offers half way, and
-    /// holds when that is HF1's channel (`stats.hf2_start`); the roadmap tries the channel
-    /// as soon as HF1 has it. With a direct solver, one whose set-up depends on the last
-    /// (`cg-amg`), or a pool of one thread, HF2 starts from the solved HF1's channel,
-    /// beside the roadmap. An HF2 that does not hold (another channel, or a roadmap that
-    /// fails) is dropped; its seconds still count in `stats.seconds.hf2`, which then
-    /// overlap `hf1`'s and `roadmap`'s. Everything runs in rayon's pool, so a pool of one
-    /// thread runs the steps one after the other. Off, everything runs one step after the
-    /// other; the plans are the same either way.
+    /// the channel of the first approximate HF1 that an iterative solve offers half way,
+    /// and is stopped and started again when a later approximate HF1, or the solved one,
+    /// takes another channel (`stats.hf2_start`, `stats.hf2_stopped`); the roadmap tries
+    /// the channel as soon as HF1 has it. With a direct solver, one whose set-up depends on
+    /// the last (`cg-amg`), or a pool of one thread, HF2 starts from the solved HF1's
+    /// channel, beside the roadmap. An HF2 that is stopped, or whose roadmap fails, is
+    /// dropped; its seconds still count in `stats.seconds.hf2`, which then overlap `hf1`'s
+    /// and `roadmap`'s. Everything runs in rayon's pool, so a pool of one thread runs the
+    /// steps one after the other. Off, everything runs one step after the other; the plans
+    /// are the same either way.
     pub fn set_overlap(&mut self, on: bool) {
         self.overlap = on;
     }
@@ -523,14 +529,15 @@ impl<'s> Planner<'s> {
     }
 
     /// [`Planner::hf1_and_channel`], then the roadmap's first try, with HF2 beside them on
-    /// rayon's pool: HF2 starts from the channel of the approximate HF1 that an iterative
-    /// solver offers half way through its solve ([`Green::hf1`]), or else from the
-    /// channel once HF1 is solved; the roadmap tries the channel as soon as HF1 has it.
-    /// The HF2 holds only when its channel is HF1's ([`Beside::hf2_for`]), and it is the
-    /// HF2 that channel gets one step after the other: HF2 reads nothing of HF1 but the
+    /// rayon's pool: HF2 starts from the channel of the first approximate HF1 that an
+    /// iterative solver offers on the way ([`Green::hf1`]), and starts again, the last one
+    /// stopped, whenever a later approximate HF1 or the solved one takes another channel;
+    /// without approximate HF1s it starts from the solved HF1's channel. The roadmap tries
+    /// the channel as soon as HF1 has it. The HF2 of the solved HF1's channel is the HF2
+    /// that channel gets one step after the other: HF2 reads nothing of HF1 but the
     /// channel, and it starts early only with a solver whose set-up depends on the matrix
-    /// alone, so that a dropped HF2 changes nothing after it. A pool of one thread runs
-    /// the HF2 after the rest.
+    /// alone, so that a stopped HF2 changes nothing after it. A pool of one thread runs the
+    /// HF2s after the rest.
     fn hf1_beside_hf2(
         &mut self,
         green_solver: &mut Box<dyn Solver>,
@@ -547,13 +554,16 @@ impl<'s> Planner<'s> {
         // take that elimination order as it is.
         let order = green_solver.elimination_order();
         // The approximate HF1's channel may be wrong: HF2 starts from it only where a
-        // dropped HF2 changes nothing after it (a solver whose set-up depends on the last
+        // stopped HF2 changes nothing after it (a solver whose set-up depends on the last
         // would carry the wrong channel's into the right one's) and another thread can
         // take it (on one, it would run after the roadmap anyway).
         let approximate =
             !hf2_solver.setup_depends_on_earlier() && rayon::current_num_threads() > 1;
         let leaves = self.tree.leaf_count();
         let boundary = self.config.boundary;
+        let parts = &*self
+            .parts
+            .get_or_insert_with(|| Parts::of(&self.graph, &self.transparency));
         let (graph, transparency, green) =
             (&self.graph, &self.transparency[..], self.green.as_ref());
         let mut hf1_work = Hf1Work {
@@ -564,66 +574,79 @@ impl<'s> Planner<'s> {
             last_hf1: &mut self.last_hf1,
             channel_s: &mut self.stats.seconds.channel,
         };
-        let hf2_work = Hf2Work {
-            graph,
-            transparency,
-            boundary,
-            green,
-            parts: &mut self.parts,
-        };
         let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
         let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
-        let mut hf2_out: Option<(Vec<u32>, bool, EarlyHf2, f64)> = None;
-        let mut hf2_job = Some((
-            hf2_work,
-            hf2_solver,
-            self.last_hf2.clone(),
+        let last_hf2 = &self.last_hf2;
+        let stop = AtomicBool::new(false);
+        let state = Mutex::new(Hf2Worker {
+            solver: Some(&mut **hf2_solver),
             order,
-            &mut hf2_out,
-        ));
+            running: false,
+            wanted: None,
+            solved: None,
+            stopped: 0,
+            seconds: 0.0,
+        });
         let (attempt, hf1_s, first) = rayon::scope(|scope| {
-            // Spawns HF2 for `channel` (`early`: the approximate HF1's), the first time
-            // only.
-            let mut start_hf2 = |channel: Vec<u32>, early: bool| {
-                let Some((mut work, solver, mut last, order, out)) = hf2_job.take() else {
+            let (state, stop) = (&state, &stop);
+            // Asks for HF2 with `channel` (`early`: an approximate HF1's; `None`: none),
+            // stopping the HF2 in progress when it is for another; starts the worker when
+            // none runs.
+            let follow = |wanted: Option<(&[u32], bool)>| {
+                let mut s = state.lock().unwrap_or_else(PoisonError::into_inner);
+                if s.wanted.as_ref().map(|(c, _)| c.as_slice()) == wanted.map(|(c, _)| c) {
                     return;
+                }
+                s.wanted = wanted.map(|(c, early)| (c.to_vec(), early));
+                if s.running {
+                    stop.store(true, Ordering::Relaxed);
+                    return;
+                }
+                if s.wanted.is_none() {
+                    return;
+                }
+                s.running = true;
+                let work = Hf2Work {
+                    graph,
+                    transparency,
+                    boundary,
+                    green,
+                    parts,
                 };
-                scope.spawn(move |_| {
-                    let t = Instant::now();
-                    if let Some(order) = order {
-                        solver.suggest_order(order);
-                    }
-                    let in_channel = channel_mask(leaves, &channel);
-                    let hf2 = work.solve(solver.as_mut(), &in_channel, &mut last);
-                    let seconds = t.elapsed().as_secs_f64();
-                    *out = Some((channel, early, EarlyHf2 { hf2, last }, seconds));
-                });
+                scope.spawn(move |_| Hf2Worker::run(state, stop, work, leaves, last_hf2));
             };
-            let mut early = |channel| start_hf2(channel, true);
-            let attempt = hf1_work.solve(
-                green_solver.as_mut(),
-                start_cell,
-                goal_cell,
-                approximate.then_some(&mut early as &mut dyn FnMut(Vec<u32>)),
-            );
+            let attempt = {
+                let mut early = |channel: Vec<u32>| follow(Some((&channel, true)));
+                hf1_work.solve(
+                    green_solver.as_mut(),
+                    start_cell,
+                    goal_cell,
+                    approximate.then_some(&mut early as &mut dyn FnMut(Vec<u32>)),
+                )
+            };
             let hf1_s = t.elapsed().as_secs_f64();
             let first = match &attempt {
                 Ok(Some((_, channel))) => {
-                    start_hf2(channel.clone(), false);
+                    follow(Some((channel, false)));
                     let t = Instant::now();
                     let route =
                         roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
                     Some((route, t.elapsed().as_secs_f64()))
                 }
-                _ => None,
+                _ => {
+                    follow(None);
+                    None
+                }
             };
             (attempt, hf1_s, first)
         });
         self.stats.seconds.hf1 += hf1_s;
-        let hf2 = hf2_out.map(|(channel, early, hf2, seconds)| {
-            self.stats.seconds.hf2 += seconds;
-            (channel, early, hf2)
-        });
+        let worker = state.into_inner().unwrap_or_else(PoisonError::into_inner);
+        self.stats.seconds.hf2 += worker.seconds;
+        let stopped = worker.stopped;
+        let hf2 = worker
+            .solved
+            .map(|(channel, early, hf2)| (channel, early, stopped, hf2));
         (attempt, Beside { first, hf2 })
     }
 
@@ -744,7 +767,8 @@ impl<'s> Planner<'s> {
         };
         // The HF2 made beside holds if the roadmap connects in this round (densifying
         // changes no transparency before the next round's refresh).
-        let early_hf2 = beside.hf2_for(&channel);
+        let (early_hf2, stopped) = beside.hf2_for(&channel);
+        self.stats.hf2_stopped += stopped;
         let route = match self.route(&channel, beside.first)? {
             Ok(route) => route,
             Err(step) => return Ok(step),
@@ -849,9 +873,7 @@ impl<'s> Planner<'s> {
         early: BesideHf2,
     ) -> Result<Step, PlanError> {
         let start = match &early {
-            BesideHf2::Held(_, true) => Hf2Start::BesideHf1,
-            BesideHf2::Held(_, false) => Hf2Start::BesideRoadmap,
-            BesideHf2::WrongChannel => Hf2Start::AfterWrongChannel,
+            BesideHf2::Held(_, start) => *start,
             BesideHf2::None => Hf2Start::AfterRoadmap,
         };
         let hf2 = match early {
@@ -859,7 +881,7 @@ impl<'s> Planner<'s> {
                 self.last_hf2 = last;
                 hf2
             }
-            BesideHf2::WrongChannel | BesideHf2::None => {
+            BesideHf2::None => {
                 let t = Instant::now();
                 let in_channel = channel_mask(self.tree.leaf_count(), &channel);
                 // HF2's matrix has the Green's-function matrix's pattern: its direct solver
@@ -872,9 +894,11 @@ impl<'s> Planner<'s> {
                     transparency: &self.transparency,
                     boundary: self.config.boundary,
                     green: self.green.as_ref(),
-                    parts: &mut self.parts,
+                    parts: self
+                        .parts
+                        .get_or_insert_with(|| Parts::of(&self.graph, &self.transparency)),
                 };
-                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut self.last_hf2);
+                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut self.last_hf2, None);
                 self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
                 hf2
             }
@@ -1698,36 +1722,107 @@ impl Hf1Work<'_> {
     }
 }
 
-/// What [`Planner::hf1_beside_hf2`] made beside HF1: the roadmap's first try, and HF2 with
-/// the channel it was solved for.
+/// What [`Planner::hf1_beside_hf2`] made beside HF1: the roadmap's first try, and the last
+/// HF2 started with the channel it was solved for.
 #[derive(Default)]
 struct Beside {
     first: Option<RoadmapTry>,
-    /// HF2, the channel it was solved for, and whether that was the approximate HF1's.
-    hf2: Option<(Vec<u32>, bool, EarlyHf2)>,
+    /// HF2, the channel it was solved for, whether that was an approximate HF1's, and how
+    /// many HF2s were stopped before it.
+    hf2: Option<(Vec<u32>, bool, usize, EarlyHf2)>,
 }
 
 impl Beside {
-    /// The HF2 made beside, when it was solved for `channel`.
-    fn hf2_for(&mut self, channel: &[u32]) -> BesideHf2 {
+    /// The HF2 made beside, when it was solved for `channel`, and how many were stopped.
+    fn hf2_for(&mut self, channel: &[u32]) -> (BesideHf2, usize) {
         match self.hf2.take() {
-            Some((solved_for, approximate, hf2)) if solved_for == channel => {
-                BesideHf2::Held(hf2, approximate)
+            Some((solved_for, early, stopped, hf2)) if solved_for == channel => {
+                let start = match (early, stopped) {
+                    (true, _) => Hf2Start::BesideHf1,
+                    (false, 0) => Hf2Start::BesideRoadmap,
+                    (false, _) => Hf2Start::BesideRoadmapAfterWrongChannel,
+                };
+                (BesideHf2::Held(hf2, start), stopped)
             }
-            Some(_) => BesideHf2::WrongChannel,
-            None => BesideHf2::None,
+            Some((_, _, stopped, _)) => (BesideHf2::None, stopped + 1),
+            None => (BesideHf2::None, 0),
         }
     }
 }
 
 /// The HF2 made beside HF1 ([`Beside::hf2_for`]).
 enum BesideHf2 {
-    /// Solved for the channel, and whether from the approximate HF1's.
-    Held(EarlyHf2, bool),
-    /// Solved for another channel (the approximate HF1's), and dropped.
-    WrongChannel,
-    /// None made.
+    /// Solved for the channel, and when it started.
+    Held(EarlyHf2, Hf2Start),
+    /// None made for the channel.
     None,
+}
+
+/// The HF2 beside HF1 ([`Planner::hf1_beside_hf2`]): one task on the planner's HF2 solver
+/// that solves HF2 for the channel last asked for, stopping and starting again when asked
+/// for another, until it has solved the one asked for last.
+struct Hf2Worker<'a> {
+    /// The planner's HF2 solver, while no solve runs.
+    solver: Option<&'a mut dyn Solver>,
+    /// The elimination order to suggest to it ([`Solver::suggest_order`]).
+    order: Option<Vec<usize>>,
+    /// Whether the task runs.
+    running: bool,
+    /// The channel asked for, and whether it is an approximate HF1's.
+    wanted: Option<(Vec<u32>, bool)>,
+    /// The HF2 solved for the channel asked for last, with that channel and whether it
+    /// was an approximate HF1's.
+    solved: Option<(Vec<u32>, bool, EarlyHf2)>,
+    /// HF2s stopped, or solved for a channel no longer asked for.
+    stopped: usize,
+    /// Seconds of every HF2 started.
+    seconds: f64,
+}
+
+impl<'a> Hf2Worker<'a> {
+    /// The task: takes the channel asked for (and the solver) under the lock, solves HF2
+    /// outside it with `stop` as its stop flag, and, under the lock again, keeps the HF2
+    /// and ends when that channel is still the one asked for, else goes on with the new
+    /// one. The flag is cleared only under the lock, as a channel is taken, so a stop
+    /// asked for at any time after that stops this solve.
+    fn run(
+        state: &Mutex<Hf2Worker<'a>>,
+        stop: &AtomicBool,
+        mut work: Hf2Work<'_>,
+        leaves: usize,
+        last_hf2: &Option<(Vec<bool>, Vec<f64>)>,
+    ) {
+        let lock = || state.lock().unwrap_or_else(PoisonError::into_inner);
+        let mut s = lock();
+        while let Some((channel, early)) = s.wanted.clone() {
+            stop.store(false, Ordering::Relaxed);
+            let (Some(solver), order) = (s.solver.take(), s.order.take()) else {
+                break;
+            };
+            drop(s);
+            let t = Instant::now();
+            if let Some(order) = order {
+                solver.suggest_order(order);
+            }
+            let in_channel = channel_mask(leaves, &channel);
+            let mut last = last_hf2.clone();
+            let hf2 = work.solve(&mut *solver, &in_channel, &mut last, Some(stop));
+            let seconds = t.elapsed().as_secs_f64();
+            s = lock();
+            s.solver = Some(solver);
+            s.seconds += seconds;
+            if s.wanted.as_ref().map(|(c, _)| c) == Some(&channel) {
+                // One solved before for a channel asked for earlier is not wanted.
+                if s.solved.is_some() {
+                    s.stopped += 1;
+                }
+                s.solved = Some((channel, early, EarlyHf2 { hf2, last }));
+                break;
+            }
+            s.stopped += 1;
+        }
+        s.running = false;
+    }
 }
 
 /// What HF2 reads and caches, borrowed apart from the rest of the planner so that HF2 can
@@ -1737,7 +1832,7 @@ struct Hf2Work<'a> {
     transparency: &'a [f64],
     boundary: Boundary,
     green: Option<&'a Green>,
-    parts: &'a mut Option<Parts>,
+    parts: &'a Parts,
 }
 
 impl Hf2Work<'_> {
@@ -1749,9 +1844,12 @@ impl Hf2Work<'_> {
         solver: &mut dyn Solver,
         in_channel: &[bool],
         last: &mut Option<(Vec<bool>, Vec<f64>)>,
+        stop: Option<&AtomicBool>,
     ) -> Result<Field, HarmonicError> {
         let direct = solver.is_direct();
-        resolved_on_stall(direct, |small| self.once(solver, in_channel, last, small))
+        resolved_on_stall(direct, |small| {
+            self.once(solver, in_channel, last, small, stop)
+        })
     }
 
     /// One try of [`Hf2Work::solve`], from the last HF2 when that had the same channel
@@ -1763,6 +1861,7 @@ impl Hf2Work<'_> {
         in_channel: &[bool],
         last: &mut Option<(Vec<bool>, Vec<f64>)>,
         small: SmallValues,
+        stop: Option<&AtomicBool>,
     ) -> Result<Field, HarmonicError> {
         let warm = last
             .as_ref()
@@ -1778,13 +1877,12 @@ impl Hf2Work<'_> {
             warm,
             self.green.map(|g| g.system()),
             small,
+            stop,
         )?;
         *last = Some((in_channel.to_vec(), hf2.values.clone()));
-        let (graph, transparency) = (self.graph, self.transparency);
-        let parts = self
+        let graph = self.graph;
+        let connected = self
             .parts
-            .get_or_insert_with(|| Parts::of(graph, transparency));
-        let connected = parts
             .connected_to_low(&hf2.roles)
             .unwrap_or_else(|| harmonic::connected_to_low(graph, &hf2.roles));
         harmonic::check_descent_where(graph, &hf2.values, &hf2.roles, &connected)
@@ -2043,6 +2141,7 @@ max = [0.6, 0.8, 1.0]
             None,
             None,
             SmallValues::AsSolved,
+            None,
         )
         .unwrap();
         let gap = cold
