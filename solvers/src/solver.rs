@@ -226,11 +226,13 @@ pub trait Solver: Send {
     /// `info.setup_s` is the last setup's seconds.
     fn solve(&mut self, a: &SymCsr, b: &[f64], x: &mut [f64]) -> Result<SolveInfo, SolveError>;
 
-    /// [`Solver::solve`], offering `watch` the iterate once on the way: at the first point
-    /// where the solver's estimate of the scaled residual is at most [`Watch::at`] and the
-    /// solve has not finished yet. The solution is the same as [`Solver::solve`]'s, to the
-    /// bit. Solvers without intermediate iterates (direct ones, relaxation) offer none:
-    /// the default only solves.
+    /// [`Solver::solve`], offering `watch` iterates on the way: at the first point where
+    /// the solver's estimate of the scaled residual is at most [`Watch::at`] and the solve
+    /// has not finished yet, and then at each threshold the offer returns; and stopping
+    /// with [`SolveError::Stopped`] at the first iteration that finds [`Watch::stop`] set.
+    /// The solution is the same as [`Solver::solve`]'s, to the bit. Solvers without
+    /// intermediate iterates (direct ones, relaxation) offer none: the default looks at
+    /// the stop flag once, then only solves.
     fn solve_watched(
         &mut self,
         a: &SymCsr,

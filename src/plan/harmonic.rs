@@ -132,7 +132,7 @@ pub enum HarmonicError {
 /// solver's tolerance already it is taken as the solution, for any solver, without set-up
 /// or solve (checking it costs one product with the matrix). `small` says whether the
 /// iterative solvers' exponentially small values are resolved. When `stop` is set, the
-/// solve ends at its next iteration with [`SolveError::Stopped`](hfguide_solvers::SolveError::Stopped).
+/// solve ends at its next iteration with [`SolveError::Stopped`].
 #[allow(clippy::too_many_arguments)]
 pub fn solve(
     kind: FieldKind,
@@ -209,8 +209,8 @@ enum Prepare {
 }
 
 /// Runs `solver` on `a x = b` from the guess in `x` (prepared as `prepare` says), its
-/// small values resolved as `small` says, mapping errors to `kind`; `watch` is offered an
-/// iterate of the solve ([`Solver::solve_watched`]).
+/// small values resolved as `small` says, mapping errors to `kind`; `watch` is offered
+/// iterates of the solve and may stop it ([`Solver::solve_watched`]).
 #[allow(clippy::too_many_arguments)]
 fn run_solver(
     kind: FieldKind,
