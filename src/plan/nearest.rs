@@ -183,28 +183,35 @@ impl KdTree {
     /// Pushes every point of the tree but `skip` onto `out`, with its distance to `q`
     /// computed as [`distance`] does.
     fn scan(&self, q: &[f64], skip: u32, out: &mut Vec<Neighbour>) {
-        match self.d {
-            0 => {}
-            2 => self.scan_fixed::<2>(q, skip, out),
-            3 => self.scan_fixed::<3>(q, skip, out),
-            4 => self.scan_fixed::<4>(q, skip, out),
-            6 => self.scan_fixed::<6>(q, skip, out),
-            d => {
-                for (&id, p) in self.ids.iter().zip(self.coords.chunks_exact(d)) {
-                    if id != skip {
-                        out.push(Neighbour {
-                            distance: distance(q, p),
-                            id,
-                        });
-                    }
+        let d = self.d;
+        if d == 0 {
+            return;
+        }
+        let unrolled = match (d, q.len() == d) {
+            (2, true) => self.scan_fixed::<2>(q, skip, out),
+            (3, true) => self.scan_fixed::<3>(q, skip, out),
+            (4, true) => self.scan_fixed::<4>(q, skip, out),
+            (6, true) => self.scan_fixed::<6>(q, skip, out),
+            _ => false,
+        };
+        if !unrolled {
+            for (&id, p) in self.ids.iter().zip(self.coords.chunks_exact(d)) {
+                if id != skip {
+                    out.push(Neighbour {
+                        distance: distance(q, p),
+                        id,
+                    });
                 }
             }
         }
     }
 
     /// [`KdTree::scan`] in dimension `D`, unrolled: the same sums in the same order.
-    fn scan_fixed<const D: usize>(&self, q: &[f64], skip: u32, out: &mut Vec<Neighbour>) {
-        let q: &[f64; D] = q.try_into().expect("query of the tree's dimension");
+    /// Returns false, scanning nothing, when `q` is not of dimension `D`.
+    fn scan_fixed<const D: usize>(&self, q: &[f64], skip: u32, out: &mut Vec<Neighbour>) -> bool {
+        let Ok(q) = <&[f64; D]>::try_from(q) else {
+            return false;
+        };
         out.reserve(self.ids.len());
         for (&id, p) in self.ids.iter().zip(self.coords.chunks_exact(D)) {
             let mut sum = -0.0;
@@ -218,6 +225,7 @@ impl KdTree {
                 });
             }
         }
+        true
     }
 
     fn point(&self, k: usize) -> &[f64] {
