@@ -672,7 +672,7 @@ fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
                 "{name} on {label}: {} offers",
                 offers.len()
             );
-            let mut last_stop = 0;
+            let mut last_stop: Option<usize> = None;
             for (offered, threshold) in offers.iter().zip(thresholds) {
                 // An iterate of the solve: well short of the tolerance, and near the
                 // threshold (the split form's estimate is only an estimate).
@@ -703,8 +703,12 @@ fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
                         "{name} on {label}: the offer at {threshold:e} is no iterate of the solve"
                     );
                 };
-                assert!(k > last_stop || last_stop == 0, "{name} on {label}");
-                last_stop = k;
+                assert!(
+                    last_stop.is_none_or(|last| k > last),
+                    "{name} on {label}: offer after {k} iterations, the one before after \
+                     {last_stop:?}"
+                );
+                last_stop = Some(k);
             }
         }
     }
@@ -734,7 +738,6 @@ fn a_solve_whose_stop_flag_is_set_stops_at_its_next_iteration() {
             // Set by an offer on the way: the solve stops before its next step, where the
             // offered iterate was (the iterations of the offer's threshold).
             let stop = AtomicBool::new(false);
-            let mut offered_after = None;
             let mut x = vec![0.0; a.n()];
             let result = {
                 let mut offer = |_: &[f64]| {
@@ -748,11 +751,9 @@ fn a_solve_whose_stop_flag_is_set_stops_at_its_next_iteration() {
                 };
                 solver.solve_watched(&a, &b, &mut x, &mut watch)
             };
-            if let Err(SolveError::Stopped { iterations, .. }) = result {
-                offered_after = Some(iterations);
-            }
-            let iterations = offered_after
-                .unwrap_or_else(|| panic!("{name} on {label}: not stopped: {result:?}"));
+            let Err(SolveError::Stopped { iterations, .. }) = result else {
+                panic!("{name} on {label}: not stopped: {result:?}");
+            };
             let mut capped = by_name(
                 name,
                 SolveParams {
