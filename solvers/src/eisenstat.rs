@@ -120,6 +120,11 @@ pub(crate) struct Eisenstat {
     lower_ptr: Vec<usize>,
     lower_col: Vec<u32>,
     lower_val: Vec<f64>,
+    /// `a_ii`.
+    diag: Vec<f64>,
+    /// The pattern and diagonal rule of the last successful [`Self::prepare`]: a matrix
+    /// of the same pattern is prepared by [`Self::update`].
+    made_for: Option<(SetupKey, Diagonal)>,
     inv_dt: Vec<f64>,
     /// `a_ii - 2 D̃_i`.
     d_minus_2dt: Vec<f64>,
@@ -145,7 +150,24 @@ impl Eisenstat {
     /// Copies the strictly lower triangle and computes `D̃` for `a` (which
     /// [`Self::fits`]). `Err((row, value))` at a non-positive or non-finite
     /// `D̃` entry (DIC on a matrix that is not an M-matrix).
+    ///
+    /// When the last successful call was for a matrix of the same pattern with the same
+    /// rule, only what `a` changes is done again ([`Self::update`]): the same numbers,
+    /// to the bit, as a fresh set-up.
     pub fn prepare(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
+        let key = SetupKey::of(a);
+        let same_pattern = self.made_for.take() == Some((key, diagonal));
+        if same_pattern {
+            self.update(a, diagonal)?;
+        } else {
+            self.build(a, diagonal)?;
+        }
+        self.made_for = Some((key, diagonal));
+        Ok(())
+    }
+
+    /// The set-up from nothing.
+    fn build(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let n = a.n();
         let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
         self.lower_ptr.clear();
@@ -158,31 +180,88 @@ impl Eisenstat {
             self.lower_val.extend_from_slice(&v[rp[i]..dp[i]]);
             self.lower_ptr.push(self.lower_col.len());
         }
-        self.inv_dt.clear();
-        self.d_minus_2dt.clear();
-        self.s.clear();
-        for i in 0..n {
-            let aii = v[dp[i]];
-            let dt = match diagonal {
-                Diagonal::Ssor(omega) => aii / omega,
-                Diagonal::Dic => {
-                    aii - (rp[i]..dp[i])
-                        .map(|p| v[p] * v[p] * self.inv_dt[ci[p]])
-                        .sum::<f64>()
-                }
-            };
-            // NaN fails the comparison too.
-            if !(dt > 0.0 && dt.is_finite()) {
-                return Err((i, dt));
-            }
-            self.inv_dt.push(1.0 / dt);
-            self.d_minus_2dt.push(aii - 2.0 * dt);
-            self.s.push(dt.sqrt());
-        }
-        for w in [&mut self.e, &mut self.t] {
+        self.diag.clear();
+        self.diag.extend(dp.iter().map(|&p| v[p]));
+        for w in [
+            &mut self.inv_dt,
+            &mut self.d_minus_2dt,
+            &mut self.s,
+            &mut self.e,
+            &mut self.t,
+        ] {
             w.clear();
             w.resize(n, 0.0);
         }
+        for i in 0..n {
+            self.pivot(i, diagonal)?;
+        }
+        Ok(())
+    }
+
+    /// The set-up for `a`, whose pattern is that of the set-up matrix: the rows whose
+    /// entries changed take the new values, and `D̃` is computed again only at them and,
+    /// for DIC, at the later rows coupled to a row whose `1 / D̃` changed, in row order. Every other
+    /// row's inputs are the bits it had, so its `D̃` is too. The HF2 systems of one tree
+    /// differ in the rows of the cells that change channel and their neighbours; DIC's
+    /// changes then reach about a tenth of the rows (`window_6d_130k`), and this pass
+    /// costs little more than reading the matrix once.
+    fn update(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
+        let n = a.n();
+        let (rp, v, dp) = (a.row_ptr(), a.values(), a.diag_positions());
+        let propagates = diagonal == Diagonal::Dic;
+        // Whether row j's `1 / D̃` changed, for the later rows coupled to it.
+        let mut changed = vec![false; n];
+        for i in 0..n {
+            let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
+            let mut redo = false;
+            for (old, &new) in self.lower_val[lower.clone()]
+                .iter_mut()
+                .zip(&v[rp[i]..dp[i]])
+            {
+                if old.to_bits() != new.to_bits() {
+                    *old = new;
+                    redo = true;
+                }
+            }
+            let aii = v[dp[i]];
+            if self.diag[i].to_bits() != aii.to_bits() {
+                self.diag[i] = aii;
+                redo = true;
+            }
+            if !redo && propagates {
+                redo = self.lower_col[lower].iter().any(|&j| changed[j as usize]);
+            }
+            if redo {
+                let before = self.inv_dt[i].to_bits();
+                self.pivot(i, diagonal)?;
+                changed[i] = self.inv_dt[i].to_bits() != before;
+            }
+        }
+        Ok(())
+    }
+
+    /// `D̃_i` and what derives from it, from `a_ii`, row `i` of the lower triangle and
+    /// (DIC) the rows above.
+    fn pivot(&mut self, i: usize, diagonal: Diagonal) -> Result<(), (usize, f64)> {
+        let aii = self.diag[i];
+        let dt = match diagonal {
+            Diagonal::Ssor(omega) => aii / omega,
+            Diagonal::Dic => {
+                let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
+                aii - self.lower_col[lower.clone()]
+                    .iter()
+                    .zip(&self.lower_val[lower])
+                    .map(|(&j, &l)| l * l * self.inv_dt[j as usize])
+                    .sum::<f64>()
+            }
+        };
+        // NaN fails the comparison too.
+        if !(dt > 0.0 && dt.is_finite()) {
+            return Err((i, dt));
+        }
+        self.inv_dt[i] = 1.0 / dt;
+        self.d_minus_2dt[i] = aii - 2.0 * dt;
+        self.s[i] = dt.sqrt();
         Ok(())
     }
 

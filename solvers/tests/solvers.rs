@@ -627,6 +627,82 @@ fn fixing_unknowns_changes_exactly_what_the_definition_changes() {
     }
 }
 
+/// `a` with every off-diagonal entry scaled by `factor`: the same pattern.
+fn with_couplings_scaled(a: &SymCsr, factor: f64) -> SymCsr {
+    let (rp, ci, dp) = (a.row_ptr(), a.col_idx(), a.diag_positions());
+    let mut values = a.values().to_vec();
+    for row in 0..a.n() {
+        for q in rp[row]..rp[row + 1] {
+            if q != dp[row] {
+                values[q] *= factor;
+            }
+        }
+    }
+    SymCsr::try_new(a.n(), rp.to_vec(), ci.to_vec(), values).expect("same pattern")
+}
+
+#[test]
+fn a_solver_set_up_again_on_the_same_pattern_solves_as_a_fresh_one_to_the_bit() {
+    let (a, b) = grid_system(&[9, 8, 7], 31);
+    let n = a.n();
+    let mut rng = Lcg(11);
+    // Channels of consecutive fixed rows that move, some scattered rows, none, the first
+    // again, and a matrix of the same pattern on which the incomplete factorisations
+    // break down, followed by a valid one.
+    let mut cases: Vec<(String, SymCsr)> = Vec::new();
+    for (k, (first, len)) in [(100, 40), (120, 40), (300, 60), (0, 0), (100, 40)]
+        .into_iter()
+        .enumerate()
+    {
+        let mut fixed = vec![false; n];
+        for f in &mut fixed[first..first + len] {
+            *f = true;
+        }
+        for f in fixed.iter_mut() {
+            *f |= k % 2 == 1 && rng.next_f64() < 0.02;
+        }
+        cases.push((
+            format!("channel {first}+{len}"),
+            a.with_fixed(&fixed, -1.0).0,
+        ));
+    }
+    cases.push(("couplings x 10".into(), with_couplings_scaled(&a, 10.0)));
+    cases.push(("couplings x 0.5".into(), with_couplings_scaled(&a, 0.5)));
+    let params = SolveParams::default();
+    for &name in SOLVER_NAMES {
+        let mut reused = by_name(name, params.clone()).expect("known name");
+        if reused.setup_depends_on_earlier() {
+            continue;
+        }
+        for (label, m) in &cases {
+            let mut fresh = by_name(name, params.clone()).expect("known name");
+            let (fresh_setup, reused_setup) = (fresh.setup(m), reused.setup(m));
+            assert_eq!(
+                fresh_setup.is_ok(),
+                reused_setup.is_ok(),
+                "{name}, {label}: {fresh_setup:?} against {reused_setup:?}"
+            );
+            if fresh_setup.is_err() {
+                continue;
+            }
+            let (mut x_fresh, mut x_reused) = (vec![0.0; n], vec![0.0; n]);
+            let fresh_solve = fresh.solve(m, &b, &mut x_fresh);
+            let reused_solve = reused.solve(m, &b, &mut x_reused);
+            match (fresh_solve, reused_solve) {
+                (Ok(f), Ok(r)) => assert_eq!(f.iterations, r.iterations, "{name}, {label}"),
+                (f, r) => assert_eq!(format!("{f:?}"), format!("{r:?}"), "{name}, {label}"),
+            }
+            let differs = (0..n).find(|&i| x_fresh[i].to_bits() != x_reused[i].to_bits());
+            assert_eq!(differs, None, "{name}, {label}: first unknown that differs");
+        }
+    }
+    let mut dic = by_name("cg-dic", params).expect("known name");
+    assert!(
+        dic.setup(&cases[5].1).is_err(),
+        "DIC must break down on the couplings scaled by 10"
+    );
+}
+
 #[test]
 fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
     let params = SolveParams::default();
