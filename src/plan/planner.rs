@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use hfguide_solvers::{Solver, SOLVER_NAMES};
+use hfguide_solvers::{SolveError, Solver, SOLVER_NAMES};
 
 use crate::plan::config::{PlannerConfig, Refinement};
 use crate::plan::graph::CellGraph;
@@ -1811,7 +1811,16 @@ impl<'a> Hf2Worker<'a> {
             s = lock();
             s.solver = Some(solver);
             s.seconds += seconds;
-            if s.wanted.as_ref().map(|(c, _)| c) == Some(&channel) {
+            // A stopped solve is no HF2 even when its channel is asked for again (asked
+            // for another and then this one back while it ran): that one is solved anew.
+            let stopped = matches!(
+                &hf2,
+                Err(HarmonicError::Solve {
+                    source: SolveError::Stopped { .. },
+                    ..
+                })
+            );
+            if !stopped && s.wanted.as_ref().map(|(c, _)| c) == Some(&channel) {
                 // One solved before for a channel asked for earlier is not wanted.
                 if s.solved.is_some() {
                     s.stopped += 1;
@@ -2034,6 +2043,96 @@ solver = "cg-dic"
 min = [0.4, 0.0, 0.0]
 max = [0.6, 0.8, 1.0]
 "#;
+
+    /// A solver that raises its watch's stop flag in its first watched solve, as the
+    /// planner does when HF1 takes another channel while HF2 runs.
+    struct StopsFirstSolve {
+        inner: Box<dyn Solver>,
+        solves: usize,
+    }
+
+    impl Solver for StopsFirstSolve {
+        fn name(&self) -> &str {
+            self.inner.name()
+        }
+        fn params(&self) -> &hfguide_solvers::SolveParams {
+            self.inner.params()
+        }
+        fn setup(&mut self, a: &hfguide_solvers::SymCsr) -> Result<f64, SolveError> {
+            self.inner.setup(a)
+        }
+        fn solve(
+            &mut self,
+            a: &hfguide_solvers::SymCsr,
+            b: &[f64],
+            x: &mut [f64],
+        ) -> Result<hfguide_solvers::SolveInfo, SolveError> {
+            self.inner.solve(a, b, x)
+        }
+        fn solve_watched(
+            &mut self,
+            a: &hfguide_solvers::SymCsr,
+            b: &[f64],
+            x: &mut [f64],
+            watch: &mut hfguide_solvers::Watch,
+        ) -> Result<hfguide_solvers::SolveInfo, SolveError> {
+            self.solves += 1;
+            if let (1, Some(stop)) = (self.solves, watch.stop) {
+                stop.store(true, Ordering::Relaxed);
+            }
+            self.inner.solve_watched(a, b, x, watch)
+        }
+    }
+
+    #[test]
+    fn an_hf2_stopped_while_its_channel_is_asked_for_again_is_solved_anew() {
+        let scene = Scene::parse(BOX_3D, Path::new("stop.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = solved(&mut planner);
+        let params = planner.config.solve_params();
+        let leaves = planner.tree.leaf_count();
+        let parts = Parts::of(&planner.graph, &planner.transparency);
+        let work = || Hf2Work {
+            graph: &planner.graph,
+            transparency: &planner.transparency,
+            boundary: planner.config.boundary,
+            green: planner.green.as_ref(),
+            parts: &parts,
+        };
+        // The stop comes during the solve, and the channel asked for is still the one
+        // taken: another was asked for and then this one again.
+        let mut stopping = StopsFirstSolve {
+            inner: hfguide_solvers::by_name("cg-dic", params.clone()).unwrap(),
+            solves: 0,
+        };
+        let state = Mutex::new(Hf2Worker {
+            solver: Some(&mut stopping),
+            order: None,
+            running: true,
+            wanted: Some((plan.channel.clone(), false)),
+            solved: None,
+            stopped: 0,
+            seconds: 0.0,
+        });
+        let stop = AtomicBool::new(false);
+        Hf2Worker::run(&state, &stop, work(), leaves, &None);
+        let worker = state.into_inner().unwrap();
+        assert!(!worker.running);
+        assert_eq!(worker.stopped, 1, "the stopped solve is counted");
+        let (channel, _, early) = worker.solved.expect("an HF2 is kept");
+        assert_eq!(channel, plan.channel);
+        let hf2 = early
+            .hf2
+            .expect("solved anew, not the stopped solve's error");
+        assert_eq!(stopping.solves, 2);
+        // The same field as one solve without a stop.
+        let mut plain = hfguide_solvers::by_name("cg-dic", params).unwrap();
+        let in_channel = channel_mask(leaves, &plan.channel);
+        let expected = work()
+            .solve(plain.as_mut(), &in_channel, &mut None, None)
+            .unwrap();
+        assert_eq!(hf2.values, expected.values);
+    }
 
     #[test]
     fn a_warm_started_hf1_equals_a_cold_solve_after_a_round_of_splits() {
