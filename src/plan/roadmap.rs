@@ -135,26 +135,25 @@ pub fn connect(
             },
         )
         .collect();
+    // An edge is listed once, when the first of its two vertices (in id order) that finds
+    // the other among its nearest is reached: at the smaller end when it finds the larger,
+    // else at the larger end.
     let mut edges: Vec<Edge> = Vec::new();
-    // Per vertex, the larger ends of the candidate edges listed so far from it: an edge
-    // is listed once, when the first of its two vertices finds the other among its
-    // nearest.
-    let mut joined: Vec<Vec<u32>> = vec![Vec::new(); vertices.len()];
-    for (v, near) in nearest.into_iter().enumerate() {
+    for (v, near) in nearest.iter().enumerate() {
         for n in near {
-            let (a, b) = (v.min(n.id as usize), v.max(n.id as usize));
-            if !joined[a].contains(&(b as u32)) {
-                joined[a].push(b as u32);
-                edges.push(Edge {
-                    a: a as u32,
-                    b: b as u32,
-                    length: n.distance,
-                    state: EdgeState::Unknown,
-                });
+            let u = n.id as usize;
+            if u < v && nearest[u].iter().any(|m| m.id as usize == v) {
+                continue;
             }
+            edges.push(Edge {
+                a: v.min(u) as u32,
+                b: v.max(u) as u32,
+                length: n.distance,
+                state: EdgeState::Unknown,
+            });
         }
     }
-    if !joined[0].contains(&1) {
+    if !edges.iter().any(|e| (e.a, e.b) == (0, 1)) {
         edges.push(Edge {
             a: 0,
             b: 1,
@@ -162,16 +161,13 @@ pub fn connect(
             state: EdgeState::Unknown,
         });
     }
-    let mut incident: Vec<Vec<u32>> = vec![Vec::new(); vertices.len()];
-    for (e, edge) in edges.iter().enumerate() {
-        incident[edge.a as usize].push(e as u32);
-        incident[edge.b as usize].push(e as u32);
-    }
+    let adjacency = Adjacency::new(vertices.len(), &edges);
     // A*'s heuristic: the distance of each vertex to the goal vertex.
     let to_goal: Vec<f64> = vertices.iter().map(|v| distance(v, &vertices[1])).collect();
     let mut checks = 0;
+    let mut search = Astar::default();
     for _ in 0..MAX_ROUNDS {
-        let route = match astar(&to_goal, &edges, &incident, 0, 1) {
+        let route = match search.run(&to_goal, &edges, &adjacency, 0, 1) {
             Ok(route) => route,
             Err(reached) => {
                 let frontier = farthest(&reached, &group);
@@ -214,7 +210,7 @@ pub fn connect(
         }
     }
     // Out of rounds: the roadmap got as far as the edges it has shown free.
-    let frontier = farthest(&proven_reach(&edges, &incident, 0), &group);
+    let frontier = farthest(&proven_reach(&edges, &adjacency, 0), &group);
     Err(NoConnection { checks, frontier })
 }
 
@@ -231,17 +227,16 @@ fn farthest(reached: &[bool], group: &[usize]) -> usize {
 }
 
 /// The vertices that edges checked free join to `from`.
-fn proven_reach(edges: &[Edge], incident: &[Vec<u32>], from: usize) -> Vec<bool> {
-    let mut reached = vec![false; incident.len()];
+fn proven_reach(edges: &[Edge], adjacency: &Adjacency, from: usize) -> Vec<bool> {
+    let mut reached = vec![false; adjacency.len()];
     reached[from] = true;
     let mut stack = vec![from];
     while let Some(v) = stack.pop() {
-        for &e in &incident[v] {
-            let edge = &edges[e as usize];
-            if edge.state != EdgeState::Free {
+        for arc in adjacency.arcs(v) {
+            if edges[arc.edge as usize].state != EdgeState::Free {
                 continue;
             }
-            let u = if edge.a as usize == v { edge.b } else { edge.a } as usize;
+            let u = arc.to as usize;
             if !reached[u] {
                 reached[u] = true;
                 stack.push(u);
@@ -251,62 +246,138 @@ fn proven_reach(edges: &[Edge], incident: &[Vec<u32>], from: usize) -> Vec<bool>
     reached
 }
 
-/// A* over the edges not known to be blocked, with `to_goal[v]` the straight-line
-/// distance from vertex `v` to `to` as its heuristic; returns the edge ids of the route,
-/// or the vertices reached from `from` when there is none.
-fn astar(
-    to_goal: &[f64],
-    edges: &[Edge],
-    incident: &[Vec<u32>],
-    from: u32,
+/// One end of an edge as seen from the other: the edge, the vertex at its far end and its
+/// length.
+#[derive(Clone, Copy)]
+struct Arc {
+    edge: u32,
     to: u32,
-) -> Result<Vec<u32>, Vec<bool>> {
-    let n = to_goal.len();
-    let mut cost = vec![f64::INFINITY; n];
-    let mut via = vec![u32::MAX; n];
-    let mut done = vec![false; n];
-    let mut heap = BinaryHeap::new();
-    cost[from as usize] = 0.0;
-    heap.push(Entry {
-        f: to_goal[from as usize],
-        vertex: from,
-    });
-    while let Some(Entry { vertex, .. }) = heap.pop() {
-        let v = vertex as usize;
-        if done[v] {
-            continue;
+    length: f64,
+}
+
+/// The edges incident to each vertex, in edge order, as one contiguous row per vertex
+/// (CSR), so that a search reads a row per expansion.
+struct Adjacency {
+    offsets: Vec<usize>,
+    arcs: Vec<Arc>,
+}
+
+impl Adjacency {
+    fn new(vertices: usize, edges: &[Edge]) -> Adjacency {
+        let mut offsets = vec![0; vertices + 1];
+        for edge in edges {
+            offsets[edge.a as usize + 1] += 1;
+            offsets[edge.b as usize + 1] += 1;
         }
-        done[v] = true;
-        if vertex == to {
-            let mut route = Vec::new();
-            let mut at = to;
-            while at != from {
-                let e = via[at as usize];
-                route.push(e);
-                let edge = &edges[e as usize];
-                at = if edge.a == at { edge.b } else { edge.a };
+        for v in 0..vertices {
+            offsets[v + 1] += offsets[v];
+        }
+        let mut next = offsets.clone();
+        let blank = Arc {
+            edge: 0,
+            to: 0,
+            length: 0.0,
+        };
+        let mut arcs = vec![blank; offsets[vertices]];
+        for (e, edge) in edges.iter().enumerate() {
+            for (from, to) in [(edge.a, edge.b), (edge.b, edge.a)] {
+                arcs[next[from as usize]] = Arc {
+                    edge: e as u32,
+                    to,
+                    length: edge.length,
+                };
+                next[from as usize] += 1;
             }
-            route.reverse();
-            return Ok(route);
         }
-        for &e in &incident[v] {
-            let edge = &edges[e as usize];
-            if edge.state == EdgeState::Blocked {
+        Adjacency { offsets, arcs }
+    }
+
+    fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    fn arcs(&self, v: usize) -> &[Arc] {
+        &self.arcs[self.offsets[v]..self.offsets[v + 1]]
+    }
+}
+
+/// A* over the edges not known to be blocked, its work arrays kept from one search to
+/// the next.
+#[derive(Default)]
+struct Astar {
+    cost: Vec<f64>,
+    via: Vec<u32>,
+    done: Vec<bool>,
+    heap: BinaryHeap<Entry>,
+}
+
+impl Astar {
+    /// The search from `from` to `to`, with `to_goal[v]` the straight-line distance from
+    /// vertex `v` to `to` as its heuristic; returns the edge ids of the route, or the
+    /// vertices reached from `from` when there is none.
+    fn run(
+        &mut self,
+        to_goal: &[f64],
+        edges: &[Edge],
+        adjacency: &Adjacency,
+        from: u32,
+        to: u32,
+    ) -> Result<Vec<u32>, Vec<bool>> {
+        let n = to_goal.len();
+        let (cost, via, done, heap) = (
+            &mut self.cost,
+            &mut self.via,
+            &mut self.done,
+            &mut self.heap,
+        );
+        cost.clear();
+        cost.resize(n, f64::INFINITY);
+        via.clear();
+        via.resize(n, u32::MAX);
+        done.clear();
+        done.resize(n, false);
+        heap.clear();
+        cost[from as usize] = 0.0;
+        heap.push(Entry {
+            f: to_goal[from as usize],
+            vertex: from,
+        });
+        while let Some(Entry { vertex, .. }) = heap.pop() {
+            let v = vertex as usize;
+            if done[v] {
                 continue;
             }
-            let u = if edge.a == vertex { edge.b } else { edge.a } as usize;
-            let c = cost[v] + edge.length;
-            if c < cost[u] {
-                cost[u] = c;
-                via[u] = e;
-                heap.push(Entry {
-                    f: c + to_goal[u],
-                    vertex: u as u32,
-                });
+            done[v] = true;
+            if vertex == to {
+                let mut route = Vec::new();
+                let mut at = to;
+                while at != from {
+                    let e = via[at as usize];
+                    route.push(e);
+                    let edge = &edges[e as usize];
+                    at = if edge.a == at { edge.b } else { edge.a };
+                }
+                route.reverse();
+                return Ok(route);
+            }
+            for arc in adjacency.arcs(v) {
+                if edges[arc.edge as usize].state == EdgeState::Blocked {
+                    continue;
+                }
+                let u = arc.to as usize;
+                let c = cost[v] + arc.length;
+                if c < cost[u] {
+                    cost[u] = c;
+                    via[u] = arc.edge;
+                    heap.push(Entry {
+                        f: c + to_goal[u],
+                        vertex: arc.to,
+                    });
+                }
             }
         }
+        Err(done.clone())
     }
-    Err(done)
 }
 
 /// Greedy shortcutting: from each kept vertex jump to the farthest later vertex that the
@@ -354,12 +425,7 @@ mod tests {
             edge(1, 3, EdgeState::Unknown),
             edge(2, 4, EdgeState::Free),
         ];
-        let mut incident = vec![Vec::new(); 5];
-        for (e, edge) in edges.iter().enumerate() {
-            incident[edge.a as usize].push(e as u32);
-            incident[edge.b as usize].push(e as u32);
-        }
-        let reached = proven_reach(&edges, &incident, 0);
+        let reached = proven_reach(&edges, &Adjacency::new(5, &edges), 0);
         assert_eq!(reached, [true, true, false, false, false]);
         let group = [0, 1, 2, 2, 3];
         assert_eq!(farthest(&reached, &group), 1);
