@@ -24,7 +24,7 @@ use crate::plan::graph::CellGraph;
 use crate::plan::harmonic::{
     self, EarlyHf1, Field, FieldKind, Green, HarmonicError, Parts, SmallValues,
 };
-use crate::plan::roadmap::{self, ChannelPath};
+use crate::plan::roadmap::{self, ChannelPath, MotionCache};
 use crate::plan::sampling::Sequence;
 use crate::plan::system::{Boundary, Role};
 use crate::plan::tree::{Node, Tree};
@@ -260,6 +260,8 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
+    /// The local planner's results, kept across the rounds and replans of this scene.
+    motion_cache: MotionCache,
     /// Whether a replan computes HF2 beside HF1 and the roadmap ([`Planner::set_overlap`]),
     /// and whether the next round does.
     overlap: bool,
@@ -304,6 +306,7 @@ impl<'s> Planner<'s> {
             hf2_solver: None,
             last_hf1: None,
             last_hf2: None,
+            motion_cache: MotionCache::default(),
             overlap: true,
             overlap_next: false,
             stats: PlanStats::default(),
@@ -577,6 +580,7 @@ impl<'s> Planner<'s> {
         let (tree, sequence, per_cell) = (&self.tree, &self.sequence, self.config.samples_per_cell);
         let (start, goal, checker) = (&self.scene.start, &self.goal, self.scene.checker());
         let last_hf2 = &self.last_hf2;
+        let cache = &mut self.motion_cache;
         let stop = AtomicBool::new(false);
         let state = Mutex::new(Hf2Worker {
             solver: Some(&mut **hf2_solver),
@@ -629,8 +633,9 @@ impl<'s> Planner<'s> {
                 Ok(Some((_, channel))) => {
                     follow(Some((channel, false)));
                     let t = Instant::now();
-                    let route =
-                        roadmap::connect(tree, sequence, per_cell, channel, start, goal, checker);
+                    let route = roadmap::connect(
+                        tree, sequence, per_cell, channel, start, goal, checker, cache,
+                    );
                     Some((route, t.elapsed().as_secs_f64()))
                 }
                 _ => {
@@ -803,6 +808,7 @@ impl<'s> Planner<'s> {
                     &self.scene.start,
                     &self.goal,
                     self.scene.checker(),
+                    &mut self.motion_cache,
                 );
                 (route, t.elapsed().as_secs_f64())
             });
@@ -2132,6 +2138,44 @@ max = [0.6, 0.8, 1.0]
             .solve(plain.as_mut(), &in_channel, &mut None, None)
             .unwrap();
         assert_eq!(hf2.values, expected.values);
+    }
+
+    #[test]
+    fn the_motion_cache_holds_the_checkers_results_and_changes_no_route() {
+        let scene = Scene::parse(BOX_3D, Path::new("cache.toml")).unwrap();
+        let mut planner = Planner::new(&scene, scene.planner.clone());
+        let plan = solved(&mut planner);
+        // What the plan's roadmaps recorded is what the local planner says.
+        let held = planner.motion_cache.segments();
+        assert_eq!(held.len(), planner.motion_cache.len());
+        assert!(held.iter().any(|s| s.2) && held.iter().any(|s| !s.2));
+        for (a, b, free) in &held {
+            assert_eq!(scene.checker().motion_free(a, b), *free, "{a:?} to {b:?}");
+        }
+        // The roadmap of the plan's channel from nothing, then again with what it
+        // recorded: the same route, without checking an edge again.
+        let connect = |cache: &mut MotionCache| {
+            roadmap::connect(
+                &planner.tree,
+                &planner.sequence,
+                planner.config.samples_per_cell,
+                &plan.channel,
+                &scene.start,
+                &planner.goal,
+                scene.checker(),
+                cache,
+            )
+            .unwrap()
+        };
+        let mut cache = MotionCache::default();
+        let cold = connect(&mut cache);
+        let recorded = cache.len();
+        assert!(recorded > 0);
+        let warm = connect(&mut cache);
+        assert_eq!(warm.path, cold.path);
+        assert_eq!(cold.path, plan.route.path);
+        assert_eq!(cache.len(), recorded, "no edge checked again");
+        assert!(warm.checks < cold.checks);
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! runs again — so only edges that could lie on a shortest path are ever checked.
 
 use std::cmp::Ordering;
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, HashMap};
 
 use rayon::prelude::*;
 
@@ -22,6 +22,87 @@ use crate::space::{CellClass, ValidityChecker};
 const NEAREST: usize = 16;
 /// Give up after this many A* rounds.
 const MAX_ROUNDS: usize = 20_000;
+
+/// Most segments a [`MotionCache`] holds; it starts empty again beyond.
+const MAX_CACHED: usize = 1 << 20;
+
+/// The local planner's results of one scene, kept across roadmaps: a segment's result
+/// depends on its two end points alone, and the roadmaps of later rounds and replans draw
+/// many of the same samples (those of the cells that stay). A roadmap takes the known
+/// edges as known, so A* does not route over an edge already shown blocked, and records
+/// every edge it checks.
+#[derive(Clone, Debug, Default)]
+pub struct MotionCache {
+    /// Point (its coordinates' bits) to its id.
+    ids: HashMap<Box<[u64]>, u32>,
+    /// Per point id, the other ends of its known segments and whether each is free.
+    known: Vec<Vec<(u32, bool)>>,
+    segments: usize,
+}
+
+impl MotionCache {
+    /// The id of `p`, when it has one.
+    fn id(&self, p: &[f64], bits: &mut Vec<u64>) -> Option<u32> {
+        bits.clear();
+        bits.extend(p.iter().map(|x| x.to_bits()));
+        self.ids.get(&bits[..]).copied()
+    }
+
+    /// The id of `p`, given one when it has none.
+    fn intern(&mut self, p: &[f64]) -> u32 {
+        let key: Box<[u64]> = p.iter().map(|x| x.to_bits()).collect();
+        let next = self.known.len() as u32;
+        let id = *self.ids.entry(key).or_insert(next);
+        if id == next {
+            self.known.push(Vec::new());
+        }
+        id
+    }
+
+    /// The known result of the segment between the points of ids `a` and `b`.
+    fn get(&self, a: u32, b: u32) -> Option<bool> {
+        self.known[a as usize]
+            .iter()
+            .find(|&&(other, _)| other == b)
+            .map(|&(_, free)| free)
+    }
+
+    /// Records that the segment from `a` to `b` is `free` or not.
+    fn record(&mut self, a: &[f64], b: &[f64], free: bool) {
+        if self.segments >= MAX_CACHED {
+            *self = MotionCache::default();
+        }
+        let (ia, ib) = (self.intern(a), self.intern(b));
+        self.known[ia as usize].push((ib, free));
+        self.known[ib as usize].push((ia, free));
+        self.segments += 1;
+    }
+
+    /// Segments held.
+    pub fn len(&self) -> usize {
+        self.segments
+    }
+
+    /// Whether it holds none.
+    pub fn is_empty(&self) -> bool {
+        self.segments == 0
+    }
+
+    /// Every segment held, with its result.
+    pub fn segments(&self) -> Vec<(Vec<f64>, Vec<f64>, bool)> {
+        let mut points = vec![Vec::new(); self.known.len()];
+        for (bits, &id) in &self.ids {
+            points[id as usize] = bits.iter().map(|&b| f64::from_bits(b)).collect();
+        }
+        let mut out = Vec::with_capacity(self.segments);
+        for (a, known) in self.known.iter().enumerate() {
+            for &(b, free) in known.iter().filter(|&&(b, _)| b as usize > a) {
+                out.push((points[a].clone(), points[b as usize].clone(), free));
+            }
+        }
+        out
+    }
+}
 
 /// A path found through the channel.
 #[derive(Clone, Debug)]
@@ -82,7 +163,9 @@ impl PartialOrd for Entry {
 }
 
 /// Connects start and goal through the free samples of the channel cells (`per_cell`
-/// samples in each cell certified free).
+/// samples in each cell certified free). Edges whose result `cache` knows are not checked
+/// again, and the edges checked are recorded there; `checks` counts the checks made.
+#[allow(clippy::too_many_arguments)]
 pub fn connect(
     tree: &Tree,
     sequence: &Sequence,
@@ -91,6 +174,7 @@ pub fn connect(
     start: &[f64],
     goal: &[f64],
     checker: &dyn ValidityChecker,
+    cache: &mut MotionCache,
 ) -> Result<ChannelPath, NoConnection> {
     // Vertices grouped by channel position.
     let mut vertices: Vec<Vec<f64>> = vec![start.to_vec(), goal.to_vec()];
@@ -161,6 +245,19 @@ pub fn connect(
             state: EdgeState::Unknown,
         });
     }
+    if !cache.is_empty() {
+        let mut bits = Vec::new();
+        let ids: Vec<Option<u32>> = vertices.iter().map(|v| cache.id(v, &mut bits)).collect();
+        for edge in &mut edges {
+            if let (Some(a), Some(b)) = (ids[edge.a as usize], ids[edge.b as usize]) {
+                edge.state = match cache.get(a, b) {
+                    Some(true) => EdgeState::Free,
+                    Some(false) => EdgeState::Blocked,
+                    None => EdgeState::Unknown,
+                };
+            }
+        }
+    }
     let adjacency = Adjacency::new(vertices.len(), &edges);
     // A*'s heuristic: the distance of each vertex to the goal vertex.
     let to_goal: Vec<f64> = vertices.iter().map(|v| distance(v, &vertices[1])).collect();
@@ -179,8 +276,9 @@ pub fn connect(
             let edge = &mut edges[e as usize];
             if edge.state == EdgeState::Unknown {
                 checks += 1;
-                let ok =
-                    checker.motion_free(&vertices[edge.a as usize], &vertices[edge.b as usize]);
+                let (a, b) = (&vertices[edge.a as usize], &vertices[edge.b as usize]);
+                let ok = checker.motion_free(a, b);
+                cache.record(a, b, ok);
                 edge.state = if ok {
                     EdgeState::Free
                 } else {
