@@ -5,7 +5,9 @@
 //! Edges join samples of the same channel cell or of consecutive channel cells (each
 //! vertex to its nearest candidates). Collision checks are lazy: A* runs on the candidate
 //! edges, the edges of the path it finds are checked, blocked ones are removed and A*
-//! runs again — so only edges that could lie on a shortest path are ever checked.
+//! runs again — so only edges that could lie on a shortest path are ever checked. The
+//! results are kept for later roadmaps of the same scene ([`MotionCache`]): an edge checked
+//! once is known there, blocked or free, and never checked again.
 
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
