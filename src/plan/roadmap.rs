@@ -25,8 +25,10 @@ const NEAREST: usize = 16;
 /// Give up after this many A* rounds.
 const MAX_ROUNDS: usize = 20_000;
 
-/// Most segments a [`MotionCache`] holds; it starts empty again beyond.
-const MAX_CACHED: usize = 1 << 20;
+/// Most segments a [`MotionCache`] holds (tens of bytes each: an 8-byte entry at each end,
+/// and each end point's coordinates once); it starts empty again beyond. A roadmap checks
+/// tens to a few thousand.
+const MAX_CACHED: usize = 1 << 18;
 
 /// The local planner's results of one scene, kept across roadmaps: a segment's result
 /// depends on its two end points alone, and the roadmaps of later rounds and replans draw
