@@ -200,11 +200,11 @@ impl Eisenstat {
 
     /// The set-up for `a`, whose pattern is that of the set-up matrix: the rows whose
     /// entries changed take the new values, and `D̃` is computed again only at them and,
-    /// for DIC, at the later rows coupled to a row whose `1 / D̃` changed, in row order. Every other
-    /// row's inputs are the bits it had, so its `D̃` is too. The HF2 systems of one tree
-    /// differ in the rows of the cells that change channel and their neighbours; DIC's
-    /// changes then reach about a tenth of the rows (`window_6d_130k`), and this pass
-    /// costs little more than reading the matrix once.
+    /// for DIC, at the later rows coupled to a row whose `1 / D̃` changed, in row order.
+    /// Every other row's inputs are the bits it had, so its `D̃` is too. The HF2 systems
+    /// of one tree differ in the rows of the cells that change channel and their
+    /// neighbours; DIC's changes then reach about a tenth of the rows (`window_6d_130k`),
+    /// and this pass costs little more than reading the matrix once.
     fn update(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let n = a.n();
         let (rp, v, dp) = (a.row_ptr(), a.values(), a.diag_positions());

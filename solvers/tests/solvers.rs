@@ -703,6 +703,29 @@ fn a_solver_set_up_again_on_the_same_pattern_solves_as_a_fresh_one_to_the_bit() 
     );
 }
 
+/// What solver `name` hands back from zero when allowed `iterations` iterations (the
+/// iterate it stopped at, converged or not).
+fn capped_solution(
+    name: &str,
+    params: &SolveParams,
+    a: &SymCsr,
+    b: &[f64],
+    iterations: usize,
+) -> Vec<f64> {
+    let mut capped = by_name(
+        name,
+        SolveParams {
+            max_iterations: iterations,
+            ..params.clone()
+        },
+    )
+    .expect("known name");
+    capped.setup(a).expect("setup");
+    let mut x = vec![0.0; a.n()];
+    let _ = capped.solve(a, b, &mut x);
+    x
+}
+
 #[test]
 fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
     let params = SolveParams::default();
@@ -760,20 +783,8 @@ fn a_watched_solve_offers_an_iterate_at_each_threshold_and_the_same_solution() {
                 );
                 // It is the iterate itself: what the solve hands back when stopped there,
                 // later than the one before.
-                let stopped_at = (0..info.iterations).find(|&k| {
-                    let mut capped = by_name(
-                        name,
-                        SolveParams {
-                            max_iterations: k,
-                            ..params.clone()
-                        },
-                    )
-                    .expect("known name");
-                    capped.setup(&a).expect("setup");
-                    let mut x = vec![0.0; a.n()];
-                    let _ = capped.solve(&a, &b, &mut x);
-                    x == *offered
-                });
+                let stopped_at = (0..info.iterations)
+                    .find(|&k| capped_solution(name, &params, &a, &b, k) == *offered);
                 let Some(k) = stopped_at else {
                     panic!(
                         "{name} on {label}: the offer at {threshold:e} is no iterate of the solve"
@@ -830,17 +841,7 @@ fn a_solve_whose_stop_flag_is_set_stops_at_its_next_iteration() {
             let Err(SolveError::Stopped { iterations, .. }) = result else {
                 panic!("{name} on {label}: not stopped: {result:?}");
             };
-            let mut capped = by_name(
-                name,
-                SolveParams {
-                    max_iterations: iterations,
-                    ..params.clone()
-                },
-            )
-            .expect("known name");
-            capped.setup(&a).expect("setup");
-            let mut y = vec![0.0; a.n()];
-            let _ = capped.solve(&a, &b, &mut y);
+            let y = capped_solution(name, &params, &a, &b, iterations);
             let residual = a.scaled_residual(&b, &y);
             assert!(
                 iterations > 0 && residual > params.tolerance && residual < 1e-5 * 1e2,
