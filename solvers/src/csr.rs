@@ -12,6 +12,10 @@ const PARALLEL_ROWS: usize = 32_768;
 /// Rows per rayon task in the parallel kernels.
 const ROW_CHUNK: usize = 4_096;
 
+/// A residual's product is summed over the nonzero entries of `x` alone when at
+/// most one entry in this many is nonzero ([`SymCsr::residual_into`]).
+const SPARSE_GUESS: usize = 16;
+
 /// Symmetric sparse matrix stored as full CSR (both triangles), column indices
 /// strictly increasing per row, diagonal present in every row.
 ///
@@ -317,6 +321,20 @@ impl SymCsr {
         }
     }
 
+    /// `y = A x` as a sum over the columns of `x`'s nonzero entries (in
+    /// increasing order): the cost of those columns, not of the matrix.
+    fn matvec_sparse(&self, x: &[f64], y: &mut [f64]) {
+        let p = &*self.pattern;
+        y.fill(0.0);
+        for (j, &xj) in x.iter().enumerate().filter(|(_, &v)| v != 0.0) {
+            // Column j is row j: a_ij = a_ji exactly.
+            let range = p.row_ptr[j]..p.row_ptr[j + 1];
+            for (&i, &a) in p.col_idx[range.clone()].iter().zip(&self.values[range]) {
+                y[i] += a * xj;
+            }
+        }
+    }
+
     /// `y[k] = (A x)[first + k]` for the rows covered by `y`.
     fn matvec_rows(&self, first: usize, x: &[f64], y: &mut [f64]) {
         for (k, yi) in y.iter_mut().enumerate() {
@@ -368,8 +386,20 @@ impl SymCsr {
 
     /// Writes `r = b - A x` and returns the scaled residual
     /// `max_j |r_j| / a_jj` (NaN-propagating). Lengths must be `n`.
+    ///
+    /// When `x` is mostly zero (at most one entry in [`SPARSE_GUESS`] nonzero: a
+    /// solve from zero with some unknowns fixed, say), `A x` is summed from the
+    /// rows of the nonzero entries alone, which by symmetry are their columns:
+    /// each row's terms still come in increasing column order, and the terms
+    /// left out are zeros, so the result is the full product's to the bit (up
+    /// to the sign of a zero).
     pub(crate) fn residual_into(&self, b: &[f64], x: &[f64], r: &mut [f64]) -> f64 {
-        self.matvec(x, r);
+        let nonzero = x.iter().filter(|&&v| v != 0.0).count();
+        if nonzero * SPARSE_GUESS <= self.pattern.n {
+            self.matvec_sparse(x, r);
+        } else {
+            self.matvec(x, r);
+        }
         let mut largest = 0.0;
         for ((ri, &bi), &p) in r.iter_mut().zip(b).zip(&self.pattern.diag_pos) {
             *ri = bi - *ri;
@@ -707,6 +737,63 @@ mod tests {
         let mut full = vec![0.0; 3];
         a.matvec(&x, &mut full);
         assert_eq!([full[0], full[2]], [0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_residual_from_a_mostly_zero_guess_equals_the_full_products_to_the_bit() {
+        // A 30 x 30 grid with irregular weights, so that the order of each row's terms
+        // shows in its rounding.
+        let side = 30;
+        let n = side * side;
+        let weight = |a: usize, b: usize| 0.1 + ((a.min(b) * 7 + a.max(b) * 13) % 17) as f64 / 7.0;
+        let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+        for i in 0..n {
+            let (r, c) = (i / side, i % side);
+            let mut row: Vec<usize> = vec![i];
+            if r > 0 {
+                row.push(i - side);
+            }
+            if c > 0 {
+                row.push(i - 1);
+            }
+            if c + 1 < side {
+                row.push(i + 1);
+            }
+            if r + 1 < side {
+                row.push(i + side);
+            }
+            row.sort_unstable();
+            let sum: f64 = row.iter().filter(|&&j| j != i).map(|&j| weight(i, j)).sum();
+            for j in row {
+                col_idx.push(j);
+                values.push(if j == i { sum + 1.0 } else { -weight(i, j) });
+            }
+            row_ptr.push(col_idx.len());
+        }
+        let a = SymCsr::try_new(n, row_ptr, col_idx, values).unwrap();
+        let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        // A 6 x 6 block of nonzeros: 36 of 900, within the sparse path's share.
+        let mut x = vec![0.0; n];
+        for r in 10..16 {
+            for c in 10..16 {
+                x[r * side + c] = ((r * side + c) as f64 * 1.3).cos() / 3.0;
+            }
+        }
+        assert!(x.iter().filter(|&&v| v != 0.0).count() * SPARSE_GUESS <= n);
+        let mut full = vec![0.0; n];
+        a.residual_plain(&b, &x, &mut full);
+        let mut sparse = vec![0.0; n];
+        let largest = a.residual_into(&b, &x, &mut sparse);
+        for (i, (s, f)) in sparse.iter().zip(&full).enumerate() {
+            assert!(
+                s.to_bits() == f.to_bits() || (*s == 0.0 && *f == 0.0),
+                "row {i}: {s} != {f}"
+            );
+        }
+        let expected = (0..n)
+            .map(|i| full[i].abs() / a.values()[a.diag_positions()[i]])
+            .fold(0.0, nan_max);
+        assert_eq!(largest.to_bits(), expected.to_bits());
     }
 
     #[test]
