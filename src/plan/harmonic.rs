@@ -18,7 +18,8 @@ use rayon::prelude::*;
 
 use crate::plan::graph::CellGraph;
 use crate::plan::system::{
-    equation_residual, roles, Boundary, Role, System, CHECK_CHUNK, HIGH, LOW,
+    equation_residual, equation_violation, roles, worse_of, Boundary, Role, System, CHECK_CHUNK,
+    HIGH, LOW,
 };
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
@@ -146,6 +147,46 @@ pub fn solve(
     small: SmallValues,
     stop: Option<&AtomicBool>,
 ) -> Result<Field, HarmonicError> {
+    let descent = None;
+    solve_checked(
+        kind,
+        graph,
+        transparency,
+        low,
+        boundary,
+        solver,
+        warm_start,
+        base,
+        small,
+        stop,
+        descent,
+    )
+    .map(|(field, _)| field)
+}
+
+/// The cells from which steepest descent must work on a field, given its roles (those
+/// connected to the low cells, say): [`solve_checked`] checks them in the pass that checks
+/// the equations.
+pub type DescentCells<'a> = &'a dyn Fn(&[Role]) -> Vec<bool>;
+
+/// [`solve`], and, given `descent`, the check of [`check_descent_where`] on the cells it
+/// names, in the same pass over the cells as the equations' check: the first stall in
+/// cell order comes back beside the field, which satisfies its equations (an error
+/// otherwise, as from [`solve`]), so that a caller can keep it as the next initial guess.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_checked(
+    kind: FieldKind,
+    graph: &CellGraph,
+    transparency: &[f64],
+    low: &[bool],
+    boundary: Boundary,
+    solver: &mut dyn Solver,
+    warm_start: Option<&[f64]>,
+    base: Option<&System>,
+    small: SmallValues,
+    stop: Option<&AtomicBool>,
+    descent: Option<DescentCells>,
+) -> Result<(Field, Option<Stall>), HarmonicError> {
     let roles = roles(transparency, low);
     let system = match base.and_then(|base| base.with_low_cells(&roles)) {
         Some(derived) => derived,
@@ -182,6 +223,10 @@ pub fn solve(
         small,
         watch.as_mut(),
     )?;
+    let connected = descent.map(|cells| cells(&roles));
+    let checks = Checks {
+        descent: connected.as_deref(),
+    };
     finish(
         kind,
         graph,
@@ -192,6 +237,7 @@ pub fn solve(
         &x,
         info,
         solver.name(),
+        checks,
     )
 }
 
@@ -389,7 +435,15 @@ fn resolve_decay(
     Ok(())
 }
 
-/// Builds the field from a solution and checks eq. 4-6 at every cell.
+/// What [`finish`] checks besides eq. 4-6 at every cell: descent from the cells
+/// `descent` marks, when given.
+#[derive(Clone, Copy, Default)]
+struct Checks<'a> {
+    descent: Option<&'a [bool]>,
+}
+
+/// Builds the field from a solution and checks eq. 4-6 at every cell, and descent where
+/// `checks` says (its first stall comes back beside the field).
 #[allow(clippy::too_many_arguments)]
 fn finish(
     kind: FieldKind,
@@ -401,9 +455,18 @@ fn finish(
     x: &[f64],
     info: SolveInfo,
     solver: &str,
-) -> Result<Field, HarmonicError> {
+    checks: Checks,
+) -> Result<(Field, Option<Stall>), HarmonicError> {
     let values = system.field(&roles, x);
-    let (violation, cell) = equation_residual(graph, transparency, &roles, boundary, &values);
+    let ((violation, cell), stall) = match checks.descent {
+        Some(connected) => {
+            check_equations_and_descent(graph, transparency, &roles, boundary, &values, connected)
+        }
+        None => (
+            equation_residual(graph, transparency, &roles, boundary, &values),
+            None,
+        ),
+    };
     if violation > EQUATION_TOLERANCE || violation.is_nan() {
         return Err(HarmonicError::Equations {
             field: kind,
@@ -412,14 +475,15 @@ fn finish(
             violation,
         });
     }
-    Ok(Field {
+    let field = Field {
         values,
         roles,
         info,
         unknowns: system.unknowns.len(),
         nnz: system.matrix.nnz(),
         equation_residual: violation,
-    })
+    };
+    Ok((field, stall))
 }
 
 /// The scaled residuals, as multiples of the square root of the tolerance, at which
@@ -563,7 +627,7 @@ impl Green {
         }
         let x: Vec<f64> = y.iter().map(|&v| -v / yg).collect();
         info.residual /= yg;
-        let mut field = finish(
+        let (mut field, _) = finish(
             kind,
             graph,
             transparency,
@@ -573,6 +637,7 @@ impl Green {
             &x,
             info,
             solver.name(),
+            Checks::default(),
         )?;
         field.values[goal] = LOW;
         Ok(field)
@@ -775,6 +840,48 @@ pub fn check_descent_where(
     }
 }
 
+/// [`equation_residual`] and [`check_descent_where`] in one pass over the cells, which
+/// reads each cell's neighbours once for both: the largest violation of eq. 4-6 with its
+/// cell, and the first stall in cell order among the free cells `connected` marks. The
+/// same answers as the two checks, however many threads run the chunks.
+pub fn check_equations_and_descent(
+    graph: &CellGraph,
+    transparency: &[f64],
+    roles: &[Role],
+    boundary: Boundary,
+    h: &[f64],
+    connected: &[bool],
+) -> ((f64, Option<usize>), Option<Stall>) {
+    let chunks: Vec<((f64, Option<usize>), Option<usize>)> = (0..graph.len().div_ceil(CHECK_CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let cells = c * CHECK_CHUNK..((c + 1) * CHECK_CHUNK).min(graph.len());
+            cells.fold(((0.0, None), None), |(worst, stall), j| {
+                let v = equation_violation(graph, transparency, roles, boundary, h, j);
+                let stalls = stall.is_none()
+                    && roles[j] == Role::Free
+                    && connected[j]
+                    && !graph.neighbours(j).0.iter().any(|&i| h[i as usize] < h[j]);
+                (
+                    worse_of(worst, (v, Some(j))),
+                    if stalls { Some(j) } else { stall },
+                )
+            })
+        })
+        .collect();
+    let (worst, stall) = chunks
+        .into_iter()
+        .fold(((0.0, None), None), |(worst, stall), (w, s)| {
+            (worse_of(worst, w), stall.or(s))
+        });
+    let stall = stall.map(|j| Stall {
+        cell: j,
+        value: h[j],
+        lowest: lowest_neighbour(graph, h, j).map_or(f64::INFINITY, |(_, v)| v),
+    });
+    (worst, stall)
+}
+
 /// Turns a stall into the error that names field, solver and cell.
 pub fn flat(kind: FieldKind, solver: &str, stall: Stall) -> HarmonicError {
     HarmonicError::Flat {
@@ -973,6 +1080,51 @@ mod tests {
         assert!(stall.cell <= 5);
         let lowest = lowest_neighbour(&graph, &h, stall.cell).map_or(f64::INFINITY, |(_, v)| v);
         assert_eq!(stall.lowest, lowest);
+    }
+
+    #[test]
+    fn the_fused_equation_and_descent_check_reports_what_the_two_checks_report() {
+        let graph = even_grid();
+        let n = graph.len();
+        let t = vec![1.0; n];
+        let mut roles = vec![Role::Free; n];
+        roles[0] = Role::Low;
+        roles[n - 1] = Role::High;
+        let boundary = Boundary::Obstacle;
+        // Descent is asked for from all but the cells of the second chunk.
+        let connected: Vec<bool> = (0..n)
+            .map(|j| !(CHECK_CHUNK..2 * CHECK_CHUNK).contains(&j))
+            .collect();
+        let both = |h: &[f64]| {
+            let stall = check_descent_where(&graph, h, &roles, &connected).err();
+            (equation_residual(&graph, &t, &roles, boundary, h), stall)
+        };
+        let fused =
+            |h: &[f64]| check_equations_and_descent(&graph, &t, &roles, boundary, h, &connected);
+        let mut h: Vec<f64> = (0..n).map(|j| -1.0 + j as f64 / n as f64).collect();
+        h[0] = LOW;
+        h[n - 1] = HIGH;
+        assert!(both(&h).1.is_none());
+        assert_eq!(fused(&h), both(&h));
+        // Pits in the second chunk (not asked for), the fourth and the third: the third's
+        // is the stall; the largest violation is a spike in the fourth.
+        for j in [CHECK_CHUNK + 7, 3 * CHECK_CHUNK + 11, 2 * CHECK_CHUNK + 3] {
+            h[j] = -2.0;
+        }
+        h[3 * CHECK_CHUNK + 500] = 10.0;
+        let (worst, stall) = both(&h);
+        assert_eq!(stall.map(|s| s.cell), Some(2 * CHECK_CHUNK + 3));
+        assert_eq!(worst.1, Some(3 * CHECK_CHUNK + 500));
+        assert_eq!(fused(&h), (worst, stall));
+        // NaN values: the last NaN is the worst, and a NaN cell stalls.
+        h[5] = f64::NAN;
+        h[2 * CHECK_CHUNK + 9] = f64::NAN;
+        let (fused_worst, fused_stall) = fused(&h);
+        let (worst, stall) = both(&h);
+        assert!(fused_worst.0.is_nan() && worst.0.is_nan());
+        assert_eq!(fused_worst.1, worst.1);
+        assert_eq!(fused_stall.map(|s| s.cell), stall.map(|s| s.cell));
+        assert!(fused_stall.is_some_and(|s| s.cell <= 5));
     }
 
     #[test]

@@ -1882,9 +1882,15 @@ impl Hf2Work<'_> {
             .as_ref()
             .filter(|(channel, _)| channel.as_slice() == in_channel)
             .map(|(_, h)| h.as_slice());
-        let hf2 = harmonic::solve(
+        let (graph, parts) = (self.graph, self.parts);
+        let connected = |roles: &[Role]| {
+            parts
+                .connected_to_low(roles)
+                .unwrap_or_else(|| harmonic::connected_to_low(graph, roles))
+        };
+        let (hf2, stall) = harmonic::solve_checked(
             FieldKind::Hf2,
-            self.graph,
+            graph,
             self.transparency,
             in_channel,
             self.boundary,
@@ -1893,16 +1899,13 @@ impl Hf2Work<'_> {
             self.green.map(|g| g.system()),
             small,
             stop,
+            Some(&connected),
         )?;
         *last = Some((in_channel.to_vec(), hf2.values.clone()));
-        let graph = self.graph;
-        let connected = self
-            .parts
-            .connected_to_low(&hf2.roles)
-            .unwrap_or_else(|| harmonic::connected_to_low(graph, &hf2.roles));
-        harmonic::check_descent_where(graph, &hf2.values, &hf2.roles, &connected)
-            .map_err(|stall| harmonic::flat(FieldKind::Hf2, solver.name(), stall))?;
-        Ok(hf2)
+        match stall {
+            Some(stall) => Err(harmonic::flat(FieldKind::Hf2, solver.name(), stall)),
+            None => Ok(hf2),
+        }
     }
 }
 

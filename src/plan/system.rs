@@ -319,7 +319,10 @@ pub(crate) fn equation_violation(
 /// Of two (violation, cell) results in cell order, the later when it is strictly larger
 /// or NaN, else the earlier: a scan's rule for the first largest value (or the last NaN),
 /// associative, so that chunks scanned apart combine in order to the scan's answer.
-fn worse_of(earlier: (f64, Option<usize>), later: (f64, Option<usize>)) -> (f64, Option<usize>) {
+pub(crate) fn worse_of(
+    earlier: (f64, Option<usize>),
+    later: (f64, Option<usize>),
+) -> (f64, Option<usize>) {
     if later.1.is_some() && (later.0 > earlier.0 || later.0.is_nan()) {
         later
     } else {
