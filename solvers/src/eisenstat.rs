@@ -207,17 +207,16 @@ impl Eisenstat {
     /// and this pass costs little more than reading the matrix once.
     fn update(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let n = a.n();
-        let (rp, v, dp) = (a.row_ptr(), a.values(), a.diag_positions());
+        let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
         let propagates = diagonal == Diagonal::Dic;
-        // Whether row j's `1 / D̃` changed, for the later rows coupled to it.
-        let mut changed = vec![false; n];
+        // Whether a row is coupled to an earlier row whose `1 / D̃` changed: marked when
+        // that row changes, through its entries right of the diagonal (the pattern is
+        // symmetric), so the rows that changed cost their entries and the others nothing.
+        let mut reached = vec![false; n];
         for i in 0..n {
             let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
             let mut redo = false;
-            for (old, &new) in self.lower_val[lower.clone()]
-                .iter_mut()
-                .zip(&v[rp[i]..dp[i]])
-            {
+            for (old, &new) in self.lower_val[lower].iter_mut().zip(&v[rp[i]..dp[i]]) {
                 if old.to_bits() != new.to_bits() {
                     *old = new;
                     redo = true;
@@ -228,13 +227,14 @@ impl Eisenstat {
                 self.diag[i] = aii;
                 redo = true;
             }
-            if !redo && propagates {
-                redo = self.lower_col[lower].iter().any(|&j| changed[j as usize]);
-            }
-            if redo {
+            if redo || reached[i] {
                 let before = self.inv_dt[i].to_bits();
                 self.pivot(i, diagonal)?;
-                changed[i] = self.inv_dt[i].to_bits() != before;
+                if propagates && self.inv_dt[i].to_bits() != before {
+                    for &k in &ci[dp[i] + 1..rp[i + 1]] {
+                        reached[k] = true;
+                    }
+                }
             }
         }
         Ok(())

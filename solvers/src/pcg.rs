@@ -129,13 +129,13 @@ pub(crate) struct Pcg {
 
 impl Pcg {
     /// Sizes the work vectors for `a` in the explicit (`split == false`) or
-    /// the split form and stores `1 / a_jj` for the stopping rule.
+    /// the split form and stores `1 / a_jj` for the stopping rule. A solve
+    /// writes each work vector before it reads it, so a vector of the right
+    /// length keeps its contents: a set-up for another matrix of the same
+    /// size does not clear them.
     pub fn prepare(&mut self, a: &SymCsr, split: bool) {
         let n = a.n();
-        let size = |v: &mut Vec<f64>, len: usize| {
-            v.clear();
-            v.resize(len, 0.0);
-        };
+        let size = |v: &mut Vec<f64>, len: usize| v.resize(len, 0.0);
         let (explicit_n, split_n) = if split { (0, n) } else { (n, 0) };
         size(&mut self.r, n);
         size(&mut self.p, n);
