@@ -314,6 +314,22 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
                 );
             }
         }
+        // Each derived system written over the last one's: the same systems, to the bit.
+        let mut spare = None;
+        for k in [0, 1, 2, 1, 0, 2] {
+            let r = roles(&p.transparency, &sets[k]);
+            let fresh = base.with_low_cells(&r).expect("applies");
+            let over = base.with_low_cells_over(&r, spare.take()).expect("applies");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(over.system.matrix.values()),
+                bits(fresh.matrix.values()),
+                "{name}"
+            );
+            assert_eq!(bits(&over.system.rhs), bits(&fresh.rhs), "{name}");
+            assert_eq!(over.system.unknowns, fresh.unknowns, "{name}");
+            spare = Some(over);
+        }
         // An opaque cell cannot be low: the derivation declines.
         let opaque = (0..n).find(|&j| p.transparency[j] <= -1.0).unwrap();
         let mut low = vec![false; n];

@@ -45,6 +45,41 @@ struct Pattern {
     fingerprint: u64,
 }
 
+impl Pattern {
+    /// The rows of the unknowns `near` marks and of their neighbours, in increasing order
+    /// (the pattern is symmetric, so these are the rows with an entry in a marked column).
+    fn rows_near(&self, near: impl Fn(usize) -> bool) -> Vec<usize> {
+        let mut rows: Vec<usize> = Vec::new();
+        for row in (0..self.n).filter(|&row| near(row)) {
+            rows.extend_from_slice(&self.col_idx[self.row_ptr[row]..self.row_ptr[row + 1]]);
+        }
+        rows.sort_unstable();
+        rows.dedup();
+        rows
+    }
+
+    /// Fixes row `row` of `values` (the base matrix's row) and `rhs` (zero there) for the
+    /// unknowns `fixed` held at `value`: a fixed row becomes the identity's with `value`
+    /// on the right, another moves its couplings to fixed unknowns to the right-hand side
+    /// (in row order) and keeps them as explicit zeros.
+    fn fix_row(&self, values: &mut [f64], rhs: &mut [f64], row: usize, fixed: &[bool], value: f64) {
+        let entries = self.row_ptr[row]..self.row_ptr[row + 1];
+        if fixed[row] {
+            for q in entries {
+                values[q] = if q == self.diag_pos[row] { 1.0 } else { 0.0 };
+            }
+            rhs[row] = value;
+            return;
+        }
+        for q in entries {
+            if fixed[self.col_idx[q]] {
+                rhs[row] += -values[q] * value;
+                values[q] = 0.0;
+            }
+        }
+    }
+}
+
 /// Why [`SymCsr::try_new`] rejected its input.
 #[derive(Clone, Debug, PartialEq)]
 pub enum MatrixError {
@@ -435,35 +470,48 @@ impl SymCsr {
         );
         let mut values = self.values.clone();
         let mut rhs = vec![0.0; p.n];
-        // The pattern is symmetric, so only the fixed rows and their neighbours' rows
-        // change: the walk costs what is fixed, not the whole matrix.
-        let mut changed: Vec<usize> = Vec::new();
-        for row in (0..p.n).filter(|&row| fixed[row]) {
-            changed.extend_from_slice(&p.col_idx[p.row_ptr[row]..p.row_ptr[row + 1]]);
-        }
-        changed.sort_unstable();
-        changed.dedup();
-        for row in changed {
-            let entries = p.row_ptr[row]..p.row_ptr[row + 1];
-            if fixed[row] {
-                for q in entries {
-                    values[q] = if q == p.diag_pos[row] { 1.0 } else { 0.0 };
-                }
-                rhs[row] = value;
-                continue;
-            }
-            for q in entries {
-                if fixed[p.col_idx[q]] {
-                    rhs[row] += -values[q] * value;
-                    values[q] = 0.0;
-                }
-            }
+        for row in p.rows_near(|row| fixed[row]) {
+            p.fix_row(&mut values, &mut rhs, row, fixed, value);
         }
         let matrix = SymCsr {
             pattern: Arc::clone(&self.pattern),
             values,
         };
         (matrix, rhs)
+    }
+
+    /// Turns `self`, which with `rhs` is `base.with_fixed(was, value)`, into
+    /// `base.with_fixed(fixed, value)` in place: only the rows of the unknowns fixed in
+    /// either and their neighbours' rows are written again, from `base`, so the cost is
+    /// what is fixed, not the whole matrix. The result is `with_fixed`'s to the bit, as
+    /// long as `self` and `rhs` were what the caller says.
+    ///
+    /// # Panics
+    /// Panics if `self` does not share `base`'s pattern or a length differs from
+    /// [`Self::n`].
+    pub fn refix(
+        &mut self,
+        rhs: &mut [f64],
+        base: &SymCsr,
+        was: &[bool],
+        fixed: &[bool],
+        value: f64,
+    ) {
+        assert!(
+            self.shares_pattern_with(base),
+            "SymCsr::refix: the matrix does not share the base's pattern"
+        );
+        let p = &*base.pattern;
+        assert!(
+            rhs.len() == p.n && was.len() == p.n && fixed.len() == p.n,
+            "SymCsr::refix: a length differs from n"
+        );
+        for row in p.rows_near(|row| was[row] || fixed[row]) {
+            let entries = p.row_ptr[row]..p.row_ptr[row + 1];
+            self.values[entries.clone()].copy_from_slice(&base.values[entries]);
+            rhs[row] = 0.0;
+            p.fix_row(&mut self.values, rhs, row, fixed, value);
+        }
     }
 
     /// The principal submatrix on `rows` (strictly increasing row indices), and the
@@ -794,6 +842,59 @@ mod tests {
             .map(|i| full[i].abs() / a.values()[a.diag_positions()[i]])
             .fold(0.0, nan_max);
         assert_eq!(largest.to_bits(), expected.to_bits());
+    }
+
+    #[test]
+    fn refixing_in_place_gives_what_fixing_the_base_gives_to_the_bit() {
+        // A ring of 40 with chords, irregular weights: rows share fixed neighbours.
+        let n = 40;
+        let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+        let mut link = |i: usize, j: usize, w: f64| {
+            rows[i].push((j, -w));
+            rows[j].push((i, -w));
+        };
+        for i in 0..n {
+            link(i, (i + 1) % n, 0.3 + (i % 7) as f64 / 9.0);
+            if i % 3 == 0 {
+                link(i, (i + 7) % n, 0.1 + (i % 5) as f64 / 11.0);
+            }
+        }
+        let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+        for (i, row) in rows.iter_mut().enumerate() {
+            let sum: f64 = row.iter().map(|&(_, w)| -w).sum();
+            row.push((i, sum + 0.5));
+            row.sort_by_key(|&(j, _)| j);
+            for &(j, w) in row.iter() {
+                col_idx.push(j);
+                values.push(w);
+            }
+            row_ptr.push(col_idx.len());
+        }
+        let base = SymCsr::try_new(n, row_ptr, col_idx, values).unwrap();
+        let mask = |cells: &[usize]| {
+            let mut m = vec![false; n];
+            for &c in cells {
+                m[c] = true;
+            }
+            m
+        };
+        // Channels that overlap, move, vanish and come back.
+        let sets = [
+            mask(&[3, 4, 5, 6]),
+            mask(&[5, 6, 7, 8, 20]),
+            mask(&[]),
+            mask(&[0, 39, 21, 22, 23]),
+            mask(&[3, 4, 5, 6]),
+        ];
+        let (mut matrix, mut rhs) = base.with_fixed(&sets[0], -1.0);
+        for pair in sets.windows(2) {
+            matrix.refix(&mut rhs, &base, &pair[0], &pair[1], -1.0);
+            let (fresh, fresh_rhs) = base.with_fixed(&pair[1], -1.0);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(matrix.values()), bits(fresh.values()));
+            assert_eq!(bits(&rhs), bits(&fresh_rhs));
+            assert!(matrix.shares_pattern_with(&base));
+        }
     }
 
     #[test]

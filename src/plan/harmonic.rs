@@ -18,8 +18,8 @@ use rayon::prelude::*;
 
 use crate::plan::graph::CellGraph;
 use crate::plan::system::{
-    equation_residual, equation_violation, roles, worse_of, Boundary, Role, System, CHECK_CHUNK,
-    HIGH, LOW,
+    equation_residual, equation_violation, roles, worse_of, Boundary, DerivedSystem, Role, System,
+    CHECK_CHUNK, HIGH, LOW,
 };
 
 /// Largest violation of eq. 4-6 accepted at any cell (absolute).
@@ -147,7 +147,7 @@ pub fn solve(
     small: SmallValues,
     stop: Option<&AtomicBool>,
 ) -> Result<Field, HarmonicError> {
-    let descent = None;
+    let (base, descent) = (base.map(FromBase::new), None);
     solve_checked(
         kind,
         graph,
@@ -164,6 +164,22 @@ pub fn solve(
     .map(|(field, _)| field)
 }
 
+/// The system [`solve_checked`] derives its own from ([`System::with_low_cells_over`]).
+pub struct FromBase<'a> {
+    /// The shared-pattern system without low cells of the same tree ([`Green::system`]).
+    pub base: &'a System,
+    /// A system derived from `base` before, if any, written over for this solve and
+    /// left here for the next: the matrix is then not copied.
+    pub spare: Option<&'a mut Option<DerivedSystem>>,
+}
+
+impl<'a> FromBase<'a> {
+    /// `base`, each solve deriving a new system from it.
+    pub fn new(base: &'a System) -> Self {
+        Self { base, spare: None }
+    }
+}
+
 /// The cells from which steepest descent must work on a field, given its roles (those
 /// connected to the low cells, say): [`solve_checked`] checks them in the pass that checks
 /// the equations.
@@ -173,6 +189,8 @@ pub type DescentCells<'a> = &'a dyn Fn(&[Role]) -> Vec<bool>;
 /// names, in the same pass over the cells as the equations' check: the first stall in
 /// cell order comes back beside the field, which satisfies its equations (an error
 /// otherwise, as from [`solve`]), so that a caller can keep it as the next initial guess.
+/// `base` as for [`solve`], with its spare system ([`FromBase::spare`]), if any, as the
+/// storage of the derived one.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_checked(
     kind: FieldKind,
@@ -182,21 +200,65 @@ pub fn solve_checked(
     boundary: Boundary,
     solver: &mut dyn Solver,
     warm_start: Option<&[f64]>,
-    base: Option<&System>,
+    base: Option<FromBase>,
     small: SmallValues,
     stop: Option<&AtomicBool>,
     descent: Option<DescentCells>,
 ) -> Result<(Field, Option<Stall>), HarmonicError> {
     let roles = roles(transparency, low);
-    let system = match base.and_then(|base| base.with_low_cells(&roles)) {
-        Some(derived) => derived,
-        None => System::assemble_on_shared_pattern(graph, transparency, &roles, boundary).map_err(
-            |source| HarmonicError::Matrix {
+    let (base, mut spare) = match base {
+        Some(FromBase { base, spare }) => (Some(base), spare),
+        None => (None, None),
+    };
+    let derived = base.and_then(|base| {
+        base.with_low_cells_over(&roles, spare.as_deref_mut().and_then(Option::take))
+    });
+    let assembled;
+    let system = match &derived {
+        Some(derived) => &derived.system,
+        None => {
+            assembled = System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
+                .map_err(|source| HarmonicError::Matrix {
                 field: kind,
                 source,
-            },
-        )?,
+            })?;
+            &assembled
+        }
     };
+    let solved = solve_system(
+        kind,
+        graph,
+        transparency,
+        roles,
+        boundary,
+        system,
+        solver,
+        warm_start,
+        small,
+        stop,
+        descent,
+    );
+    if let (Some(spare), Some(derived)) = (spare, derived) {
+        *spare = Some(derived);
+    }
+    solved
+}
+
+/// The part of [`solve_checked`] after its system is made.
+#[allow(clippy::too_many_arguments)]
+fn solve_system(
+    kind: FieldKind,
+    graph: &CellGraph,
+    transparency: &[f64],
+    roles: Vec<Role>,
+    boundary: Boundary,
+    system: &System,
+    solver: &mut dyn Solver,
+    warm_start: Option<&[f64]>,
+    small: SmallValues,
+    stop: Option<&AtomicBool>,
+    descent: Option<DescentCells>,
+) -> Result<(Field, Option<Stall>), HarmonicError> {
     let mut x: Vec<f64> = system
         .unknowns
         .iter()
@@ -233,7 +295,7 @@ pub fn solve_checked(
         transparency,
         roles,
         boundary,
-        &system,
+        system,
         &x,
         info,
         solver.name(),
@@ -852,7 +914,9 @@ pub fn check_equations_and_descent(
     h: &[f64],
     connected: &[bool],
 ) -> ((f64, Option<usize>), Option<Stall>) {
-    let chunks: Vec<((f64, Option<usize>), Option<usize>)> = (0..graph.len().div_ceil(CHECK_CHUNK))
+    // Per chunk: its largest violation with its cell, and its first stall.
+    type Chunk = ((f64, Option<usize>), Option<usize>);
+    let chunks: Vec<Chunk> = (0..graph.len().div_ceil(CHECK_CHUNK))
         .into_par_iter()
         .map(|c| {
             let cells = c * CHECK_CHUNK..((c + 1) * CHECK_CHUNK).min(graph.len());

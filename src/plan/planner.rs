@@ -26,7 +26,7 @@ use crate::plan::harmonic::{
 };
 use crate::plan::roadmap::{self, ChannelPath, MotionCache};
 use crate::plan::sampling::Sequence;
-use crate::plan::system::{Boundary, Role};
+use crate::plan::system::{Boundary, DerivedSystem, Role};
 use crate::plan::tree::{Node, Tree};
 use crate::scene::Scene;
 use crate::space::{side, CellClass, ValidityChecker, MAX_DIM};
@@ -260,6 +260,10 @@ pub struct Planner<'s> {
     /// (its residual at the old channel's cells, free now, is as large as zero's next to
     /// the new channel), so that HF2 starts from zero.
     last_hf2: Option<(Vec<bool>, Vec<f64>)>,
+    /// The last HF2's system, derived from the Green's-function system: the next HF2's
+    /// is written over it ([`System::with_low_cells_over`]). Dropped with the Green's
+    /// function.
+    hf2_spare: Option<DerivedSystem>,
     /// The local planner's results, kept across the rounds and replans of this scene.
     motion_cache: MotionCache,
     /// Whether a replan computes HF2 beside HF1 and the roadmap ([`Planner::set_overlap`]),
@@ -306,6 +310,7 @@ impl<'s> Planner<'s> {
             hf2_solver: None,
             last_hf1: None,
             last_hf2: None,
+            hf2_spare: None,
             motion_cache: MotionCache::default(),
             overlap: true,
             overlap_next: false,
@@ -583,7 +588,7 @@ impl<'s> Planner<'s> {
         let cache = &mut self.motion_cache;
         let stop = AtomicBool::new(false);
         let state = Mutex::new(Hf2Worker {
-            solver: Some(&mut **hf2_solver),
+            solver: Some((&mut **hf2_solver, &mut self.hf2_spare)),
             order,
             running: false,
             wanted: None,
@@ -690,6 +695,7 @@ impl<'s> Planner<'s> {
         *hf2_solver = b;
         self.green = None;
         self.last_hf2 = None;
+        self.hf2_spare = None;
         self.stats.remedy = Some(format!(
             "{current} gave an invalid field ({error}); re-solved with {DIRECT}"
         ));
@@ -904,7 +910,13 @@ impl<'s> Planner<'s> {
                         .parts
                         .get_or_insert_with(|| Parts::of(&self.graph, &self.transparency)),
                 };
-                let hf2 = work.solve(hf2_solver.as_mut(), &in_channel, &mut self.last_hf2, None);
+                let hf2 = work.solve(
+                    hf2_solver.as_mut(),
+                    &in_channel,
+                    &mut self.last_hf2,
+                    &mut self.hf2_spare,
+                    None,
+                );
                 self.stats.seconds.hf2 += t.elapsed().as_secs_f64();
                 hf2
             }
@@ -1464,6 +1476,7 @@ impl<'s> Planner<'s> {
         self.green = None;
         self.parts = None;
         self.last_hf2 = None;
+        self.hf2_spare = None;
         self.graph_version = Some((self.structure_version, self.values_version));
         self.stats.seconds.neighbours += t.elapsed().as_secs_f64();
     }
@@ -1768,8 +1781,9 @@ enum BesideHf2 {
 /// that solves HF2 for the channel last asked for, stopping and starting again when asked
 /// for another, until it has solved the one asked for last.
 struct Hf2Worker<'a> {
-    /// The planner's HF2 solver, while no solve runs.
-    solver: Option<&'a mut dyn Solver>,
+    /// The planner's HF2 solver and spare system ([`Planner::hf2_spare`]), while no solve
+    /// runs.
+    solver: Option<(&'a mut dyn Solver, &'a mut Option<DerivedSystem>)>,
     /// The elimination order to suggest to it ([`Solver::suggest_order`]).
     order: Option<Vec<usize>>,
     /// Whether the task runs.
@@ -1802,7 +1816,7 @@ impl<'a> Hf2Worker<'a> {
         let mut s = lock();
         while let Some((channel, early)) = s.wanted.clone() {
             stop.store(false, Ordering::Relaxed);
-            let (Some(solver), order) = (s.solver.take(), s.order.take()) else {
+            let (Some((solver, spare)), order) = (s.solver.take(), s.order.take()) else {
                 break;
             };
             drop(s);
@@ -1812,10 +1826,10 @@ impl<'a> Hf2Worker<'a> {
             }
             let in_channel = channel_mask(leaves, &channel);
             let mut last = last_hf2.clone();
-            let hf2 = work.solve(&mut *solver, &in_channel, &mut last, Some(stop));
+            let hf2 = work.solve(&mut *solver, &in_channel, &mut last, spare, Some(stop));
             let seconds = t.elapsed().as_secs_f64();
             s = lock();
-            s.solver = Some(solver);
+            s.solver = Some((solver, spare));
             s.seconds += seconds;
             // A stopped solve is no HF2 even when its channel is asked for again (asked
             // for another and then this one back while it ran): that one is solved anew.
@@ -1853,17 +1867,19 @@ struct Hf2Work<'a> {
 impl Hf2Work<'_> {
     /// HF2 with the channel cells `in_channel` fixed low, its small values resolved where
     /// descent needs them ([`resolved_on_stall`]). `last`: the last HF2 and its channel,
-    /// replaced by each solve.
+    /// replaced by each solve; `spare`: the last HF2's system, written over by the next
+    /// ([`Planner::hf2_spare`]).
     fn solve(
         &mut self,
         solver: &mut dyn Solver,
         in_channel: &[bool],
         last: &mut Option<(Vec<bool>, Vec<f64>)>,
+        spare: &mut Option<DerivedSystem>,
         stop: Option<&AtomicBool>,
     ) -> Result<Field, HarmonicError> {
         let direct = solver.is_direct();
         resolved_on_stall(direct, |small| {
-            self.once(solver, in_channel, last, small, stop)
+            self.once(solver, in_channel, last, spare, small, stop)
         })
     }
 
@@ -1875,6 +1891,7 @@ impl Hf2Work<'_> {
         solver: &mut dyn Solver,
         in_channel: &[bool],
         last: &mut Option<(Vec<bool>, Vec<f64>)>,
+        spare: &mut Option<DerivedSystem>,
         small: SmallValues,
         stop: Option<&AtomicBool>,
     ) -> Result<Field, HarmonicError> {
@@ -1896,7 +1913,10 @@ impl Hf2Work<'_> {
             self.boundary,
             solver,
             warm,
-            self.green.map(|g| g.system()),
+            self.green.map(|g| harmonic::FromBase {
+                base: g.system(),
+                spare: Some(spare),
+            }),
             small,
             stop,
             Some(&connected),
@@ -2114,8 +2134,9 @@ max = [0.6, 0.8, 1.0]
             inner: hfguide_solvers::by_name("cg-dic", params.clone()).unwrap(),
             solves: 0,
         };
+        let mut spare = None;
         let state = Mutex::new(Hf2Worker {
-            solver: Some(&mut stopping),
+            solver: Some((&mut stopping, &mut spare)),
             order: None,
             running: true,
             wanted: Some((plan.channel.clone(), false)),
@@ -2138,7 +2159,7 @@ max = [0.6, 0.8, 1.0]
         let mut plain = hfguide_solvers::by_name("cg-dic", params).unwrap();
         let in_channel = channel_mask(leaves, &plan.channel);
         let expected = work()
-            .solve(plain.as_mut(), &in_channel, &mut None, None)
+            .solve(plain.as_mut(), &in_channel, &mut None, &mut None, None)
             .unwrap();
         assert_eq!(hf2.values, expected.values);
     }

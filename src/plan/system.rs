@@ -130,6 +130,21 @@ impl System {
     /// ([`SymCsr::with_fixed`]). `None` when `self` has low cells or `roles` makes
     /// another set of cells unknown (an opaque cell low, a cell's opacity changed).
     pub fn with_low_cells(&self, roles: &[Role]) -> Option<System> {
+        self.with_low_cells_over(roles, None)
+            .map(|derived| derived.system)
+    }
+
+    /// [`System::with_low_cells`], written over `spare` when it is one derived from
+    /// `self` before (for any low cells): only the rows near the low cells of either
+    /// change ([`SymCsr::refix`]), so the matrix is not copied. The same system, to the
+    /// bit. `spare` is dropped when `roles` gives no derived system. `spare` must come
+    /// from this `self`: a system of another base with the same pattern (made from it by
+    /// [`SymCsr::with_values`]) would keep that base's values away from the low cells.
+    pub fn with_low_cells_over(
+        &self,
+        roles: &[Role],
+        spare: Option<DerivedSystem>,
+    ) -> Option<DerivedSystem> {
         let n = self.unknowns.len();
         if self.rhs.iter().any(|&b| b != 0.0) {
             return None;
@@ -146,12 +161,28 @@ impl System {
         if unknown_count != n {
             return None;
         }
-        let (matrix, rhs) = self.matrix.with_fixed(&low, LOW);
-        Some(System {
-            matrix,
-            rhs,
-            unknowns: self.unknowns.clone(),
-        })
+        let spare = spare.filter(|spare| {
+            spare.system.matrix.shares_pattern_with(&self.matrix)
+                && spare.system.unknowns == self.unknowns
+        });
+        let system = match spare {
+            Some(mut spare) => {
+                let system = &mut spare.system;
+                system
+                    .matrix
+                    .refix(&mut system.rhs, &self.matrix, &spare.low, &low, LOW);
+                spare.system
+            }
+            None => {
+                let (matrix, rhs) = self.matrix.with_fixed(&low, LOW);
+                System {
+                    matrix,
+                    rhs,
+                    unknowns: self.unknowns.clone(),
+                }
+            }
+        };
+        Some(DerivedSystem { system, low })
     }
 
     /// Both forms: `keep_low` keeps the low cells as identity rows (shared pattern).
@@ -262,6 +293,17 @@ impl System {
         }
         h
     }
+}
+
+/// A system derived from a base without low cells ([`System::with_low_cells_over`]), and
+/// which of the base's unknowns it fixes low: kept, it is the next derived system's
+/// storage.
+#[derive(Clone, Debug)]
+pub struct DerivedSystem {
+    /// The system.
+    pub system: System,
+    /// Whether each unknown is fixed low.
+    low: Vec<bool>,
 }
 
 /// Cells per rayon task in the checks over every cell of a field.
