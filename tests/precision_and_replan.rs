@@ -322,12 +322,12 @@ fn systems_derived_from_the_green_matrix_equal_assembled_ones() {
             let over = base.with_low_cells_over(&r, spare.take()).expect("applies");
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(
-                bits(over.system.matrix.values()),
+                bits(over.system().matrix.values()),
                 bits(fresh.matrix.values()),
                 "{name}"
             );
-            assert_eq!(bits(&over.system.rhs), bits(&fresh.rhs), "{name}");
-            assert_eq!(over.system.unknowns, fresh.unknowns, "{name}");
+            assert_eq!(bits(&over.system().rhs), bits(&fresh.rhs), "{name}");
+            assert_eq!(over.system().unknowns, fresh.unknowns, "{name}");
             spare = Some(over);
         }
         // An opaque cell cannot be low: the derivation declines.

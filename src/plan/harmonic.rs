@@ -215,7 +215,7 @@ pub fn solve_checked(
     });
     let assembled;
     let system = match &derived {
-        Some(derived) => &derived.system,
+        Some(derived) => derived.system(),
         None => {
             assembled = System::assemble_on_shared_pattern(graph, transparency, &roles, boundary)
                 .map_err(|source| HarmonicError::Matrix {

@@ -300,10 +300,16 @@ impl System {
 /// storage.
 #[derive(Clone, Debug)]
 pub struct DerivedSystem {
-    /// The system.
-    pub system: System,
+    system: System,
     /// Whether each unknown is fixed low.
     low: Vec<bool>,
+}
+
+impl DerivedSystem {
+    /// The system (read-only: what it holds must stay what its low cells make of the base).
+    pub fn system(&self) -> &System {
+        &self.system
+    }
 }
 
 /// Cells per rayon task in the checks over every cell of a field.
