@@ -286,9 +286,6 @@ fn solve_system(
         watch.as_mut(),
     )?;
     let connected = descent.map(|cells| cells(&roles));
-    let checks = Checks {
-        descent: connected.as_deref(),
-    };
     finish(
         kind,
         graph,
@@ -299,7 +296,7 @@ fn solve_system(
         &x,
         info,
         solver.name(),
-        checks,
+        connected.as_deref(),
     )
 }
 
@@ -497,15 +494,9 @@ fn resolve_decay(
     Ok(())
 }
 
-/// What [`finish`] checks besides eq. 4-6 at every cell: descent from the cells
-/// `descent` marks, when given.
-#[derive(Clone, Copy, Default)]
-struct Checks<'a> {
-    descent: Option<&'a [bool]>,
-}
-
-/// Builds the field from a solution and checks eq. 4-6 at every cell, and descent where
-/// `checks` says (its first stall comes back beside the field).
+/// Builds the field from a solution and checks eq. 4-6 at every cell, and, given
+/// `descent`, descent from the cells it marks (its first stall comes back beside the
+/// field).
 #[allow(clippy::too_many_arguments)]
 fn finish(
     kind: FieldKind,
@@ -517,10 +508,10 @@ fn finish(
     x: &[f64],
     info: SolveInfo,
     solver: &str,
-    checks: Checks,
+    descent: Option<&[bool]>,
 ) -> Result<(Field, Option<Stall>), HarmonicError> {
     let values = system.field(&roles, x);
-    let ((violation, cell), stall) = match checks.descent {
+    let ((violation, cell), stall) = match descent {
         Some(connected) => {
             check_equations_and_descent(graph, transparency, &roles, boundary, &values, connected)
         }
@@ -699,7 +690,7 @@ impl Green {
             &x,
             info,
             solver.name(),
-            Checks::default(),
+            None,
         )?;
         field.values[goal] = LOW;
         Ok(field)
