@@ -1,6 +1,7 @@
 //! Symmetric sparse matrices in compressed sparse row form.
 
 use std::fmt;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use rayon::prelude::*;
@@ -28,10 +29,41 @@ const SPARSE_GUESS: usize = 16;
 /// The sparsity pattern is shared (reference-counted) between matrices made
 /// from one another with [`SymCsr::with_values`]: systems that differ only in
 /// their numbers cost no copy of the pattern and no second validation of it.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// Each set of values carries an identity ([`Revision`]): a set-up prepared for one set
+/// of values can tell from it that the matrix still holds them, or which rows
+/// [`SymCsr::refix`] has written since.
+#[derive(Clone, Debug)]
 pub struct SymCsr {
     pattern: Arc<Pattern>,
     values: Vec<f64>,
+    revision: Revision,
+}
+
+/// Equal pattern and values; the revision is only where the values came from.
+impl PartialEq for SymCsr {
+    fn eq(&self, other: &Self) -> bool {
+        self.pattern == other.pattern && self.values == other.values
+    }
+}
+
+/// The identity of a [`SymCsr`]'s values: unique to the values it was given with (a clone
+/// has the same values, so the same identity), and, after an in-place change, the
+/// identity of the values before it with the rows the change wrote.
+#[derive(Clone, Debug)]
+struct Revision {
+    id: u64,
+    since: Option<(u64, Arc<[usize]>)>,
+}
+
+impl Revision {
+    fn fresh() -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        Self {
+            id: NEXT.fetch_add(1, Ordering::Relaxed),
+            since: None,
+        }
+    }
 }
 
 /// The validated sparsity pattern of a [`SymCsr`].
@@ -241,6 +273,7 @@ impl SymCsr {
                 fingerprint,
             }),
             values,
+            revision: Revision::fresh(),
         })
     }
 
@@ -273,6 +306,7 @@ impl SymCsr {
         Ok(Self {
             pattern: Arc::clone(&self.pattern),
             values,
+            revision: Revision::fresh(),
         })
     }
 
@@ -476,6 +510,7 @@ impl SymCsr {
         let matrix = SymCsr {
             pattern: Arc::clone(&self.pattern),
             values,
+            revision: Revision::fresh(),
         };
         (matrix, rhs)
     }
@@ -506,11 +541,31 @@ impl SymCsr {
             rhs.len() == p.n && was.len() == p.n && fixed.len() == p.n,
             "SymCsr::refix: a length differs from n"
         );
-        for row in p.rows_near(|row| was[row] || fixed[row]) {
+        let rows = p.rows_near(|row| was[row] || fixed[row]);
+        for &row in &rows {
             let entries = p.row_ptr[row]..p.row_ptr[row + 1];
             self.values[entries.clone()].copy_from_slice(&base.values[entries]);
             rhs[row] = 0.0;
             p.fix_row(&mut self.values, rhs, row, fixed, value);
+        }
+        let before = self.revision.id;
+        self.revision = Revision {
+            since: Some((before, rows.into())),
+            ..Revision::fresh()
+        };
+    }
+
+    /// The identity of the values (see [`SymCsr`]).
+    pub(crate) fn values_id(&self) -> u64 {
+        self.revision.id
+    }
+
+    /// The rows, in increasing order, outside which the values are those of identity
+    /// `id`, when the matrix was made from values `id` by one [`Self::refix`].
+    pub(crate) fn rows_written_since(&self, id: u64) -> Option<&[usize]> {
+        match &self.revision.since {
+            Some((before, rows)) if *before == id => Some(rows),
+            _ => None,
         }
     }
 
@@ -567,6 +622,7 @@ impl SymCsr {
                 fingerprint,
             }),
             values,
+            revision: Revision::fresh(),
         };
         (sub, coupling)
     }

@@ -102,6 +102,14 @@ impl SplitCg {
     }
 }
 
+/// The rows [`Eisenstat::update`] compares with the set-up matrix's.
+#[derive(Clone, Copy, Debug)]
+enum Rows<'a> {
+    All,
+    /// These rows (increasing); the others hold the set-up matrix's values.
+    Only(&'a [usize]),
+}
+
 /// How `D̃` is chosen.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Diagonal {
@@ -122,9 +130,10 @@ pub(crate) struct Eisenstat {
     lower_val: Vec<f64>,
     /// `a_ii`.
     diag: Vec<f64>,
-    /// The pattern and diagonal rule of the last successful [`Self::prepare`]: a matrix
-    /// of the same pattern is prepared by [`Self::update`].
-    made_for: Option<(SetupKey, Diagonal)>,
+    /// The pattern, diagonal rule and values (their [`SymCsr::values_id`]) of the last
+    /// successful [`Self::prepare`]: a matrix of the same pattern is prepared by
+    /// [`Self::update`].
+    made_for: Option<(SetupKey, Diagonal, u64)>,
     inv_dt: Vec<f64>,
     /// `a_ii - 2 D̃_i`.
     d_minus_2dt: Vec<f64>,
@@ -154,15 +163,20 @@ impl Eisenstat {
     /// When the last successful call was for a matrix of the same pattern with the same
     /// rule, only what `a` changes is done again ([`Self::update`]): the same numbers,
     /// to the bit, as a fresh set-up.
+    /// Which rows may have changed is known when `a` holds the values of that call
+    /// (nothing to do) or was made from them by one [`SymCsr::refix`] (its rows); only
+    /// then are the other rows not read at all.
     pub fn prepare(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let key = SetupKey::of(a);
-        let same_pattern = self.made_for.take() == Some((key, diagonal));
-        if same_pattern {
-            self.update(a, diagonal)?;
-        } else {
-            self.build(a, diagonal)?;
+        match self.made_for.take() {
+            Some((k, d, id)) if (k, d) == (key, diagonal) => match a.rows_written_since(id) {
+                _ if a.values_id() == id => {}
+                Some(rows) => self.update(a, diagonal, Rows::Only(rows))?,
+                None => self.update(a, diagonal, Rows::All)?,
+            },
+            _ => self.build(a, diagonal)?,
         }
-        self.made_for = Some((key, diagonal));
+        self.made_for = Some((key, diagonal, a.values_id()));
         Ok(())
     }
 
@@ -203,36 +217,55 @@ impl Eisenstat {
     /// for DIC, at the later rows coupled to a row whose `1 / D̃` changed, in row order.
     /// Every other row's inputs are the bits it had, so its `D̃` is too. The HF2 systems
     /// of one tree differ in the rows of the cells that change channel and their
-    /// neighbours; DIC's changes then reach about a tenth of the rows (`window_6d_130k`),
-    /// and this pass costs little more than reading the matrix once.
-    fn update(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
+    /// neighbours; DIC's changes then reach about a tenth of the rows (`window_6d_130k`).
+    /// With [`Rows::All`] every row is compared, which costs about one reading of the
+    /// matrix; with [`Rows::Only`] the rows outside the list (whose values are the set-up
+    /// matrix's) are visited only when a change reaches them.
+    fn update(&mut self, a: &SymCsr, diagonal: Diagonal, rows: Rows) -> Result<(), (usize, f64)> {
         let n = a.n();
         let (rp, ci, v, dp) = (a.row_ptr(), a.col_idx(), a.values(), a.diag_positions());
         let propagates = diagonal == Diagonal::Dic;
-        // Whether a row is coupled to an earlier row whose `1 / D̃` changed: marked when
-        // that row changes, through its entries right of the diagonal (the pattern is
-        // symmetric), so the rows that changed cost their entries and the others nothing.
-        let mut reached = vec![false; n];
-        for i in 0..n {
-            let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
+        // Whether a row is to be compared (`WRITTEN`) and whether it is coupled to an
+        // earlier row whose `1 / D̃` changed (`REACHED`): marked when that row changes,
+        // through its entries right of the diagonal (the pattern is symmetric), so the
+        // rows that changed cost their entries and the others nothing.
+        const WRITTEN: u8 = 1;
+        const REACHED: u8 = 2;
+        let (mut marks, first) = match rows {
+            Rows::All => (vec![WRITTEN; n], 0),
+            Rows::Only(rows) => {
+                let mut marks = vec![0; n];
+                for &row in rows {
+                    marks[row] = WRITTEN;
+                }
+                (marks, rows.first().map_or(n, |&row| row))
+            }
+        };
+        for i in first..n {
+            if marks[i] == 0 {
+                continue;
+            }
             let mut redo = false;
-            for (old, &new) in self.lower_val[lower].iter_mut().zip(&v[rp[i]..dp[i]]) {
-                if old.to_bits() != new.to_bits() {
-                    *old = new;
+            if marks[i] & WRITTEN != 0 {
+                let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
+                for (old, &new) in self.lower_val[lower].iter_mut().zip(&v[rp[i]..dp[i]]) {
+                    if old.to_bits() != new.to_bits() {
+                        *old = new;
+                        redo = true;
+                    }
+                }
+                let aii = v[dp[i]];
+                if self.diag[i].to_bits() != aii.to_bits() {
+                    self.diag[i] = aii;
                     redo = true;
                 }
             }
-            let aii = v[dp[i]];
-            if self.diag[i].to_bits() != aii.to_bits() {
-                self.diag[i] = aii;
-                redo = true;
-            }
-            if redo || reached[i] {
+            if redo || marks[i] & REACHED != 0 {
                 let before = self.inv_dt[i].to_bits();
                 self.pivot(i, diagonal)?;
                 if propagates && self.inv_dt[i].to_bits() != before {
                     for &k in &ci[dp[i] + 1..rp[i + 1]] {
-                        reached[k] = true;
+                        marks[k] |= REACHED;
                     }
                 }
             }
@@ -334,5 +367,100 @@ impl Split for Eisenstat {
 
     fn scales(&self) -> &[f64] {
         &self.s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `side` x `side` grid with irregular weights and a leak on the diagonal: an
+    /// M-matrix whose DIC pivots depend on every earlier coupled row.
+    fn grid(side: usize) -> SymCsr {
+        let n = side * side;
+        let weight = |a: usize, b: usize| 0.1 + ((a.min(b) * 7 + a.max(b) * 13) % 17) as f64 / 7.0;
+        let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+        for i in 0..n {
+            let (r, c) = (i / side, i % side);
+            let mut row = vec![i];
+            row.extend((r > 0).then(|| i - side));
+            row.extend((c > 0).then(|| i - 1));
+            row.extend((c + 1 < side).then_some(i + 1));
+            row.extend((r + 1 < side).then_some(i + side));
+            row.sort_unstable();
+            let sum: f64 = row.iter().filter(|&&j| j != i).map(|&j| weight(i, j)).sum();
+            for j in row {
+                col_idx.push(j);
+                values.push(if j == i { sum + 0.5 } else { -weight(i, j) });
+            }
+            row_ptr.push(col_idx.len());
+        }
+        SymCsr::try_new(n, row_ptr, col_idx, values).unwrap()
+    }
+
+    fn same_bits(a: &Eisenstat, b: &Eisenstat) -> Result<(), String> {
+        let arrays = |e: &Eisenstat| {
+            [
+                e.lower_val.clone(),
+                e.diag.clone(),
+                e.inv_dt.clone(),
+                e.d_minus_2dt.clone(),
+                e.s.clone(),
+            ]
+        };
+        for (k, (u, v)) in arrays(a).iter().zip(&arrays(b)).enumerate() {
+            if let Some(i) = (0..u.len()).find(|&i| u[i].to_bits() != v[i].to_bits()) {
+                return Err(format!("array {k}, row {i}: {} against {}", u[i], v[i]));
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn a_set_up_after_an_in_place_refix_equals_a_fresh_one_to_the_bit() {
+        let side = 24;
+        let n = side * side;
+        let base = grid(side);
+        let channel = |first: usize, len: usize| {
+            let mut fixed = vec![false; n];
+            fixed[first..first + len].iter_mut().for_each(|f| *f = true);
+            fixed
+        };
+        // Channels that move, grow, vanish and come back; each one written over the last.
+        let channels = [(100, 30), (110, 30), (300, 50), (0, 0), (100, 30), (5, 1)];
+        let mut was = channel(channels[0].0, channels[0].1);
+        let (mut m, mut rhs) = base.with_fixed(&was, -1.0);
+        for diagonal in [Diagonal::Dic, Diagonal::Ssor(1.2)] {
+            let mut reused = Eisenstat::default();
+            reused.prepare(&m, diagonal).unwrap();
+            for &(first, len) in &channels[1..] {
+                let fixed = channel(first, len);
+                let before = m.values_id();
+                m.refix(&mut rhs, &base, &was, &fixed, -1.0);
+                let written = m.rows_written_since(before).expect("one refix since");
+                assert!(written.len() < n / 2, "{} rows written", written.len());
+                reused.prepare(&m, diagonal).unwrap();
+                let mut fresh = Eisenstat::default();
+                fresh.prepare(&m, diagonal).unwrap();
+                if let Err(e) = same_bits(&reused, &fresh) {
+                    panic!("{diagonal:?}, channel {first}+{len}: {e}");
+                }
+                was = fixed;
+            }
+            // Set up for values two refixes back: every row is compared.
+            let old = m.clone();
+            let mut behind = Eisenstat::default();
+            behind.prepare(&old, diagonal).unwrap();
+            for &(first, len) in &channels[..2] {
+                let fixed = channel(first, len);
+                m.refix(&mut rhs, &base, &was, &fixed, -1.0);
+                was = fixed;
+            }
+            assert!(m.rows_written_since(old.values_id()).is_none());
+            behind.prepare(&m, diagonal).unwrap();
+            let mut fresh = Eisenstat::default();
+            fresh.prepare(&m, diagonal).unwrap();
+            same_bits(&behind, &fresh).unwrap();
+        }
     }
 }

@@ -703,6 +703,45 @@ fn a_solver_set_up_again_on_the_same_pattern_solves_as_a_fresh_one_to_the_bit() 
     );
 }
 
+#[test]
+fn a_solver_set_up_again_after_in_place_refixes_solves_as_a_fresh_one_to_the_bit() {
+    let (base, _) = grid_system(&[9, 8, 7], 37);
+    let n = base.n();
+    let channel = |first: usize, len: usize| {
+        let mut fixed = vec![false; n];
+        fixed[first..first + len].iter_mut().for_each(|f| *f = true);
+        fixed
+    };
+    let params = SolveParams::default();
+    for &name in SOLVER_NAMES {
+        let mut reused = by_name(name, params.clone()).expect("known name");
+        if reused.setup_depends_on_earlier() {
+            continue;
+        }
+        // One matrix, written over in place for each channel, as the planner's HF2 is.
+        let mut was = channel(100, 40);
+        let (mut m, mut rhs) = base.with_fixed(&was, -1.0);
+        reused.setup(&m).expect("set-up");
+        for (first, len) in [(120, 40), (300, 60), (0, 0), (100, 40), (7, 1)] {
+            let fixed = channel(first, len);
+            m.refix(&mut rhs, &base, &was, &fixed, -1.0);
+            was = fixed;
+            let mut fresh = by_name(name, params.clone()).expect("known name");
+            fresh.setup(&m).expect("set-up");
+            reused.setup(&m).expect("set-up");
+            let (mut x_fresh, mut x_reused) = (vec![0.0; n], vec![0.0; n]);
+            let f = fresh.solve(&m, &rhs, &mut x_fresh).expect("solve");
+            let r = reused.solve(&m, &rhs, &mut x_reused).expect("solve");
+            assert_eq!(f.iterations, r.iterations, "{name}, channel {first}+{len}");
+            let differs = (0..n).find(|&i| x_fresh[i].to_bits() != x_reused[i].to_bits());
+            assert_eq!(
+                differs, None,
+                "{name}, channel {first}+{len}: first unknown that differs"
+            );
+        }
+    }
+}
+
 /// What solver `name` hands back from zero when allowed `iterations` iterations (the
 /// iterate it stopped at, converged or not).
 fn capped_solution(
