@@ -125,6 +125,8 @@ pub(crate) struct Pcg {
     p: Vec<f64>,
     q: Vec<f64>,
     inv_diag: Vec<f64>,
+    /// The values ([`SymCsr::values_id`]) whose diagonal `inv_diag` holds.
+    diagonal_of: Option<u64>,
 }
 
 impl Pcg {
@@ -132,7 +134,9 @@ impl Pcg {
     /// the split form and stores `1 / a_jj` for the stopping rule. A solve
     /// writes each work vector before it reads it, so a vector of the right
     /// length keeps its contents: a set-up for another matrix of the same
-    /// size does not clear them.
+    /// size does not clear them. `1 / a_jj` is computed again only where `a`'s
+    /// diagonal may differ from the last one's: nowhere when `a` holds the same
+    /// values, in the rows [`SymCsr::refix`] wrote when it was made from them.
     pub fn prepare(&mut self, a: &SymCsr, split: bool) {
         let n = a.n();
         let size = |v: &mut Vec<f64>, len: usize| v.resize(len, 0.0);
@@ -143,10 +147,26 @@ impl Pcg {
         size(&mut self.z, explicit_n);
         size(&mut self.rh, split_n);
         size(&mut self.xh, split_n);
-        self.inv_diag.clear();
-        let values = a.values();
-        self.inv_diag
-            .extend(a.diag_positions().iter().map(|&p| 1.0 / values[p]));
+        let (values, diag) = (a.values(), a.diag_positions());
+        let changed = self
+            .diagonal_of
+            .take()
+            .and_then(|id| match id == a.values_id() {
+                true => Some(&[][..]),
+                false => a.rows_written_since(id),
+            });
+        match changed {
+            Some(rows) => {
+                for &row in rows {
+                    self.inv_diag[row] = 1.0 / values[diag[row]];
+                }
+            }
+            None => {
+                self.inv_diag.clear();
+                self.inv_diag.extend(diag.iter().map(|&p| 1.0 / values[p]));
+            }
+        }
+        self.diagonal_of = Some(a.values_id());
     }
 
     /// CG in `form` from the initial guess in `x`, after checking that `a` is
