@@ -30,7 +30,7 @@ const SPARSE_GUESS: usize = 16;
 /// from one another with [`SymCsr::with_values`]: systems that differ only in
 /// their numbers cost no copy of the pattern and no second validation of it.
 ///
-/// Each set of values carries an identity ([`Revision`]): a set-up prepared for one set
+/// Each set of values carries an identity: a set-up prepared for one set
 /// of values can tell from it that the matrix still holds them, or which rows
 /// [`SymCsr::refix`] has written since.
 #[derive(Clone, Debug)]
