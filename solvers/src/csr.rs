@@ -519,7 +519,8 @@ impl SymCsr {
     /// `base.with_fixed(fixed, value)` in place: only the rows of the unknowns fixed in
     /// either and their neighbours' rows are written again, from `base`, so the cost is
     /// what is fixed, not the whole matrix. The result is `with_fixed`'s to the bit, as
-    /// long as `self` and `rhs` were what the caller says.
+    /// long as `self` and `rhs` were what the caller says. The rows written are kept
+    /// with the matrix, so that a solver set up for the values before redoes only them.
     ///
     /// # Panics
     /// Panics if `self` does not share `base`'s pattern or a length differs from

@@ -162,18 +162,17 @@ impl Eisenstat {
     ///
     /// When the last successful call was for a matrix of the same pattern with the same
     /// rule, only what `a` changes is done again ([`Self::update`]): the same numbers,
-    /// to the bit, as a fresh set-up.
-    /// Which rows may have changed is known when `a` holds the values of that call
-    /// (nothing to do) or was made from them by one [`SymCsr::refix`] (its rows); only
-    /// then are the other rows not read at all.
+    /// to the bit, as a fresh set-up. Nothing is, when `a` holds that call's values; and
+    /// when one [`SymCsr::refix`] made `a` from them, only the rows it wrote are read.
     pub fn prepare(&mut self, a: &SymCsr, diagonal: Diagonal) -> Result<(), (usize, f64)> {
         let key = SetupKey::of(a);
         match self.made_for.take() {
-            Some((k, d, id)) if (k, d) == (key, diagonal) => match a.rows_written_since(id) {
-                _ if a.values_id() == id => {}
-                Some(rows) => self.update(a, diagonal, Rows::Only(rows))?,
-                None => self.update(a, diagonal, Rows::All)?,
-            },
+            Some((k, d, id)) if (k, d) == (key, diagonal) => {
+                if a.values_id() != id {
+                    let rows = a.rows_written_since(id).map_or(Rows::All, Rows::Only);
+                    self.update(a, diagonal, rows)?;
+                }
+            }
             _ => self.build(a, diagonal)?,
         }
         self.made_for = Some((key, diagonal, a.values_id()));
