@@ -353,10 +353,16 @@ pub(crate) fn equation_violation(
         Role::Low => LOW,
         Role::High => HIGH,
         Role::Free => {
+            // Both sums in one pass over the neighbours, each in neighbour order from -0.0
+            // as `Iterator::sum` adds.
             let (nb, w) = graph.neighbours(j);
-            let num: f64 = nb.iter().zip(w).map(|(&i, &wij)| wij * h[i as usize]).sum();
+            let (mut num, mut weights) = (-0.0, -0.0);
+            for (&i, &wij) in nb.iter().zip(w) {
+                num += wij * h[i as usize];
+                weights += wij;
+            }
             // Boundary faces are neighbours at U_H = 0: they add weight, not value.
-            let den: f64 = w.iter().sum::<f64>() + boundary.weight(graph, j);
+            let den = weights + boundary.weight(graph, j);
             let u = num / den;
             0.5 * (u * (1.0 + transparency[j]) + (1.0 - transparency[j]) * HIGH)
         }
