@@ -810,6 +810,31 @@ fn fingerprint(n: usize, row_ptr: &[usize], col_idx: &[usize]) -> u64 {
     h ^ (h >> 31)
 }
 
+/// A `side` x `side` grid with irregular weights and `leak` added to each diagonal: an
+/// M-matrix whose rows round differently with the order of their terms, for tests.
+#[cfg(test)]
+pub(crate) fn irregular_grid(side: usize, leak: f64) -> SymCsr {
+    let n = side * side;
+    let weight = |a: usize, b: usize| 0.1 + ((a.min(b) * 7 + a.max(b) * 13) % 17) as f64 / 7.0;
+    let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
+    for i in 0..n {
+        let (r, c) = (i / side, i % side);
+        let mut row = vec![i];
+        row.extend((r > 0).then(|| i - side));
+        row.extend((c > 0).then(|| i - 1));
+        row.extend((c + 1 < side).then_some(i + 1));
+        row.extend((r + 1 < side).then_some(i + side));
+        row.sort_unstable();
+        let sum: f64 = row.iter().filter(|&&j| j != i).map(|&j| weight(i, j)).sum();
+        for j in row {
+            col_idx.push(j);
+            values.push(if j == i { sum + leak } else { -weight(i, j) });
+        }
+        row_ptr.push(col_idx.len());
+    }
+    SymCsr::try_new(n, row_ptr, col_idx, values).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -846,36 +871,10 @@ mod tests {
 
     #[test]
     fn a_residual_from_a_mostly_zero_guess_equals_the_full_products_to_the_bit() {
-        // A 30 x 30 grid with irregular weights, so that the order of each row's terms
-        // shows in its rounding.
+        // Irregular weights, so that the order of each row's terms shows in its rounding.
         let side = 30;
         let n = side * side;
-        let weight = |a: usize, b: usize| 0.1 + ((a.min(b) * 7 + a.max(b) * 13) % 17) as f64 / 7.0;
-        let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
-        for i in 0..n {
-            let (r, c) = (i / side, i % side);
-            let mut row: Vec<usize> = vec![i];
-            if r > 0 {
-                row.push(i - side);
-            }
-            if c > 0 {
-                row.push(i - 1);
-            }
-            if c + 1 < side {
-                row.push(i + 1);
-            }
-            if r + 1 < side {
-                row.push(i + side);
-            }
-            row.sort_unstable();
-            let sum: f64 = row.iter().filter(|&&j| j != i).map(|&j| weight(i, j)).sum();
-            for j in row {
-                col_idx.push(j);
-                values.push(if j == i { sum + 1.0 } else { -weight(i, j) });
-            }
-            row_ptr.push(col_idx.len());
-        }
-        let a = SymCsr::try_new(n, row_ptr, col_idx, values).unwrap();
+        let a = irregular_grid(side, 1.0);
         let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
         // A 6 x 6 block of nonzeros: 36 of 900, within the sparse path's share.
         let mut x = vec![0.0; n];

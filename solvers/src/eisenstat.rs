@@ -372,30 +372,7 @@ impl Split for Eisenstat {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A `side` x `side` grid with irregular weights and a leak on the diagonal: an
-    /// M-matrix whose DIC pivots depend on every earlier coupled row.
-    fn grid(side: usize) -> SymCsr {
-        let n = side * side;
-        let weight = |a: usize, b: usize| 0.1 + ((a.min(b) * 7 + a.max(b) * 13) % 17) as f64 / 7.0;
-        let (mut row_ptr, mut col_idx, mut values) = (vec![0], Vec::new(), Vec::new());
-        for i in 0..n {
-            let (r, c) = (i / side, i % side);
-            let mut row = vec![i];
-            row.extend((r > 0).then(|| i - side));
-            row.extend((c > 0).then(|| i - 1));
-            row.extend((c + 1 < side).then_some(i + 1));
-            row.extend((r + 1 < side).then_some(i + side));
-            row.sort_unstable();
-            let sum: f64 = row.iter().filter(|&&j| j != i).map(|&j| weight(i, j)).sum();
-            for j in row {
-                col_idx.push(j);
-                values.push(if j == i { sum + 0.5 } else { -weight(i, j) });
-            }
-            row_ptr.push(col_idx.len());
-        }
-        SymCsr::try_new(n, row_ptr, col_idx, values).unwrap()
-    }
+    use crate::csr::irregular_grid;
 
     fn same_bits(a: &Eisenstat, b: &Eisenstat) -> Result<(), String> {
         let arrays = |e: &Eisenstat| {
@@ -419,7 +396,7 @@ mod tests {
     fn a_set_up_after_an_in_place_refix_equals_a_fresh_one_to_the_bit() {
         let side = 24;
         let n = side * side;
-        let base = grid(side);
+        let base = irregular_grid(side, 0.5);
         let channel = |first: usize, len: usize| {
             let mut fixed = vec![false; n];
             fixed[first..first + len].iter_mut().for_each(|f| *f = true);
