@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use crate::plan::planner::{Plan, Planner};
 use crate::plan::roadmap::path_length;
-use crate::report::plan_json::{write_atomically, PlanRecord};
+use crate::report::plan_json::{write_atomically, write_pretty, PlanRecord};
 use crate::report::render::{render_plan, PlanPicture};
 use crate::scene::Scene;
 
@@ -75,10 +75,11 @@ fn write_outputs(
     let json = out.join("plan.json");
     let tree = planner.tree();
     let record = PlanRecord::new(scene, tree, plan, timings);
-    let text = serde_json::to_string_pretty(&record)
+    let mut text = Vec::new();
+    write_pretty(record, &mut text)
         .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))?;
     draw(scene, planner, plan, &png)?;
-    if let Err(e) = write_atomically(&json, text.as_bytes()) {
+    if let Err(e) = write_atomically(&json, &text) {
         let _ = std::fs::remove_file(&png);
         return Err(CliError::input(format!(
             "cannot write {}: {e}",

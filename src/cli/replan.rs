@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::plan::planner::{Outcome, Planner, StageSeconds};
 use crate::report::output::Outputs;
-use crate::report::plan_json::{seconds_object, PlanRecord};
+use crate::report::plan_json::{seconds_object, write_pretty, PlanRecord};
 
 use super::{default_out_dir, load_scene, CliError, PlannerOverrides};
 
@@ -183,12 +183,19 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
     // are removed with the directories made for them.
     let mut outputs = Outputs::new();
     outputs.dir(&out).map_err(CliError::input)?;
-    let write = |outputs: &mut Outputs, path: &Path, text: &str| -> Result<(), CliError> {
+    // The record is encoded straight into the file (a plan.json of 10^5 cells is tens of
+    // MB), on every core.
+    let write = |outputs: &mut Outputs,
+                 path: &Path,
+                 planner: &Planner,
+                 plan: &crate::plan::planner::Plan|
+     -> Result<(), CliError> {
         if let Some(dir) = path.parent() {
             outputs.dir(dir).map_err(CliError::input)?;
         }
+        let record = PlanRecord::new(&scene, planner.tree(), plan, false);
         outputs
-            .bytes(path, text.as_bytes())
+            .file(path, |w| write_pretty(record, w))
             .map_err(CliError::input)
     };
     let mut planner = Planner::new(&scene, config);
@@ -202,13 +209,8 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         .into_plan()
         .map_err(|why| CliError::failed(format!("{}: cold plan: {why}", scene.name)))?;
     let cold_s = t.elapsed().as_secs_f64();
-    let record = |planner: &Planner, plan: &crate::plan::planner::Plan| {
-        let r = PlanRecord::new(&scene, planner.tree(), plan, false);
-        serde_json::to_string_pretty(&r)
-            .map_err(|e| CliError::failed(format!("cannot encode plan.json: {e}")))
-    };
     let path = out.join("cold").join("plan.json");
-    write(&mut outputs, &path, &record(&planner, &cold)?)?;
+    write(&mut outputs, &path, &planner, &cold)?;
     files.push(path);
     rows.push(row(
         "cold",
@@ -230,7 +232,7 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
         match outcome {
             Outcome::Solved(plan) => {
                 let path = out.join(&label).join("plan.json");
-                write(&mut outputs, &path, &record(&planner, &plan)?)?;
+                write(&mut outputs, &path, &planner, &plan)?;
                 files.push(path);
                 rows.push(row(
                     &label,

@@ -7,6 +7,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::plan::planner::{Plan, StageSeconds};
@@ -200,6 +201,84 @@ impl PlanRecord {
     }
 }
 
+/// Cells encoded by one task of [`write_pretty`].
+const CELLS_PER_TASK: usize = 2048;
+/// Tasks whose text is held at once (the rest of the file waits its turn).
+const TASKS_IN_FLIGHT: usize = 16;
+
+/// Writes `record` as `serde_json::to_writer_pretty` does, byte for byte, with the cells
+/// (nearly all of a large file: 10^5 cells are about 25 MB) encoded on rayon's pool, a few
+/// batches of cells at a time.
+pub fn write_pretty(mut record: PlanRecord, out: &mut dyn Write) -> std::io::Result<()> {
+    let cells = std::mem::take(&mut record.cells);
+    let frame = serde_json::to_vec_pretty(&record)?;
+    // The key at depth one, its array empty. A JSON string holds no raw newline, so this is
+    // the record's own key whatever the scene's name.
+    const EMPTY: &[u8] = b"\n  \"cells\": []";
+    let at = frame
+        .windows(EMPTY.len())
+        .position(|w| w == EMPTY)
+        .ok_or_else(|| std::io::Error::other("plan.json: no cells key in the encoded record"))?;
+    if cells.is_empty() {
+        return out.write_all(&frame);
+    }
+    let open = at + EMPTY.len() - 1;
+    out.write_all(&frame[..open])?;
+    // Each batch is encoded while the one before it is written.
+    let mut ready: Vec<Vec<u8>> = Vec::new();
+    for (b, batch) in cells.chunks(CELLS_PER_TASK * TASKS_IN_FLIGHT).enumerate() {
+        let mut next = Ok(Vec::new());
+        let written = rayon::in_place_scope(|s| {
+            s.spawn(|_| {
+                next = batch
+                    .par_chunks(CELLS_PER_TASK)
+                    .enumerate()
+                    .map(|(k, chunk)| encode_cells(chunk, b == 0 && k == 0))
+                    .collect();
+            });
+            ready.iter().try_for_each(|text| out.write_all(text))
+        });
+        written?;
+        ready = next?;
+    }
+    ready.iter().try_for_each(|text| out.write_all(text))?;
+    out.write_all(b"\n  ]")?;
+    out.write_all(&frame[open + 1..])
+}
+
+/// `cells` as elements of the record's `cells` array: each on a new line, indented two
+/// levels, after a comma unless it is the array's `first`.
+fn encode_cells(cells: &[CellRecord], first: bool) -> std::io::Result<Vec<u8>> {
+    let mut text = Vec::with_capacity(cells.len() * 320);
+    for (k, cell) in cells.iter().enumerate() {
+        if !(first && k == 0) {
+            text.push(b',');
+        }
+        text.extend_from_slice(b"\n    ");
+        serde_json::to_writer_pretty(Indented(&mut text), cell)?;
+    }
+    Ok(text)
+}
+
+/// Appends what is written, two levels (four spaces) deeper after every line break.
+struct Indented<'a>(&'a mut Vec<u8>);
+
+impl Write for Indented<'_> {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        for (k, line) in bytes.split(|&b| b == b'\n').enumerate() {
+            if k > 0 {
+                self.0.extend_from_slice(b"\n    ");
+            }
+            self.0.extend_from_slice(line);
+        }
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same directory, so that a
 /// failure never leaves a half-written file behind.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
@@ -223,4 +302,87 @@ pub fn temp_path(path: &Path) -> PathBuf {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field() -> FieldReport {
+        FieldReport {
+            unknowns: 3,
+            nnz: 7,
+            iterations: 2,
+            residual: 1e-13,
+            equation_residual: 2e-13,
+            matvecs: 4.5,
+        }
+    }
+
+    /// A record of `n` cells whose scene name holds what the cells' key looks like.
+    fn record(n: usize) -> PlanRecord {
+        let cells = (0..n)
+            .map(|id| CellRecord {
+                id,
+                level: (id % 7) as u8,
+                min: vec![id as f64 / 3.0, -0.0, 1e-300, 0.5],
+                size: 0.125,
+                transparency: -1.0 + id as f64 * 1e-5,
+                hf1: (id as f64).sqrt() * 1e-80,
+                hf2: -0.75,
+            })
+            .collect();
+        PlanRecord {
+            scene: "a\n  \"cells\": []\n  name".to_string(),
+            kind: "cspace".to_string(),
+            dimension: 4,
+            max_level: 6,
+            start: vec![0.1; 4],
+            goal: vec![0.9; 4],
+            cells,
+            channel: vec![0, 2, 1],
+            walls: vec![[0, 1]],
+            path: vec![vec![0.1; 4], vec![0.9; 4]],
+            path_physical: None,
+            physical_axes: Some(vec!["x (m)".to_string()]),
+            scene_hash: Some("0123456789abcdef".to_string()),
+            stats: StatsRecord {
+                samples: 10,
+                cells: n,
+                solver: "cg-dic".to_string(),
+                seconds: serde_json::Map::new(),
+                rounds: 1,
+                motion_checks: 2,
+                checks: 3,
+                densified: 0,
+                walls: 1,
+                path_length: 1.6,
+                hf1: field(),
+                hf2: field(),
+                remedy: None,
+            },
+        }
+    }
+
+    #[test]
+    fn the_parallel_encoding_writes_what_serde_json_writes_byte_for_byte() {
+        let batch = CELLS_PER_TASK * TASKS_IN_FLIGHT;
+        for n in [
+            0,
+            1,
+            2,
+            CELLS_PER_TASK,
+            CELLS_PER_TASK + 1,
+            batch,
+            2 * batch + 3,
+        ] {
+            let r = record(n);
+            let expected = serde_json::to_vec_pretty(&r).unwrap();
+            let mut written = Vec::new();
+            write_pretty(r.clone(), &mut written).unwrap();
+            assert!(written == expected, "{n} cells: the bytes differ");
+            let back: PlanRecord = serde_json::from_slice(&written).unwrap();
+            assert_eq!(back, r, "{n} cells");
+        }
+    }
 }
