@@ -1,7 +1,8 @@
 //! Output files that are written together or not at all: each is written to a hidden
 //! temporary name beside its final one ([`temp_path`]), and only when every one
-//! is written and no final name is taken by a directory are they all renamed into place
-//! (a rename that fails after others undoes them).
+//! is written and no final name is taken by a directory are they all synced to the disk and
+//! renamed into place (a rename that fails after others undoes them). The syncs wait for
+//! the commit, so that writing a file does not stall the work between the files.
 //! Dropped before [`Outputs::commit`] (a write failed, or the command failed after
 //! writing), it removes its temporary files and the directories it created.
 
@@ -61,10 +62,7 @@ impl Outputs {
         self.staged.push((tmp.clone(), path.to_path_buf()));
         let mut out = BufWriter::new(File::create(&tmp).map_err(fail)?);
         write(&mut out).map_err(fail)?;
-        out.into_inner()
-            .map_err(|e| fail(e.into_error()))?
-            .sync_all()
-            .map_err(fail)
+        out.flush().map_err(fail)
     }
 
     /// Writes the file `path` with `bytes`.
@@ -95,6 +93,12 @@ impl Outputs {
                     path.display()
                 ));
             }
+        }
+        // Every file reaches the disk before any takes its name.
+        for (tmp, path) in &self.staged {
+            File::open(tmp)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         // (final path, where its earlier file was kept) of the files renamed so far.
         let mut done: Vec<(PathBuf, Option<PathBuf>)> = Vec::new();
