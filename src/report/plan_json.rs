@@ -202,13 +202,14 @@ impl PlanRecord {
 }
 
 /// Cells encoded by one task of [`write_pretty`].
-const CELLS_PER_TASK: usize = 2048;
-/// Tasks whose text is held at once (the rest of the file waits its turn).
-const TASKS_IN_FLIGHT: usize = 16;
+const CELLS_PER_TASK: usize = 1024;
+/// Tasks in one batch of [`write_pretty`] (about 2 MB of text).
+const TASKS_PER_BATCH: usize = 8;
 
 /// Writes `record` as `serde_json::to_writer_pretty` does, byte for byte, with the cells
-/// (nearly all of a large file: 10^5 cells are about 25 MB) encoded on rayon's pool, a few
-/// batches of cells at a time.
+/// (nearly all of a large file: 10^5 cells are about 25 MB) encoded on rayon's pool in
+/// batches, each while the one before it is written: two batches of text are held at a
+/// time, whatever the file's size.
 pub fn write_pretty(mut record: PlanRecord, out: &mut dyn Write) -> std::io::Result<()> {
     let cells = std::mem::take(&mut record.cells);
     let frame = serde_json::to_vec_pretty(&record)?;
@@ -224,9 +225,8 @@ pub fn write_pretty(mut record: PlanRecord, out: &mut dyn Write) -> std::io::Res
     }
     let open = at + EMPTY.len() - 1;
     out.write_all(&frame[..open])?;
-    // Each batch is encoded while the one before it is written.
     let mut ready: Vec<Vec<u8>> = Vec::new();
-    for (b, batch) in cells.chunks(CELLS_PER_TASK * TASKS_IN_FLIGHT).enumerate() {
+    for (b, batch) in cells.chunks(CELLS_PER_TASK * TASKS_PER_BATCH).enumerate() {
         let mut next = Ok(Vec::new());
         let written = rayon::in_place_scope(|s| {
             s.spawn(|_| {
@@ -366,7 +366,7 @@ mod tests {
 
     #[test]
     fn the_parallel_encoding_writes_what_serde_json_writes_byte_for_byte() {
-        let batch = CELLS_PER_TASK * TASKS_IN_FLIGHT;
+        let batch = CELLS_PER_TASK * TASKS_PER_BATCH;
         for n in [
             0,
             1,
