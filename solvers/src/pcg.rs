@@ -148,13 +148,13 @@ impl Pcg {
         size(&mut self.rh, split_n);
         size(&mut self.xh, split_n);
         let (values, diag) = (a.values(), a.diag_positions());
-        let changed = self
-            .diagonal_of
-            .take()
-            .and_then(|id| match id == a.values_id() {
-                true => Some(&[][..]),
-                false => a.rows_written_since(id),
-            });
+        let changed = self.diagonal_of.take().and_then(|id| {
+            if id == a.values_id() {
+                Some(&[][..])
+            } else {
+                a.rows_written_since(id)
+            }
+        });
         match changed {
             Some(rows) => {
                 for &row in rows {
