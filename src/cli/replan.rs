@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::plan::planner::{Outcome, Planner, StageSeconds};
+use crate::plan::planner::{Outcome, Plan, Planner, StageSeconds};
 use crate::report::output::Outputs;
 use crate::report::plan_json::{seconds_object, write_pretty, PlanRecord};
 
@@ -188,7 +188,7 @@ pub fn run(args: ReplanArgs) -> Result<(), CliError> {
     let write = |outputs: &mut Outputs,
                  path: &Path,
                  planner: &Planner,
-                 plan: &crate::plan::planner::Plan|
+                 plan: &Plan|
      -> Result<(), CliError> {
         if let Some(dir) = path.parent() {
             outputs.dir(dir).map_err(CliError::input)?;
