@@ -17,14 +17,20 @@
 //! Â v = S (t + T^{-1} (S v + (D - 2 D̃) t)),   t = T^{-T} S v,
 //! ```
 //!
-//! one backward and one forward sweep over the strictly lower triangle (the
-//! backward one column-oriented): each step reads every off-diagonal entry of
-//! `A` once, where the textbook PCG step reads them twice (one product with
+//! one backward and one forward sweep: each step reads every off-diagonal entry
+//! of `A` once, where the textbook PCG step reads them twice (one product with
 //! `A`, one application of `M^{-1}`). `matvecs` counts a step as 1, and each
 //! conversion between `x` and `x̂` (or `r` and `r̂`) as 1/2. The sweeps are
-//! sequential and memory-bound, so set-up copies the lower triangle with 32-bit
-//! column indices (12 bytes per entry read instead of 16): ~20 % faster steps
-//! on the 6-d benchmark systems, for ~80 bytes more per leaf.
+//! sequential, so set-up copies the triangles with 32-bit column indices (12
+//! bytes per entry read instead of 16): the lower one by rows for the forward
+//! sweep, and the same entries by columns for the backward one, which then
+//! gathers each row's terms (one store per row) where a column-oriented sweep
+//! would scatter them into the earlier rows (a load and a store per entry), in
+//! the order that gives the scattered sums to the bit. That costs 28 bytes per
+//! entry of the lower triangle (about 170 per leaf in 6-d) and makes the
+//! backward sweep ~25 % faster on `window_6d_130k`'s HF2 system. The product
+//! forms `q = S (t + u)` and `p · q` in the forward sweep's loop, as each `u_i`
+//! is made, instead of in another pass over the vectors.
 //!
 //! Stopping (the `pcg` core's split form): the split residual `r̂ = S T^{-1} r`
 //! gives the cheap estimate `max_j |S_j r̂_j| / a_jj` of the scaled residual
@@ -122,12 +128,18 @@ pub(crate) enum Diagonal {
 /// `D̃`, `S = D̃^{1/2}` and the work vectors, sized in [`Self::prepare`].
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Eisenstat {
-    /// The strictly lower triangle of `A`, compact (32-bit columns): both
-    /// sweeps read it, the backward one column-oriented, so each step streams
-    /// 12 bytes per off-diagonal entry instead of the full matrix's 16.
+    /// The strictly lower triangle of `A` by rows, compact (32-bit columns),
+    /// which the forward sweep reads.
     lower_ptr: Vec<usize>,
     lower_col: Vec<u32>,
     lower_val: Vec<f64>,
+    /// The same entries by columns (the strictly upper triangle by rows, columns
+    /// increasing), which the backward sweep reads, and where each entry of the
+    /// lower triangle sits in it.
+    upper_ptr: Vec<usize>,
+    upper_col: Vec<u32>,
+    upper_val: Vec<f64>,
+    upper_of: Vec<u32>,
     /// `a_ii`.
     diag: Vec<f64>,
     /// The pattern, diagonal rule and values (their [`SymCsr::values_id`]) of the last
@@ -138,9 +150,11 @@ pub(crate) struct Eisenstat {
     /// `a_ii - 2 D̃_i`.
     d_minus_2dt: Vec<f64>,
     s: Vec<f64>,
-    /// Scratch of [`Split::add_correction`] and [`Split::product`].
+    /// Scratch of [`Split::add_correction`] and [`Split::product`] (`t` and `u` of
+    /// `Â v`).
     e: Vec<f64>,
     t: Vec<f64>,
+    u: Vec<f64>,
 }
 
 impl Eisenstat {
@@ -193,6 +207,7 @@ impl Eisenstat {
             self.lower_val.extend_from_slice(&v[rp[i]..dp[i]]);
             self.lower_ptr.push(self.lower_col.len());
         }
+        self.transpose();
         self.diag.clear();
         self.diag.extend(dp.iter().map(|&p| v[p]));
         for w in [
@@ -201,6 +216,7 @@ impl Eisenstat {
             &mut self.s,
             &mut self.e,
             &mut self.t,
+            &mut self.u,
         ] {
             w.clear();
             w.resize(n, 0.0);
@@ -209,6 +225,37 @@ impl Eisenstat {
             self.pivot(i, diagonal)?;
         }
         Ok(())
+    }
+
+    /// The upper triangle from the lower one: rows in increasing column order.
+    fn transpose(&mut self) {
+        let n = self.lower_ptr.len() - 1;
+        let nnz = self.lower_col.len();
+        self.upper_ptr.clear();
+        self.upper_ptr.resize(n + 1, 0);
+        for &j in &self.lower_col {
+            self.upper_ptr[j as usize + 1] += 1;
+        }
+        for i in 0..n {
+            self.upper_ptr[i + 1] += self.upper_ptr[i];
+        }
+        let mut next = self.upper_ptr[..n].to_vec();
+        self.upper_col.clear();
+        self.upper_col.resize(nnz, 0);
+        self.upper_val.clear();
+        self.upper_val.resize(nnz, 0.0);
+        self.upper_of.clear();
+        self.upper_of.resize(nnz, 0);
+        for i in 0..n {
+            for k in self.lower_ptr[i]..self.lower_ptr[i + 1] {
+                let j = self.lower_col[k] as usize;
+                let at = next[j];
+                next[j] += 1;
+                self.upper_col[at] = i as u32;
+                self.upper_val[at] = self.lower_val[k];
+                self.upper_of[k] = at as u32;
+            }
+        }
     }
 
     /// The set-up for `a`, whose pattern is that of the set-up matrix: the rows whose
@@ -247,9 +294,10 @@ impl Eisenstat {
             let mut redo = false;
             if marks[i] & WRITTEN != 0 {
                 let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
-                for (old, &new) in self.lower_val[lower].iter_mut().zip(&v[rp[i]..dp[i]]) {
-                    if old.to_bits() != new.to_bits() {
-                        *old = new;
+                for (k, &new) in lower.zip(&v[rp[i]..dp[i]]) {
+                    if self.lower_val[k].to_bits() != new.to_bits() {
+                        self.lower_val[k] = new;
+                        self.upper_val[self.upper_of[k] as usize] = new;
                         redo = true;
                     }
                 }
@@ -310,20 +358,19 @@ impl Eisenstat {
         }
     }
 
-    /// `out = T^{-T} S y` (backward sweep, column-oriented over the rows of
-    /// the lower triangle, in place).
+    /// `out = T^{-T} S y` (backward sweep, row-oriented over the upper
+    /// triangle). Each row's terms are subtracted from the last column to the
+    /// first, the order in which a column-oriented sweep over the lower
+    /// triangle would subtract them.
     fn backward(&self, y: &[f64], out: &mut [f64]) {
-        let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
-        for ((o, &si), &yi) in out.iter_mut().zip(&self.s).zip(y) {
-            *o = si * yi;
-        }
+        let (up, uc, uv) = (&self.upper_ptr, &self.upper_col, &self.upper_val);
         for i in (0..out.len()).rev() {
-            let ti = out[i] * self.inv_dt[i];
-            out[i] = ti;
-            let row = lp[i]..lp[i + 1];
-            for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
-                out[j as usize] -= l * ti;
+            let row = up[i]..up[i + 1];
+            let mut s = self.s[i] * y[i];
+            for (&j, &u) in uc[row.clone()].iter().zip(&uv[row]).rev() {
+                s -= u * out[j as usize];
             }
+            out[i] = s * self.inv_dt[i];
         }
     }
 }
@@ -350,17 +397,26 @@ impl Split for Eisenstat {
     /// `q = Â p`; returns `p · q`.
     fn product(&mut self, p: &[f64], q: &mut [f64]) -> f64 {
         // t = T^{-T} S p.
-        let mut t = std::mem::take(&mut self.t);
+        let (mut t, mut u) = (std::mem::take(&mut self.t), std::mem::take(&mut self.u));
         self.backward(p, &mut t);
-        // u = T^{-1} (S p + (D - 2 D̃) t), in q.
-        self.forward(q, |i| self.s[i] * p[i] + self.d_minus_2dt[i] * t[i]);
-        // q = S (t + u).
+        // u = T^{-1} (S p + (D - 2 D̃) t), and q = S (t + u) row by row behind it.
+        let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
         let mut pq = 0.0;
-        for ((qi, &ti), (&si, &pi)) in q.iter_mut().zip(&t).zip(self.s.iter().zip(p)) {
-            *qi = si * (ti + *qi);
-            pq += pi * *qi;
+        for i in 0..p.len() {
+            let (si, ti, pi) = (self.s[i], t[i], p[i]);
+            let mut sum = si * pi + self.d_minus_2dt[i] * ti;
+            let row = lp[i]..lp[i + 1];
+            for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
+                sum -= l * u[j as usize];
+            }
+            let ui = sum * self.inv_dt[i];
+            u[i] = ui;
+            let qi = si * (ti + ui);
+            q[i] = qi;
+            pq += pi * qi;
         }
         self.t = t;
+        self.u = u;
         pq
     }
 
@@ -378,6 +434,7 @@ mod tests {
         let arrays = |e: &Eisenstat| {
             [
                 e.lower_val.clone(),
+                e.upper_val.clone(),
                 e.diag.clone(),
                 e.inv_dt.clone(),
                 e.d_minus_2dt.clone(),
@@ -437,6 +494,85 @@ mod tests {
             let mut fresh = Eisenstat::default();
             fresh.prepare(&m, diagonal).unwrap();
             same_bits(&behind, &fresh).unwrap();
+        }
+    }
+
+    /// `T^{-T} S y` by the definition's column-oriented sweep: each row's terms scattered
+    /// into the earlier rows of a copy of `S y`, from the last row to the first.
+    fn backward_by_columns(e: &Eisenstat, y: &[f64]) -> Vec<f64> {
+        let mut out: Vec<f64> = y.iter().zip(&e.s).map(|(&yi, &si)| si * yi).collect();
+        for i in (0..out.len()).rev() {
+            let ti = out[i] * e.inv_dt[i];
+            out[i] = ti;
+            for k in e.lower_ptr[i]..e.lower_ptr[i + 1] {
+                out[e.lower_col[k] as usize] -= e.lower_val[k] * ti;
+            }
+        }
+        out
+    }
+
+    /// `Â p` and `p · Â p` step by step: `t = T^{-T} S p`, `u = T^{-1} (S p + (D - 2 D̃) t)`,
+    /// then `q = S (t + u)` and the dot product in row order.
+    fn product_by_steps(e: &Eisenstat, p: &[f64]) -> (Vec<f64>, f64) {
+        let t = backward_by_columns(e, p);
+        let mut u = vec![0.0; p.len()];
+        e.forward(&mut u, |i| e.s[i] * p[i] + e.d_minus_2dt[i] * t[i]);
+        let q: Vec<f64> = (0..p.len()).map(|i| e.s[i] * (t[i] + u[i])).collect();
+        let pq = p.iter().zip(&q).map(|(a, b)| a * b).sum();
+        (q, pq)
+    }
+
+    #[test]
+    fn the_sweeps_equal_their_definitions_to_the_bit_before_and_after_a_refix() {
+        let side = 24;
+        let n = side * side;
+        let base = irregular_grid(side, 0.5);
+        let mut fixed = vec![false; n];
+        fixed[100..130].iter_mut().for_each(|f| *f = true);
+        let (mut m, mut rhs) = base.with_fixed(&fixed, -1.0);
+        // Values of every sign and size, none of them round.
+        let p: Vec<f64> = (0..n)
+            .map(|i| ((i * 7919 % 1009) as f64 - 504.0) / 97.0)
+            .collect();
+        for diagonal in [Diagonal::Dic, Diagonal::Ssor(1.2)] {
+            let mut e = Eisenstat::default();
+            e.prepare(&m, diagonal).unwrap();
+            for round in 0..2 {
+                let mut q = vec![0.0; n];
+                let pq = e.product(&p, &mut q);
+                let (q_ref, pq_ref) = product_by_steps(&e, &p);
+                assert_eq!(
+                    pq.to_bits(),
+                    pq_ref.to_bits(),
+                    "{diagonal:?}, round {round}"
+                );
+                for i in 0..n {
+                    assert_eq!(q[i].to_bits(), q_ref[i].to_bits(), "{diagonal:?}, row {i}");
+                }
+                let mut x = vec![0.25; n];
+                e.add_correction(&p, &mut x);
+                let t = backward_by_columns(&e, &p);
+                for i in 0..n {
+                    assert_eq!(
+                        x[i].to_bits(),
+                        (0.25 + t[i]).to_bits(),
+                        "{diagonal:?}, row {i}"
+                    );
+                }
+                // Another channel written over the first: the set-up is updated in place,
+                // its upper triangle with it.
+                let moved: Vec<bool> = (0..n).map(|i| (300..340).contains(&i)).collect();
+                m.refix(&mut rhs, &base, &fixed, &moved, -1.0);
+                e.prepare(&m, diagonal).unwrap();
+                let mut fresh = Eisenstat::default();
+                fresh.prepare(&m, diagonal).unwrap();
+                same_bits(&e, &fresh).unwrap();
+                fixed = moved;
+            }
+            // Back to the first channel for the other rule.
+            let first: Vec<bool> = (0..n).map(|i| (100..130).contains(&i)).collect();
+            m.refix(&mut rhs, &base, &fixed, &first, -1.0);
+            fixed = first;
         }
     }
 }
