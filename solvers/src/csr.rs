@@ -469,12 +469,21 @@ impl SymCsr {
         } else {
             self.matvec(x, r);
         }
-        let mut largest = 0.0;
+        // A plain comparison and a flag for NaN keep the chain through `largest` short.
+        let (mut largest, mut nan) = (0.0, false);
         for ((ri, &bi), &p) in r.iter_mut().zip(b).zip(&self.pattern.diag_pos) {
             *ri = bi - *ri;
-            largest = nan_max(largest, ri.abs() / self.values[p]);
+            let term = ri.abs() / self.values[p];
+            if term > largest {
+                largest = term;
+            }
+            nan |= term.is_nan();
         }
-        largest
+        if nan {
+            f64::NAN
+        } else {
+            largest
+        }
     }
 
     /// Writes `r = b - A x` (lengths must be `n`).

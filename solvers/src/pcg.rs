@@ -35,7 +35,6 @@
 
 use std::time::Instant;
 
-use crate::csr::nan_max;
 use crate::solver::{check_solve_inputs, check_tolerance, non_finite, SetupKey};
 use crate::{SolveError, SolveInfo, SolveParams, SymCsr, Watch};
 
@@ -426,9 +425,15 @@ fn update<'s>(
         *xi += alpha * pi;
         *ri -= alpha * qi;
         rr += *ri * *ri;
-        estimate = nan_max(estimate, (si * *ri).abs() * inv_d);
+        // A plain comparison keeps the chain through `estimate` short; a NaN `r_j`
+        // (the only way to a NaN term: `σ` and `1 / a_jj` are finite) makes `r · r`
+        // NaN, which hands the estimate its NaN below.
+        let term = (si * *ri).abs() * inv_d;
+        if term > estimate {
+            estimate = term;
+        }
     }
-    (estimate, rr)
+    (if rr.is_nan() { f64::NAN } else { estimate }, rr)
 }
 
 /// NaN, or a direction of non-positive curvature (`p^T A p <= 0`) or a
@@ -452,4 +457,52 @@ fn check_curvature(name: &str, pq: f64, rz: f64, iterations: usize) -> Result<()
 
 pub(crate) fn dot(u: &[f64], v: &[f64]) -> f64 {
     u.iter().zip(v).map(|(a, b)| a * b).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::csr::nan_max;
+
+    /// What [`update`] computes, with `nan_max` for the estimate.
+    fn update_by_definition(
+        r: &[f64],
+        q: &[f64],
+        alpha: f64,
+        inv_diag: &[f64],
+        scales: &[f64],
+    ) -> (f64, f64) {
+        let r: Vec<f64> = r.iter().zip(q).map(|(&ri, &qi)| ri - alpha * qi).collect();
+        let rr = r.iter().map(|ri| ri * ri).fold(0.0, |a, b| a + b);
+        let estimate = (0..r.len())
+            .map(|j| (scales[j] * r[j]).abs() * inv_diag[j])
+            .fold(0.0, nan_max);
+        (estimate, rr)
+    }
+
+    #[test]
+    fn the_update_gives_the_largest_term_and_a_nan_for_any_nan_residual() {
+        let n = 1001;
+        let wave = |k: usize, m: usize| ((k * m % 997) as f64 - 498.0) / 61.0;
+        let (p, q): (Vec<f64>, Vec<f64>) = (0..n).map(|k| (wave(k, 13), wave(k, 7))).unzip();
+        let r0: Vec<f64> = (0..n).map(|k| wave(k, 29)).collect();
+        let inv_diag: Vec<f64> = (0..n).map(|k| 1.0 / (4.0 + (k % 5) as f64)).collect();
+        let scales: Vec<f64> = (0..n).map(|k| 0.5 + (k % 3) as f64).collect();
+        for bad in [None, Some(0), Some(500), Some(n - 1)] {
+            let mut q = q.clone();
+            if let Some(j) = bad {
+                q[j] = f64::NAN;
+            }
+            let (mut x, mut r) = (vec![1.0; n], r0.clone());
+            let (estimate, rr) = update(&mut x, &mut r, &p, &q, 0.3, &inv_diag, scales.iter());
+            let (want_estimate, want_rr) = update_by_definition(&r0, &q, 0.3, &inv_diag, &scales);
+            match bad {
+                None => {
+                    assert_eq!(estimate.to_bits(), want_estimate.to_bits());
+                    assert_eq!(rr.to_bits(), want_rr.to_bits());
+                }
+                Some(j) => assert!(estimate.is_nan() && rr.is_nan(), "NaN at {j}: {estimate}"),
+            }
+        }
+    }
 }
