@@ -858,6 +858,31 @@ mod tests {
     }
 
     #[test]
+    fn the_scaled_residual_is_the_largest_row_and_nan_for_any_nan_row() {
+        let a = irregular_grid(20, 0.5);
+        let n = a.n();
+        let x: Vec<f64> = (0..n)
+            .map(|k| ((k * 31 % 101) as f64 - 50.0) / 7.0)
+            .collect();
+        let b: Vec<f64> = (0..n)
+            .map(|k| ((k * 17 % 89) as f64 - 44.0) / 3.0)
+            .collect();
+        let mut r = vec![0.0; n];
+        let largest = a.residual_into(&b, &x, &mut r);
+        let mut ax = vec![0.0; n];
+        a.matvec(&x, &mut ax);
+        let want = (0..n)
+            .map(|i| (b[i] - ax[i]).abs() / a.diag_entry(i))
+            .fold(0.0, nan_max);
+        assert_eq!(largest.to_bits(), want.to_bits());
+        for row in [0, n / 2, n - 1] {
+            let mut b = b.clone();
+            b[row] = f64::NAN;
+            assert!(a.residual_into(&b, &x, &mut r).is_nan(), "NaN in row {row}");
+        }
+    }
+
+    #[test]
     fn fixed_unknowns_become_identity_rows_and_move_to_the_right_hand_side() {
         let (rp, ci, v) = path3();
         let a = SymCsr::try_new(3, rp, ci, v).unwrap();
