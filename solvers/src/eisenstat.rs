@@ -21,14 +21,15 @@
 //! of `A` once, where the textbook PCG step reads them twice (one product with
 //! `A`, one application of `M^{-1}`). `matvecs` counts a step as 1, and each
 //! conversion between `x` and `x̂` (or `r` and `r̂`) as 1/2. The sweeps are
-//! sequential, so set-up copies the triangles with 32-bit column indices (12
+//! sequential, so set-up copies both triangles with 32-bit column indices (12
 //! bytes per entry read instead of 16): the lower one by rows for the forward
-//! sweep, and the same entries by columns for the backward one, which then
-//! gathers each row's terms (one store per row) where a column-oriented sweep
-//! would scatter them into the earlier rows (a load and a store per entry), in
-//! the order that gives the scattered sums to the bit. That costs 28 bytes per
-//! entry of the lower triangle (about 170 per leaf in 6-d) and makes the
-//! backward sweep ~25 % faster on `window_6d_130k`'s HF2 system. The product
+//! sweep, and the upper one by rows (the lower by columns) for the backward
+//! one, which then gathers each row's terms (one store per row) where a
+//! column-oriented sweep over the lower triangle would scatter them into the
+//! earlier rows (a load and a store per entry), in the order that gives the
+//! scattered sums to the bit. The second copy costs 12 bytes per entry (about
+//! 70 per unknown in 6-d) and makes the backward sweep ~25 % faster on
+//! `window_6d_130k`'s HF2 system. The product
 //! forms `q = S (t + u)` and `p · q` in the forward sweep's loop, as each `u_i`
 //! is made, instead of in another pass over the vectors.
 //!
@@ -133,13 +134,11 @@ pub(crate) struct Eisenstat {
     lower_ptr: Vec<usize>,
     lower_col: Vec<u32>,
     lower_val: Vec<f64>,
-    /// The same entries by columns (the strictly upper triangle by rows, columns
-    /// increasing), which the backward sweep reads, and where each entry of the
-    /// lower triangle sits in it.
+    /// The same entries by columns: the strictly upper triangle of the (symmetric)
+    /// `A` by rows, columns increasing, which the backward sweep reads.
     upper_ptr: Vec<usize>,
     upper_col: Vec<u32>,
     upper_val: Vec<f64>,
-    upper_of: Vec<u32>,
     /// `a_ii`.
     diag: Vec<f64>,
     /// The pattern, diagonal rule and values (their [`SymCsr::values_id`]) of the last
@@ -200,14 +199,22 @@ impl Eisenstat {
         self.lower_ptr.clear();
         self.lower_col.clear();
         self.lower_val.clear();
+        self.upper_ptr.clear();
+        self.upper_col.clear();
+        self.upper_val.clear();
         self.lower_ptr.push(0);
+        self.upper_ptr.push(0);
         for i in 0..n {
             self.lower_col
                 .extend(ci[rp[i]..dp[i]].iter().map(|&j| j as u32));
             self.lower_val.extend_from_slice(&v[rp[i]..dp[i]]);
             self.lower_ptr.push(self.lower_col.len());
+            let upper = dp[i] + 1..rp[i + 1];
+            self.upper_col
+                .extend(ci[upper.clone()].iter().map(|&j| j as u32));
+            self.upper_val.extend_from_slice(&v[upper]);
+            self.upper_ptr.push(self.upper_col.len());
         }
-        self.transpose();
         self.diag.clear();
         self.diag.extend(dp.iter().map(|&p| v[p]));
         for w in [
@@ -225,37 +232,6 @@ impl Eisenstat {
             self.pivot(i, diagonal)?;
         }
         Ok(())
-    }
-
-    /// The upper triangle from the lower one: rows in increasing column order.
-    fn transpose(&mut self) {
-        let n = self.lower_ptr.len() - 1;
-        let nnz = self.lower_col.len();
-        self.upper_ptr.clear();
-        self.upper_ptr.resize(n + 1, 0);
-        for &j in &self.lower_col {
-            self.upper_ptr[j as usize + 1] += 1;
-        }
-        for i in 0..n {
-            self.upper_ptr[i + 1] += self.upper_ptr[i];
-        }
-        let mut next = self.upper_ptr[..n].to_vec();
-        self.upper_col.clear();
-        self.upper_col.resize(nnz, 0);
-        self.upper_val.clear();
-        self.upper_val.resize(nnz, 0.0);
-        self.upper_of.clear();
-        self.upper_of.resize(nnz, 0);
-        for i in 0..n {
-            for k in self.lower_ptr[i]..self.lower_ptr[i + 1] {
-                let j = self.lower_col[k] as usize;
-                let at = next[j];
-                next[j] += 1;
-                self.upper_col[at] = i as u32;
-                self.upper_val[at] = self.lower_val[k];
-                self.upper_of[k] = at as u32;
-            }
-        }
     }
 
     /// The set-up for `a`, whose pattern is that of the set-up matrix: the rows whose
@@ -294,13 +270,17 @@ impl Eisenstat {
             let mut redo = false;
             if marks[i] & WRITTEN != 0 {
                 let lower = self.lower_ptr[i]..self.lower_ptr[i + 1];
-                for (k, &new) in lower.zip(&v[rp[i]..dp[i]]) {
-                    if self.lower_val[k].to_bits() != new.to_bits() {
-                        self.lower_val[k] = new;
-                        self.upper_val[self.upper_of[k] as usize] = new;
+                for (old, &new) in self.lower_val[lower].iter_mut().zip(&v[rp[i]..dp[i]]) {
+                    if old.to_bits() != new.to_bits() {
+                        *old = new;
                         redo = true;
                     }
                 }
+                // The row's entries right of the diagonal, for the backward sweep: a
+                // changed entry's row and column are both written rows, so every change
+                // reaches the upper copy through the row that holds it there.
+                let upper = self.upper_ptr[i]..self.upper_ptr[i + 1];
+                self.upper_val[upper].copy_from_slice(&v[dp[i] + 1..rp[i + 1]]);
                 let aii = v[dp[i]];
                 if self.diag[i].to_bits() != aii.to_bits() {
                     self.diag[i] = aii;
