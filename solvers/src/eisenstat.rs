@@ -29,9 +29,9 @@
 //! earlier rows (a load and a store per entry), in the order that gives the
 //! scattered sums to the bit. The second copy costs 12 bytes per entry (about
 //! 70 per unknown in 6-d) and makes the backward sweep ~25 % faster on
-//! `window_6d_130k`'s HF2 system. The product
-//! forms `q = S (t + u)` and `p · q` in the forward sweep's loop, as each `u_i`
-//! is made, instead of in another pass over the vectors.
+//! `window_6d_130k`'s HF2 system. The product forms `q = S (t + u)` and `p · q`
+//! in the forward sweep's loop, as each `u_i` is made, instead of in another
+//! pass over the vectors.
 //!
 //! Stopping (the `pcg` core's split form): the split residual `r̂ = S T^{-1} r`
 //! gives the cheap estimate `max_j |S_j r̂_j| / a_jj` of the scaled residual
