@@ -325,8 +325,14 @@ impl Eisenstat {
         Ok(())
     }
 
-    /// `out = T^{-1} y`, `y_i = rhs(i)` (forward sweep, row-oriented).
-    fn forward(&self, out: &mut [f64], rhs: impl Fn(usize) -> f64) {
+    /// `out = T^{-1} y`, `y_i = rhs(i)` (forward sweep, row-oriented), handing each
+    /// `out_i` to `made(i, out_i)` as soon as it is made.
+    fn forward(
+        &self,
+        out: &mut [f64],
+        rhs: impl Fn(usize) -> f64,
+        mut made: impl FnMut(usize, f64),
+    ) {
         let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
         for i in 0..out.len() {
             let row = lp[i]..lp[i + 1];
@@ -334,7 +340,9 @@ impl Eisenstat {
             for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
                 s -= l * out[j as usize];
             }
-            out[i] = s * self.inv_dt[i];
+            let oi = s * self.inv_dt[i];
+            out[i] = oi;
+            made(i, oi);
         }
     }
 
@@ -358,7 +366,7 @@ impl Eisenstat {
 impl Split for Eisenstat {
     /// `rh = S T^{-1} r`.
     fn split_residual(&mut self, r: &[f64], rh: &mut [f64]) {
-        self.forward(rh, |i| r[i]);
+        self.forward(rh, |i| r[i], |_, _| {});
         for (o, &si) in rh.iter_mut().zip(&self.s) {
             *o *= si;
         }
@@ -380,21 +388,17 @@ impl Split for Eisenstat {
         let (mut t, mut u) = (std::mem::take(&mut self.t), std::mem::take(&mut self.u));
         self.backward(p, &mut t);
         // u = T^{-1} (S p + (D - 2 D̃) t), and q = S (t + u) row by row behind it.
-        let (lp, lc, lv) = (&self.lower_ptr, &self.lower_col, &self.lower_val);
         let mut pq = 0.0;
-        for i in 0..p.len() {
-            let (si, ti, pi) = (self.s[i], t[i], p[i]);
-            let mut sum = si * pi + self.d_minus_2dt[i] * ti;
-            let row = lp[i]..lp[i + 1];
-            for (&j, &l) in lc[row.clone()].iter().zip(&lv[row]) {
-                sum -= l * u[j as usize];
-            }
-            let ui = sum * self.inv_dt[i];
-            u[i] = ui;
-            let qi = si * (ti + ui);
-            q[i] = qi;
-            pq += pi * qi;
-        }
+        let (s, d_minus_2dt) = (&self.s, &self.d_minus_2dt);
+        self.forward(
+            &mut u,
+            |i| s[i] * p[i] + d_minus_2dt[i] * t[i],
+            |i, ui| {
+                let qi = s[i] * (t[i] + ui);
+                q[i] = qi;
+                pq += p[i] * qi;
+            },
+        );
         self.t = t;
         self.u = u;
         pq
@@ -496,7 +500,11 @@ mod tests {
     fn product_by_steps(e: &Eisenstat, p: &[f64]) -> (Vec<f64>, f64) {
         let t = backward_by_columns(e, p);
         let mut u = vec![0.0; p.len()];
-        e.forward(&mut u, |i| e.s[i] * p[i] + e.d_minus_2dt[i] * t[i]);
+        e.forward(
+            &mut u,
+            |i| e.s[i] * p[i] + e.d_minus_2dt[i] * t[i],
+            |_, _| {},
+        );
         let q: Vec<f64> = (0..p.len()).map(|i| e.s[i] * (t[i] + u[i])).collect();
         let pq = p.iter().zip(&q).map(|(a, b)| a * b).sum();
         (q, pq)
